@@ -1,0 +1,3 @@
+"""Controllers with Stable-Baselines3's ``predict()``: LQR, MPC, PID (built in later issues)."""
+
+__all__: list[str] = []

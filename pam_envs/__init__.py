@@ -1,0 +1,45 @@
+"""pam-envs: Gymnasium environments for tracking control of a pneumatic artificial muscle and a DC motor.
+
+``import pam_envs`` registers ``PAM-v0`` and ``DCMotor-v0``; ``gym.make("pam_envs:PAM-v0")``
+works without the import.
+"""
+
+from gymnasium.envs.registration import register
+
+from pam_envs.dc_motor import DCMotorEnv, DCMotorParams
+from pam_envs.pam import PAMEnv, PAMParams
+from pam_envs.plant import LinearPlant, Limits
+from pam_envs.references import (
+    ArrayReference,
+    RandomReference,
+    ReferenceGenerator,
+    ReferenceSpec,
+    Sine,
+    Step,
+    Steps,
+)
+from pam_envs.tracking import TrackingEnv
+
+__all__ = [
+    "ArrayReference",
+    "DCMotorEnv",
+    "DCMotorParams",
+    "LinearPlant",
+    "Limits",
+    "PAMEnv",
+    "PAMParams",
+    "RandomReference",
+    "ReferenceGenerator",
+    "ReferenceSpec",
+    "Sine",
+    "Step",
+    "Steps",
+    "TrackingEnv",
+]
+
+__version__ = "0.1.0"
+
+# No max_episode_steps: each env truncates itself after its `duration`, so that a
+# `duration` passed to gym.make is never cut short by a TimeLimit wrapper.
+register(id="DCMotor-v0", entry_point="pam_envs.dc_motor:DCMotorEnv")
+register(id="PAM-v0", entry_point="pam_envs.pam:PAMEnv")

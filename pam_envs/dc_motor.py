@@ -1,0 +1,170 @@
+"""Separately excited DC motor: parameters, presets and ``DCMotor-v0``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from pam_envs.plant import LinearPlant, Limits, check_interval, check_positive
+from pam_envs.tracking import TrackingEnv, resolve_params
+
+__all__ = ["DCMotorEnv", "DCMotorParams", "PRESETS"]
+
+
+@dataclass(frozen=True)
+class DCMotorParams:
+    """Physical parameters and limits of a separately excited DC motor (report eq. 1.9).
+
+    The defaults are the report's: a ~400 V, 64 A, 22 kW industrial machine
+    whose back EMF at the rated 91 rad/s is 355 V.
+
+    Parameters
+    ----------
+    resistance : float
+        Armature resistance R_a [ohm].
+    inductance : float
+        Armature inductance L_a [H].
+    machine_constant : float
+        Machine (back-EMF and torque) constant c [V s = N m / A].
+    inertia : float
+        Rotor and load inertia J [kg m^2].
+    friction : float
+        Viscous friction coefficient b [N m s].
+    dt : float
+        Control sample time [s].
+    duration : float
+        Default episode length [s].
+    voltage_limit : float
+        Actuator range ``|u| <= voltage_limit`` [V] (hard: the converter saturates).
+    current_limit : float
+        Monitored bound ``|i| <= current_limit`` [A] (1.5 x rated by default).
+    speed_limit : float
+        Monitored bound ``|omega| <= speed_limit`` [rad/s].
+    voltage_rate_limit : float or None
+        Monitored bound on ``|du/dt|`` [V/s]; None for none.
+    reference_range : (float, float)
+        Span of the speed references [rad/s]: plus and minus the rated speed.
+    reference_max_rate : float
+        Largest acceleration a smooth reference asks for [rad/s^2]; at rated
+        speed the 400 V converter leaves about 64 A, i.e. 125 rad/s^2.
+    disturbance_range : (float, float)
+        Span of random load torques T_L [N m].
+    """
+
+    resistance: float = 0.705
+    inductance: float = 9.05e-3
+    machine_constant: float = 3.9
+    inertia: float = 2.0
+    friction: float = 0.0963
+    dt: float = 1e-3
+    duration: float = 2.0
+    voltage_limit: float = 400.0
+    current_limit: float = 96.0
+    speed_limit: float = 100.0
+    voltage_rate_limit: float | None = None
+    reference_range: tuple[float, float] = (-91.0, 91.0)
+    reference_max_rate: float = 100.0
+    disturbance_range: tuple[float, float] = (-200.0, 200.0)
+
+    uncertain_fields: ClassVar[tuple[str, ...]] = ("resistance", "inductance", "machine_constant", "inertia", "friction")
+
+    def __post_init__(self) -> None:
+        check_positive(self, *self.uncertain_fields, "dt", "duration", "voltage_limit", "current_limit", "speed_limit", "reference_max_rate")
+        if self.voltage_rate_limit is not None:
+            check_positive(self, "voltage_rate_limit")
+        check_interval(self, "reference_range", "disturbance_range")
+
+    @classmethod
+    def seed(cls) -> DCMotorParams:
+        """The report's setup: dt 4 ms, 0.2 s episodes, constraints off (|u|, |i|, |omega| <= 1e4)."""
+        return cls(dt=4e-3, duration=0.2, voltage_limit=1e4, current_limit=1e4, speed_limit=1e4, reference_max_rate=1e4)
+
+    def plant(self) -> LinearPlant:
+        """The state-space model: states (current, speed), input voltage, output speed, load torque disturbance."""
+        r, l, c, j, b = self.resistance, self.inductance, self.machine_constant, self.inertia, self.friction
+        return LinearPlant(
+            a=[[-r / l, -c / l], [c / j, -b / j]],
+            b=[[1 / l], [0.0]],
+            c=[[0.0, 1.0]],
+            d=[[0.0]],
+            e=[[0.0], [-1 / j]],
+            dt=self.dt,
+            state_names=("current", "speed"),
+            state_units=("A", "rad/s"),
+            input_names=("voltage",),
+            input_units=("V",),
+            output_names=("speed",),
+            output_units=("rad/s",),
+            disturbance_names=("load_torque",),
+            disturbance_units=("N m",),
+        )
+
+    def limits(self) -> Limits:
+        """Default limits: the converter's voltage range, current and speed bounds."""
+        rate = np.inf if self.voltage_rate_limit is None else self.voltage_rate_limit
+        return Limits(
+            input_names=("voltage",),
+            input_lower=[-self.voltage_limit],
+            input_upper=[self.voltage_limit],
+            state_names=("current", "speed"),
+            state_lower=[-self.current_limit, -self.speed_limit],
+            state_upper=[self.current_limit, self.speed_limit],
+            input_rate=[rate],
+        )
+
+
+PRESETS: dict[str, DCMotorParams] = {"default": DCMotorParams(), "seed": DCMotorParams.seed()}
+"""Named parameter sets for ``DCMotor-v0``'s ``params=`` option."""
+
+
+class DCMotorEnv(TrackingEnv):
+    """Speed tracking on a separately excited DC motor (``DCMotor-v0``).
+
+    ``di/dt = (u - R i - c omega) / L``, ``J domega/dt = c i - b omega - T_L``,
+    sampled with an exact zero-order hold. The operating point is rest (zero).
+
+    ## Action Space
+
+    | index | action | unit | maps onto |
+    |---|---|---|---|
+    | 0 | converter duty cycle in [-1, 1] | - | armature voltage in [-400, 400] V |
+
+    ## Observation Space
+
+    | index | observation | unit | default bounds |
+    |---|---|---|---|
+    | 0 | armature current i | A | reachable span x 2 |
+    | 1 | speed omega | rad/s | reachable span x 2 |
+    | 2 | previous applied voltage | V | [-400, 400] |
+    | 3 ... 2+P | speed reference r_{k+1..k+P} | rad/s | output bounds |
+
+    ## Rewards
+
+    As :class:`~pam_envs.tracking.TrackingEnv`: ``-(e^2 + 0.01 du^2 + sum v)``
+    with the speed error normalized by the 182 rad/s reference span.
+
+    ## Starting State
+
+    Rest (0 A, 0 rad/s) with 0 V applied, or ``reset(options={"x0": [i, omega]})``.
+
+    ## Episode End
+
+    Truncated after ``duration`` (2 s = 2000 steps by default, 0.2 s = 50
+    steps under ``"seed"``).
+
+    ## Arguments
+
+    ``params``: a :class:`DCMotorParams` or a preset name (``"default"``,
+    ``"seed"``); the rest as :class:`~pam_envs.tracking.TrackingEnv`. The
+    constraints monitored are ``"current"``, ``"speed"`` and, when a rate
+    bound is set, ``"voltage_rate"``; the disturbance is a load torque [N m].
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    def __init__(self, params: DCMotorParams | str = "default", **kwargs: Any) -> None:
+        super().__init__(resolve_params(params, DCMotorParams, PRESETS), **kwargs)

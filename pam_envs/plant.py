@@ -1,0 +1,387 @@
+"""Linear plant models and their operating limits.
+
+A :class:`LinearPlant` is continuous-time data ``(A, B, C, D)`` plus a sample
+time, names and units, an operating point and an optional disturbance input;
+it carries its exact zero-order-hold discretization. A :class:`Limits` holds
+the named bounds an environment monitors and a controller respects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
+
+__all__ = ["LinearPlant", "Limits", "as_matrix", "check_interval", "check_positive", "zoh"]
+
+
+def as_matrix(value: ArrayLike, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """Return ``value`` as a finite float64 array of exactly ``shape``.
+
+    Raises
+    ------
+    ValueError
+        If the shape differs or an entry is NaN or infinite; the message names
+        ``name``, the expected and the actual shape.
+    """
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != shape:
+        raise ValueError(f"`{name}` must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"`{name}` must be finite, got {array.tolist()}")
+    return array
+
+
+def zoh(a: ArrayLike, b: ArrayLike, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Exact zero-order-hold discretization of ``x' = A x + B u``.
+
+    Parameters
+    ----------
+    a : array_like, shape (nx, nx)
+        Continuous-time state matrix A.
+    b : array_like, shape (nx, nu)
+        Continuous-time input matrix B.
+    dt : float
+        Sample time [s].
+
+    Returns
+    -------
+    ad, bd : ndarray, shapes (nx, nx) and (nx, nu)
+        ``Ad = e^{A dt}`` and ``Bd = int_0^dt e^{A s} ds B``, read off the
+        exponential of the block matrix ``[[A, B], [0, 0]] dt``.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    nx, nu = b.shape
+    block = np.zeros((nx + nu, nx + nu))
+    block[:nx, :nx] = a
+    block[:nx, nx:] = b
+    exponential = expm(block * dt)
+    return exponential[:nx, :nx], exponential[:nx, nx:]
+
+
+def _names(value: Sequence[str], name: str, count: int) -> tuple[str, ...]:
+    names = tuple(value)
+    if len(names) != count:
+        raise ValueError(f"`{name}` must have {count} entries, got {len(names)}: {names}")
+    return names
+
+
+@dataclass(frozen=True, eq=False)
+class LinearPlant:
+    """A continuous-time LTI plant about an operating point, sampled with ZOH.
+
+    The model acts on deviations from the operating point ``(x_op, u_op)``::
+
+        d/dt (x - x_op) = A (x - x_op) + B (u - u_op) + E w
+        y = y_op + C (x - x_op) + D (u - u_op),   y_op = C x_op + D u_op
+
+    where ``w`` is an optional disturbance input (a load torque or force).
+
+    Parameters
+    ----------
+    a, b, c, d : array_like, shapes (nx, nx), (nx, nu), (ny, nx), (ny, nu)
+        Continuous-time matrices A, B, C, D.
+    dt : float
+        Sample time [s] of the discretization.
+    state_names, input_names, output_names : sequence of str
+        Names of states, inputs and outputs (constraint and ``info`` keys).
+    state_units, input_units, output_units : sequence of str
+        Their physical units.
+    x_op : array_like, shape (nx,), optional
+        State at the operating point (absolute physical units); zeros if omitted.
+    u_op : array_like, shape (nu,), optional
+        Input at the operating point; zeros if omitted.
+    e : array_like, shape (nx, nw), optional
+        Disturbance input matrix E; no disturbance input if omitted.
+    disturbance_names, disturbance_units : sequence of str
+        Names and units of the disturbance inputs.
+
+    Attributes
+    ----------
+    ad, bd, ed : ndarray
+        Exact ZOH discretization ``x+ = Ad x + Bd u + Ed w`` (deviations).
+    y_op : ndarray, shape (ny,)
+        Output at the operating point.
+    """
+
+    a: ArrayLike
+    b: ArrayLike
+    c: ArrayLike
+    d: ArrayLike
+    dt: float
+    state_names: Sequence[str]
+    input_names: Sequence[str]
+    output_names: Sequence[str]
+    state_units: Sequence[str]
+    input_units: Sequence[str]
+    output_units: Sequence[str]
+    x_op: ArrayLike | None = None
+    u_op: ArrayLike | None = None
+    e: ArrayLike | None = None
+    disturbance_names: Sequence[str] = ()
+    disturbance_units: Sequence[str] = ()
+    ad: NDArray[np.float64] = field(init=False, repr=False)
+    bd: NDArray[np.float64] = field(init=False, repr=False)
+    ed: NDArray[np.float64] = field(init=False, repr=False)
+    y_op: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        a = np.asarray(self.a, dtype=np.float64)
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] == 0:
+            raise ValueError(f"`a` must be a non-empty square matrix, got shape {a.shape}")
+        nx = a.shape[0]
+        b = np.asarray(self.b, dtype=np.float64)
+        if b.ndim != 2 or b.shape[0] != nx or b.shape[1] == 0:
+            raise ValueError(f"`b` must have shape ({nx}, nu) with nu >= 1, got {b.shape}")
+        nu = b.shape[1]
+        c = np.asarray(self.c, dtype=np.float64)
+        if c.ndim != 2 or c.shape[1] != nx or c.shape[0] == 0:
+            raise ValueError(f"`c` must have shape (ny, {nx}) with ny >= 1, got {c.shape}")
+        ny = c.shape[0]
+        e = np.zeros((nx, 0)) if self.e is None else np.asarray(self.e, dtype=np.float64)
+        if e.ndim != 2 or e.shape[0] != nx:
+            raise ValueError(f"`e` must have shape ({nx}, nw), got {e.shape}")
+        nw = e.shape[1]
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"`dt` must be a positive finite sample time [s], got {self.dt}")
+        values = {
+            "a": as_matrix(a, "a", (nx, nx)),
+            "b": as_matrix(b, "b", (nx, nu)),
+            "c": as_matrix(c, "c", (ny, nx)),
+            "d": as_matrix(self.d, "d", (ny, nu)),
+            "e": as_matrix(e, "e", (nx, nw)),
+            "x_op": as_matrix(np.zeros(nx) if self.x_op is None else self.x_op, "x_op", (nx,)),
+            "u_op": as_matrix(np.zeros(nu) if self.u_op is None else self.u_op, "u_op", (nu,)),
+            "dt": float(self.dt),
+            "state_names": _names(self.state_names, "state_names", nx),
+            "state_units": _names(self.state_units, "state_units", nx),
+            "input_names": _names(self.input_names, "input_names", nu),
+            "input_units": _names(self.input_units, "input_units", nu),
+            "output_names": _names(self.output_names, "output_names", ny),
+            "output_units": _names(self.output_units, "output_units", ny),
+            "disturbance_names": _names(self.disturbance_names, "disturbance_names", nw),
+            "disturbance_units": _names(self.disturbance_units, "disturbance_units", nw),
+        }
+        ad, bed = zoh(values["a"], np.hstack([values["b"], values["e"]]), values["dt"])
+        values.update(
+            ad=ad,
+            bd=bed[:, :nu],
+            ed=bed[:, nu:],
+            y_op=values["c"] @ values["x_op"] + values["d"] @ values["u_op"],
+        )
+        for name, value in values.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_states(self) -> int:
+        """Number of states nx."""
+        return self.ad.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs nu."""
+        return self.bd.shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of outputs ny."""
+        return self.c.shape[0]
+
+    @property
+    def n_disturbances(self) -> int:
+        """Number of disturbance inputs nw."""
+        return self.ed.shape[1]
+
+    def with_dt(self, dt: float) -> LinearPlant:
+        """Return the same plant sampled at ``dt``."""
+        return replace(self, dt=dt)
+
+    def steady_state(self, y: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return the absolute equilibrium ``(x_ss, u_ss)`` whose output equals ``y``.
+
+        Solves ``[[Ad - I, Bd], [C, D]] [dx; du] = [0; y - y_op]`` in the
+        least-squares sense (unique when the plant is square and has no zero
+        at 1) and adds the operating point back.
+
+        Parameters
+        ----------
+        y : array_like, shape (ny,)
+            Output in absolute physical units.
+
+        Raises
+        ------
+        ValueError
+            If the equilibrium equations have no exact solution for ``y``.
+        """
+        y = as_matrix(np.atleast_1d(y), "y", (self.n_outputs,))
+        nx, nu = self.n_states, self.n_inputs
+        lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
+        rhs = np.concatenate([np.zeros(nx), y - self.y_op])
+        solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+        if not np.allclose(lhs @ solution, rhs, rtol=1e-9, atol=1e-9 * (1 + np.abs(rhs).max())):
+            raise ValueError(f"the plant has no equilibrium with output {y.tolist()}")
+        return self.x_op + solution[:nx], self.u_op + solution[nx:]
+
+
+def _interval(value: float | tuple[float, float] | None, name: str) -> tuple[float, float]:
+    """Turn a bound spec (symmetric magnitude, ``(low, high)`` or None) into an interval."""
+    if value is None:
+        return (-np.inf, np.inf)
+    if np.ndim(value) == 0:
+        magnitude = float(value)  # type: ignore[arg-type]
+        if not magnitude > 0:
+            raise ValueError(f"bound `{name}` given as a magnitude must be positive, got {value}")
+        return (-magnitude, magnitude)
+    low, high = (float(v) for v in value)  # type: ignore[union-attr]
+    if np.isnan(low) or np.isnan(high) or not low < high:
+        raise ValueError(f"bound `{name}` must satisfy low < high, got ({low}, {high})")
+    return (low, high)
+
+
+@dataclass(frozen=True, eq=False)
+class Limits:
+    """Named operating limits of a plant, in absolute physical units.
+
+    Input bounds are hard (the actuator saturates). State bounds and the
+    input-rate bound are constraints that environments monitor and
+    controllers may respect.
+
+    Parameters
+    ----------
+    input_names : sequence of str
+        Names of the inputs, in order.
+    input_lower, input_upper : array_like, shape (nu,)
+        Finite actuator range of each input.
+    state_names : sequence of str
+        Names of the states, in order.
+    state_lower, state_upper : array_like, shape (nx,)
+        State bounds; ``-inf`` / ``inf`` where a state is unconstrained.
+    input_rate : array_like, shape (nu,), optional
+        Bound on ``|du/dt|`` per input [input unit / s]; ``inf`` (the
+        default) for none. A controller running at ``dt`` turns it into a
+        per-step bound ``input_rate * dt``.
+
+    Notes
+    -----
+    Constraint names are the state names and ``"<input>_rate"``; a
+    :meth:`replace` call and the environments' ``info["violations"]`` use them.
+    """
+
+    input_names: Sequence[str]
+    input_lower: ArrayLike
+    input_upper: ArrayLike
+    state_names: Sequence[str]
+    state_lower: ArrayLike
+    state_upper: ArrayLike
+    input_rate: ArrayLike | None = None
+
+    def __post_init__(self) -> None:
+        input_names = tuple(self.input_names)
+        state_names = tuple(self.state_names)
+        nu, nx = len(input_names), len(state_names)
+        input_lower = np.asarray(self.input_lower, dtype=np.float64).reshape(-1)
+        input_upper = np.asarray(self.input_upper, dtype=np.float64).reshape(-1)
+        for name, low, high in zip(input_names, input_lower, input_upper):
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise ValueError(
+                    f"input bounds of `{name}` must be finite with low < high, got ({low}, {high})"
+                )
+        state_lower = np.asarray(self.state_lower, dtype=np.float64).reshape(-1)
+        state_upper = np.asarray(self.state_upper, dtype=np.float64).reshape(-1)
+        for name, low, high in zip(state_names, state_lower, state_upper):
+            if np.isnan(low) or np.isnan(high) or not low < high:
+                raise ValueError(f"state bounds of `{name}` must satisfy low < high, got ({low}, {high})")
+        rate = np.full(nu, np.inf) if self.input_rate is None else np.asarray(self.input_rate, dtype=np.float64).reshape(-1)
+        for name, value in zip(input_names, rate):
+            if not value > 0:
+                raise ValueError(f"input-rate bound of `{name}` must be positive (inf for none), got {value}")
+        for label, array, size in [
+            ("input_lower", input_lower, nu),
+            ("input_upper", input_upper, nu),
+            ("state_lower", state_lower, nx),
+            ("state_upper", state_upper, nx),
+            ("input_rate", rate, nu),
+        ]:
+            if array.shape != (size,):
+                raise ValueError(f"`{label}` must have {size} entries, got {array.shape[0]}")
+            array.setflags(write=False)
+            object.__setattr__(self, label, array)
+        object.__setattr__(self, "input_names", input_names)
+        object.__setattr__(self, "state_names", state_names)
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """Names of the monitored constraints: bounded states, then rate-bounded inputs."""
+        states = tuple(n for n, lo, hi in zip(self.state_names, self.state_lower, self.state_upper) if np.isfinite(lo) or np.isfinite(hi))
+        rates = tuple(f"{n}_rate" for n, r in zip(self.input_names, self.input_rate) if np.isfinite(r))
+        return states + rates
+
+    def replace(self, overrides: Mapping[str, float | tuple[float, float] | None]) -> Limits:
+        """Return a copy with some bounds replaced, addressed by name.
+
+        Parameters
+        ----------
+        overrides : mapping
+            Keys are state names, input names or ``"<input>_rate"``. A value
+            is a magnitude ``v`` (meaning ``[-v, v]``), a pair ``(low, high)``,
+            or None to drop a state or rate bound. Rate bounds take a single
+            positive number [input unit / s].
+
+        Raises
+        ------
+        ValueError
+            For an unknown name (the message lists the valid ones) or an
+            invalid bound.
+        """
+        state_lower, state_upper = self.state_lower.copy(), self.state_upper.copy()
+        input_lower, input_upper = self.input_lower.copy(), self.input_upper.copy()
+        rate = self.input_rate.copy()
+        rate_names = [f"{n}_rate" for n in self.input_names]
+        for key, value in overrides.items():
+            if key in self.state_names:
+                i = self.state_names.index(key)
+                state_lower[i], state_upper[i] = _interval(value, key)
+            elif key in self.input_names:
+                if value is None:
+                    raise ValueError(f"input `{key}` must stay bounded; give (low, high) or a magnitude, got None")
+                i = self.input_names.index(key)
+                input_lower[i], input_upper[i] = _interval(value, key)
+            elif key in rate_names:
+                i = rate_names.index(key)
+                if value is not None and np.ndim(value) != 0:
+                    raise ValueError(f"rate bound `{key}` must be one positive number [unit/s] or None, got {value}")
+                rate[i] = np.inf if value is None else float(value)  # type: ignore[arg-type]
+            else:
+                valid = list(self.state_names) + list(self.input_names) + rate_names
+                raise ValueError(f"unknown limit name {key!r}; valid names are {valid}")
+        return Limits(
+            self.input_names, input_lower, input_upper, self.state_names, state_lower, state_upper, rate
+        )
+
+
+def check_positive(owner: object, *names: str) -> None:
+    """Raise ``ValueError`` naming the first field of ``owner`` that is not a positive finite number."""
+    for name in names:
+        value = getattr(owner, name)
+        if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value > 0):
+            raise ValueError(f"{type(owner).__name__}.{name} must be a positive finite number, got {value!r}")
+
+
+def check_interval(owner: object, *names: str, optional: bool = False) -> None:
+    """Raise ``ValueError`` naming the first field of ``owner`` that is not a finite ``(low, high)`` with low < high."""
+    for name in names:
+        value = getattr(owner, name)
+        if value is None and optional:
+            continue
+        try:
+            low, high = (float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{type(owner).__name__}.{name} must be a pair (low, high), got {value!r}") from None
+        if not (np.isfinite(low) and np.isfinite(high) and low < high):
+            raise ValueError(f"{type(owner).__name__}.{name} must be finite with low < high, got {value!r}")

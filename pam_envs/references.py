@@ -1,0 +1,323 @@
+"""Reference generators: the signal an environment asks its output to track.
+
+A generator returns the whole reference of an episode at reset, drawn from the
+environment's random generator, so the same seed gives the same reference for
+every policy. Every generator keeps its values inside ``[low, high]`` of the
+:class:`ReferenceSpec` it is given (the env's ``reference_range``).
+
+The same generators serve as disturbance signals (a load-torque step, a random
+force): the env hands them a spec whose range is the disturbance range.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+__all__ = [
+    "ArrayReference",
+    "RandomReference",
+    "ReferenceGenerator",
+    "ReferenceSpec",
+    "Sine",
+    "Step",
+    "Steps",
+    "make_reference",
+    "rate_limit",
+    "REFERENCES",
+]
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """What an environment asks of a reference for one episode.
+
+    Parameters
+    ----------
+    n_samples : int
+        Number of samples, at times ``0, dt, ..., (n_samples - 1) dt``.
+    dt : float
+        Sample time [s].
+    low, high : ndarray, shape (n,)
+        Range each channel must stay in (physical units).
+    start : ndarray, shape (n,)
+        Value at time 0 (the output at the initial state), clipped to the range.
+    max_rate : ndarray, shape (n,)
+        Largest rate of change a smooth reference should ask for [unit / s].
+    """
+
+    n_samples: int
+    dt: float
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+    start: NDArray[np.float64]
+    max_rate: NDArray[np.float64]
+
+    @property
+    def duration(self) -> float:
+        """Time spanned by the samples [s]."""
+        return (self.n_samples - 1) * self.dt
+
+    @property
+    def times(self) -> NDArray[np.float64]:
+        """Sample times [s]."""
+        return np.arange(self.n_samples) * self.dt
+
+
+class ReferenceGenerator(ABC):
+    """Interface: ``generate(spec, rng)`` returns an array of shape ``(spec.n_samples, n)``."""
+
+    @abstractmethod
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """Return the reference for one episode, inside ``[spec.low, spec.high]``."""
+
+
+def _levels(value: float | ArrayLike | None, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+    if value is None:
+        return rng.uniform(spec.low, spec.high)
+    return np.broadcast_to(np.asarray(value, dtype=np.float64), spec.low.shape).copy()
+
+
+def rate_limit(values: ArrayLike, max_step: ArrayLike, start: ArrayLike) -> NDArray[np.float64]:
+    """Rate-limit ``values`` (shape ``(n, channels)``) to ``max_step`` per sample, starting at ``start``.
+
+    The result stays inside the hull of ``start`` and ``values``, so a bounded
+    signal stays bounded.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    max_step = np.broadcast_to(np.asarray(max_step, dtype=np.float64), values.shape[1:])
+    out = np.empty_like(values)
+    current = np.asarray(start, dtype=np.float64).copy()
+    for k, target in enumerate(values):
+        current = current + np.clip(target - current, -max_step, max_step)
+        out[k] = current
+    return out
+
+
+@dataclass(frozen=True)
+class Step(ReferenceGenerator):
+    """A single step from the start value to ``level`` at ``time``.
+
+    Parameters
+    ----------
+    level : float or array_like, optional
+        Final value (physical units); drawn uniformly from the range if None.
+    time : float, optional
+        Step time [s]; a tenth of the episode if None.
+    initial : float or array_like, optional
+        Value before the step; the spec's start value (the initial output) if None.
+    """
+
+    level: float | ArrayLike | None = None
+    time: float | None = None
+    initial: float | ArrayLike | None = None
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        initial = spec.start if self.initial is None else _levels(self.initial, spec, rng)
+        level = _levels(self.level, spec, rng)
+        time = 0.1 * spec.duration if self.time is None else self.time
+        after = spec.times[:, None] >= time - 1e-9 * spec.dt
+        return np.where(after, level, initial)
+
+
+@dataclass(frozen=True)
+class Steps(ReferenceGenerator):
+    """A sequence of held levels.
+
+    Parameters
+    ----------
+    levels : sequence, optional
+        Levels in order (physical units; a sequence of arrays for several
+        channels). If None, ``n_levels`` levels are drawn uniformly from the range.
+    interval : float, optional
+        Hold time of each level [s]; if None the levels share the episode
+        after ``start_time`` equally.
+    start_time : float, optional
+        Time of the first change [s]; the first interval if None. Before it
+        the reference holds the start value.
+    n_levels : int
+        Number of random levels when ``levels`` is None.
+    """
+
+    levels: Sequence[float] | ArrayLike | None = None
+    interval: float | None = None
+    start_time: float | None = None
+    n_levels: int = 5
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        if self.levels is None:
+            if self.n_levels < 1:
+                raise ValueError(f"`n_levels` must be >= 1, got {self.n_levels}")
+            levels = rng.uniform(spec.low, spec.high, size=(self.n_levels, spec.low.size))
+        else:
+            levels = np.asarray(self.levels, dtype=np.float64).reshape(len(self.levels), -1)
+            levels = np.broadcast_to(levels, (levels.shape[0], spec.low.size))
+        count = levels.shape[0]
+        interval = self.interval
+        start_time = self.start_time
+        if interval is None:
+            interval = spec.duration / (count + 1) if start_time is None else (spec.duration - start_time) / count
+        if start_time is None:
+            start_time = interval
+        if not interval > 0:
+            raise ValueError(f"`interval` must be positive [s], got {interval}")
+        index = np.floor((spec.times - start_time) / interval + 1e-9).astype(int)
+        out = np.where((index < 0)[:, None], spec.start, levels[np.clip(index, 0, count - 1)])
+        return out
+
+
+@dataclass(frozen=True)
+class Sine(ReferenceGenerator):
+    """A sinusoid ``offset + amplitude sin(2 pi f t + phase)``.
+
+    Parameters
+    ----------
+    frequency : float, optional
+        Frequency [Hz]; two periods per episode if None.
+    amplitude : float, optional
+        Amplitude (physical units); 80 % of the half range if None.
+    offset : float, optional
+        Centre; the middle of the range if None.
+    phase : float, optional
+        Phase [rad]; drawn uniformly from the RNG if None.
+    """
+
+    frequency: float | None = None
+    amplitude: float | None = None
+    offset: float | None = None
+    phase: float | None = None
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        frequency = 2.0 / spec.duration if self.frequency is None else self.frequency
+        offset = 0.5 * (spec.low + spec.high) if self.offset is None else self.offset
+        amplitude = 0.4 * (spec.high - spec.low) if self.amplitude is None else self.amplitude
+        phase = rng.uniform(0, 2 * np.pi) if self.phase is None else self.phase
+        wave = np.sin(2 * np.pi * frequency * spec.times + phase)[:, None]
+        return np.broadcast_to(offset + amplitude * wave, (spec.n_samples, spec.low.size)).copy()
+
+
+@dataclass(frozen=True)
+class RandomReference(ReferenceGenerator):
+    """Band-limited, rate-limited random signal filling the range.
+
+    White noise is low-passed (Butterworth, zero phase), scaled so that its
+    extremes reach ``fill`` of the range, then rate-limited from the start value.
+
+    Parameters
+    ----------
+    bandwidth : float, optional
+        Cut-off frequency [Hz]; five per episode duration if None.
+    max_rate : float, optional
+        Rate limit [unit / s]; the spec's ``max_rate`` if None.
+    fill : float
+        Fraction of the range that the signal's extremes span, in (0, 1].
+    """
+
+    bandwidth: float | None = None
+    max_rate: float | None = None
+    fill: float = 0.9
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        if not 0 < self.fill <= 1:
+            raise ValueError(f"`fill` must be in (0, 1], got {self.fill}")
+        bandwidth = 5.0 / spec.duration if self.bandwidth is None else self.bandwidth
+        nyquist = 0.5 / spec.dt
+        if not 0 < bandwidth < nyquist:
+            raise ValueError(f"`bandwidth` must be in (0, {nyquist}) Hz for dt={spec.dt}, got {bandwidth}")
+        noise = rng.standard_normal((spec.n_samples, spec.low.size))
+        sos = signal.butter(2, bandwidth, fs=1.0 / spec.dt, output="sos")
+        padlen = min(spec.n_samples - 1, 3 * (2 * sos.shape[0] + 1))
+        smooth = signal.sosfiltfilt(sos, noise, axis=0, padlen=padlen)
+        low, high = smooth.min(axis=0), smooth.max(axis=0)
+        unit = (smooth - low) / np.where(high > low, high - low, 1.0)
+        centre, half = 0.5 * (spec.low + spec.high), 0.5 * self.fill * (spec.high - spec.low)
+        values = centre + (2 * unit - 1) * half
+        max_rate = spec.max_rate if self.max_rate is None else self.max_rate
+        return rate_limit(values, np.asarray(max_rate) * spec.dt, spec.start)
+
+
+@dataclass(frozen=True, eq=False)
+class ArrayReference(ReferenceGenerator):
+    """A given signal: the array itself, or resampled from its own sample time.
+
+    Parameters
+    ----------
+    values : array_like, shape (n,) or (n, channels)
+        Samples in physical units. Shorter than the episode: the last value is held.
+    dt : float, optional
+        Sample time of ``values`` [s]; the env's dt if None. Otherwise the
+        signal is linearly interpolated onto the env's time grid.
+
+    Raises
+    ------
+    ValueError
+        At generation, if a value lies outside the env's range (the message
+        gives the value, its index and the range).
+    """
+
+    values: ArrayLike
+    dt: float | None = None
+
+    def __post_init__(self) -> None:
+        values = np.asarray(self.values, dtype=np.float64)
+        if values.ndim == 1:
+            values = values[:, None]
+        if values.ndim != 2 or values.shape[0] == 0:
+            raise ValueError(f"reference array must have shape (n,) or (n, channels) with n >= 1, got {values.shape}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError("reference array must be finite; it contains NaN or inf")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"`dt` of a reference array must be positive [s], got {self.dt}")
+        object.__setattr__(self, "values", values)
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        values = self.values
+        if values.shape[1] != spec.low.size:
+            raise ValueError(f"reference array must have {spec.low.size} channel(s), got {values.shape[1]}")
+        if self.dt is None:
+            index = np.minimum(np.arange(spec.n_samples), values.shape[0] - 1)
+            out = values[index]
+        else:
+            source = np.arange(values.shape[0]) * self.dt
+            out = np.column_stack([np.interp(spec.times, source, column) for column in values.T])
+        outside = (out < spec.low) | (out > spec.high)
+        if outside.any():
+            k, channel = np.argwhere(outside)[0]
+            raise ValueError(
+                f"reference value {out[k, channel]} at sample {k} lies outside the env's "
+                f"reference range [{spec.low[channel]}, {spec.high[channel]}]; scale it or widen "
+                "`reference_range`"
+            )
+        return out
+
+
+REFERENCES: dict[str, type[ReferenceGenerator]] = {
+    "step": Step,
+    "steps": Steps,
+    "sine": Sine,
+    "random": RandomReference,
+}
+"""Reference names accepted by the envs' ``reference=`` option."""
+
+
+def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGenerator:
+    """Resolve a reference option: a name in :data:`REFERENCES`, a generator, or an array.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name; the message lists the valid names.
+    """
+    if isinstance(value, ReferenceGenerator):
+        return value
+    if isinstance(value, str):
+        try:
+            return REFERENCES[value]()
+        except KeyError:
+            raise ValueError(f"unknown reference {value!r}; valid names are {sorted(REFERENCES)}") from None
+    return ArrayReference(value)

@@ -1,0 +1,427 @@
+"""The one Gymnasium env core shared by every linear plant: :class:`TrackingEnv`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from types import MappingProxyType
+from typing import Any, ClassVar, Protocol
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+
+from pam_envs.plant import LinearPlant, Limits
+from pam_envs.references import ReferenceGenerator, ReferenceSpec, make_reference
+
+__all__ = ["PlantParams", "TrackingEnv", "observation_bounds", "resolve_params"]
+
+
+class PlantParams(Protocol):
+    """What :class:`TrackingEnv` needs of a plant's parameter dataclass."""
+
+    uncertain_fields: ClassVar[tuple[str, ...]]
+    """Physical fields that ``parameter_spread`` perturbs."""
+    duration: float
+    reference_range: tuple[float, float]
+    reference_max_rate: float
+    disturbance_range: tuple[float, float]
+
+    def plant(self) -> LinearPlant:
+        """The linear model (absolute operating point, ZOH at the params' dt)."""
+
+    def limits(self) -> Limits:
+        """The default limits."""
+
+
+def resolve_params(value: Any, cls: type, presets: Mapping[str, Any]) -> Any:
+    """Return ``value`` if it is a ``cls`` instance, else the preset it names.
+
+    Raises
+    ------
+    ValueError
+        For an unknown preset name; the message lists the valid ones.
+    TypeError
+        For anything else.
+    """
+    if isinstance(value, cls):
+        return value
+    if isinstance(value, str):
+        try:
+            return presets[value]
+        except KeyError:
+            raise ValueError(f"unknown preset {value!r} for {cls.__name__}; valid presets are {sorted(presets)}") from None
+    raise TypeError(f"`params` must be a {cls.__name__} or a preset name {sorted(presets)}, got {type(value).__name__}")
+
+
+def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tuple[float, float] | None = None, margin: float = 2.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Finite bounds on the state that a stable plant driven within its limits cannot leave.
+
+    From rest at the equilibrium of the mid-range input, the peak-to-peak gain
+    ``sum_j |Ad^j Bd|`` bounds how far inputs within their range (and
+    disturbances within theirs) move each state. That interval, joined with the
+    state bounds and the operating point, is widened ``margin`` times about its
+    centre.
+
+    Raises
+    ------
+    ValueError
+        If the plant is not asymptotically stable and a state has no finite bound.
+    """
+    ad = plant.ad
+    drive = np.hstack([plant.bd, plant.ed])
+    low_in = np.concatenate([limits.input_lower, [disturbance_range[0]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances)])
+    high_in = np.concatenate([limits.input_upper, [disturbance_range[1]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances)])
+    centre_in, half_in = 0.5 * (low_in + high_in), 0.5 * (high_in - low_in)
+    offset = np.concatenate([plant.u_op, np.zeros(plant.n_disturbances)])
+    lows = [limits.state_lower, plant.x_op]
+    highs = [limits.state_upper, plant.x_op]
+    if np.max(np.abs(np.linalg.eigvals(ad))) < 1.0:
+        centre = plant.x_op + np.linalg.solve(np.eye(plant.n_states) - ad, drive @ (centre_in - offset))
+        gain = np.zeros(drive.shape)
+        power = drive.copy()
+        scale = np.abs(drive).max()
+        for _ in range(1_000_000):
+            gain += np.abs(power)
+            power = ad @ power
+            if np.abs(power).max() <= 1e-12 * scale:
+                break
+        reach = gain @ half_in
+        lows.append(centre - reach)
+        highs.append(centre + reach)
+    low = np.min([np.where(np.isfinite(v), v, np.inf) for v in lows], axis=0)
+    high = np.max([np.where(np.isfinite(v), v, -np.inf) for v in highs], axis=0)
+    unbounded = ~(np.isfinite(low) & np.isfinite(high) & (high > low))
+    if unbounded.any():
+        names = [n for n, u in zip(plant.state_names, unbounded) if u]
+        raise ValueError(f"cannot bound the observation of states {names}: the plant is not stable; give them finite state bounds")
+    centre, half = 0.5 * (low + high), 0.5 * (high - low)
+    return centre - margin * half, centre + margin * half
+
+
+class TrackingEnv(gym.Env):
+    """Output tracking on a sampled linear plant under monitored constraints.
+
+    The plant-specific envs (:class:`~pam_envs.DCMotorEnv`,
+    :class:`~pam_envs.PAMEnv`) document their spaces, units and numbers; this
+    class holds what they share.
+
+    ## Action Space
+
+    ``Box(-1, 1, (n_u,), float32)``, mapped affinely onto the actuator range:
+    ``u = u_min + (a + 1) / 2 (u_max - u_min)``. An action outside ``[-1, 1]``
+    saturates, as the actuator does, and ``info["saturated"]`` is True. A NaN,
+    infinite or wrongly shaped action raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(low, high, float32)`` in absolute physical units, laid out as
+    ``[x (n_x), u_prev (n_u), r_{k+1}, ..., r_{k+P} (P n_y)]``, with ``P`` the
+    ``reference_preview``. ``observation_layout`` maps ``"state"``,
+    ``"u_prev"`` and ``"reference"`` to slices. The state bounds are
+    computed by :func:`observation_bounds` (twice the reachable span); a state
+    outside them (only possible with a large parameter spread or disturbance)
+    is clipped in the observation, never in ``info["state"]``.
+
+    ## Rewards
+
+    Per step, with ``e = y_{k+1} - r_{k+1}`` normalized by the reference range,
+    ``du`` the applied input change normalized by the actuator range and
+    ``v_c`` each constraint's violation normalized by its scale (the state's
+    observation span, or the rate bound)::
+
+        reward = -(sum e^2 + rate_weight * sum du^2 + violation_weight * sum v_c)
+
+    It lies in about ``[-1, 0]`` while the output stays in the reference range
+    and is the same for every policy.
+
+    ## Starting State
+
+    The operating point, unless ``reset(options={"x0": ...})`` gives an
+    absolute initial state (inside the observation bounds). ``u_prev`` starts
+    at the operating input (clipped to the actuator range).
+
+    ## Episode End
+
+    Truncated after ``duration`` seconds (the env counts its own steps, so a
+    ``duration`` given to ``gym.make`` is the only length there is).
+    Terminated on a constraint violation only with ``terminate_on_violation``.
+
+    ## Info
+
+    Every step: ``state``, ``output``, ``reference`` (``r_{k+1}``), ``input``
+    (applied), ``input_requested``, ``saturated``, ``violations`` (constraint
+    name -> magnitude >= 0 in physical units; state names and
+    ``"<input>_rate"`` in unit/s), ``disturbance`` and ``time``. At reset:
+    ``state``, ``output``, ``reference`` (``r_0``), ``time``.
+
+    ## Arguments
+
+    - ``params``: the plant's params dataclass (a preset name is resolved by the plant's env).
+    - ``reference``: a name in :data:`~pam_envs.references.REFERENCES`, a
+      :class:`~pam_envs.references.ReferenceGenerator` or an array
+      (absolute units, sampled at ``dt``). ``reset(options={"reference": ...})``
+      replaces it for one episode.
+    - ``reference_preview``: ``P >= 1``, the number of future reference samples observed.
+    - ``duration``: episode length [s]; the params' default if None.
+    - ``limits``: overrides by constraint name, as :meth:`Limits.replace` takes them,
+      e.g. ``{"current": 1000}`` or ``{"voltage": (0, 12), "voltage_rate": 50}``.
+    - ``measurement_noise``: ``{state name: standard deviation [state unit]}``
+      of white Gaussian noise added to the observed state.
+    - ``disturbance``: None (off), a constant, a reference name, a generator
+      or an array, in the disturbance input's unit (drawn within the params'
+      ``disturbance_range``).
+    - ``parameter_spread``: relative spread ``s`` in ``[0, 1)``: at each reset
+      every uncertain physical parameter of the simulated plant is multiplied
+      by ``1 + U(-s, s)``, while ``plant`` stays the nominal model controllers
+      are given.
+    - ``terminate_on_violation``, ``rate_weight``, ``violation_weight``, ``render_mode``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        params: PlantParams,
+        *,
+        reference: str | ReferenceGenerator | ArrayLike = "steps",
+        reference_preview: int = 1,
+        duration: float | None = None,
+        limits: Mapping[str, float | tuple[float, float] | None] | None = None,
+        measurement_noise: Mapping[str, float] | None = None,
+        disturbance: float | str | ReferenceGenerator | ArrayLike | None = None,
+        parameter_spread: float = 0.0,
+        terminate_on_violation: bool = False,
+        rate_weight: float = 0.01,
+        violation_weight: float = 1.0,
+        render_mode: str | None = None,
+    ) -> None:
+        self.params = params
+        self.plant = params.plant()
+        plant = self.plant
+        self.limits = params.limits() if limits is None else params.limits().replace(limits)
+        self.dt = plant.dt
+        duration = params.duration if duration is None else duration
+        if not (np.isfinite(duration) and duration >= plant.dt):
+            raise ValueError(f"`duration` must be at least one sample time ({plant.dt} s), got {duration}")
+        self.duration = float(duration)
+        self.episode_steps = int(round(self.duration / plant.dt))
+        if isinstance(reference_preview, bool) or not isinstance(reference_preview, (int, np.integer)) or reference_preview < 1:
+            raise ValueError(f"`reference_preview` must be an integer >= 1, got {reference_preview!r}")
+        self.reference_preview = int(reference_preview)
+        if not 0.0 <= parameter_spread < 1.0:
+            raise ValueError(f"`parameter_spread` must be in [0, 1), got {parameter_spread}")
+        self.parameter_spread = float(parameter_spread)
+        for name, weight in [("rate_weight", rate_weight), ("violation_weight", violation_weight)]:
+            if not (np.isfinite(weight) and weight >= 0):
+                raise ValueError(f"`{name}` must be a finite number >= 0, got {weight}")
+        self.rate_weight, self.violation_weight = float(rate_weight), float(violation_weight)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"`render_mode` must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.terminate_on_violation = bool(terminate_on_violation)
+        self.reference = make_reference(reference)
+        self.reference_range = (
+            np.broadcast_to(np.asarray(params.reference_range[0], dtype=np.float64), (plant.n_outputs,)).copy(),
+            np.broadcast_to(np.asarray(params.reference_range[1], dtype=np.float64), (plant.n_outputs,)).copy(),
+        )
+        if disturbance is not None and plant.n_disturbances == 0:
+            raise ValueError("`disturbance` was given but this plant has no disturbance input")
+        self.disturbance = None if disturbance is None else make_reference([disturbance] if np.ndim(disturbance) == 0 and not isinstance(disturbance, str) else disturbance)
+        self._noise_std = self._noise(measurement_noise)
+
+        nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
+        lim = self.limits
+        self._u_low, self._u_half = lim.input_lower, 0.5 * (lim.input_upper - lim.input_lower)
+        x_low, x_high = observation_bounds(plant, lim, params.disturbance_range if nw else None)
+        y_low = plant.y_op + np.clip(plant.c, 0, None) @ (x_low - plant.x_op) + np.clip(plant.c, None, 0) @ (x_high - plant.x_op)
+        y_high = plant.y_op + np.clip(plant.c, 0, None) @ (x_high - plant.x_op) + np.clip(plant.c, None, 0) @ (x_low - plant.x_op)
+        y_low = np.minimum(y_low, self.reference_range[0])
+        y_high = np.maximum(y_high, self.reference_range[1])
+        preview = self.reference_preview
+        low = np.concatenate([x_low, lim.input_lower, np.tile(y_low, preview)])
+        high = np.concatenate([x_high, lim.input_upper, np.tile(y_high, preview)])
+        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self._obs_low, self._obs_high = self.observation_space.low.astype(np.float64), self.observation_space.high.astype(np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (nu,), dtype=np.float32)
+        self.observation_layout = MappingProxyType(
+            {"state": slice(0, nx), "u_prev": slice(nx, nx + nu), "reference": slice(nx + nu, nx + nu + preview * ny)}
+        )
+
+        bounded = np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)
+        rated = np.isfinite(lim.input_rate)
+        self._bounded = np.flatnonzero(bounded)
+        self._rated = np.flatnonzero(rated)
+        self._constraint_names = lim.constraint_names
+        self._violation_scale = np.concatenate([(x_high - x_low)[bounded], lim.input_rate[rated]])
+        self._ref_scale = self.reference_range[1] - self.reference_range[0]
+        self._u_span = lim.input_upper - lim.input_lower
+        self._set_simulated_plant(plant)
+        self._k = 0
+        self._x = plant.x_op.copy()
+        self._u_prev = np.clip(plant.u_op, lim.input_lower, lim.input_upper)
+        self._reference = np.empty((0, ny))
+        self._disturbance = np.zeros((0, nw))
+        self._noise_rng: np.random.Generator | None = None
+        self._history: dict[str, list[Any]] = {}
+
+    # ------------------------------------------------------------------ setup
+    def _noise(self, measurement_noise: Mapping[str, float] | None) -> NDArray[np.float64] | None:
+        if not measurement_noise:
+            return None
+        std = np.zeros(self.plant.n_states)
+        for name, value in measurement_noise.items():
+            if name not in self.plant.state_names:
+                raise ValueError(f"unknown state {name!r} in `measurement_noise`; valid names are {list(self.plant.state_names)}")
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"`measurement_noise[{name!r}]` must be a standard deviation >= 0, got {value}")
+            std[self.plant.state_names.index(name)] = value
+        return std
+
+    def _set_simulated_plant(self, plant: LinearPlant) -> None:
+        """Cache the affine absolute-coordinate update ``x+ = Ad x + Bd u + Ed w + offset``."""
+        self.simulated_plant = plant
+        self._ad, self._bd, self._ed, self._c, self._d = plant.ad, plant.bd, plant.ed, plant.c, plant.d
+        self._x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
+        self._y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
+
+    def _draw(self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool) -> NDArray[np.float64]:
+        values = np.asarray(generator.generate(spec, rng), dtype=np.float64)
+        if values.shape != (spec.n_samples, spec.low.size):
+            raise ValueError(f"{what} generator {generator!r} returned shape {values.shape}, expected {(spec.n_samples, spec.low.size)}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"{what} generator {generator!r} returned NaN or inf")
+        tolerance = 1e-9 * (spec.high - spec.low)
+        outside = (values < spec.low - tolerance) | (values > spec.high + tolerance)
+        if check_range and outside.any():
+            k, channel = np.argwhere(outside)[0]
+            raise ValueError(
+                f"{what} value {values[k, channel]} at t={k * spec.dt:.6g} s lies outside the range "
+                f"[{spec.low[channel]}, {spec.high[channel]}] of this env; scale the {what} or change the params' range"
+            )
+        return values
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"x0", "reference"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options are ['reference', 'x0']")
+        plant = self.plant
+        reference_seed, disturbance_seed, mismatch_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=4)
+
+        if self.parameter_spread > 0:
+            rng = np.random.default_rng(mismatch_seed)
+            spread = self.parameter_spread
+            true_params = replace(self.params, **{f: getattr(self.params, f) * (1 + rng.uniform(-spread, spread)) for f in self.params.uncertain_fields})
+            self._set_simulated_plant(true_params.plant())
+        x0 = options.get("x0")
+        if x0 is None:
+            self._x = plant.x_op.copy()
+        else:
+            x0 = np.asarray(x0, dtype=np.float64)
+            if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"option `x0` must be a finite array of shape ({plant.n_states},) ({', '.join(plant.state_names)}), got {x0.tolist()}")
+            state = self.observation_layout["state"]
+            if np.any(x0 < self._obs_low[state]) or np.any(x0 > self._obs_high[state]):
+                raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {self._obs_low[state].tolist()} .. {self._obs_high[state].tolist()}")
+            self._x = x0.copy()
+        self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper)
+        self._k = 0
+
+        n_samples = self.episode_steps + self.reference_preview + 1
+        y0 = self._c @ self._x + self._d @ self._u_prev + self._y_offset
+        low, high = self.reference_range
+        spec = ReferenceSpec(n_samples, self.dt, low, high, np.clip(y0, low, high), np.full(low.shape, self.params.reference_max_rate))
+        generator = make_reference(options["reference"]) if "reference" in options else self.reference
+        self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
+        nw = plant.n_disturbances
+        if self.disturbance is None:
+            self._disturbance = None
+        else:
+            d_low, d_high = (np.full(nw, v, dtype=np.float64) for v in self.params.disturbance_range)
+            d_spec = ReferenceSpec(n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
+            self._disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
+        self._noise_rng = np.random.default_rng(noise_seed)
+        if self.render_mode is not None:
+            self._history = {"time": [0.0], "output": [y0], "reference": [self._reference[0]], "input": [], "state": [self._x.copy()]}
+        info = {"state": self._x.copy(), "output": y0, "reference": self._reference[0].copy(), "time": 0.0}
+        return self._observation(), info
+
+    def _observation(self) -> NDArray[np.float32]:
+        x = self._x
+        if self._noise_std is not None:
+            x = x + self._noise_std * self._noise_rng.standard_normal(x.shape)
+        k, preview = self._k, self.reference_preview
+        obs = np.concatenate([x, self._u_prev, self._reference[k + 1 : k + 1 + preview].ravel()])
+        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+
+    def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            if a.shape == () and self.action_space.shape == (1,):
+                a = a.reshape(1)
+            else:
+                raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {a.tolist()}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        if self._k >= self.episode_steps:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        requested = self._u_low + (a + 1.0) * self._u_half
+        saturated = bool(np.any(np.abs(a) > 1.0))
+        u = self._u_low + (np.clip(a, -1.0, 1.0) + 1.0) * self._u_half if saturated else requested
+        k = self._k
+        x = self._ad @ self._x + self._bd @ u + self._x_offset
+        if self._disturbance is not None:
+            w = self._disturbance[k]
+            x += self._ed @ w
+        else:
+            w = None
+        y = self._c @ x + self._d @ u + self._y_offset
+        r = self._reference[k + 1]
+        du = u - self._u_prev
+
+        xb = x[self._bounded]
+        lim = self.limits
+        violation = np.concatenate([
+            np.maximum(np.maximum(xb - lim.state_upper[self._bounded], lim.state_lower[self._bounded] - xb), 0.0),
+            np.maximum(np.abs(du[self._rated]) / self.dt - lim.input_rate[self._rated], 0.0),
+        ])
+        e = (y - r) / self._ref_scale
+        dun = du / self._u_span
+        cost = float(e @ e) + self.rate_weight * float(dun @ dun) + self.violation_weight * float(np.sum(violation / self._violation_scale))
+
+        self._x, self._u_prev, self._k = x, u, k + 1
+        violated = bool(violation.any())
+        terminated = self.terminate_on_violation and violated
+        truncated = self._k >= self.episode_steps and not terminated
+        info = {
+            "state": x,
+            "output": y,
+            "reference": r.copy(),
+            "input": u,
+            "input_requested": requested,
+            "saturated": saturated,
+            "violations": dict(zip(self._constraint_names, violation.tolist())),
+            "disturbance": np.zeros(self.plant.n_disturbances) if w is None else w.copy(),
+            "time": self._k * self.dt,
+        }
+        if self.render_mode is not None:
+            history = self._history
+            history["time"].append(info["time"])
+            history["output"].append(y)
+            history["reference"].append(info["reference"])
+            history["input"].append(u)
+            history["state"].append(x)
+        return self._observation(), -cost, terminated, truncated, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """Draw the episode so far (output vs reference, input, bounded states) as an RGB array."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            return None
+        from pam_envs._render import draw_episode
+
+        return draw_episode(self, self._history)
