@@ -253,22 +253,19 @@ class ArrayReference(ReferenceGenerator):
         Sample time of ``values`` [s]; the env's dt if None. Otherwise the
         signal is linearly interpolated onto the env's time grid.
 
-    Raises
-    ------
-    ValueError
-        At generation, if a value lies outside the env's range (the message
-        gives the value, its index and the range).
+    Notes
+    -----
+    The env rejects, at reset, values outside its reference range.
     """
 
     values: ArrayLike
     dt: float | None = None
 
     def __post_init__(self) -> None:
-        values = np.asarray(self.values, dtype=np.float64)
-        if values.ndim == 1:
-            values = values[:, None]
+        given = np.asarray(self.values, dtype=np.float64)
+        values = given[:, None] if given.ndim == 1 else given
         if values.ndim != 2 or values.shape[0] == 0:
-            raise ValueError(f"reference array must have shape (n,) or (n, channels) with n >= 1, got {values.shape}")
+            raise ValueError(f"reference array must have shape (n,) or (n, channels) with n >= 1, got {given.shape}")
         if not np.all(np.isfinite(values)):
             raise ValueError("reference array must be finite; it contains NaN or inf")
         if self.dt is not None and not self.dt > 0:
@@ -285,14 +282,6 @@ class ArrayReference(ReferenceGenerator):
         else:
             source = np.arange(values.shape[0]) * self.dt
             out = np.column_stack([np.interp(spec.times, source, column) for column in values.T])
-        outside = (out < spec.low) | (out > spec.high)
-        if outside.any():
-            k, channel = np.argwhere(outside)[0]
-            raise ValueError(
-                f"reference value {out[k, channel]} at sample {k} lies outside the env's "
-                f"reference range [{spec.low[channel]}, {spec.high[channel]}]; scale it or widen "
-                "`reference_range`"
-            )
         return out
 
 

@@ -1,0 +1,16 @@
+import gymnasium as gym
+import pytest
+
+import pam_envs  # noqa: F401  (registers the ids)
+
+ENV_IDS = ["DCMotor-v0", "PAM-v0"]
+PRESETS = ["default", "seed"]
+
+
+@pytest.fixture(params=[(i, p) for i in ENV_IDS for p in PRESETS], ids=lambda v: f"{v[0]}-{v[1]}")
+def env_id_preset(request):
+    return request.param
+
+
+def make(env_id, **kwargs):
+    return gym.make(env_id, **kwargs)
