@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import replace
 from types import MappingProxyType
@@ -233,7 +234,6 @@ class TrackingEnv(gym.Env):
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
         lim = self.limits
-        self._u_low, self._u_half = lim.input_lower, 0.5 * (lim.input_upper - lim.input_lower)
         x_low, x_high = observation_bounds(plant, lim, params.disturbance_range if nw else None)
         y_low = plant.y_op + np.clip(plant.c, 0, None) @ (x_low - plant.x_op) + np.clip(plant.c, None, 0) @ (x_high - plant.x_op)
         y_high = plant.y_op + np.clip(plant.c, 0, None) @ (x_high - plant.x_op) + np.clip(plant.c, None, 0) @ (x_low - plant.x_op)
@@ -249,20 +249,30 @@ class TrackingEnv(gym.Env):
             {"state": slice(0, nx), "u_prev": slice(nx, nx + nu), "reference": slice(nx + nu, nx + nu + preview * ny)}
         )
 
+        # The step runs on Python floats and one matrix product: on vectors this
+        # short, each extra numpy call costs about as much as the whole update.
         bounded = np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)
         rated = np.isfinite(lim.input_rate)
-        self._bounded = np.flatnonzero(bounded)
-        self._rated = np.flatnonzero(rated)
-        self._constraint_names = lim.constraint_names
-        self._violation_scale = np.concatenate([(x_high - x_low)[bounded], lim.input_rate[rated]])
-        self._ref_scale = self.reference_range[1] - self.reference_range[0]
-        self._u_span = lim.input_upper - lim.input_lower
+        # (name, index, lower, upper, scale): a state's violation is normalized by its observation span.
+        self._state_checks = [
+            (lim.state_names[i], int(i), float(lim.state_lower[i]), float(lim.state_upper[i]), float(x_high[i] - x_low[i]))
+            for i in np.flatnonzero(bounded)
+        ]
+        self._rate_checks = [(f"{lim.input_names[j]}_rate", int(j), float(lim.input_rate[j])) for j in np.flatnonzero(rated)]
+        self._nx, self._ny, self._preview_size = nx, ny, preview * ny
+        self._action_shape = self.action_space.shape
+        self._ref_scale = (self.reference_range[1] - self.reference_range[0]).tolist()
+        self._u_span = (lim.input_upper - lim.input_lower).tolist()
+        self._u_low, self._u_half = lim.input_lower.tolist(), (0.5 * (lim.input_upper - lim.input_lower)).tolist()
+        self._x_obs_low, self._x_obs_high = self._obs_low[:nx].tolist(), self._obs_high[:nx].tolist()
         self._set_simulated_plant(plant)
         self._k = 0
-        self._x = plant.x_op.copy()
-        self._u_prev = np.clip(plant.u_op, lim.input_lower, lim.input_upper)
+        self._x: list[float] = plant.x_op.tolist()
+        self._u_prev: list[float] = np.clip(plant.u_op, lim.input_lower, lim.input_upper).tolist()
         self._reference = np.empty((0, ny))
-        self._disturbance = np.zeros((0, nw))
+        self._reference_flat: list[float] = []
+        self._disturbance_rows: list[list[float]] | None = None
+        self._no_disturbance = [0.0] * nw + [1.0]
         self._noise_rng: np.random.Generator | None = None
         self._history: dict[str, list[Any]] = {}
 
@@ -280,11 +290,23 @@ class TrackingEnv(gym.Env):
         return std
 
     def _set_simulated_plant(self, plant: LinearPlant) -> None:
-        """Cache the affine absolute-coordinate update ``x+ = Ad x + Bd u + Ed w + offset``."""
+        """Cache one matrix that maps ``[x, u, w, 1]`` (absolute) to ``[x+, y+]``.
+
+        ``x+ = Ad x + Bd u + Ed w + (x_op - Ad x_op - Bd u_op)`` and
+        ``y+ = C x+ + D u + (y_op - C x_op - D u_op)``.
+        """
         self.simulated_plant = plant
-        self._ad, self._bd, self._ed, self._c, self._d = plant.ad, plant.bd, plant.ed, plant.c, plant.d
-        self._x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
-        self._y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
+        x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
+        y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
+        state_rows = np.hstack([plant.ad, plant.bd, plant.ed, x_offset[:, None]])
+        output_rows = plant.c @ state_rows
+        output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
+        output_rows[:, -1] += y_offset
+        self._transition = np.vstack([state_rows, output_rows])
+
+    def _output(self, x: list[float], u: list[float]) -> NDArray[np.float64]:
+        plant = self.simulated_plant
+        return plant.y_op + plant.c @ (np.asarray(x) - plant.x_op) + plant.d @ (np.asarray(u) - plant.u_op)
 
     def _draw(self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool) -> NDArray[np.float64]:
         values = np.asarray(generator.generate(spec, rng), dtype=np.float64)
@@ -294,12 +316,15 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"{what} generator {generator!r} returned NaN or inf")
         tolerance = 1e-9 * (spec.high - spec.low)
         outside = (values < spec.low - tolerance) | (values > spec.high + tolerance)
-        if check_range and outside.any():
-            k, channel = np.argwhere(outside)[0]
-            raise ValueError(
-                f"{what} value {values[k, channel]} at t={k * spec.dt:.6g} s lies outside the range "
-                f"[{spec.low[channel]}, {spec.high[channel]}] of this env; scale the {what} or change the params' range"
-            )
+        if check_range:
+            if outside.any():
+                k, channel = np.argwhere(outside)[0]
+                raise ValueError(
+                    f"{what} value {values[k, channel]} at t={k * spec.dt:.6g} s lies outside the range "
+                    f"[{spec.low[channel]}, {spec.high[channel]}] of this env; scale the {what} or change the params' range"
+                )
+            values = np.clip(values, spec.low, spec.high)
+        values.setflags(write=False)
         return values
 
     # ------------------------------------------------------------------ gym API
@@ -319,7 +344,7 @@ class TrackingEnv(gym.Env):
             self._set_simulated_plant(true_params.plant())
         x0 = options.get("x0")
         if x0 is None:
-            self._x = plant.x_op.copy()
+            x0 = plant.x_op
         else:
             x0 = np.asarray(x0, dtype=np.float64)
             if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
@@ -327,95 +352,126 @@ class TrackingEnv(gym.Env):
             state = self.observation_layout["state"]
             if np.any(x0 < self._obs_low[state]) or np.any(x0 > self._obs_high[state]):
                 raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {self._obs_low[state].tolist()} .. {self._obs_high[state].tolist()}")
-            self._x = x0.copy()
-        self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper)
+        self._x = x0.tolist()
+        self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
         self._k = 0
 
         n_samples = self.episode_steps + self.reference_preview + 1
-        y0 = self._c @ self._x + self._d @ self._u_prev + self._y_offset
+        y0 = self._output(self._x, self._u_prev)
         low, high = self.reference_range
         spec = ReferenceSpec(n_samples, self.dt, low, high, np.clip(y0, low, high), np.full(low.shape, self.params.reference_max_rate))
         generator = make_reference(options["reference"]) if "reference" in options else self.reference
         self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
+        self._reference_flat = self._reference.ravel().tolist()
         nw = plant.n_disturbances
         if self.disturbance is None:
-            self._disturbance = None
+            self._disturbance_rows = None
         else:
             d_low, d_high = (np.full(nw, v, dtype=np.float64) for v in self.params.disturbance_range)
             d_spec = ReferenceSpec(n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
-            self._disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
+            disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
+            self._disturbance_rows = [row + [1.0] for row in disturbance.tolist()]
         self._noise_rng = np.random.default_rng(noise_seed)
+        info = {"state": np.array(self._x), "output": y0, "reference": self._reference[0], "time": 0.0}
         if self.render_mode is not None:
-            self._history = {"time": [0.0], "output": [y0], "reference": [self._reference[0]], "input": [], "state": [self._x.copy()]}
-        info = {"state": self._x.copy(), "output": y0, "reference": self._reference[0].copy(), "time": 0.0}
+            self._history = {"time": [0.0], "output": [y0], "reference": [self._reference[0]], "input": [], "state": [info["state"]]}
         return self._observation(), info
 
     def _observation(self) -> NDArray[np.float32]:
         x = self._x
         if self._noise_std is not None:
-            x = x + self._noise_std * self._noise_rng.standard_normal(x.shape)
-        k, preview = self._k, self.reference_preview
-        obs = np.concatenate([x, self._u_prev, self._reference[k + 1 : k + 1 + preview].ravel()])
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+            x = (np.asarray(x) + self._noise_std * self._noise_rng.standard_normal(len(x))).tolist()
+        x = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(x, self._x_obs_low, self._x_obs_high)]
+        start = (self._k + 1) * self._ny
+        return np.array(x + self._u_prev + self._reference_flat[start : start + self._preview_size], dtype=np.float32)
+
+    def _action_values(self, action: ArrayLike) -> list[float]:
+        """Validate an action and return it as a list of floats."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self._action_shape:
+            if a.shape != () or self._action_shape != (1,):
+                raise ValueError(f"action must have shape {self._action_shape}, got {a.shape}: {a.tolist()}")
+            a = a.reshape(1)
+        values = a.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"action must be finite, got {values}")
+        return values
 
     def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            if a.shape == () and self.action_space.shape == (1,):
-                a = a.reshape(1)
-            else:
-                raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {a.tolist()}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        if self._k >= self.episode_steps:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
-        requested = self._u_low + (a + 1.0) * self._u_half
-        saturated = bool(np.any(np.abs(a) > 1.0))
-        u = self._u_low + (np.clip(a, -1.0, 1.0) + 1.0) * self._u_half if saturated else requested
-        k = self._k
-        x = self._ad @ self._x + self._bd @ u + self._x_offset
-        if self._disturbance is not None:
-            w = self._disturbance[k]
-            x += self._ed @ w
+        # Fast path for the usual well-shaped array; _action_values checks the rest.
+        if type(action) is np.ndarray and action.shape == self._action_shape:
+            values = action.tolist()
         else:
-            w = None
-        y = self._c @ x + self._d @ u + self._y_offset
-        r = self._reference[k + 1]
-        du = u - self._u_prev
+            values = self._action_values(action)
+        k = self._k
+        if k >= self.episode_steps:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        u_low, u_half = self._u_low, self._u_half
+        saturated = False
+        u = []
+        for v, low, half in zip(values, u_low, u_half):
+            if not -1.0 <= v <= 1.0:  # also true for NaN
+                saturated = True
+                break
+            u.append(low + (v + 1.0) * half)
+        if saturated:
+            values = self._action_values(values)
+            requested = [low + (v + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
+            u = [low + ((1.0 if v > 1.0 else -1.0 if v < -1.0 else v) + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
+        u_prev, dt, ny = self._u_prev, self.dt, self._ny
+        w1 = self._no_disturbance if self._disturbance_rows is None else self._disturbance_rows[k]  # [w, 1]
+        z = np.array(self._x + u + w1)
+        xy = self._transition @ z
+        nx = self._nx
+        xy_list = xy.tolist()
+        x_list, y_list = xy_list[:nx], xy_list[nx:]
+        r = self._reference_flat[(k + 1) * ny : (k + 2) * ny]
 
-        xb = x[self._bounded]
-        lim = self.limits
-        violation = np.concatenate([
-            np.maximum(np.maximum(xb - lim.state_upper[self._bounded], lim.state_lower[self._bounded] - xb), 0.0),
-            np.maximum(np.abs(du[self._rated]) / self.dt - lim.input_rate[self._rated], 0.0),
-        ])
-        e = (y - r) / self._ref_scale
-        dun = du / self._u_span
-        cost = float(e @ e) + self.rate_weight * float(dun @ dun) + self.violation_weight * float(np.sum(violation / self._violation_scale))
+        tracking = input_rate = penalty = 0.0
+        for yi, ri, scale in zip(y_list, r, self._ref_scale):
+            e = (yi - ri) / scale
+            tracking += e * e
+        for ui, pi, scale in zip(u, u_prev, self._u_span):
+            d = (ui - pi) / scale
+            input_rate += d * d
+        violations = {}
+        for name, i, low, high, scale in self._state_checks:
+            v = x_list[i]
+            v = v - high if v > high else low - v if v < low else 0.0
+            violations[name] = v
+            penalty += v / scale
+        for name, j, bound in self._rate_checks:
+            v = abs(u[j] - u_prev[j]) / dt - bound
+            v = v if v > 0.0 else 0.0
+            violations[name] = v
+            penalty += v / bound
+        reward = -(tracking + self.rate_weight * input_rate + self.violation_weight * penalty)
 
-        self._x, self._u_prev, self._k = x, u, k + 1
-        violated = bool(violation.any())
-        terminated = self.terminate_on_violation and violated
-        truncated = self._k >= self.episode_steps and not terminated
+        k += 1
+        self._x, self._u_prev, self._k = x_list, u, k
+        terminated = self.terminate_on_violation and penalty > 0.0
+        truncated = k >= self.episode_steps and not terminated
+        nu = len(u)
+        applied = z[nx : nx + nu]
         info = {
-            "state": x,
-            "output": y,
-            "reference": r.copy(),
-            "input": u,
-            "input_requested": requested,
+            "state": xy[:nx],
+            "output": xy[nx:],
+            "reference": self._reference[k],
+            "input": applied,
+            "input_requested": np.array(requested) if saturated else applied,
             "saturated": saturated,
-            "violations": dict(zip(self._constraint_names, violation.tolist())),
-            "disturbance": np.zeros(self.plant.n_disturbances) if w is None else w.copy(),
-            "time": self._k * self.dt,
+            "violations": violations,
+            "disturbance": z[nx + nu : -1],
+            "time": k * dt,
         }
         if self.render_mode is not None:
-            history = self._history
-            history["time"].append(info["time"])
-            history["output"].append(y)
-            history["reference"].append(info["reference"])
-            history["input"].append(u)
-            history["state"].append(x)
-        return self._observation(), -cost, terminated, truncated, info
+            self._record(info)
+        return self._observation(), reward, terminated, truncated, info
+
+    def _record(self, info: dict[str, Any]) -> None:
+        history = self._history
+        for key in ("time", "output", "reference", "input", "state"):
+            history[key].append(info[key])
 
     def render(self) -> NDArray[np.uint8] | None:
         """Draw the episode so far (output vs reference, input, bounded states) as an RGB array."""
