@@ -1,0 +1,62 @@
+"""Demo: ``python -m pam_envs`` rolls out both envs and saves a picture of the episodes.
+
+The policy is open-loop feedforward: at each step it applies the steady-state
+input of the next reference sample (``LinearPlant.steady_state``), so the
+picture shows each plant's own dynamics against its reference. Feedback
+controllers (LQR, MPC, PID) live in ``controllers``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from matplotlib.image import imsave
+
+import pam_envs  # noqa: F401  (registers the ids)
+
+
+def feedforward_episode(env_id: str, seed: int) -> tuple[np.ndarray, float]:
+    """Run one episode of ``env_id`` under steady-state feedforward; return the last frame and the RMSE."""
+    env = gym.make(env_id, render_mode="rgb_array")
+    core = env.unwrapped
+    plant, limits, layout = core.plant, core.limits, core.observation_layout
+    obs, _ = env.reset(seed=seed)
+    errors = []
+    done = False
+    while not done:
+        _, u_ss = plant.steady_state(obs[layout["reference"]][: plant.n_outputs])
+        action = 2 * (u_ss - limits.input_lower) / (limits.input_upper - limits.input_lower) - 1
+        obs, _, terminated, truncated, info = env.step(np.clip(action, -1, 1).astype(np.float32))
+        errors.append(info["output"] - info["reference"])
+        done = terminated or truncated
+    frame = env.render()
+    env.close()
+    return frame, float(np.sqrt(np.mean(np.square(errors))))
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Roll out DCMotor-v0 and PAM-v0, print their tracking RMSE and save one picture of both."""
+    parser = argparse.ArgumentParser(prog="python -m pam_envs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--output", type=Path, default=Path("pam_envs_demo.png"), help="where to save the picture (PNG)")
+    parser.add_argument("--seed", type=int, default=0, help="episode seed")
+    args = parser.parse_args(argv)
+    frames = []
+    for env_id in ("DCMotor-v0", "PAM-v0"):
+        frame, rmse = feedforward_episode(env_id, args.seed)
+        unit = gym.make(env_id).unwrapped.plant.output_units[0]
+        print(f"{env_id:12s} feedforward tracking RMSE {rmse:.4g} {unit}")
+        frames.append(frame)
+    width = max(f.shape[1] for f in frames)
+    padded = [np.pad(f, ((0, 0), (0, width - f.shape[1]), (0, 0)), constant_values=255) for f in frames]
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    imsave(args.output, np.concatenate(padded, axis=0))
+    print(f"saved {args.output}")
+    return args.output
+
+
+if __name__ == "__main__":
+    main()
