@@ -103,7 +103,7 @@ def main() -> None:
     gem_name = "gym-electric-motor Cont-SC-ExtExDc-v0"
     if gem_name in measured:
         speedup = measured[gem_name] / measured["DCMotor-v0 raw (env.unwrapped)"]
-        print(f"DCMotor-v0 raw is {speedup:.1f}x faster than gym-electric-motor's DC motor env (its resets after limit violations included)")
+        print(f"DCMotor-v0 raw is {speedup:.1f}x faster than gym-electric-motor's DC motor env (resets after its limit violations excluded)")
 
 
 if __name__ == "__main__":

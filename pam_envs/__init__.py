@@ -8,7 +8,7 @@ from gymnasium.envs.registration import register
 
 from pam_envs.dc_motor import DCMotorEnv, DCMotorParams
 from pam_envs.pam import PAMEnv, PAMParams
-from pam_envs.plant import LinearPlant, Limits
+from pam_envs.plant import Limits, LinearPlant
 from pam_envs.references import (
     ArrayReference,
     RandomReference,
@@ -24,8 +24,8 @@ __all__ = [
     "ArrayReference",
     "DCMotorEnv",
     "DCMotorParams",
-    "LinearPlant",
     "Limits",
+    "LinearPlant",
     "PAMEnv",
     "PAMParams",
     "RandomReference",

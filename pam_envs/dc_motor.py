@@ -7,10 +7,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pam_envs.plant import LinearPlant, Limits, check_interval, check_positive
+from pam_envs.plant import Limits, LinearPlant, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = ["DCMotorEnv", "DCMotorParams", "PRESETS"]
+__all__ = ["PRESETS", "DCMotorEnv", "DCMotorParams"]
 
 
 @dataclass(frozen=True)
@@ -83,10 +83,10 @@ class DCMotorParams:
 
     def plant(self) -> LinearPlant:
         """The state-space model: states (current, speed), input voltage, output speed, load torque disturbance."""
-        r, l, c, j, b = self.resistance, self.inductance, self.machine_constant, self.inertia, self.friction
+        r, ind, c, j, b = self.resistance, self.inductance, self.machine_constant, self.inertia, self.friction
         return LinearPlant(
-            a=[[-r / l, -c / l], [c / j, -b / j]],
-            b=[[1 / l], [0.0]],
+            a=[[-r / ind, -c / ind], [c / j, -b / j]],
+            b=[[1 / ind], [0.0]],
             c=[[0.0, 1.0]],
             d=[[0.0]],
             e=[[0.0], [-1 / j]],

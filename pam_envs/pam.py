@@ -7,10 +7,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pam_envs.plant import LinearPlant, Limits, check_interval, check_positive
+from pam_envs.plant import Limits, LinearPlant, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = ["PAMEnv", "PAMParams", "PRESETS"]
+__all__ = ["PRESETS", "PAMEnv", "PAMParams"]
 
 
 @dataclass(frozen=True)

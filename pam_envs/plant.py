@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
-__all__ = ["LinearPlant", "Limits", "as_matrix", "check_interval", "check_positive", "zoh"]
+__all__ = ["Limits", "LinearPlant", "as_matrix", "check_interval", "check_positive", "zoh"]
 
 
 def as_matrix(value: ArrayLike, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -220,7 +220,7 @@ class LinearPlant:
             If the equilibrium equations have no exact solution for ``y``.
         """
         y = as_matrix(np.atleast_1d(y), "y", (self.n_outputs,))
-        nx, nu = self.n_states, self.n_inputs
+        nx = self.n_states
         lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
         rhs = np.concatenate([np.zeros(nx), y - self.y_op])
         solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)

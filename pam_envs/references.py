@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 __all__ = [
+    "REFERENCES",
     "ArrayReference",
     "RandomReference",
     "ReferenceGenerator",
@@ -29,7 +30,6 @@ __all__ = [
     "Steps",
     "make_reference",
     "rate_limit",
-    "REFERENCES",
 ]
 
 

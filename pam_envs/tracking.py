@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from pam_envs.plant import LinearPlant, Limits
+from pam_envs.plant import Limits, LinearPlant
 from pam_envs.references import ReferenceGenerator, ReferenceSpec, make_reference
 
 __all__ = ["PlantParams", "TrackingEnv", "observation_bounds", "resolve_params"]
@@ -207,7 +207,7 @@ class TrackingEnv(gym.Env):
         if not (np.isfinite(duration) and duration >= plant.dt):
             raise ValueError(f"`duration` must be at least one sample time ({plant.dt} s), got {duration}")
         self.duration = float(duration)
-        self.episode_steps = int(round(self.duration / plant.dt))
+        self.episode_steps = round(self.duration / plant.dt)
         if isinstance(reference_preview, bool) or not isinstance(reference_preview, (int, np.integer)) or reference_preview < 1:
             raise ValueError(f"`reference_preview` must be an integer >= 1, got {reference_preview!r}")
         self.reference_preview = int(reference_preview)

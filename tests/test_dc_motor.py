@@ -44,9 +44,9 @@ def test_load_torque_lowers_the_steady_speed_as_the_model_says():
 
 def test_rest_with_zero_voltage_stays_at_rest():
     env = gym.make("DCMotor-v0")
-    obs, _ = env.reset(seed=0)
+    env.reset(seed=0)
     for _ in range(100):
-        obs, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+        _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
     np.testing.assert_array_equal(info["state"], [0.0, 0.0])
 
 

@@ -15,11 +15,11 @@ def test_registered_ids_build_the_pam_env():
 def test_operating_point_with_operating_input_stays_there():
     p = PAMParams()
     env = gym.make("PAM-v0")
-    obs, info = env.reset(seed=0)
+    _, info = env.reset(seed=0)
     np.testing.assert_allclose(info["state"], [0.0351, 0.0, 3.0])
     action = np.array([2 * p.operating_voltage / 10.0 - 1.0], dtype=np.float32)  # 5 V on [0, 10] V
     for _ in range(200):
-        obs, _, _, _, info = env.step(action)
+        _, _, _, _, info = env.step(action)
     assert info["input"][0] == pytest.approx(p.operating_voltage)
     np.testing.assert_allclose(info["state"], [0.0351, 0.0, 3.0], atol=1e-12)
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from pam_envs import DCMotorParams, LinearPlant, Limits, PAMParams
+from pam_envs import DCMotorParams, Limits, LinearPlant, PAMParams
 from pam_envs.plant import zoh
 
 PARAMS = {
@@ -66,7 +66,7 @@ def test_linear_plant_rejects_bad_shapes_and_dt():
         LinearPlant(**{**good, "b": [[1.0], [2.0]]})
     with pytest.raises(ValueError, match=r"`d` must have shape \(1, 1\), got \(2,\)"):
         LinearPlant(**{**good, "d": [0.0, 0.0]})
-    with pytest.raises(ValueError, match="`dt` must be a positive finite sample time .* got -0.1"):
+    with pytest.raises(ValueError, match=r"`dt` must be a positive finite sample time .* got -0.1"):
         LinearPlant(**{**good, "dt": -0.1})
     with pytest.raises(ValueError, match=r"`state_names` must have 1 entries, got 2"):
         LinearPlant(**{**good, "state_names": ["x", "v"]})

@@ -3,12 +3,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ENV_IDS
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from pam_envs import PAMEnv, Steps
-
-from conftest import ENV_IDS
 
 
 def test_gymnasium_and_sb3_check_env_pass_without_warnings(env_id_preset):
@@ -234,7 +233,7 @@ def test_given_steps_reference_is_followed_exactly():
 
 def test_reset_reference_option_overrides_for_one_episode():
     env = gym.make("DCMotor-v0", reference="steps")
-    _, info = env.reset(seed=0, options={"reference": np.full(3000, 42.0)})
+    env.reset(seed=0, options={"reference": np.full(3000, 42.0)})
     assert env.step(np.zeros(1, dtype=np.float32))[4]["reference"][0] == 42.0
     env.reset(seed=0)
     assert env.step(np.zeros(1, dtype=np.float32))[4]["reference"][0] != 42.0
@@ -309,9 +308,10 @@ def test_render_draws_an_rgb_picture_of_the_episode(env_id):
 
 def test_disturbance_on_a_plant_without_one_is_rejected():
     with pytest.raises(ValueError, match="no disturbance input"):
-        from pam_envs.plant import LinearPlant, Limits
-        from pam_envs.tracking import TrackingEnv
         import dataclasses
+
+        from pam_envs.plant import Limits, LinearPlant
+        from pam_envs.tracking import TrackingEnv
 
         @dataclasses.dataclass(frozen=True)
         class Tiny:
