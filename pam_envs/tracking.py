@@ -314,9 +314,9 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"{what} generator {generator!r} returned shape {values.shape}, expected {(spec.n_samples, spec.low.size)}")
         if not np.all(np.isfinite(values)):
             raise ValueError(f"{what} generator {generator!r} returned NaN or inf")
-        tolerance = 1e-9 * (spec.high - spec.low)
-        outside = (values < spec.low - tolerance) | (values > spec.high + tolerance)
         if check_range:
+            tolerance = 1e-9 * (spec.high - spec.low)
+            outside = (values < spec.low - tolerance) | (values > spec.high + tolerance)
             if outside.any():
                 k, channel = np.argwhere(outside)[0]
                 raise ValueError(
