@@ -1,3 +1,6 @@
-"""Controllers with Stable-Baselines3's ``predict()``: LQR, MPC, PID (built in later issues)."""
+"""Controllers with Stable-Baselines3's ``predict()``: LQR, MPC (OSQP or DAQP), PID."""
 
-__all__: list[str] = []
+from controllers.lqr import LQRPolicy, dlqr
+from controllers.mpc import MPCPolicy, MPCSolveError
+
+__all__ = ["LQRPolicy", "MPCPolicy", "MPCSolveError", "dlqr"]

@@ -202,12 +202,30 @@ class LinearPlant:
         """Return the same plant sampled at ``dt``."""
         return replace(self, dt=dt)
 
+    def steady_state_gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``(Nx, Nu)``: the equilibrium in deviations is ``dx = Nx dy``, ``du = Nu dy``.
+
+        Solves ``[[Ad - I, Bd], [C, D]] [Nx; Nu] = [0; I]`` (unique when the
+        plant is square and has no transmission zero at 1).
+
+        Raises
+        ------
+        ValueError
+            If some output has no equilibrium (the equations have no exact solution).
+        """
+        nx, ny = self.n_states, self.n_outputs
+        lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
+        rhs = np.vstack([np.zeros((nx, ny)), np.eye(ny)])
+        solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+        if not np.allclose(lhs @ solution, rhs, rtol=0.0, atol=1e-9):
+            raise ValueError(
+                f"the plant has no equilibrium for every output {list(self.output_names)}: "
+                "[[Ad - I, Bd], [C, D]] is singular on them (a zero at 1, or more outputs than inputs)"
+            )
+        return solution[:nx], solution[nx:]
+
     def steady_state(self, y: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return the absolute equilibrium ``(x_ss, u_ss)`` whose output equals ``y``.
-
-        Solves ``[[Ad - I, Bd], [C, D]] [dx; du] = [0; y - y_op]`` in the
-        least-squares sense (unique when the plant is square and has no zero
-        at 1) and adds the operating point back.
 
         Parameters
         ----------
@@ -217,16 +235,11 @@ class LinearPlant:
         Raises
         ------
         ValueError
-            If the equilibrium equations have no exact solution for ``y``.
+            If the plant has no equilibrium for its outputs (see :meth:`steady_state_gains`).
         """
         y = as_matrix(np.atleast_1d(y), "y", (self.n_outputs,))
-        nx = self.n_states
-        lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
-        rhs = np.concatenate([np.zeros(nx), y - self.y_op])
-        solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
-        if not np.allclose(lhs @ solution, rhs, rtol=1e-9, atol=1e-9 * (1 + np.abs(rhs).max())):
-            raise ValueError(f"the plant has no equilibrium with output {y.tolist()}")
-        return self.x_op + solution[:nx], self.u_op + solution[nx:]
+        nx_gain, nu_gain = self.steady_state_gains()
+        return self.x_op + nx_gain @ (y - self.y_op), self.u_op + nu_gain @ (y - self.y_op)
 
 
 def _interval(value: float | tuple[float, float] | None, name: str) -> tuple[float, float]:
@@ -385,3 +398,25 @@ def check_interval(owner: object, *names: str, optional: bool = False) -> None:
             raise ValueError(f"{type(owner).__name__}.{name} must be a pair (low, high), got {value!r}") from None
         if not (np.isfinite(low) and np.isfinite(high) and low < high):
             raise ValueError(f"{type(owner).__name__}.{name} must be finite with low < high, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Diagonal quadratic weights a preset suggests for a controller: ``Q`` on states, ``R`` on inputs.
+
+    Parameters
+    ----------
+    state : tuple of float, shape (nx,)
+        Diagonal of Q (>= 0), per state in the plant's units (cost per unit^2).
+    input : tuple of float, shape (nu,)
+        Diagonal of R (> 0), per input.
+    """
+
+    state: tuple[float, ...]
+    input: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not all(np.isfinite(v) and v >= 0 for v in self.state):
+            raise ValueError(f"Weights.state must be finite and >= 0, got {self.state}")
+        if not all(np.isfinite(v) and v > 0 for v in self.input):
+            raise ValueError(f"Weights.input must be finite and > 0, got {self.input}")

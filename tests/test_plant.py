@@ -79,7 +79,7 @@ def test_steady_state_rejects_unreachable_output():
     plant = LinearPlant(a=[[-1.0, 0.0], [0.0, -1.0]], b=[[1.0], [0.0]], c=[[0.0, 1.0]], d=[[0.0]], dt=0.1,
                         state_names=["x", "z"], input_names=["u"], output_names=["z"],
                         state_units=["-", "-"], input_units=["-"], output_units=["-"])
-    with pytest.raises(ValueError, match=r"no equilibrium with output \[1.0\]"):
+    with pytest.raises(ValueError, match=r"no equilibrium for every output \['z'\]"):
         plant.steady_state([1.0])
 
 

@@ -1,0 +1,123 @@
+"""Discrete LQR and a saturated LQR tracking policy."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_discrete_are
+
+from controllers._base import LinearPolicy, bryson_weights, env_model, weight_matrix
+
+__all__ = ["LQRPolicy", "dlqr"]
+
+
+def dlqr(a: ArrayLike, b: ArrayLike, q: ArrayLike, r: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Infinite-horizon discrete LQR: the gain ``K`` of ``u = -K x`` and the Riccati solution ``P``.
+
+    Minimizes ``sum_k x_k' Q x_k + u_k' R u_k`` subject to ``x_{k+1} = A x_k + B u_k``.
+
+    Parameters
+    ----------
+    a : array_like, shape (nx, nx)
+        State matrix A.
+    b : array_like, shape (nx, nu)
+        Input matrix B.
+    q : array_like, shape (nx, nx) or (nx,)
+        State weight Q (symmetric positive semidefinite; a vector is its diagonal).
+    r : array_like, shape (nu, nu) or (nu,)
+        Input weight R (symmetric positive definite).
+
+    Returns
+    -------
+    k : ndarray, shape (nu, nx)
+        ``K = (R + B' P B)^{-1} B' P A``.
+    p : ndarray, shape (nx, nx)
+        Stabilizing solution of ``P = A' P A - A' P B (R + B' P B)^{-1} B' P A + Q``.
+
+    Raises
+    ------
+    ValueError
+        On mismatched shapes, invalid weights, or when no stabilizing solution
+        exists (e.g. an unstabilizable pair).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"`a` must be a square matrix, got shape {a.shape}")
+    if b.ndim != 2 or b.shape[0] != a.shape[0]:
+        raise ValueError(f"`b` must have shape ({a.shape[0]}, nu), got {b.shape}")
+    q = weight_matrix(q, "q", a.shape[0], positive_definite=False)
+    r = weight_matrix(r, "r", b.shape[1], positive_definite=True)
+    try:
+        p = solve_discrete_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ValueError(f"no stabilizing Riccati solution for these (a, b, q, r): {err}") from err
+    k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    return k, p
+
+
+class LQRPolicy(LinearPolicy):
+    """Saturated LQR tracking by steady-state target, with SB3's ``predict``.
+
+    ``u = u_ss(r) - K (x - x_ss(r))``, clipped to the actuator range, where
+    ``(x_ss, u_ss)`` is the equilibrium whose output is the next reference
+    sample ``r_{k+1}``. For a SISO plant this is the report's pregain law
+    ``u = Kr r - K x`` with ``Kr = 1 / dcgain(closed loop)``.
+
+    Parameters
+    ----------
+    plant, limits, observation_layout
+        As :class:`~controllers._base.LinearPolicy`.
+    q, r : array_like, optional
+        Weights (matrix or diagonal); Bryson's rule from the limits if omitted.
+
+    Attributes
+    ----------
+    gain : ndarray, shape (nu, nx)
+        The LQR gain K.
+    riccati : ndarray, shape (nx, nx)
+        The Riccati solution P.
+    reference_gain : ndarray, shape (nu, ny)
+        The pregain ``Kr = Nu + K Nx`` on the reference deviation.
+    """
+
+    def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice], *, q: ArrayLike | None = None, r: ArrayLike | None = None) -> None:
+        super().__init__(plant, limits, observation_layout)
+        default_q, default_r = bryson_weights(plant, limits)
+        self.q = weight_matrix(default_q if q is None else q, "q", plant.n_states, positive_definite=False)
+        self.r = weight_matrix(default_r if r is None else r, "r", plant.n_inputs, positive_definite=True)
+        self.gain, self.riccati = dlqr(plant.ad, plant.bd, self.q, self.r)
+        state_gain, input_gain = plant.steady_state_gains()
+        self.reference_gain = input_gain + self.gain @ state_gain
+        # Affine in the observation: action = offset + gain @ obs, with
+        # u = u_op + Kr (r_{k+1} - y_op) - K (x - x_op) normalized onto [-1, 1].
+        nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
+        law = np.zeros((nu, nx + nu + self.reference_preview * ny))
+        law[:, :nx] = -self.gain
+        law[:, nx + nu : nx + nu + ny] = self.reference_gain
+        u_offset = plant.u_op + self.gain @ plant.x_op - self.reference_gain @ plant.y_op
+        self._action_gain = (law / self._u_half[:, None]) @ self.selection()
+        self._action_offset = self.to_action(u_offset)
+
+    @classmethod
+    def from_env(cls, env: Any, **options: Any) -> LQRPolicy:
+        """Build from an env's nominal model; ``q`` and ``r`` default to the preset's ``lqr_weights``."""
+        plant, limits, layout, params = env_model(env)
+        weights = getattr(params, "lqr_weights", None)
+        if weights is not None:
+            options.setdefault("q", weights.state)
+            options.setdefault("r", weights.input)
+        return cls(plant, limits, layout, **options)
+
+    def action(self, observation: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The law's normalized action for one observation (not yet clipped)."""
+        return self._action_offset + self._action_gain @ observation
+
+    def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        start = time.perf_counter()
+        action = self.action(observation)
+        return action, {"solve_time": time.perf_counter() - start, "status": "closed_form", "iterations": 0, "fallback": None}

@@ -1,0 +1,553 @@
+"""Linear MPC on OSQP (or DAQP): condensed or sparse QP, set up once, vectors updated each step."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import osqp
+from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
+
+from controllers._base import LinearPolicy, bryson_weights, env_model, weight_matrix
+from controllers.lqr import LQRPolicy, dlqr
+
+__all__ = ["MPCPolicy", "MPCSolveError"]
+
+FORMULATIONS = ("condensed", "sparse")
+SOLVERS = ("osqp", "daqp")
+STATE_CONSTRAINTS = ("hard", "soft", "none")
+TERMINAL_COSTS = ("none", "lqr")
+
+
+class MPCSolveError(RuntimeError):
+    """The MPC's QP failed (infeasible, or the solver gave up) and ``strict=True`` forbids a fallback."""
+
+
+@dataclass(frozen=True, eq=False)
+class QP:
+    """A parametric QP ``min 0.5 z'Hz + q'z  s.t.  lower <= A z <= upper``.
+
+    The vectors are affine in ``theta = [dx0 (nx), du_prev (nu), dR (P ny)]``
+    (deviations of state, previous input and reference preview from the
+    operating point): ``q = linear0 + linear_map theta``, and likewise for the
+    bounds. The first ``n_variables`` rows of ``A`` are the identity (bounds
+    on each variable, +-inf where none); the rest are general rows.
+    """
+
+    hessian: sparse.csc_matrix
+    constraint_matrix: sparse.csc_matrix
+    linear0: NDArray[np.float64]
+    linear_map: NDArray[np.float64]
+    lower0: NDArray[np.float64]
+    lower_map: NDArray[np.float64]
+    upper0: NDArray[np.float64]
+    upper_map: NDArray[np.float64]
+    equality: NDArray[np.bool_]
+    input_index: int
+    n_moves: int
+
+    def __post_init__(self) -> None:
+        # One product per step instead of three: [q; lower; upper] = base + stacked theta.
+        object.__setattr__(self, "_base", np.concatenate([self.linear0, self.lower0, self.upper0]))
+        object.__setattr__(self, "_stacked", np.vstack([self.linear_map, self.lower_map, self.upper_map]))
+        object.__setattr__(self, "_split", (self.linear0.size, self.linear0.size + self.lower0.size))
+
+    @property
+    def n_variables(self) -> int:
+        return self.hessian.shape[0]
+
+    @property
+    def n_parameters(self) -> int:
+        return self.linear_map.shape[1]
+
+    def reparametrized(self, matrix: NDArray[np.float64], offset: NDArray[np.float64]) -> QP:
+        """The same QP with ``theta = matrix @ w + offset`` in a new parameter ``w``."""
+        return QP(
+            hessian=self.hessian,
+            constraint_matrix=self.constraint_matrix,
+            linear0=self.linear0 + self.linear_map @ offset,
+            linear_map=self.linear_map @ matrix,
+            lower0=self.lower0 + self.lower_map @ offset,
+            lower_map=self.lower_map @ matrix,
+            upper0=self.upper0 + self.upper_map @ offset,
+            upper_map=self.upper_map @ matrix,
+            equality=self.equality,
+            input_index=self.input_index,
+            n_moves=self.n_moves,
+        )
+
+    def vectors(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(q, lower, upper)`` at ``theta``."""
+        values = self._base + self._stacked @ theta
+        first, second = self._split
+        return values[:first], values[first:second], values[second:]
+
+
+def _block_diag(block: NDArray[np.float64], count: int) -> NDArray[np.float64]:
+    return np.kron(np.eye(count), block)
+
+
+def build_qp(
+    plant: Any,
+    limits: Any,
+    *,
+    horizon: int,
+    control_horizon: int,
+    q: NDArray[np.float64],
+    r: NDArray[np.float64],
+    r_delta: NDArray[np.float64],
+    terminal: NDArray[np.float64],
+    preview: int,
+    state_constraints: str,
+    formulation: str,
+    soft_penalty: tuple[float, float] | None = None,
+) -> QP:
+    """Build DESIGN.md's MPC QP in normalized variables (inputs by half their range, states by their scale).
+
+    Cost, in deviations from the operating point::
+
+        sum_{i=1..p} (x_i - xs_i)' Q_i (x_i - xs_i) + sum_{j<m} (u_j - us_j)' R (u_j - us_j)
+                                                    + (u_j - u_{j-1})' R_delta (u_j - u_{j-1})
+
+    with ``Q_p = terminal``, ``u_j = u_{m-1}`` for ``j >= m``, ``u_{-1}`` the
+    previous input and ``(xs_i, us_{i-1})`` the equilibrium of ``r_{k+i}``
+    (the last previewed sample held). Soft state bounds add one slack per
+    bounded state, in units of the state's scale and shared over the horizon,
+    costing ``rho2 |eps|^2 + rho1 sum(eps)``.
+    """
+    nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
+    p, m = horizon, control_horizon
+    ad, bd = plant.ad, plant.bd
+    state_gain, input_gain = plant.steady_state_gains()
+
+    u_scale = 0.5 * (limits.input_upper - limits.input_lower)
+    ds = np.diag(np.tile(u_scale, m))
+    bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_constraints != "none" else np.array([], dtype=int)
+    nb = bounded.size
+    lower_x = (limits.state_lower - plant.x_op)[bounded]
+    upper_x = (limits.state_upper - plant.x_op)[bounded]
+    x_scale = np.ones(nx)
+    for i in bounded:
+        low, high = limits.state_lower[i] - plant.x_op[i], limits.state_upper[i] - plant.x_op[i]
+        x_scale[i] = (high - low) if np.isfinite(low) and np.isfinite(high) else max(abs(low) if np.isfinite(low) else 0.0, abs(high) if np.isfinite(high) else 0.0, 1e-12)
+    span = x_scale[bounded]
+
+    # Input sequence over p steps from the m moves, reference hold, targets.
+    hold_u = np.zeros((p * nu, m * nu))
+    for j in range(p):
+        hold_u[j * nu : (j + 1) * nu, min(j, m - 1) * nu : (min(j, m - 1) + 1) * nu] = np.eye(nu)
+    hold_r = np.zeros((p * ny, preview * ny))
+    for i in range(p):
+        k = min(i, preview - 1)
+        hold_r[i * ny : (i + 1) * ny, k * ny : (k + 1) * ny] = np.eye(ny)
+    target_x = _block_diag(state_gain, p) @ hold_r  # Xs = target_x dR
+    target_u = _block_diag(input_gain, m) @ hold_r[: m * ny]  # Us = target_u dR
+    q_bar = _block_diag(q, p)
+    q_bar[-nx:, -nx:] = terminal
+    r_bar = _block_diag(r, m)
+    difference = np.eye(m * nu) - np.eye(m * nu, k=-nu)
+    first = np.zeros((m * nu, nu))
+    first[:nu] = np.eye(nu)
+    rd_bar = difference.T @ _block_diag(r_delta, m) @ difference
+    n_theta = nx + nu + preview * ny
+
+    # Rate bounds per step, only for rate-bounded inputs.
+    rated = np.flatnonzero(np.isfinite(limits.input_rate))
+    rate_rows = np.concatenate([np.arange(j, m * nu, nu) for j in rated]) if rated.size else np.array([], dtype=int)
+    rate_step = np.tile(limits.input_rate * plant.dt, m)[rate_rows]
+
+    def theta_map(dx0: NDArray | None = None, du: NDArray | None = None, dr: NDArray | None = None, rows: int = 0) -> NDArray:
+        out = np.zeros((rows, n_theta))
+        if dx0 is not None:
+            out[:, :nx] = dx0
+        if du is not None:
+            out[:, nx : nx + nu] = du
+        if dr is not None:
+            out[:, nx + nu :] = dr
+        return out
+
+    u_lower = np.tile((limits.input_lower - plant.u_op) / u_scale, m)
+    u_upper = np.tile((limits.input_upper - plant.u_op) / u_scale, m)
+    soft = state_constraints == "soft" and nb > 0
+    n_eps = nb if soft else 0
+
+    if formulation == "condensed":
+        phi = np.vstack([np.linalg.matrix_power(ad, i) for i in range(1, p + 1)])
+        gamma = np.zeros((p * nx, p * nu))
+        power = bd
+        for d in range(p):  # block (i, j) = Ad^(i-j) Bd for i >= j
+            for j in range(p - d):
+                i = j + d
+                gamma[i * nx : (i + 1) * nx, j * nu : (j + 1) * nu] = power
+            power = ad @ power
+        s = gamma @ hold_u
+        hessian_u = ds @ (s.T @ q_bar @ s + r_bar + rd_bar) @ ds
+        f_map = theta_map(
+            dx0=ds @ s.T @ q_bar @ phi,
+            du=-ds @ difference.T @ _block_diag(r_delta, m) @ first,
+            dr=-ds @ (s.T @ q_bar @ target_x + r_bar @ target_u),
+            rows=m * nu,
+        )
+        n_decision = m * nu
+        input_index = 0
+        var_lower, var_upper = u_lower, u_upper
+        state_rows = s @ ds  # predicted X = phi dx0 + state_rows z_u
+        state_offset_map = phi
+        hessian_blocks = [hessian_u]
+        linear_maps = [f_map]
+        equality_rows: list[tuple[NDArray, NDArray, NDArray]] = []
+        select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
+        bound_rows = state_rows[select]  # rows of the constrained predictions, on z_u
+        bound_offset = state_offset_map[select]  # their dependence on dx0
+    else:
+        dxs = np.diag(np.tile(x_scale, p))
+        hessian_x = dxs @ q_bar @ dxs
+        hessian_u = ds @ (r_bar + rd_bar) @ ds
+        f_x = theta_map(dr=-dxs @ q_bar @ target_x, rows=p * nx)
+        f_u = theta_map(du=-ds @ difference.T @ _block_diag(r_delta, m) @ first, dr=-ds @ r_bar @ target_u, rows=m * nu)
+        n_decision = p * nx + m * nu
+        input_index = p * nx
+        # x_i - Ad x_{i-1} - Bd u_{i-1} = 0 (i >= 2);  x_1 - Bd u_0 = Ad dx0.
+        dynamics_x = (np.eye(p * nx) - np.kron(np.eye(p, k=-1), ad)) @ dxs
+        dynamics_u = -_block_diag(bd, p) @ hold_u @ ds
+        rhs = np.zeros((p * nx, n_theta))
+        rhs[:nx, :nx] = ad
+        equality_rows = [(np.hstack([dynamics_x, dynamics_u]), rhs, rhs)]
+        x_lower, x_upper = np.full(p * nx, -np.inf), np.full(p * nx, np.inf)
+        if nb and not soft:
+            for i in range(p):
+                x_lower[i * nx + bounded] = lower_x / span
+                x_upper[i * nx + bounded] = upper_x / span
+        var_lower, var_upper = np.concatenate([x_lower, u_lower]), np.concatenate([x_upper, u_upper])
+        hessian_blocks = [hessian_x, hessian_u]
+        linear_maps = [f_x, f_u]
+        select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
+        bound_rows = np.hstack([dxs[select], np.zeros((select.size, m * nu))])
+        bound_offset = np.zeros((select.size, nx))
+
+    # The QP's objective 0.5 z'Hz + q'z is half the cost: H and q carry the cost's quadratic form and half its linear part.
+    n = n_decision + n_eps
+    hessian = np.zeros((n, n))
+    offset = 0
+    for block in hessian_blocks:
+        size = block.shape[0]
+        hessian[offset : offset + size, offset : offset + size] = block
+        offset += size
+    linear_map = np.vstack([*linear_maps, np.zeros((n_eps, n_theta))])
+    linear0 = np.zeros(n)
+    if soft:
+        if soft_penalty is None:
+            scale = float(np.trace(hessian[:n_decision, :n_decision])) + p * float(np.sum(np.diag(q)[bounded] * span**2))
+            soft_penalty = (1e3 * scale, scale)
+        rho1, rho2 = soft_penalty
+        hessian[n_decision:, n_decision:] = rho2 * np.eye(n_eps)
+        linear0[n_decision:] = 0.5 * rho1
+    hessian = 0.5 * (hessian + hessian.T)  # exact symmetry for the solvers' triangle reads
+
+    rows, lower0, upper0, lower_maps, upper_maps, equal = [], [], [], [], [], []
+
+    def add(matrix: NDArray, low0: NDArray, low_map: NDArray, high0: NDArray, high_map: NDArray, is_equal: bool = False) -> None:
+        rows.append(np.hstack([matrix, np.zeros((matrix.shape[0], n - matrix.shape[1]))]) if matrix.shape[1] < n else matrix)
+        lower0.append(low0)
+        upper0.append(high0)
+        lower_maps.append(low_map)
+        upper_maps.append(high_map)
+        equal.append(np.full(matrix.shape[0], is_equal))
+
+    zero_map = np.zeros((n, n_theta))
+    add(np.eye(n), np.concatenate([var_lower, np.zeros(n_eps)]), zero_map, np.concatenate([var_upper, np.full(n_eps, np.inf)]), zero_map)
+    for matrix, low_map, high_map in equality_rows:
+        add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
+    if rate_rows.size:
+        rate_matrix = np.zeros((rate_rows.size, n))
+        rate_matrix[:, input_index : input_index + m * nu] = (difference @ ds)[rate_rows]
+        rate_map = theta_map(du=first[rate_rows], rows=rate_rows.size)
+        add(rate_matrix, -rate_step, rate_map, rate_step, rate_map)
+    if nb and (soft or formulation == "condensed"):  # sparse hard bounds are variable bounds
+        block = np.zeros((select.size, n))
+        block[:, : bound_rows.shape[1]] = bound_rows
+        low = np.tile(lower_x, p)
+        high = np.tile(upper_x, p)
+        offset_map = theta_map(dx0=-bound_offset, rows=select.size)
+        if soft:
+            slack = np.kron(np.ones((p, 1)), np.diag(span))
+            upper_block, lower_block = block.copy(), block.copy()
+            upper_block[:, n_decision:] = -slack
+            lower_block[:, n_decision:] = slack
+            add(upper_block, np.full(select.size, -np.inf), np.zeros_like(offset_map), high, offset_map)
+            add(lower_block, low, offset_map, np.full(select.size, np.inf), np.zeros_like(offset_map))
+        else:
+            add(block, low, offset_map, high, offset_map)
+    return QP(
+        hessian=sparse.csc_matrix(hessian),
+        constraint_matrix=sparse.csc_matrix(np.vstack(rows)),
+        linear0=linear0,
+        linear_map=linear_map,
+        lower0=np.concatenate(lower0),
+        lower_map=np.vstack(lower_maps),
+        upper0=np.concatenate(upper0),
+        upper_map=np.vstack(upper_maps),
+        equality=np.concatenate(equal),
+        input_index=input_index,
+        n_moves=m,
+    )
+
+
+class _OSQPSolver:
+    """One OSQP workspace for a QP; ``solve(w)`` updates the vectors and warm-starts from the last solution.
+
+    Per step it calls the extension object that ``osqp.OSQP`` wraps (its
+    ``update_data_vec`` and ``solve``, as ``OSQP.update`` / ``OSQP.solve``
+    do): the wrapper re-imports its algebra module and rebuilds a namespace of
+    every info field on each call, which costs more than the solve itself on
+    QPs this small. Infinite bounds become OSQP_INFTY once, here, as the
+    wrapper would do every step (their rows do not depend on the parameter).
+    """
+
+    def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        self._osqp = osqp.OSQP()
+        q, low, high = qp.vectors(parameters)
+        self._osqp.setup(sparse.triu(qp.hessian, format="csc"), q, qp.constraint_matrix, low, high, **settings)
+        infinity = float(self._osqp.constant("OSQP_INFTY"))
+        self.qp = replace(qp, lower0=np.maximum(qp.lower0, -infinity), upper0=np.minimum(qp.upper0, infinity))
+        self._ext = getattr(self._osqp, "_solver", None)
+        if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
+            self._ext = None  # another osqp release: use the public API
+
+    def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
+        q, low, high = self.qp.vectors(parameters)
+        if self._ext is None:
+            self._osqp.update(q=q, l=low, u=high)
+            result = self._osqp.solve(raise_error=False)
+            info, x = result.info, result.x
+        else:
+            self._ext.update_data_vec(q=q, l=low, u=high)
+            self._ext.solve()
+            info, x = self._ext.info, np.array(self._ext.solution.x)
+        return (x if info.status_val in _OSQP_SUCCESS else None), info.status, info.iter
+
+
+_OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+class _DAQPSolver:
+    """One DAQP workspace (dual active set, warm-started from the last active set)."""
+
+    def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        import daqp  # optional dependency, imported only when asked for
+
+        self.qp = qp
+        n = qp.n_variables
+        sense = np.where(qp.equality, 5, 0).astype(np.int32)
+        self._model = daqp.Model()
+        q, low, high = qp.vectors(parameters)
+        exitflag, _ = self._model.setup(qp.hessian.toarray(), q, qp.constraint_matrix[n:].toarray(), high, low, sense)
+        if exitflag < 0:
+            raise ValueError(f"DAQP could not set up this QP (exit flag {exitflag}); its Hessian must be positive definite")
+        for key, value in settings.items():
+            self._model.settings[key] = value
+
+    def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
+        q, low, high = self.qp.vectors(parameters)
+        self._model.update(f=q, bupper=high, blower=low)
+        x, _, exitflag, info = self._model.solve()
+        return (x if exitflag > 0 else None), _DAQP_STATUS.get(exitflag, f"daqp exit {exitflag}"), info["iterations"]
+
+
+# DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
+_DAQP_STATUS = {1: "solved", 2: "solved (soft constraints violated)", -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex", -6: "initial point infeasible"}
+
+
+class MPCPolicy(LinearPolicy):
+    """Linear MPC on the nominal model with SB3's ``predict`` (DESIGN.md's formulation).
+
+    Each step solves, in deviations from the operating point and with
+    ``x_0`` the observed state::
+
+        min  sum_{i=1..p} |x_i - xs_i|_Q^2  (Q -> P_f at i = p if terminal_cost="lqr")
+           + sum_{j=0..m-1} |u_j - us_j|_R^2 + |u_j - u_{j-1}|_{R_delta}^2
+        s.t. x_{i+1} = Ad x_i + Bd u_i,  u_j = u_{m-1} for j >= m,
+             u_min <= u_j <= u_max,  |u_j - u_{j-1}| <= rate dt  (u_{-1} = u_prev observed),
+             x_min <= x_i <= x_max  (hard, soft with slacks, or none)
+
+    where ``(xs_i, us_{i-1})`` is the equilibrium whose output is ``r_{k+i}``
+    (the last previewed sample is held beyond the preview). The QP's matrices
+    do not depend on the state: the solver is set up once per env of a batch,
+    and each step only updates its vectors and warm-starts.
+
+    A failed solve never crashes an episode: a soft-constrained retry (when
+    the state bounds were hard), then the previous plan shifted by one step,
+    then saturated LQR; ``diagnostics[i]["fallback"]`` says which answered and
+    ``fallback_counts`` counts them. ``strict=True`` raises :class:`MPCSolveError`
+    instead.
+
+    Parameters
+    ----------
+    plant, limits, observation_layout
+        As :class:`~controllers._base.LinearPolicy`.
+    horizon : int
+        Prediction horizon p >= 1.
+    control_horizon : int
+        Control horizon 1 <= m <= p.
+    q, r : array_like, optional
+        State and input weights (matrix or diagonal); Bryson's rule if omitted.
+    r_delta : array_like
+        Input-rate weight (0 by default).
+    terminal_cost : {"none", "lqr"}
+        ``"lqr"`` puts the Riccati solution of (Ad, Bd, Q, R) on the last state.
+    state_constraints : {"hard", "soft", "none"}
+        How the limits' state bounds enter the QP.
+    soft_penalty : (float, float), optional
+        ``(rho1, rho2)`` of the slack cost; by default ``rho2`` is the QP's
+        cost scale and ``rho1 = 1000 rho2``, large enough that soft equals hard
+        whenever hard is feasible (checked in the tests).
+    formulation : {"condensed", "sparse"}
+        Inputs only, or states and inputs with the dynamics as equalities (for long horizons).
+    solver : {"osqp", "daqp"}
+        QP solver.
+    solver_settings : mapping, optional
+        Passed to the solver (OSQP: ``eps_abs``, ``max_iter``, ...).
+    strict : bool
+        Raise :class:`MPCSolveError` on a failed solve instead of falling back.
+    """
+
+    def __init__(
+        self,
+        plant: Any,
+        limits: Any,
+        observation_layout: Mapping[str, slice],
+        *,
+        horizon: int = 10,
+        control_horizon: int = 3,
+        q: ArrayLike | None = None,
+        r: ArrayLike | None = None,
+        r_delta: ArrayLike = 0.0,
+        terminal_cost: str = "none",
+        state_constraints: str = "hard",
+        soft_penalty: tuple[float, float] | None = None,
+        formulation: str = "condensed",
+        solver: str = "osqp",
+        solver_settings: Mapping[str, Any] | None = None,
+        strict: bool = False,
+    ) -> None:
+        super().__init__(plant, limits, observation_layout)
+        for name, value in [("horizon", horizon), ("control_horizon", control_horizon)]:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")
+        if control_horizon > horizon:
+            raise ValueError(f"`control_horizon` must be <= `horizon` ({horizon}), got {control_horizon}")
+        for name, value, options in [
+            ("terminal_cost", terminal_cost, TERMINAL_COSTS),
+            ("state_constraints", state_constraints, STATE_CONSTRAINTS),
+            ("formulation", formulation, FORMULATIONS),
+            ("solver", solver, SOLVERS),
+        ]:
+            if value not in options:
+                raise ValueError(f"`{name}` must be one of {list(options)}, got {value!r}")
+        if soft_penalty is not None and not (len(soft_penalty) == 2 and all(np.isfinite(v) and v > 0 for v in soft_penalty)):
+            raise ValueError(f"`soft_penalty` must be two positive numbers (rho1, rho2), got {soft_penalty!r}")
+        nx, nu = plant.n_states, plant.n_inputs
+        default_q, default_r = bryson_weights(plant, limits)
+        self.q = weight_matrix(default_q if q is None else q, "q", nx, positive_definite=False)
+        self.r = weight_matrix(default_r if r is None else r, "r", nu, positive_definite=True)
+        self.r_delta = weight_matrix(r_delta, "r_delta", nu, positive_definite=False)
+        self.horizon, self.control_horizon = int(horizon), int(control_horizon)
+        self.terminal_cost, self.state_constraints = terminal_cost, state_constraints
+        self.formulation, self.solver, self.strict = formulation, solver, bool(strict)
+        self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=self.r)
+        terminal = dlqr(plant.ad, plant.bd, self.q, self.r)[1] if terminal_cost == "lqr" else self.q
+        options = dict(
+            horizon=self.horizon,
+            control_horizon=self.control_horizon,
+            q=self.q,
+            r=self.r,
+            r_delta=self.r_delta,
+            terminal=terminal,
+            preview=self.reference_preview,
+            formulation=formulation,
+            soft_penalty=soft_penalty,
+        )
+        self.qp = build_qp(plant, limits, state_constraints=state_constraints, **options)
+        has_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
+        self.soft_qp = build_qp(plant, limits, state_constraints="soft", **options) if state_constraints == "hard" and has_bounds else None
+        # The solvers take the raw observation: theta = S obs - [x_op, u_op, y_op ...].
+        selection = self.selection()
+        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        self._observation_qp = self.qp.reparametrized(selection, -theta_op)
+        self._observation_soft_qp = None if self.soft_qp is None else self.soft_qp.reparametrized(selection, -theta_op)
+        self._nominal_observation = np.zeros(self.observation_size)
+        self._nominal_observation[selection.argmax(axis=1)] = theta_op
+        if solver == "osqp":
+            # No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
+            # says (osqp/osqp#785); the tolerances below give 1e-4 of the input range without it.
+            defaults = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
+            self._solver_class = _OSQPSolver
+        else:
+            defaults = {}
+            self._solver_class = _DAQPSolver
+        self.solver_settings = {**defaults, **(solver_settings or {})}
+        # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
+        self._action_op = self.to_action(plant.u_op)
+        self._solvers: list[_OSQPSolver | _DAQPSolver] = []
+        self._soft_solvers: list[_OSQPSolver | _DAQPSolver | None] = []
+        self._plans: list[NDArray[np.float64] | None] = []
+        self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "lqr": 0}
+
+    def _make_solver(self, qp: QP) -> _OSQPSolver | _DAQPSolver:
+        return self._solver_class(qp, self.solver_settings, self._nominal_observation)
+
+    @classmethod
+    def from_env(cls, env: Any, **options: Any) -> MPCPolicy:
+        """Build from an env's nominal model; ``q`` and ``r`` default to the preset's ``mpc_weights``."""
+        plant, limits, layout, params = env_model(env)
+        weights = getattr(params, "mpc_weights", None)
+        if weights is not None:
+            options.setdefault("q", weights.state)
+            options.setdefault("r", weights.input)
+        return cls(plant, limits, layout, **options)
+
+    def _grow(self, n: int) -> None:
+        while len(self._solvers) < n:
+            self._solvers.append(self._make_solver(self._observation_qp))
+            self._soft_solvers.append(None)
+            self._plans.append(None)
+        super()._grow(n)
+
+    def _reset(self, index: int) -> None:
+        self._plans[index] = None
+
+    def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        start = time.perf_counter()
+        nu, m, fallback = self.plant.n_inputs, self.control_horizon, None
+        solution, status, iterations = self._solvers[index].solve(observation)
+        qp = self.qp
+        if solution is None and self.strict:
+            x, u_prev, _ = self.split(observation)
+            raise MPCSolveError(f"MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
+        if solution is None and self._observation_soft_qp is not None:
+            if self._soft_solvers[index] is None:
+                self._soft_solvers[index] = self._make_solver(self._observation_soft_qp)
+            solution, status, more = self._soft_solvers[index].solve(observation)
+            iterations += more
+            qp, fallback = self.soft_qp, "soft"
+        if solution is not None:
+            plan = solution[qp.input_index : qp.input_index + m * nu]
+            self._plans[index] = plan
+        elif self._plans[index] is not None and m > 1:
+            previous = self._plans[index]
+            plan = np.concatenate([previous[nu:], previous[-nu:]])
+            self._plans[index] = plan
+            fallback = "shifted"
+        else:
+            self._plans[index] = None
+            fallback = "lqr"
+        if fallback is None:
+            action = self._action_op + plan[:nu]
+        else:
+            self.fallback_counts[fallback] += 1
+            action = self.lqr.action(observation) if fallback == "lqr" else self._action_op + plan[:nu]
+        return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}
