@@ -2,5 +2,6 @@
 
 from controllers.lqr import LQRPolicy, dlqr
 from controllers.mpc import MPCPolicy, MPCSolveError
+from controllers.pid import PIDPolicy, simc_gains
 
-__all__ = ["LQRPolicy", "MPCPolicy", "MPCSolveError", "dlqr"]
+__all__ = ["LQRPolicy", "MPCPolicy", "MPCSolveError", "PIDPolicy", "dlqr", "simc_gains"]

@@ -502,12 +502,20 @@ class MPCPolicy(LinearPolicy):
 
     @classmethod
     def from_env(cls, env: Any, **options: Any) -> MPCPolicy:
-        """Build from an env's nominal model; ``q`` and ``r`` default to the preset's ``mpc_weights``."""
+        """Build from an env's nominal model.
+
+        ``q``, ``r``, ``horizon`` and ``control_horizon`` default to the
+        preset's ``mpc_weights``, ``mpc_horizon`` and ``mpc_control_horizon``
+        when its params have them; any keyword of the constructor overrides.
+        """
         plant, limits, layout, params = env_model(env)
         weights = getattr(params, "mpc_weights", None)
         if weights is not None:
             options.setdefault("q", weights.state)
             options.setdefault("r", weights.input)
+        for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
+            if hasattr(params, field):
+                options.setdefault(option, getattr(params, field))
         return cls(plant, limits, layout, **options)
 
     def _grow(self, n: int) -> None:

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pam_envs.plant import Limits, LinearPlant, check_interval, check_positive
+from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = ["PRESETS", "DCMotorEnv", "DCMotorParams"]
@@ -51,6 +51,15 @@ class DCMotorParams:
         speed the 400 V converter leaves about 64 A, i.e. 125 rad/s^2.
     disturbance_range : (float, float)
         Span of random load torques T_L [N m].
+    lqr_weights, mpc_weights : Weights
+        Diagonal Q (current, speed) and R (voltage) the controllers default
+        to. Physical preset: a 1 rad/s speed error costs as much as 96 A of
+        current or 126 V of voltage (Bryson's rule with a 1 rad/s speed
+        tolerance and R raised tenfold), tuned so that MPC (p 10, m 3) tracks
+        random and sine references to about 0.5 % of the range while holding
+        96 A. Seed preset: the report's Q = diag(10, 1e4), R = 1.
+    mpc_horizon, mpc_control_horizon : int
+        Prediction and control horizons p and m the MPC defaults to.
     """
 
     resistance: float = 0.705
@@ -67,6 +76,10 @@ class DCMotorParams:
     reference_range: tuple[float, float] = (-91.0, 91.0)
     reference_max_rate: float = 100.0
     disturbance_range: tuple[float, float] = (-200.0, 200.0)
+    lqr_weights: Weights = Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,))
+    mpc_weights: Weights = Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,))
+    mpc_horizon: int = 10
+    mpc_control_horizon: int = 3
 
     uncertain_fields: ClassVar[tuple[str, ...]] = ("resistance", "inductance", "machine_constant", "inertia", "friction")
 
@@ -79,7 +92,17 @@ class DCMotorParams:
     @classmethod
     def seed(cls) -> DCMotorParams:
         """The report's setup: dt 4 ms, 0.2 s episodes, constraints off (|u|, |i|, |omega| <= 1e4)."""
-        return cls(dt=4e-3, duration=0.2, voltage_limit=1e4, current_limit=1e4, speed_limit=1e4, reference_max_rate=1e4)
+        report = Weights(state=(10.0, 1e4), input=(1.0,))
+        return cls(
+            dt=4e-3,
+            duration=0.2,
+            voltage_limit=1e4,
+            current_limit=1e4,
+            speed_limit=1e4,
+            reference_max_rate=1e4,
+            lqr_weights=report,
+            mpc_weights=report,
+        )
 
     def plant(self) -> LinearPlant:
         """The state-space model: states (current, speed), input voltage, output speed, load torque disturbance."""

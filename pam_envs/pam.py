@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pam_envs.plant import Limits, LinearPlant, check_interval, check_positive
+from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = ["PRESETS", "PAMEnv", "PAMParams"]
@@ -56,6 +56,16 @@ class PAMParams:
         Largest contraction speed a smooth reference asks for [m/s].
     disturbance_range : (float, float)
         Span of random external forces on the load [N] (positive opposes contraction).
+    lqr_weights, mpc_weights : Weights
+        Diagonal Q (contraction, velocity, pressure) and R (voltage) the
+        controllers default to. Physical preset: a 1 mm contraction error
+        costs as much as 3 bar of pressure or 5 V of input (velocity free),
+        tuned so that MPC (p 10, m 3) tracks random references to about 1.2 %
+        of the range. Seed preset: the report's MPC Q = diag(8000, 10, 100),
+        R = 1e-9, and LQR Q = diag(1e4, 10, 100), R = 1.
+    mpc_horizon, mpc_control_horizon : int
+        Prediction and control horizons p and m the MPC defaults to (the
+        report's 35 and 6 under ``"seed"``).
     """
 
     mass: float = 40.0
@@ -76,6 +86,10 @@ class PAMParams:
     reference_range: tuple[float, float] = (0.005, 0.055)
     reference_max_rate: float = 0.1
     disturbance_range: tuple[float, float] = (-50.0, 50.0)
+    lqr_weights: Weights = Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,))
+    mpc_weights: Weights = Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,))
+    mpc_horizon: int = 10
+    mpc_control_horizon: int = 3
 
     uncertain_fields: ClassVar[tuple[str, ...]] = ("mass", "stiffness", "damping", "force_gain", "time_constant", "regulator_gain")
 
@@ -115,6 +129,10 @@ class PAMParams:
             reference_range=(-1.0, 1.0),
             reference_max_rate=10.0,
             disturbance_range=(-0.1, 0.1),
+            lqr_weights=Weights(state=(1e4, 10.0, 100.0), input=(1.0,)),
+            mpc_weights=Weights(state=(8000.0, 10.0, 100.0), input=(1e-9,)),
+            mpc_horizon=35,
+            mpc_control_horizon=6,
         )
 
     def plant(self) -> LinearPlant:

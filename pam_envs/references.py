@@ -180,7 +180,8 @@ class Sine(ReferenceGenerator):
     frequency : float, optional
         Frequency [Hz]; two periods per episode if None.
     amplitude : float, optional
-        Amplitude (physical units); 80 % of the half range if None.
+        Amplitude (physical units); 80 % of the half range if None, less if
+        needed to keep the rate within the spec's ``max_rate``.
     offset : float, optional
         Centre; the middle of the range if None.
     phase : float, optional
@@ -195,7 +196,10 @@ class Sine(ReferenceGenerator):
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         frequency = 2.0 / spec.duration if self.frequency is None else self.frequency
         offset = 0.5 * (spec.low + spec.high) if self.offset is None else self.offset
-        amplitude = 0.4 * (spec.high - spec.low) if self.amplitude is None else self.amplitude
+        if self.amplitude is None:
+            amplitude = np.minimum(0.4 * (spec.high - spec.low), spec.max_rate / (2 * np.pi * frequency))
+        else:
+            amplitude = self.amplitude
         phase = rng.uniform(0, 2 * np.pi) if self.phase is None else self.phase
         wave = np.sin(2 * np.pi * frequency * spec.times + phase)[:, None]
         return np.broadcast_to(offset + amplitude * wave, (spec.n_samples, spec.low.size)).copy()

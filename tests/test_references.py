@@ -103,3 +103,10 @@ def test_rate_limit_moves_at_most_max_step():
 def test_bad_reference_arguments_raise(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_default_sine_respects_the_rate_limit():
+    s = spec(n=2001, dt=0.001, low=-91.0, high=91.0, start=0.0, max_rate=100.0)
+    values = Sine().generate(s, np.random.default_rng(0))[:, 0]
+    rate = np.abs(np.diff(values)).max() / s.dt
+    assert rate <= 100.0 * 1.001, rate
