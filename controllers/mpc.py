@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -241,8 +242,7 @@ def build_qp(
     linear0 = np.zeros(n)
     if soft:
         if soft_penalty is None:
-            scale = float(np.trace(hessian[:n_decision, :n_decision])) + p * float(np.sum(np.diag(q)[bounded] * span**2))
-            soft_penalty = (1e3 * scale, scale)
+            raise ValueError("soft state constraints need `soft_penalty` (rho1, rho2)")
         rho1, rho2 = soft_penalty
         hessian[n_decision:, n_decision:] = rho2 * np.eye(n_eps)
         linear0[n_decision:] = 0.5 * rho1
@@ -380,8 +380,10 @@ class MPCPolicy(LinearPolicy):
     and each step only updates its vectors and warm-starts.
 
     A failed solve never crashes an episode: a soft-constrained retry (when
-    the state bounds were hard), then the previous plan shifted by one step,
-    then saturated LQR; ``diagnostics[i]["fallback"]`` says which answered and
+    the state bounds were hard; always solved by DAQP, which handles the
+    slack QP in a few iterations where OSQP stalls), then the next move of
+    the last plan (while it has moves of its own left: m - 1 times), then
+    saturated LQR; ``diagnostics[i]["fallback"]`` says which answered and
     ``fallback_counts`` counts them. ``strict=True`` raises :class:`MPCSolveError`
     instead.
 
@@ -402,9 +404,15 @@ class MPCPolicy(LinearPolicy):
     state_constraints : {"hard", "soft", "none"}
         How the limits' state bounds enter the QP.
     soft_penalty : (float, float), optional
-        ``(rho1, rho2)`` of the slack cost; by default ``rho2`` is the QP's
-        cost scale and ``rho1 = 1000 rho2``, large enough that soft equals hard
-        whenever hard is feasible (checked in the tests).
+        ``(rho1, rho2)`` of the slack cost (slacks in units of each state's
+        bound span). By default ``rho1 = 10 c`` and ``rho2 = c / 1000`` with
+        ``c`` the cost of every bounded state off by its span and every input
+        by half its range over the horizon: large enough that soft equals hard
+        whenever hard is feasible (checked against the hard solution in the
+        tests). OSQP needs thousands of iterations on these slack QPs (the
+        slack's multiplier is huge when no bound needs relaxing); DAQP solves
+        them in a few, so the soft retry of hard constraints uses DAQP and
+        ``state_constraints="soft"`` with OSQP warns.
     formulation : {"condensed", "sparse"}
         Inputs only, or states and inputs with the dynamics as equalities (for long horizons).
     solver : {"osqp", "daqp"}
@@ -450,6 +458,12 @@ class MPCPolicy(LinearPolicy):
                 raise ValueError(f"`{name}` must be one of {list(options)}, got {value!r}")
         if soft_penalty is not None and not (len(soft_penalty) == 2 and all(np.isfinite(v) and v > 0 for v in soft_penalty)):
             raise ValueError(f"`soft_penalty` must be two positive numbers (rho1, rho2), got {soft_penalty!r}")
+        if state_constraints == "soft" and solver == "osqp":
+            warnings.warn(
+                "OSQP converges slowly on soft-constrained MPC QPs (thousands of iterations, often its "
+                "iteration limit); use solver='daqp', or the default state_constraints='hard', whose soft retry runs on DAQP",
+                stacklevel=3,
+            )
         nx, nu = plant.n_states, plant.n_inputs
         default_q, default_r = bryson_weights(plant, limits)
         self.q = weight_matrix(default_q if q is None else q, "q", nx, positive_definite=False)
@@ -460,6 +474,17 @@ class MPCPolicy(LinearPolicy):
         self.formulation, self.solver, self.strict = formulation, solver, bool(strict)
         self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=self.r)
         terminal = dlqr(plant.ad, plant.bd, self.q, self.r)[1] if terminal_cost == "lqr" else self.q
+        if soft_penalty is None:
+            # The cost of every bounded state off by its whole span, and every input by half its
+            # range, over the horizon: the scale against which a slack must be expensive.
+            bounded = np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)
+            span = np.where(np.isfinite(limits.state_upper - limits.state_lower), limits.state_upper - limits.state_lower, 1.0)
+            scale = horizon * float(np.sum(np.diag(self.q)[bounded] * span[bounded] ** 2))
+            scale += control_horizon * float(np.sum(np.diag(self.r) * (0.5 * (limits.input_upper - limits.input_lower)) ** 2))
+            # Measured multipliers of the hard QP's state rows (DAQP, random states) stay
+            # 100-1000 times below rho1 = 10 scale on both presets: exact, with margin.
+            soft_penalty = (10.0 * scale, 1e-3 * scale)
+        self.soft_penalty = (float(soft_penalty[0]), float(soft_penalty[1]))
         options = dict(
             horizon=self.horizon,
             control_horizon=self.control_horizon,
@@ -469,7 +494,7 @@ class MPCPolicy(LinearPolicy):
             terminal=terminal,
             preview=self.reference_preview,
             formulation=formulation,
-            soft_penalty=soft_penalty,
+            soft_penalty=self.soft_penalty,
         )
         self.qp = build_qp(plant, limits, state_constraints=state_constraints, **options)
         has_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
@@ -495,10 +520,17 @@ class MPCPolicy(LinearPolicy):
         self._solvers: list[_OSQPSolver | _DAQPSolver] = []
         self._soft_solvers: list[_OSQPSolver | _DAQPSolver | None] = []
         self._plans: list[NDArray[np.float64] | None] = []
+        self._plan_ages: list[int] = []
         self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "lqr": 0}
 
     def _make_solver(self, qp: QP) -> _OSQPSolver | _DAQPSolver:
         return self._solver_class(qp, self.solver_settings, self._nominal_observation)
+
+    def _make_soft_solver(self) -> _DAQPSolver:
+        # The soft retry always runs on DAQP: on these slack QPs OSQP's ADMM stalls for
+        # thousands of iterations (the slack bound's multiplier is about rho1), DAQP takes a few.
+        settings = self.solver_settings if self.solver == "daqp" else {}
+        return _DAQPSolver(self._observation_soft_qp, settings, self._nominal_observation)
 
     @classmethod
     def from_env(cls, env: Any, **options: Any) -> MPCPolicy:
@@ -523,6 +555,7 @@ class MPCPolicy(LinearPolicy):
             self._solvers.append(self._make_solver(self._observation_qp))
             self._soft_solvers.append(None)
             self._plans.append(None)
+            self._plan_ages.append(0)
         super()._grow(n)
 
     def _reset(self, index: int) -> None:
@@ -538,17 +571,19 @@ class MPCPolicy(LinearPolicy):
             raise MPCSolveError(f"MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
         if solution is None and self._observation_soft_qp is not None:
             if self._soft_solvers[index] is None:
-                self._soft_solvers[index] = self._make_solver(self._observation_soft_qp)
+                self._soft_solvers[index] = self._make_soft_solver()
             solution, status, more = self._soft_solvers[index].solve(observation)
             iterations += more
             qp, fallback = self.soft_qp, "soft"
         if solution is not None:
             plan = solution[qp.input_index : qp.input_index + m * nu]
-            self._plans[index] = plan
-        elif self._plans[index] is not None and m > 1:
+            self._plans[index], self._plan_ages[index] = plan, 0
+        elif self._plans[index] is not None and self._plan_ages[index] + 1 < m:
+            # The last plan still has moves of its own left: take the next one.
             previous = self._plans[index]
             plan = np.concatenate([previous[nu:], previous[-nu:]])
             self._plans[index] = plan
+            self._plan_ages[index] += 1
             fallback = "shifted"
         else:
             self._plans[index] = None
