@@ -123,7 +123,7 @@ class LinearPolicy(ABC):
     def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
         """Return env ``index``'s normalized action (before clipping to [-1, 1]) and its diagnostics."""
 
-    def _reset(self, index: int) -> None:
+    def _reset(self, index: int) -> None:  # noqa: B027  (an optional hook: stateless controllers keep the no-op)
         """Forget env ``index``'s memory (warm starts, integrators, plans)."""
 
     def reset(self) -> None:

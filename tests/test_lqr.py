@@ -1,9 +1,9 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ENV_IDS, PRESETS
 
 from controllers import LQRPolicy, dlqr
-from conftest import ENV_IDS, PRESETS
 
 
 def model(env_id, preset):

@@ -267,7 +267,7 @@ def test_sb3_evaluate_policy_runs_our_controllers_on_four_envs(env_id, name):
     policy = {"mpc": MPCPolicy, "lqr": LQRPolicy, "pid": PIDPolicy}[name].from_env(vec_env)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        rewards, lengths = evaluate_policy(policy, vec_env, n_eval_episodes=4, return_episode_rewards=True)
+        rewards, _ = evaluate_policy(policy, vec_env, n_eval_episodes=4, return_episode_rewards=True)
     assert len(rewards) == 4 and all(np.isfinite(rewards)) and all(r < 0 for r in rewards)
     assert len(policy.diagnostics) == 4
 
