@@ -101,7 +101,7 @@ class LinearPolicy(ABC):
     """
 
     def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice]) -> None:
-        self.plant, self.limits = plant, limits
+        self.plant, self.limits, self.observation_layout = plant, limits, observation_layout
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
         state, u_prev, reference = (observation_layout[k] for k in ("state", "u_prev", "reference"))
         if state.stop - state.start != nx or u_prev.stop - u_prev.start != nu:
