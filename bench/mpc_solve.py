@@ -149,11 +149,11 @@ def main() -> None:
         env = gym.make(env_id, **SCENARIOS[env_id])
         osqp_mpc = MPCPolicy.from_env(env, horizon=10, control_horizon=3)
         variants: list[tuple[str, Callable[[], LinearPolicy]]] = [
-            ("MPCPolicy osqp (condensed)", lambda: MPCPolicy.from_env(env, horizon=10, control_horizon=3)),
-            ("MPCPolicy daqp (condensed)", lambda: MPCPolicy.from_env(env, horizon=10, control_horizon=3, solver="daqp")),
-            ("cvxpy DPP + OSQP, warm start", lambda: CvxpyDPP(osqp_mpc)),
-            ("naive OSQP rebuilt every step", lambda: NaiveOSQP(osqp_mpc)),
-            ("unconstrained closed form (floor)", lambda: ClosedForm(osqp_mpc)),
+            ("MPCPolicy osqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3)),
+            ("MPCPolicy daqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="daqp")),
+            ("cvxpy DPP + OSQP, warm start", lambda m=osqp_mpc: CvxpyDPP(m)),
+            ("naive OSQP rebuilt every step", lambda m=osqp_mpc: NaiveOSQP(m)),
+            ("unconstrained closed form (floor)", lambda m=osqp_mpc: ClosedForm(m)),
         ]
         print(f"{env_id}: {SCENARIOS[env_id]}")
         print(f"  {'variant':34s} {'median':>10s} {'p99':>10s} {'vs cvxpy':>9s}")
