@@ -7,6 +7,7 @@ works without the import.
 from gymnasium.envs.registration import register
 
 from pam_envs.dc_motor import DCMotorEnv, DCMotorParams
+from pam_envs.emg import EMGProcessing, EMGRecording, EMGReference
 from pam_envs.pam import PAMEnv, PAMParams
 from pam_envs.plant import Limits, LinearPlant
 from pam_envs.references import (
@@ -24,6 +25,9 @@ __all__ = [
     "ArrayReference",
     "DCMotorEnv",
     "DCMotorParams",
+    "EMGProcessing",
+    "EMGRecording",
+    "EMGReference",
     "Limits",
     "LinearPlant",
     "PAMEnv",

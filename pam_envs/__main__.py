@@ -1,6 +1,6 @@
 """Demo: ``python -m pam_envs`` rolls out both envs and saves a picture of the episodes.
 
-The policy is open-loop feedforward: at each step it applies the steady-state
+The references are the envs' defaults (EMG-derived). The policy is open-loop feedforward: at each step it applies the steady-state
 input of the next reference sample (``LinearPlant.steady_state``), so the
 picture shows each plant's own dynamics against its reference. Feedback
 controllers (LQR, MPC, PID) live in ``controllers``.
@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,9 +20,9 @@ from matplotlib.image import imsave
 import pam_envs  # noqa: F401  (registers the ids)
 
 
-def feedforward_episode(env_id: str, seed: int) -> tuple[np.ndarray, float]:
-    """Run one episode of ``env_id`` under steady-state feedforward; return the last frame and the RMSE."""
-    env = gym.make(env_id, render_mode="rgb_array")
+def feedforward_episode(env_id: str, seed: int, **env_options: Any) -> tuple[np.ndarray, float, dict[str, Any]]:
+    """Run one episode of ``env_id`` under steady-state feedforward; return the last frame, the RMSE and the last info."""
+    env = gym.make(env_id, render_mode="rgb_array", **env_options)
     core = env.unwrapped
     plant, limits, layout = core.plant, core.limits, core.observation_layout
     obs, _ = env.reset(seed=seed)
@@ -35,7 +36,7 @@ def feedforward_episode(env_id: str, seed: int) -> tuple[np.ndarray, float]:
         done = terminated or truncated
     frame = env.render()
     env.close()
-    return frame, float(np.sqrt(np.mean(np.square(errors))))
+    return frame, float(np.sqrt(np.mean(np.square(errors)))), info
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
@@ -46,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     frames = []
     for env_id in ("DCMotor-v0", "PAM-v0"):
-        frame, rmse = feedforward_episode(env_id, args.seed)
+        frame, rmse, _ = feedforward_episode(env_id, args.seed)
         unit = gym.make(env_id).unwrapped.plant.output_units[0]
         print(f"{env_id:12s} feedforward tracking RMSE {rmse:.4g} {unit}")
         frames.append(frame)

@@ -5,14 +5,15 @@ environment's random generator, so the same seed gives the same reference for
 every policy. Every generator keeps its values inside ``[low, high]`` of the
 :class:`ReferenceSpec` it is given (the env's ``reference_range``).
 
-The same generators serve as disturbance signals (a load-torque step, a random
+:class:`~pam_envs.emg.EMGReference` (``"emg"``) lives in ``emg.py``. The
+same generators serve as disturbance signals (a load-torque step, a random
 force): the env hands them a spec whose range is the disturbance range.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,12 +91,17 @@ def rate_limit(values: ArrayLike, max_step: ArrayLike, start: ArrayLike) -> NDAr
     signal stays bounded.
     """
     values = np.asarray(values, dtype=np.float64)
-    max_step = np.broadcast_to(np.asarray(max_step, dtype=np.float64), values.shape[1:])
+    steps = np.broadcast_to(np.asarray(max_step, dtype=np.float64), values.shape[1:]).tolist()
+    starts = np.broadcast_to(np.asarray(start, dtype=np.float64), values.shape[1:]).tolist()
     out = np.empty_like(values)
-    current = np.asarray(start, dtype=np.float64).copy()
-    for k, target in enumerate(values):
-        current = current + np.clip(target - current, -max_step, max_step)
-        out[k] = current
+    # Sequential by nature; a loop on Python floats is ten times faster than on numpy rows.
+    for channel, (step, current) in enumerate(zip(steps, starts)):
+        limited = []
+        for target in values[:, channel].tolist():
+            change = target - current
+            current += step if change > step else -step if change < -step else change
+            limited.append(current)
+        out[:, channel] = limited
     return out
 
 
@@ -289,13 +295,20 @@ class ArrayReference(ReferenceGenerator):
         return out
 
 
-REFERENCES: dict[str, type[ReferenceGenerator]] = {
+def _emg() -> ReferenceGenerator:
+    from pam_envs.emg import EMGReference  # emg.py builds on this module: import it late
+
+    return EMGReference()
+
+
+REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
     "step": Step,
     "steps": Steps,
     "sine": Sine,
     "random": RandomReference,
+    "emg": _emg,
 }
-"""Reference names accepted by the envs' ``reference=`` option."""
+"""Reference names accepted by the envs' ``reference=`` option, each with its default settings."""
 
 
 def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGenerator:

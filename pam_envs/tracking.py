@@ -186,7 +186,7 @@ class TrackingEnv(gym.Env):
         self,
         params: PlantParams,
         *,
-        reference: str | ReferenceGenerator | ArrayLike = "steps",
+        reference: str | ReferenceGenerator | ArrayLike = "emg",
         reference_preview: int = 1,
         duration: float | None = None,
         limits: Mapping[str, float | tuple[float, float] | None] | None = None,

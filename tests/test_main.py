@@ -1,5 +1,6 @@
 import matplotlib.image
 import numpy as np
+import pytest
 
 from pam_envs.__main__ import feedforward_episode, main
 
@@ -12,7 +13,9 @@ def test_demo_saves_a_picture_of_both_envs(tmp_path, capsys):
     assert "DCMotor-v0" in out and "PAM-v0" in out
 
 
-def test_feedforward_tracks_the_pam_closely_at_steady_state():
-    # Open-loop inverse of the DC gain: the error is only the transients.
-    _, rmse = feedforward_episode("PAM-v0", seed=0)
-    assert np.isfinite(rmse) and rmse < 0.005, f"RMSE {rmse} m"
+def test_feedforward_reaches_a_constant_reference_exactly():
+    # Open-loop inverse of the DC gain: once the transient has died out the output is the reference.
+    _, rmse, info = feedforward_episode("PAM-v0", seed=0, reference=np.full(1200, 0.045))
+    # float32 actions resolve the input to ~3e-7 V, i.e. 2e-9 m of contraction.
+    assert info["output"][0] == pytest.approx(0.045, abs=1e-8)
+    assert 0 < rmse < 0.01

@@ -1,0 +1,459 @@
+"""Surface EMG: simulation, loading, the processing chain, and the reference it yields.
+
+The chain, in order (DESIGN.md, "References and EMG"): band-pass 20-450 Hz
+(Butterworth, order 4, SOS) -> optional 50/60 Hz notch -> full-wave
+rectification -> linear envelope (2nd-order Butterworth low-pass, 4 Hz causal
+inside an env, 6 Hz zero-phase offline) -> MVC normalization, clip to [0, 1]
+-> electromechanical delay (60 ms) -> mapping onto the plant's reference
+range (one channel: rest at the bottom of the range, or at zero if the range
+is signed; two channels: agonist minus antagonist, signed) -> resampling to
+the env's dt -> rate limit. Recordings that are already envelopes (NinaPro
+DB1, 100 Hz) skip the band-pass, notch and rectification.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.io
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
+
+__all__ = [
+    "EMGChain",
+    "EMGProcessing",
+    "EMGRecording",
+    "EMGReference",
+    "SAMPLE_RECORDING",
+    "load_recording",
+    "plot_emg_chain",
+    "process",
+    "simulate_activation",
+    "simulate_emg",
+    "write_sample_recording",
+]
+
+SAMPLE_RECORDING = Path(__file__).parent / "data" / "sample_emg.mat"
+"""A 12 s, 2-channel (agonist, antagonist) recording at 2 kHz made by :func:`write_sample_recording` (NinaPro layout)."""
+
+EMG_RATE = 2000.0
+"""Sampling rate of simulated EMG [Hz]."""
+EMG_STD_AT_MVC = 1.0
+"""Standard deviation of simulated EMG at full activation [mV]."""
+
+
+@dataclass(frozen=True)
+class EMGProcessing:
+    """Settings of the processing chain.
+
+    Parameters
+    ----------
+    band : (float, float)
+        Band-pass edges [Hz] (Butterworth, order ``band_order``, as SOS).
+    band_order : int
+        Order of the band-pass.
+    notch : float or None
+        Mains frequency to notch out [Hz] (50 or 60), or None.
+    notch_quality : float
+        Quality factor of the notch.
+    envelope_cutoff : float or None
+        Low-pass cut-off of the linear envelope [Hz]; 4 Hz causal, 6 Hz offline if None.
+    delay : float
+        Electromechanical delay added to the reference [s].
+    mvc : float, sequence of float, or None
+        Envelope level of a maximum voluntary contraction per channel
+        (signal units); the 99.5th percentile of the recording's envelope if None.
+    """
+
+    band: tuple[float, float] = (20.0, 450.0)
+    band_order: int = 4
+    notch: float | None = 50.0
+    notch_quality: float = 30.0
+    envelope_cutoff: float | None = None
+    delay: float = 0.06
+    mvc: float | Sequence[float] | None = None
+
+    def __post_init__(self) -> None:
+        low, high = self.band
+        if not 0 < low < high:
+            raise ValueError(f"EMGProcessing.band must satisfy 0 < low < high [Hz], got {self.band}")
+        if self.notch is not None and not self.notch > 0:
+            raise ValueError(f"EMGProcessing.notch must be a positive frequency [Hz] or None, got {self.notch}")
+        if self.envelope_cutoff is not None and not self.envelope_cutoff > 0:
+            raise ValueError(f"EMGProcessing.envelope_cutoff must be positive [Hz] or None, got {self.envelope_cutoff}")
+        if not self.delay >= 0:
+            raise ValueError(f"EMGProcessing.delay must be >= 0 [s], got {self.delay}")
+
+    def cutoff(self, causal: bool) -> float:
+        """Envelope cut-off [Hz]: the given one, else 4 Hz causal and 6 Hz offline."""
+        if self.envelope_cutoff is not None:
+            return self.envelope_cutoff
+        return 4.0 if causal else 6.0
+
+
+@dataclass(frozen=True, eq=False)
+class EMGRecording:
+    """EMG samples ``(n, channels)`` at ``rate`` Hz; ``enveloped`` if already rectified and smoothed.
+
+    Raises
+    ------
+    ValueError
+        For an empty array, a NaN or infinite sample, or a non-positive rate.
+    """
+
+    emg: NDArray[np.float64]
+    rate: float
+    enveloped: bool = False
+    stimulus: NDArray[np.int_] | None = None
+    source: str = "array"
+
+    def __post_init__(self) -> None:
+        emg = np.asarray(self.emg, dtype=np.float64)
+        emg = emg[:, None] if emg.ndim == 1 else emg
+        if emg.ndim != 2 or emg.size == 0:
+            raise ValueError(f"EMG in {self.source} is empty or not (samples, channels): shape {np.shape(self.emg)}")
+        bad = np.argwhere(~np.isfinite(emg))
+        if bad.size:
+            raise ValueError(f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0])}; clean or interpolate it first")
+        if not self.rate > 0:
+            raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
+        object.__setattr__(self, "emg", emg)
+
+    @property
+    def duration(self) -> float:
+        """Length [s]."""
+        return self.emg.shape[0] / self.rate
+
+
+def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, key: str = "emg") -> EMGRecording:
+    """Load EMG from ``.mat`` (NinaPro layout), ``.csv`` or ``.npy``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file. A ``.mat`` file needs the key ``key`` (samples x channels)
+        and may hold ``frequency`` [Hz] and ``stimulus`` / ``restimulus``
+        (movement labels); ``.csv`` (comma-separated, optional header row) and
+        ``.npy`` hold the samples only.
+    channels : sequence of int, optional
+        Columns to keep; all if None.
+    rate : float, optional
+        Sampling rate [Hz]; required unless a ``.mat`` file has ``frequency``.
+    enveloped : bool, optional
+        Whether the data are already envelopes; by default, when the rate is
+        below 1 kHz (NinaPro DB1's 100 Hz), which leaves no room for the 20-450 Hz band.
+
+    Raises
+    ------
+    ValueError
+        For an unknown extension, a missing key or rate, an empty array, a
+        NaN sample or a channel that does not exist; each message says what is expected.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    stimulus = None
+    if suffix == ".mat":
+        data = scipy.io.loadmat(path)
+        if key not in data:
+            found = sorted(k for k in data if not k.startswith("__"))
+            raise ValueError(f"{path.name} has no key {key!r}: a NinaPro-style .mat needs '{key}' (samples x channels), optionally 'frequency' and 'stimulus'/'restimulus'; found {found}")
+        emg = data[key]
+        if rate is None and "frequency" in data:
+            rate = float(np.squeeze(data["frequency"]))
+        for label in ("restimulus", "stimulus"):
+            if label in data:
+                stimulus = np.asarray(data[label]).reshape(-1)
+                break
+    elif suffix == ".csv":
+        try:
+            emg = np.loadtxt(path, delimiter=",", ndmin=2)
+        except ValueError:
+            emg = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=1)
+    elif suffix == ".npy":
+        emg = np.load(path)
+    else:
+        raise ValueError(f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy")
+    if rate is None:
+        raise ValueError(f"the sampling rate of {path.name} is unknown: pass `rate` [Hz] (or store 'frequency' in the .mat)")
+    emg = np.asarray(emg, dtype=np.float64)
+    if emg.ndim == 2 and channels is not None:
+        missing = [c for c in channels if not -emg.shape[1] <= c < emg.shape[1]]
+        if missing:
+            raise ValueError(f"{path.name} has {emg.shape[1]} channel(s); channels {missing} do not exist")
+        emg = emg[:, list(channels)]
+    if enveloped is None:
+        enveloped = rate < 1000.0
+    return EMGRecording(emg, float(rate), bool(enveloped), stimulus, source=path.name)
+
+
+def simulate_activation(duration: float, rate: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """A smooth random activation profile in [0, 1]: rest, holds, ramps and repeated contractions.
+
+    The profile is a sequence of segments (0.5-2.5 s each) of four kinds drawn
+    from ``rng``, joined by raised-cosine transitions and smoothed below 3 Hz.
+    """
+    n = max(1, int(round(duration * rate)))
+    out = np.empty(0)
+    level = 0.0
+    while out.size < n:
+        length = int(rng.uniform(0.5, 2.5) * rate)
+        t = np.arange(length) / rate
+        kind = rng.choice(["rest", "hold", "ramp", "repeat"], p=[0.25, 0.3, 0.2, 0.25])
+        if kind == "rest":
+            target = np.zeros(length)
+        elif kind == "hold":
+            target = np.full(length, rng.uniform(0.2, 0.9))
+        elif kind == "ramp":
+            target = np.linspace(rng.uniform(0.0, 0.4), rng.uniform(0.5, 1.0), length)
+        else:
+            peak, frequency = rng.uniform(0.4, 0.9), rng.uniform(0.5, 1.5)
+            target = peak * 0.5 * (1 - np.cos(2 * np.pi * frequency * t))
+        blend = min(length, int(0.3 * rate))
+        weight = 0.5 * (1 - np.cos(np.pi * np.arange(blend) / blend))
+        target[:blend] = level * (1 - weight) + target[:blend] * weight
+        out = np.concatenate([out, target])
+        level = out[-1]
+    return np.clip(signal.sosfiltfilt(butter_sos(2, 3.0, rate), out[:n]), 0.0, 1.0)
+
+
+def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *, baseline: float = 0.01, mains: float = 0.05) -> NDArray[np.float64]:
+    """Surface EMG [mV] for activation profiles ``(n,)`` or ``(n, channels)``.
+
+    Activation-modulated Gaussian noise band-limited to 20-450 Hz (standard
+    deviation ``EMG_STD_AT_MVC`` at full activation), plus white baseline
+    noise of standard deviation ``baseline`` and a 50 Hz mains line of
+    amplitude ``mains``.
+    """
+    activation = np.asarray(activation, dtype=np.float64)
+    shape = activation.shape
+    activation = activation.reshape(shape[0], -1)
+    carrier = signal.sosfilt(butter_sos(4, (20.0, 450.0), rate, "bandpass"), rng.standard_normal(activation.shape), axis=0)
+    carrier /= carrier.std(axis=0)
+    t = np.arange(shape[0])[:, None] / rate
+    phase = rng.uniform(0, 2 * np.pi, activation.shape[1])
+    emg = EMG_STD_AT_MVC * activation * carrier + baseline * rng.standard_normal(activation.shape) + mains * np.sin(2 * np.pi * 50.0 * t + phase)
+    return emg.reshape(shape)
+
+
+def butter_sos(order: int, cutoff: float | tuple[float, float], rate: float, btype: str = "lowpass") -> NDArray[np.float64]:
+    """Butterworth SOS; the design is cached (it costs more than filtering an episode)."""
+    return _butter_sos(order, cutoff, rate, btype).copy()  # scipy's sosfilt wants a writable array
+
+
+@lru_cache(maxsize=64)
+def _butter_sos(order: int, cutoff: float | tuple[float, float], rate: float, btype: str) -> NDArray[np.float64]:
+    return signal.butter(order, cutoff, btype=btype, fs=rate, output="sos")
+
+
+@lru_cache(maxsize=16)
+def _notch_sos(frequency: float, quality: float, rate: float) -> NDArray[np.float64]:
+    return signal.tf2sos(*signal.iirnotch(frequency, quality, fs=rate))
+
+
+def _filter(sos: NDArray[np.float64], x: NDArray[np.float64], causal: bool) -> NDArray[np.float64]:
+    return signal.sosfilt(sos, x, axis=0) if causal else signal.sosfiltfilt(sos, x, axis=0)
+
+
+def process(emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessing(), *, causal: bool = True, enveloped: bool = False) -> dict[str, NDArray[np.float64]]:
+    """Run the chain up to the unnormalized envelope; return every stage.
+
+    Parameters
+    ----------
+    emg : array_like, shape (n,) or (n, channels)
+        Raw EMG (or envelopes, with ``enveloped``).
+    rate : float
+        Sampling rate [Hz].
+    causal : bool
+        ``sosfilt`` (as inside an env) or zero-phase ``sosfiltfilt`` (offline).
+
+    Returns
+    -------
+    dict
+        ``raw``, ``filtered`` (band-passed and notched), ``rectified`` and ``envelope``.
+    """
+    raw = np.asarray(emg, dtype=np.float64)
+    if enveloped:
+        filtered = rectified = raw
+    else:
+        low, high = processing.band
+        if high >= rate / 2:
+            raise ValueError(f"a {rate:g} Hz recording cannot be band-passed up to {high:g} Hz; mark it `enveloped` or lower EMGProcessing.band")
+        filtered = _filter(butter_sos(processing.band_order, (low, high), rate, "bandpass"), raw, causal)
+        if processing.notch is not None:
+            filtered = _filter(_notch_sos(processing.notch, processing.notch_quality, rate).copy(), filtered, causal)
+        rectified = np.abs(filtered)
+    cutoff = processing.cutoff(causal)
+    envelope = _filter(butter_sos(2, cutoff, rate), rectified, causal)
+    return {"raw": raw, "filtered": filtered, "rectified": rectified, "envelope": envelope}
+
+
+@dataclass(frozen=True, eq=False)
+class EMGChain:
+    """Every stage of one episode's EMG reference, for plots and tests (EMG time base, then env time base)."""
+
+    rate: float
+    raw: NDArray[np.float64]
+    filtered: NDArray[np.float64]
+    envelope: NDArray[np.float64]
+    activation: NDArray[np.float64]
+    """Normalized envelope in [0, 1], delayed."""
+    true_activation: NDArray[np.float64] | None
+    """The simulated activation (None for recordings)."""
+    dt: float
+    reference: NDArray[np.float64]
+
+
+def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Normalized activations ``(n, 1 or 2)`` onto the range (rest at its bottom, or at zero when it is signed)."""
+    rest = np.where((low < 0) & (high > 0), 0.0, low)
+    if activation.shape[1] >= 2:  # agonist minus antagonist
+        drive = activation[:, :1] - activation[:, 1:2]
+        return rest + np.where(drive >= 0, drive * (high - rest), drive * (rest - low))
+    return rest + activation[:, :1] * (high - rest)
+
+
+@dataclass(frozen=True, eq=False)
+class EMGReference(ReferenceGenerator):
+    """A reference derived from EMG through the processing chain.
+
+    Parameters
+    ----------
+    source : {"simulated", "seed"} or EMGRecording
+        ``"simulated"``: random activation profiles (one channel, or an
+        agonist/antagonist pair when the range is signed) through
+        :func:`simulate_emg`. ``"seed"``: the report's demo signal, three sinc
+        bursts plus ``randn`` noise, low-passed and smoothed. A recording: a
+        segment of it, its start drawn from the env's RNG.
+    processing : EMGProcessing
+        Chain settings.
+    causal : bool
+        Causal filtering (the default: an env cannot look ahead); False for
+        zero-phase offline processing.
+    warmup : float
+        EMG processed before the episode starts and discarded, so causal
+        filters have settled [s].
+    """
+
+    source: str | EMGRecording = "simulated"
+    processing: EMGProcessing = field(default_factory=EMGProcessing)
+    causal: bool = True
+    warmup: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.source, str) and self.source not in ("simulated", "seed"):
+            raise ValueError(f"EMGReference source must be 'simulated', 'seed' or an EMGRecording, got {self.source!r}")
+        if not self.warmup >= 0:
+            raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
+
+    @classmethod
+    def from_file(cls, path: str | Path = SAMPLE_RECORDING, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, **options: Any) -> EMGReference:
+        """A reference from a recording on disk (see :func:`load_recording`); the shipped sample by default."""
+        return cls(source=load_recording(path, channels=channels, rate=rate, enveloped=enveloped), **options)
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        return self.chain(spec, rng).reference
+
+    def chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
+        """Run the whole chain for one episode and keep every stage."""
+        if spec.low.size != 1:
+            raise ValueError(f"EMG references drive one output, the env has {spec.low.size}")
+        if self.source == "seed":
+            return self._seed_chain(spec, rng)
+        signed = bool(spec.low[0] < 0 < spec.high[0])
+        processing = self.processing
+        span = spec.duration + spec.dt + processing.delay
+        true_activation = None
+        if isinstance(self.source, EMGRecording):
+            recording = self.source
+            rate = recording.rate
+            needed = int(np.ceil((span + self.warmup) * rate)) + 1
+            if recording.emg.shape[0] < needed:
+                raise ValueError(
+                    f"EMG recording {recording.source} lasts {recording.duration:.3g} s, shorter than one episode "
+                    f"({spec.duration:.3g} s plus {self.warmup:g} s warm-up and {processing.delay:g} s delay); use a longer recording or a shorter `duration`"
+                )
+            start = int(rng.integers(0, recording.emg.shape[0] - needed + 1))
+            raw = recording.emg[start : start + needed, : 2 if signed else 1]
+            enveloped = recording.enveloped
+        else:
+            rate = EMG_RATE
+            needed = int(np.ceil((span + self.warmup) * rate)) + 1
+            true_activation = np.column_stack([simulate_activation(needed / rate, rate, rng) for _ in range(2 if signed else 1)])
+            raw = simulate_emg(true_activation, rate, rng)
+            enveloped = False
+        stages = process(raw, rate, processing, causal=self.causal, enveloped=enveloped)
+        envelope = stages["envelope"]
+        if processing.mvc is not None:
+            mvc = np.broadcast_to(np.asarray(processing.mvc, dtype=np.float64), (envelope.shape[1],))
+        elif isinstance(self.source, EMGRecording):
+            mvc = np.percentile(process(self.source.emg[:, : envelope.shape[1]], rate, processing, causal=self.causal, enveloped=enveloped)["envelope"], 99.5, axis=0)
+        else:
+            mvc = np.full(envelope.shape[1], EMG_STD_AT_MVC * np.sqrt(2 / np.pi))  # mean of |N(0, s^2)|
+        normalized = np.clip(envelope / mvc, 0.0, 1.0)
+        # The episode starts after the warm-up; the delay shifts the activation later in time.
+        first = int(round(self.warmup * rate))
+        emg_times = (np.arange(normalized.shape[0]) - first) / rate
+        delayed = np.column_stack([np.interp(spec.times - processing.delay, emg_times, column) for column in normalized.T])
+        reference = rate_limit(_map(delayed, spec.low, spec.high), spec.max_rate * spec.dt, spec.start)
+        window = slice(first, first + int(round(spec.duration * rate)) + 1)
+        truth = None if true_activation is None else true_activation[window]
+        return EMGChain(rate, raw[window], stages["filtered"][window], envelope[window], normalized[window], truth, spec.dt, np.clip(reference, spec.low, spec.high))
+
+    def _seed_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
+        """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (50 ms)."""
+        rate = 1000.0
+        t = np.arange(int(round(spec.duration * rate)) + 1) / rate
+        centres, widths, heights = (0.25, 0.5, 0.75), (0.08, 0.05, 0.1), (1.0, -0.7, 0.8)
+        bursts = sum(h * np.sinc((t - c * spec.duration) / w) for c, w, h in zip(centres, widths, heights))
+        raw = bursts + 0.3 * rng.standard_normal(t.size)
+        filtered = signal.sosfiltfilt(butter_sos(4, 20.0, rate), raw)
+        smooth = np.convolve(filtered, np.ones(50) / 50, mode="same")
+        centre, half = 0.5 * (spec.low + spec.high), 0.45 * (spec.high - spec.low)
+        scaled = centre + half * smooth / np.abs(smooth).max()
+        reference = np.interp(spec.times, t, scaled)[:, None]
+        return EMGChain(rate, raw[:, None], filtered[:, None], smooth[:, None], (smooth / np.abs(smooth).max())[:, None], bursts[:, None], spec.dt, np.clip(reference, spec.low, spec.high))
+
+
+def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0, duration: float = 12.0) -> Path:
+    """Write the shipped sample: simulated agonist/antagonist EMG, NinaPro layout (``emg``, ``stimulus``, ``restimulus``, ``frequency``)."""
+    rng = np.random.default_rng(seed)
+    n = int(duration * EMG_RATE)
+    activation = np.column_stack([simulate_activation(duration, EMG_RATE, rng) for _ in range(2)])
+    emg = simulate_emg(activation, EMG_RATE, rng)
+    moving = (activation.max(axis=1) > 0.1).astype(np.int8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scipy.io.savemat(path, {"emg": emg.astype(np.float32), "stimulus": moving[:n, None], "restimulus": moving[:n, None], "frequency": EMG_RATE}, do_compression=True)
+    return path
+
+
+def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processing chain") -> Any:
+    """A matplotlib Figure: raw EMG, filtered, envelope (with the true activation if simulated), and the reference."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(9, 8))
+    axes = figure.subplots(4, 1, sharex=True)
+    t = np.arange(chain.raw.shape[0]) / chain.rate
+    for j in range(chain.raw.shape[1]):
+        axes[0].plot(t, chain.raw[:, j], linewidth=0.4, label=f"channel {j}")
+        axes[1].plot(t, chain.filtered[:, j], linewidth=0.4)
+        axes[2].plot(t, chain.activation[:, j], linewidth=1.2, label=f"normalized envelope, channel {j}")
+        if chain.true_activation is not None:
+            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, label=f"true activation, channel {j}")
+    axes[0].set_ylabel("raw EMG")
+    axes[1].set_ylabel("band-passed")
+    axes[2].set_ylabel("activation")
+    axes[2].legend(fontsize="x-small", loc="upper right")
+    axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, chain.reference[:, 0], color="black")
+    axes[3].set_ylabel(f"reference {units}".strip())
+    axes[3].set_xlabel("time [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
