@@ -27,11 +27,11 @@ from scipy import signal
 from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
 
 __all__ = [
+    "SAMPLE_RECORDING",
     "EMGChain",
     "EMGProcessing",
     "EMGRecording",
     "EMGReference",
-    "SAMPLE_RECORDING",
     "load_recording",
     "plot_emg_chain",
     "process",
@@ -121,7 +121,7 @@ class EMGRecording:
             raise ValueError(f"EMG in {self.source} is empty or not (samples, channels): shape {np.shape(self.emg)}")
         bad = np.argwhere(~np.isfinite(emg))
         if bad.size:
-            raise ValueError(f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0])}; clean or interpolate it first")
+            raise ValueError(f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0].tolist())}; clean or interpolate it first")
         if not self.rate > 0:
             raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
         object.__setattr__(self, "emg", emg)
@@ -199,7 +199,7 @@ def simulate_activation(duration: float, rate: float, rng: np.random.Generator) 
     The profile is a sequence of segments (0.5-2.5 s each) of four kinds drawn
     from ``rng``, joined by raised-cosine transitions and smoothed below 3 Hz.
     """
-    n = max(1, int(round(duration * rate)))
+    n = max(1, round(duration * rate))
     out = np.empty(0)
     level = 0.0
     while out.size < n:
@@ -398,18 +398,18 @@ class EMGReference(ReferenceGenerator):
             mvc = np.full(envelope.shape[1], EMG_STD_AT_MVC * np.sqrt(2 / np.pi))  # mean of |N(0, s^2)|
         normalized = np.clip(envelope / mvc, 0.0, 1.0)
         # The episode starts after the warm-up; the delay shifts the activation later in time.
-        first = int(round(self.warmup * rate))
+        first = round(self.warmup * rate)
         emg_times = (np.arange(normalized.shape[0]) - first) / rate
         delayed = np.column_stack([np.interp(spec.times - processing.delay, emg_times, column) for column in normalized.T])
         reference = rate_limit(_map(delayed, spec.low, spec.high), spec.max_rate * spec.dt, spec.start)
-        window = slice(first, first + int(round(spec.duration * rate)) + 1)
+        window = slice(first, first + round(spec.duration * rate) + 1)
         truth = None if true_activation is None else true_activation[window]
         return EMGChain(rate, raw[window], stages["filtered"][window], envelope[window], normalized[window], truth, spec.dt, np.clip(reference, spec.low, spec.high))
 
     def _seed_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
         """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (50 ms)."""
         rate = 1000.0
-        t = np.arange(int(round(spec.duration * rate)) + 1) / rate
+        t = np.arange(round(spec.duration * rate) + 1) / rate
         centres, widths, heights = (0.25, 0.5, 0.75), (0.08, 0.05, 0.1), (1.0, -0.7, 0.8)
         bursts = sum(h * np.sinc((t - c * spec.duration) / w) for c, w, h in zip(centres, widths, heights))
         raw = bursts + 0.3 * rng.standard_normal(t.size)
@@ -442,17 +442,18 @@ def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processin
     axes = figure.subplots(4, 1, sharex=True)
     t = np.arange(chain.raw.shape[0]) / chain.rate
     for j in range(chain.raw.shape[1]):
-        axes[0].plot(t, chain.raw[:, j], linewidth=0.4, label=f"channel {j}")
-        axes[1].plot(t, chain.filtered[:, j], linewidth=0.4)
-        axes[2].plot(t, chain.activation[:, j], linewidth=1.2, label=f"normalized envelope, channel {j}")
+        color = f"C{j}"
+        axes[0].plot(t, chain.raw[:, j], linewidth=0.4, color=color, alpha=0.7)
+        axes[1].plot(t, chain.filtered[:, j], linewidth=0.4, color=color, alpha=0.7)
+        axes[2].plot(t, chain.activation[:, j], linewidth=1.2, color=color, label=f"normalized envelope, channel {j}")
         if chain.true_activation is not None:
-            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, label=f"true activation, channel {j}")
+            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, color=color, label=f"true activation, channel {j}")
     axes[0].set_ylabel("raw EMG")
     axes[1].set_ylabel("band-passed")
     axes[2].set_ylabel("activation")
     axes[2].legend(fontsize="x-small", loc="upper right")
     axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, chain.reference[:, 0], color="black")
-    axes[3].set_ylabel(f"reference {units}".strip())
+    axes[3].set_ylabel(f"reference [{units}]" if units else "reference")
     axes[3].set_xlabel("time [s]")
     figure.suptitle(title)
     figure.tight_layout()
