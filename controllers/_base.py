@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LinearPolicy", "bryson_weights", "env_model", "weight_matrix"]
+__all__ = ["LinearPolicy", "bryson_weights", "env_model", "preset_weights", "weight_matrix"]
 
 
 def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
@@ -31,6 +31,15 @@ def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
             f"{type(core).__name__} lacks {missing}"
         )
     return core.plant, core.limits, core.observation_layout, getattr(core, "params", None)
+
+
+def preset_weights(params: Any, field: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with ``q`` and ``r`` defaulted to the preset's ``Weights`` in ``params.<field>``, when it has them."""
+    weights = getattr(params, field, None)
+    if weights is not None:
+        options.setdefault("q", weights.state)
+        options.setdefault("r", weights.input)
+    return options
 
 
 def weight_matrix(value: ArrayLike, name: str, size: int, *, positive_definite: bool) -> NDArray[np.float64]:

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
-from controllers._base import LinearPolicy, bryson_weights, env_model, weight_matrix
+from controllers._base import LinearPolicy, bryson_weights, env_model, preset_weights, weight_matrix
 
 __all__ = ["LQRPolicy", "dlqr"]
 
@@ -107,11 +107,7 @@ class LQRPolicy(LinearPolicy):
     def from_env(cls, env: Any, **options: Any) -> LQRPolicy:
         """Build from an env's nominal model; ``q`` and ``r`` default to the preset's ``lqr_weights``."""
         plant, limits, layout, params = env_model(env)
-        weights = getattr(params, "lqr_weights", None)
-        if weights is not None:
-            options.setdefault("q", weights.state)
-            options.setdefault("r", weights.input)
-        return cls(plant, limits, layout, **options)
+        return cls(plant, limits, layout, **preset_weights(params, "lqr_weights", options))
 
     def action(self, observation: NDArray[np.float64]) -> NDArray[np.float64]:
         """The law's normalized action for one observation (not yet clipped)."""

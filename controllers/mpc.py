@@ -13,7 +13,7 @@ import osqp
 from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 
-from controllers._base import LinearPolicy, bryson_weights, env_model, weight_matrix
+from controllers._base import LinearPolicy, bryson_weights, env_model, preset_weights, weight_matrix
 from controllers.lqr import LQRPolicy, dlqr
 
 __all__ = ["MPCPolicy", "MPCSolveError"]
@@ -518,7 +518,7 @@ class MPCPolicy(LinearPolicy):
         # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
         self._action_op = self.to_action(plant.u_op)
         self._solvers: list[_OSQPSolver | _DAQPSolver] = []
-        self._soft_solvers: list[_OSQPSolver | _DAQPSolver | None] = []
+        self._soft_solvers: list[_DAQPSolver | None] = []
         self._plans: list[NDArray[np.float64] | None] = []
         self._plan_ages: list[int] = []
         self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "lqr": 0}
@@ -541,10 +541,7 @@ class MPCPolicy(LinearPolicy):
         when its params have them; any keyword of the constructor overrides.
         """
         plant, limits, layout, params = env_model(env)
-        weights = getattr(params, "mpc_weights", None)
-        if weights is not None:
-            options.setdefault("q", weights.state)
-            options.setdefault("r", weights.input)
+        preset_weights(params, "mpc_weights", options)
         for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
             if hasattr(params, field):
                 options.setdefault(option, getattr(params, field))
