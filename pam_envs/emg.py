@@ -329,7 +329,7 @@ class EMGReference(ReferenceGenerator):
         ``"simulated"``: random activation profiles (one channel, or an
         agonist/antagonist pair when the range is signed) through
         :func:`simulate_emg`. ``"seed"``: the report's demo signal, three sinc
-        bursts plus ``randn`` noise, low-passed and smoothed. A recording: a
+        bursts plus ``randn`` noise, low-passed (20 Hz) and smoothed (150 ms). A recording: a
         segment of it, its start drawn from the env's RNG.
     processing : EMGProcessing
         Chain settings.
@@ -407,14 +407,14 @@ class EMGReference(ReferenceGenerator):
         return EMGChain(rate, raw[window], stages["filtered"][window], envelope[window], normalized[window], truth, spec.dt, np.clip(reference, spec.low, spec.high))
 
     def _seed_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
-        """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (50 ms)."""
+        """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (150 ms moving average)."""
         rate = 1000.0
         t = np.arange(round(spec.duration * rate) + 1) / rate
         centres, widths, heights = (0.25, 0.5, 0.75), (0.08, 0.05, 0.1), (1.0, -0.7, 0.8)
         bursts = sum(h * np.sinc((t - c * spec.duration) / w) for c, w, h in zip(centres, widths, heights))
         raw = bursts + 0.3 * rng.standard_normal(t.size)
         filtered = signal.sosfiltfilt(butter_sos(4, 20.0, rate), raw)
-        smooth = np.convolve(filtered, np.ones(50) / 50, mode="same")
+        smooth = np.convolve(filtered, np.ones(150) / 150, mode="same")
         centre, half = 0.5 * (spec.low + spec.high), 0.45 * (spec.high - spec.low)
         scaled = centre + half * smooth / np.abs(smooth).max()
         reference = np.interp(spec.times, t, scaled)[:, None]

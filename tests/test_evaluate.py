@@ -1,0 +1,93 @@
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+import evaluate
+
+TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2"]
+
+
+def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
+    code = evaluate.main([*TINY, "--output", str(tmp_path), "--run", "tiny"])
+    assert code == 0
+    folder = tmp_path / "tiny"
+    with open(folder / "episodes.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert len(rows) == 1 * 2 * 2 * 2
+    assert {r["controller"] for r in rows} == {"lqr", "mpc"} and {r["seed"] for r in rows} == {"0", "1"}
+    step_rows = [r for r in rows if r["scenario"] == "step"]
+    assert all(np.isfinite(float(r["rise_time"])) for r in step_rows)
+    with open(folder / "summary.csv") as stream:
+        summary = list(csv.DictReader(stream))
+    assert any(r["metric"] == "nrmse_pct" for r in summary)
+    meta = json.loads((folder / "summary.json").read_text())
+    assert meta["arguments"]["seeds"] == 2 and "numpy" in meta["versions"] and meta["summary"]
+    for name in ("tracking_PAM-v0_step.png", "tracking_PAM-v0_emg.png", "violations.png", "predict_time.png", "emg_chain_PAM-v0.png"):
+        assert (folder / name).stat().st_size > 1000, name
+    assert not (folder / "episodes.partial.jsonl").exists()
+    assert "NRMSE" in capsys.readouterr().out
+
+
+def test_workers_give_the_same_rows(tmp_path):
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "one"]) == 0
+    assert evaluate.main([*TINY, "--no-plots", "--workers", "2", "--output", str(tmp_path), "--run", "two"]) == 0
+    def rows(run):
+        with open(tmp_path / run / "episodes.csv") as stream:
+            return [{k: v for k, v in r.items() if not k.startswith("predict")} for r in csv.DictReader(stream)]
+    assert rows("one") == rows("two")
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid'\] or sb3:PATH"),
+        (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0'\]"),
+        (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
+        (["--scenarios", "ramp"], r"unknown scenario 'ramp'"),
+    ],
+)
+def test_bad_requests_exit_with_code_2_and_write_nothing(tmp_path, capsys, arguments, message):
+    import re
+
+    assert evaluate.main([*arguments, "--output", str(tmp_path / "out")]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unwritable_output_folder_exits_with_code_2(tmp_path, capsys):
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file where the folder should be")
+    assert evaluate.main([*TINY, "--output", str(blocked)]) == 2
+    assert "cannot write results to" in capsys.readouterr().err
+
+
+def test_a_failed_sweep_leaves_no_half_written_results(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = evaluate.run_episode
+
+    def failing(task, options, keep_trace):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("simulated crash")
+        return original(task, options, keep_trace)
+
+    monkeypatch.setattr(evaluate, "run_episode", failing)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "crash"])
+    files = sorted(os.listdir(tmp_path / "crash"))
+    assert files == ["episodes.partial.jsonl"], files
+    lines = (tmp_path / "crash" / "episodes.partial.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and json.loads(lines[0])["controller"] == "lqr", "finished episodes are kept"
+
+
+def test_reproduce_seed_writes_claims_and_figures(tmp_path, capsys):
+    assert evaluate.main(["--reproduce-seed", "--output", str(tmp_path), "--run", "seed"]) == 0
+    with open(tmp_path / "seed" / "claims.csv") as stream:
+        claims = {(r["experiment"], r["claim"]): r for r in csv.DictReader(stream)}
+    assert {e for e, _ in claims} == {"S1", "S2", "S3", "S4", "S5", "S6"}
+    holding = {e for (e, _), r in claims.items() if r["holds"] == "holds"}
+    assert {"S1", "S2", "S3", "S4"} <= holding, claims
+    assert len(list((tmp_path / "seed").glob("fig*.png"))) == 6

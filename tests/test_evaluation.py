@@ -1,0 +1,92 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers import LQRPolicy, MPCPolicy
+from pam_envs import Step
+from pam_envs.evaluation import Episode, rollout, score, step_response, summarize
+
+
+def handmade(errors, violations=(), predict=(), dt=0.1, reference=1.0):
+    n = len(errors)
+    t = dt * np.arange(1, n + 1)
+    output = reference + np.asarray(errors, dtype=float)
+    return Episode(
+        dt=dt,
+        time=t,
+        state=output[:, None],
+        output=output[:, None],
+        reference=np.full((n, 1), reference),
+        input=np.zeros((n, 1)),
+        input_requested=np.zeros((n, 1)),
+        violations={"x": np.asarray(violations if len(violations) else np.zeros(n), dtype=float)},
+        reward=np.zeros(n),
+        predict_time=np.asarray(predict if len(predict) else np.zeros(n), dtype=float),
+        initial_output=np.zeros(1),
+        initial_reference=np.zeros(1),
+        reference_range=(np.array([0.0]), np.array([2.0])),
+        output_names=("x",),
+        input_operating_point=np.zeros(1),
+        violation_scale={"x": 1.0},
+    )
+
+
+def test_score_tracking_metrics_by_hand():
+    metrics = score(handmade([3.0, -4.0, 0.0, 0.0]))
+    assert metrics["rmse"] == pytest.approx(np.sqrt(25 / 4))
+    assert metrics["nrmse_pct"] == pytest.approx(100 * 2.5 / 2.0)
+    assert metrics["iae"] == pytest.approx(7 * 0.1)
+    assert metrics["max_abs_error"] == 4.0
+
+
+def test_score_violation_integral_and_counts_by_hand():
+    metrics = score(handmade([0.0] * 5, violations=[0.0, 0.5, 2.0, 0.0, 1e-9]))
+    assert metrics["x.violating_steps"] == 2, "1e-9 is below the counting tolerance"
+    assert metrics["x.violation_fraction"] == pytest.approx(0.4)
+    assert metrics["x.peak"] == 2.0
+    assert metrics["x.integral"] == pytest.approx(2.5 * 0.1)
+    assert metrics["x.first_violation_time"] == pytest.approx(0.2)
+
+
+def test_score_predict_time_fraction_over_dt():
+    metrics = score(handmade([0.0] * 4, predict=[0.01, 0.2, 0.05, 0.3], dt=0.1))
+    assert metrics["predict_over_dt_fraction"] == 0.5
+    assert metrics["predict_max"] == 0.3 and metrics["predict_mean"] == pytest.approx(0.14)
+
+
+def test_step_response_of_a_first_order_lag_by_hand():
+    tau, dt = 0.5, 1e-3
+    t = dt * np.arange(1, 5001)
+    y = 2.0 * (1 - np.exp(-np.maximum(t - 1.0, 0) / tau))
+    metrics = step_response(t, y, 0.0, 2.0, 1.0)
+    assert metrics["rise_time"] == pytest.approx(tau * np.log(9), abs=2 * dt)
+    assert metrics["settling_time"] == pytest.approx(tau * np.log(50), abs=2 * dt)
+    assert metrics["overshoot_pct"] == 0.0
+    after = t[t >= 1.0]
+    tail = after[-(after.size // 10) :]  # the last 10 % of the time after the step
+    assert metrics["steady_state_error"] == pytest.approx(np.mean(2.0 * np.exp(-(tail - 1.0) / tau)), rel=1e-9)
+
+
+def test_summarize_gives_the_mean_inside_its_bootstrap_interval():
+    mean, low, high = summarize([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert mean == 3.0 and low < mean < high and 1.0 <= low and high <= 5.0
+    assert summarize([7.0]) == (7.0, 7.0, 7.0)
+    assert summarize([np.nan, 2.0, 2.0]) == (2.0, 2.0, 2.0)
+
+
+def test_mpc_holds_an_active_current_limit_where_lqr_violates_it():
+    counts = {}
+    for name, cls in (("lqr", LQRPolicy), ("mpc", MPCPolicy)):
+        env = gym.make("DCMotor-v0", params="seed", reference=Step(level=91.0, time=0.02), limits={"current": 1000})
+        counts[name] = score(rollout(env, cls.from_env(env), seed=0))["current.violating_steps"]
+    assert counts["mpc"] == 0 and counts["lqr"] > 0, counts
+
+
+def test_same_seed_same_rows():
+    import evaluate
+
+    task = ("PAM-v0", "emg", "mpc", 3)
+    first, _ = evaluate.run_episode(task, {}, keep_trace=False)
+    second, _ = evaluate.run_episode(task, {}, keep_trace=False)
+    timing = [k for k in first if k.startswith("predict")]
+    assert {k: v for k, v in first.items() if k not in timing} == {k: v for k, v in second.items() if k not in timing}
