@@ -416,15 +416,23 @@ def sweep(args: EvaluateArgs, plan: dict[str, list[str]], folder: Path) -> list[
 S5_LEVELS = (1.0, 0.25, 0.7, 0.0, -0.5, -1.0, -0.25, -0.75, 0.5, 0.0)
 
 
-def seed_pair(env_id: str, reference: Any, limits: dict[str, float] | None = None, options: dict[str, Any] | None = None) -> dict[str, Episode]:
-    """LQR and MPC (the preset's weights and horizons) on one ``"seed"``-preset episode."""
+def seed_pair(env_id: str, reference: Any, limits: dict[str, float] | None = None, options: dict[str, Any] | None = None, mpc_q: Sequence[float] | None = None) -> dict[str, Episode]:
+    """LQR and MPC (the preset's weights and horizons, or MPC's Q replaced) on one ``"seed"``-preset episode."""
     from controllers import LQRPolicy, MPCPolicy
 
     episodes = {}
     for name, policy_class in (("LQR", LQRPolicy), ("MPC", MPCPolicy)):
         env = gym.make(env_id, params="seed", reference=reference, limits=limits)
-        episodes[name] = rollout(env, policy_class.from_env(env), seed=0, options=options, metadata={"controller": name})
+        extra = {"q": mpc_q} if name == "MPC" and mpc_q is not None else {}
+        episodes[name] = rollout(env, policy_class.from_env(env, **extra), seed=0, options=options, metadata={"controller": name})
     return episodes
+
+
+def tracking_claim(rows: list[dict[str, Any]], experiment: str, text: str, episodes: dict[str, Episode]) -> None:
+    """Holds when MPC's RMSE is at most 10 % of the reference's span."""
+    span = float(np.ptp(episodes["MPC"].reference[:, 0]))
+    rmse = {name: float(np.sqrt(np.mean((e.output[:, 0] - e.reference[:, 0]) ** 2))) for name, e in episodes.items()}
+    claim(rows, experiment, text, f"RMSE {rmse['MPC']:.4f} = {100 * rmse['MPC'] / span:.1f} % of the reference's span (10 % allowed); LQR {rmse['LQR']:.4f}", rmse["MPC"] <= 0.1 * span)
 
 
 def plot_pair(episodes: dict[str, Episode], states: Sequence[tuple[int, str]], path: Path, title: str, bounds: dict[int, float] | None = None) -> None:
@@ -489,19 +497,16 @@ def reproduce(folder: Path, plots: bool = True) -> list[dict[str, Any]]:
           f"max |x1 - r| after 2 s: MPC {settled['MPC']:.2e}, LQR {settled['LQR']:.2e}; RMSE MPC {rmse['MPC']:.4f} vs LQR {rmse['LQR']:.4f}",
           settled["MPC"] <= 0.01 and abs(rmse["MPC"] - rmse["LQR"]) <= 0.05 * rmse["LQR"])
 
-    s5 = seed_pair("PAM-v0", Steps(levels=S5_LEVELS, interval=0.14, start_time=1.0))
-    span5 = float(np.ptp(s5["MPC"].reference[:, 0]))
-    rmse5 = {name: float(np.sqrt(np.mean((e.output[:, 0] - e.reference[:, 0]) ** 2))) for name, e in s5.items()}
-    claim(rows, "S5", "MPC tracks steps every 0.14 s (ten levels from 1 s)",
-          f"RMSE {rmse5['MPC']:.4f} = {100 * rmse5['MPC'] / span5:.1f} % of the reference's span (10 % allowed); LQR {rmse5['LQR']:.4f}",
-          rmse5["MPC"] <= 0.1 * span5)
-
+    s5_reference = Steps(levels=S5_LEVELS, interval=0.14, start_time=1.0)
+    s5 = seed_pair("PAM-v0", s5_reference)
+    tracking_claim(rows, "S5", "MPC tracks steps every 0.14 s (ten levels from 1 s)", s5)
     s6 = seed_pair("PAM-v0", EMGReference(source="seed"))
-    span = float(np.ptp(s6["MPC"].reference[:, 0]))
-    rmse6 = {name: float(np.sqrt(np.mean((e.output[:, 0] - e.reference[:, 0]) ** 2))) for name, e in s6.items()}
-    claim(rows, "S6", "MPC tracks the report-style EMG reference (three sinc bursts + noise, filtered, smoothed)",
-          f"RMSE {rmse6['MPC']:.4f} = {100 * rmse6['MPC'] / span:.1f} % of the reference's span (10 % allowed); LQR {rmse6['LQR']:.4f}",
-          rmse6["MPC"] <= 0.1 * span)
+    tracking_claim(rows, "S6", "MPC tracks the report-style EMG reference (three sinc bursts + noise, filtered, smoothed)", s6)
+    # The report put the raw reference on every state; with steady-state targets (DESIGN.md) its
+    # weights on x2 and x3 hold those states near equilibrium and slow the response down.
+    without = (8000.0, 0.0, 0.0)
+    tracking_claim(rows, "S5*", "as S5, MPC with the report's Q less its x2 and x3 weights: diag(8000, 0, 0)", seed_pair("PAM-v0", s5_reference, mpc_q=without))
+    tracking_claim(rows, "S6*", "as S6, MPC with Q = diag(8000, 0, 0)", seed_pair("PAM-v0", EMGReference(source="seed"), mpc_q=without))
 
     if plots:
         plot_pair(s1, dc_states, folder / "fig3_1_3_2_S1_lqr_vs_mpc.png", "S1 (figures 3.1/3.2): from 50 rad/s to rest, constraints off")

@@ -87,7 +87,7 @@ def test_reproduce_seed_writes_claims_and_figures(tmp_path, capsys):
     assert evaluate.main(["--reproduce-seed", "--output", str(tmp_path), "--run", "seed"]) == 0
     with open(tmp_path / "seed" / "claims.csv") as stream:
         claims = {(r["experiment"], r["claim"]): r for r in csv.DictReader(stream)}
-    assert {e for e, _ in claims} == {"S1", "S2", "S3", "S4", "S5", "S6"}
+    assert {e for e, _ in claims} == {"S1", "S2", "S3", "S4", "S5", "S6", "S5*", "S6*"}
     holding = {e for (e, _), r in claims.items() if r["holds"] == "holds"}
-    assert {"S1", "S2", "S3", "S4"} <= holding, claims
+    assert {"S1", "S2", "S3", "S4", "S5*", "S6*"} <= holding, claims
     assert len(list((tmp_path / "seed").glob("fig*.png"))) == 6
