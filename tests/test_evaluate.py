@@ -91,3 +91,29 @@ def test_reproduce_seed_writes_claims_and_figures(tmp_path, capsys):
     holding = {e for (e, _), r in claims.items() if r["holds"] == "holds"}
     assert {"S1", "S2", "S3", "S4", "S5*", "S6*"} <= holding, claims
     assert len(list((tmp_path / "seed").glob("fig*.png"))) == 6
+
+
+def test_env_options_reach_every_controller(tmp_path):
+    arguments = [*TINY, "--no-plots", "--mismatch", "0.1", "--noise", "0.001", "--disturbance", "random", "--preview", "3"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "options"]) == 0
+    meta = json.loads((tmp_path / "options" / "summary.json").read_text())
+    assert meta["arguments"]["preview"] == 3 and meta["arguments"]["disturbance"] == "random"
+    options = evaluate.env_options(evaluate.parse_args(arguments), "PAM-v0")
+    assert options["parameter_spread"] == 0.1 and options["reference_preview"] == 3
+    assert options["measurement_noise"] == pytest.approx({"contraction": 6e-5, "pressure": 6e-3})
+
+
+def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
+    from stable_baselines3 import PPO
+
+    import gymnasium as gym
+
+    model = PPO("MlpPolicy", gym.make("PAM-v0"), n_steps=64, batch_size=32, seed=0, device="cpu")
+    path = tmp_path / "ppo.zip"
+    model.save(path)
+    arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", f"sb3:{path}", "--seeds", "1", "--no-plots"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sb3"]) == 0
+    with open(tmp_path / "sb3" / "episodes.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["controller"] for r in rows] == ["lqr", f"sb3:{path}"]
+    assert float(rows[1]["nrmse_pct"]) > float(rows[0]["nrmse_pct"]), "an untrained agent tracks worse than LQR"
