@@ -104,9 +104,8 @@ def test_env_options_reach_every_controller(tmp_path):
 
 
 def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
-    from stable_baselines3 import PPO
-
     import gymnasium as gym
+    from stable_baselines3 import PPO
 
     model = PPO("MlpPolicy", gym.make("PAM-v0"), n_steps=64, batch_size=32, seed=0, device="cpu")
     path = tmp_path / "ppo.zip"
