@@ -354,13 +354,10 @@ def plot_predict_times(episodes: Sequence[Episode], path: Path) -> None:
 
 def plot_emg_chains(args: EvaluateArgs, folder: Path) -> None:
     from pam_envs.emg import plot_emg_chain
-    from pam_envs.references import ReferenceSpec
 
     for env_id in args.envs:
         core = gym.make(env_id).unwrapped
-        low, high = core.reference_range
-        spec = ReferenceSpec(core.episode_steps + 2, core.dt, low, high, np.clip(core.plant.y_op, low, high), np.full(low.shape, core.params.reference_max_rate))
-        chain = EMGReference().chain(spec, np.random.default_rng(args.first_seed))
+        chain = EMGReference().chain(core.reference_spec(), np.random.default_rng(args.first_seed))
         save_figure(plot_emg_chain(chain, units=core.plant.output_units[0], title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png")
 
 

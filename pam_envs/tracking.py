@@ -308,6 +308,16 @@ class TrackingEnv(gym.Env):
         plant = self.simulated_plant
         return plant.y_op + plant.c @ (np.asarray(x) - plant.x_op) + plant.d @ (np.asarray(u) - plant.u_op)
 
+    def reference_spec(self, start: ArrayLike | None = None) -> ReferenceSpec:
+        """What this env asks of a reference generator for one episode (its length, range, rate).
+
+        ``start`` is the output at the initial state (the operating point's if None), clipped to the range.
+        """
+        low, high = self.reference_range
+        start = self.plant.y_op if start is None else np.asarray(start, dtype=np.float64)
+        n_samples = self.episode_steps + self.reference_preview + 1
+        return ReferenceSpec(n_samples, self.dt, low, high, np.clip(start, low, high), np.full(low.shape, self.params.reference_max_rate))
+
     def _draw(self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool) -> NDArray[np.float64]:
         values = np.asarray(generator.generate(spec, rng), dtype=np.float64)
         if values.shape != (spec.n_samples, spec.low.size):
@@ -356,10 +366,8 @@ class TrackingEnv(gym.Env):
         self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
         self._k = 0
 
-        n_samples = self.episode_steps + self.reference_preview + 1
         y0 = self._output(self._x, self._u_prev)
-        low, high = self.reference_range
-        spec = ReferenceSpec(n_samples, self.dt, low, high, np.clip(y0, low, high), np.full(low.shape, self.params.reference_max_rate))
+        spec = self.reference_spec(y0)
         generator = make_reference(options["reference"]) if "reference" in options else self.reference
         self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
         self._reference_flat = self._reference.ravel().tolist()
@@ -368,7 +376,7 @@ class TrackingEnv(gym.Env):
             self._disturbance_rows = None
         else:
             d_low, d_high = (np.full(nw, v, dtype=np.float64) for v in self.params.disturbance_range)
-            d_spec = ReferenceSpec(n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
+            d_spec = ReferenceSpec(spec.n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
             disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
             self._disturbance_rows = [row + [1.0] for row in disturbance.tolist()]
         self._noise_rng = np.random.default_rng(noise_seed)

@@ -6,7 +6,6 @@ from scipy import signal
 
 from pam_envs import EMGProcessing, EMGReference
 from pam_envs.emg import EMG_RATE, SAMPLE_RECORDING, load_recording, plot_emg_chain, process, simulate_activation, simulate_emg
-from pam_envs.references import ReferenceSpec
 
 MEAN_ABS = np.sqrt(2 / np.pi)  # envelope of unit-variance EMG at full activation
 
@@ -52,9 +51,7 @@ def test_notch_removes_the_mains_line_by_30_db():
 
 def spec_of(env_id, **options):
     env = gym.make(env_id, **options).unwrapped
-    low, high = env.reference_range
-    n = env.episode_steps + env.reference_preview + 1
-    return env, ReferenceSpec(n, env.dt, low, high, np.clip(env.plant.y_op, low, high), np.full(1, env.params.reference_max_rate))
+    return env, env.reference_spec()
 
 
 SOURCES = {"simulated": lambda: EMGReference(), "sample file": lambda: EMGReference.from_file(SAMPLE_RECORDING)}
