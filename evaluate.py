@@ -58,7 +58,7 @@ class EvaluateArgs:
 
     envs: tuple[str, ...] = field(default=("DCMotor-v0", "PAM-v0"), metadata={"help": "env ids to evaluate"})
     scenarios: tuple[str, ...] = field(default=tuple(SCENARIOS), metadata={"help": f"reference scenarios, from {list(SCENARIOS)}"})
-    controllers: tuple[str, ...] = field(default=CONTROLLERS, metadata={"help": "lqr, mpc, pid, sb3:PATH (a model.zip); agents shipped in agents/<env>/ are added unless --no-agents"})
+    controllers: tuple[str, ...] = field(default=CONTROLLERS, metadata={"help": "lqr, mpc, pid, sb3:PATH (a model.zip of train.py); agents shipped in agents/<env>/*/ are added unless --no-agents"})
     seeds: int = field(default=5, metadata={"help": "episodes per env x scenario x controller (seeds first_seed, first_seed + 1, ...)"})
     first_seed: int = field(default=0, metadata={"help": "first episode seed"})
     preview: int = field(default=1, metadata={"help": "reference preview P given to every controller (information parity)"})
@@ -98,22 +98,27 @@ def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs:
 
 # ---------------------------------------------------------------- controllers and envs
 def shipped_agents(env_id: str) -> list[str]:
-    """``sb3:PATH`` specs of the agents shipped in ``agents/<env_id>/``."""
+    """``sb3:PATH`` specs of the agents shipped in ``agents/<env_id>/<name>/model.zip`` (train.py's output layout)."""
     folder = ROOT / "agents" / env_id
-    return [f"sb3:{path}" for path in sorted(folder.glob("*.zip"))] if folder.is_dir() else []
+    return [f"sb3:{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}" for path in sorted(folder.glob("*/model.zip"))]
+
+
+def display_name(spec: str) -> str:
+    """Short name of a controller spec for tables and legends: ``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``."""
+    if not spec.startswith("sb3:"):
+        return spec
+    path = Path(spec.removeprefix("sb3:"))
+    return f"sb3:{path.parent.name if path.name == 'model.zip' else path.stem}"
 
 
 def load_agent(path: str) -> Any:
-    """A Stable-Baselines3 model saved as ``model.zip``; its algorithm is found by trying each."""
-    from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+    """An agent saved by train.py (``model.zip``, with ``vecnormalize.pkl`` and ``args.json`` beside it when present)."""
+    from controllers.sb3 import SB3Policy
 
-    errors = []
-    for algorithm in (SAC, TD3, PPO, DDPG, A2C):
-        try:
-            return algorithm.load(path, device="cpu")
-        except Exception as err:  # each wrong algorithm fails differently
-            errors.append(f"{algorithm.__name__}: {err}")
-    raise EvaluationError(f"cannot load the SB3 agent {path}: " + "; ".join(errors))
+    try:
+        return SB3Policy.load(path)
+    except (FileNotFoundError, ValueError) as err:
+        raise EvaluationError(str(err)) from err
 
 
 def make_controller(spec: str, env: gym.Env) -> Any:
@@ -167,6 +172,13 @@ def validate(args: EvaluateArgs) -> dict[str, list[str]]:
             path = Path(spec.removeprefix("sb3:"))
             if not path.is_file():
                 raise EvaluationError(f"agent file {path} does not exist; train one with train.py or give the path of a model.zip")
+            trained = path.parent / "args.json"
+            if trained.is_file():
+                saved = json.loads(trained.read_text())
+                if saved.get("env", env_id) != env_id:
+                    raise EvaluationError(f"agent {path} was trained on {saved['env']}, not {env_id}")
+                if saved.get("preview", 1) != args.preview:
+                    raise EvaluationError(f"agent {path} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
         plan[env_id] = list(dict.fromkeys(specs))
     return plan
 
@@ -201,7 +213,8 @@ def run_episode(task: tuple[str, str, str, int], options: dict[str, Any], keep_t
     policy = make_controller(controller, env)
     episode = rollout(env, policy, seed, metadata={"env": env_id, "scenario": scenario, "controller": controller, "seed": seed})
     metrics = score(episode, step=step_of(episode) if scenario == "step" else None)
-    return {"env": env_id, "scenario": scenario, "controller": controller, "seed": seed, **metrics}, (episode if keep_trace else None)
+    given = {"preview": env.unwrapped.reference_preview}
+    return {"env": env_id, "scenario": scenario, "controller": controller, "seed": seed, **given, **metrics}, (episode if keep_trace else None)
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -233,7 +246,7 @@ def summary_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         groups[(row["env"], row["scenario"], row["controller"])].append(row)
     out = []
     for (env_id, scenario, controller), members in groups.items():
-        metrics = [k for k in members[0] if k not in ("env", "scenario", "controller", "seed")]
+        metrics = [k for k in members[0] if k not in ("env", "scenario", "controller", "seed", "preview")]
         for metric in metrics:
             mean, low, high = summarize([m[metric] for m in members if metric in m])
             out.append({"env": env_id, "scenario": scenario, "controller": controller, "metric": metric, "n": len(members), "mean": mean, "ci_low": low, "ci_high": high})
@@ -274,7 +287,7 @@ def print_table(rows: Sequence[dict[str, Any]], out: Any = None) -> None:
         predict = index[(env_id, scenario, controller, "predict_mean")]["mean"] * 1e6
         fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
         ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
-        print(f"{env_id:12s} {scenario:9s} {Path(controller).name:28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}", file=out)
+        print(f"{env_id:12s} {scenario:9s} {display_name(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}", file=out)
 
 
 # ---------------------------------------------------------------- plots
@@ -292,7 +305,7 @@ def plot_traces(episodes: Sequence[Episode], path: Path, title: str) -> None:
     first = episodes[0]
     top.plot(first.time, first.reference[:, 0], "k--", linewidth=1, label="reference")
     for episode in episodes:
-        label = Path(episode.metadata["controller"]).name
+        label = display_name(episode.metadata["controller"])
         top.plot(episode.time, episode.output[:, 0], linewidth=1.2, label=label)
         bottom.step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=label)
     top.set_ylabel(first.output_names[0])
@@ -321,7 +334,7 @@ def plot_violations(rows: Sequence[dict[str, Any]], path: Path) -> None:
                 members = [r for r in rows if (r["env"], r["scenario"], r["controller"]) == (env_id, scenario, controller)]
                 fractions = [max((v for k, v in m.items() if k.endswith(".violation_fraction")), default=0.0) for m in members]
                 heights.append(100 * float(np.mean(fractions)) if fractions else 0.0)
-            ax.bar(np.arange(len(scenarios)) + c * width, heights, width, label=Path(controller).name)
+            ax.bar(np.arange(len(scenarios)) + c * width, heights, width, label=display_name(controller))
         ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios)
         ax.set_ylabel("steps violating a constraint [%]")
         ax.set_title(env_id)
@@ -342,7 +355,7 @@ def plot_predict_times(episodes: Sequence[Episode], path: Path) -> None:
         controllers = list(dict.fromkeys(e.metadata["controller"] for e in mine))
         data = [np.concatenate([e.predict_time for e in mine if e.metadata["controller"] == c]) * 1e6 for c in controllers]
         ax.boxplot(data, showfliers=True, whis=(1, 99))
-        ax.set_xticks(range(1, len(controllers) + 1), [Path(c).name for c in controllers])
+        ax.set_xticks(range(1, len(controllers) + 1), [display_name(c) for c in controllers])
         ax.axhline(mine[0].dt * 1e6, color="tab:red", linestyle=":", label=f"dt = {mine[0].dt * 1e3:g} ms")
         ax.set_yscale("log")
         ax.set_ylabel("predict time [us]")
@@ -377,7 +390,7 @@ def sweep(args: EvaluateArgs, plan: dict[str, list[str]], folder: Path) -> list[
             log.flush()
             if episode is not None:
                 traces.append(episode)
-            progress.set_postfix_str(f"{row['env']} {row['scenario']} {Path(row['controller']).name} seed {row['seed']}")
+            progress.set_postfix_str(f"{row['env']} {row['scenario']} {display_name(row['controller'])} seed {row['seed']}")
             progress.update()
 
         if args.workers == 1:

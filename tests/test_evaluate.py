@@ -7,7 +7,7 @@ import pytest
 
 import evaluate
 
-TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2"]
+TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2", "--no-agents"]
 
 
 def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
@@ -110,7 +110,7 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
     model = PPO("MlpPolicy", gym.make("PAM-v0"), n_steps=64, batch_size=32, seed=0, device="cpu")
     path = tmp_path / "ppo.zip"
     model.save(path)
-    arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", f"sb3:{path}", "--seeds", "1", "--no-plots"]
+    arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", f"sb3:{path}", "--seeds", "1", "--no-plots", "--no-agents"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sb3"]) == 0
     with open(tmp_path / "sb3" / "episodes.csv") as stream:
         rows = list(csv.DictReader(stream))
