@@ -14,7 +14,6 @@ far are kept in ``episodes.partial.jsonl`` while the sweep runs.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -26,7 +25,7 @@ import time
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pam_envs import EMGReference, Sine, Step, Steps
+from pam_envs.cli import parse_dataclass
 from pam_envs.evaluation import Episode, rollout, score, summarize
 
 ROOT = Path(__file__).resolve().parent
@@ -75,25 +75,7 @@ class EvaluateArgs:
 
 def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs:
     """Command line -> :class:`EvaluateArgs` (one option per field)."""
-    parser = argparse.ArgumentParser(prog="evaluate.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for item in fields(EvaluateArgs):
-        flag = "--" + item.name.replace("_", "-")
-        help_text = f"{item.metadata['help']} (default: {item.default})"
-        if item.type in ("bool", bool):
-            parser.add_argument(flag, dest=item.name, action="store_true", help=help_text)
-        elif item.name in ("envs", "scenarios", "controllers"):
-            parser.add_argument(flag, dest=item.name, nargs="+", default=item.default, help=help_text)
-        elif item.name in ("seeds", "first_seed", "preview", "workers"):
-            parser.add_argument(flag, dest=item.name, type=int, default=item.default, help=help_text)
-        elif item.name in ("noise", "mismatch"):
-            parser.add_argument(flag, dest=item.name, type=float, default=item.default, help=help_text)
-        else:
-            parser.add_argument(flag, dest=item.name, default=item.default, help=help_text)
-    namespace = parser.parse_args(argv)
-    values = vars(namespace)
-    for name in ("envs", "scenarios", "controllers"):
-        values[name] = tuple(values[name])
-    return EvaluateArgs(**values)
+    return parse_dataclass(EvaluateArgs, argv, "evaluate.py", __doc__)
 
 
 # ---------------------------------------------------------------- controllers and envs

@@ -15,7 +15,6 @@ violations) on fixed seeds and the best model is kept. The output folder gets
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import shutil
@@ -31,6 +30,7 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.sb3 import ALGORITHMS, SB3Policy, algorithm_class
+from pam_envs.cli import parse_dataclass
 from pam_envs.evaluation import rollout, score
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
@@ -68,20 +68,8 @@ class TrainArgs:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
-    """Command line -> :class:`TrainArgs`."""
-    parser = argparse.ArgumentParser(prog="train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for item in fields(TrainArgs):
-        flag = "--" + item.name.replace("_", "-")
-        help_text = f"{item.metadata['help']} (default: {item.default})"
-        if item.name == "progress":
-            parser.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
-        elif item.type in ("bool", bool):
-            parser.add_argument(flag, dest=item.name, action="store_true", help=help_text)
-        elif item.name in ("timesteps", "n_envs", "seed", "preview", "eval_freq", "checkpoint_freq"):
-            parser.add_argument(flag, dest=item.name, type=int, default=item.default, help=help_text)
-        else:
-            parser.add_argument(flag, dest=item.name, default=item.default, help=help_text)
-    return TrainArgs(**vars(parser.parse_args(argv)))
+    """Command line -> :class:`TrainArgs` (one option per field)."""
+    return parse_dataclass(TrainArgs, argv, "train.py", __doc__)
 
 
 def make_vec_env(args: TrainArgs) -> Any:
