@@ -82,7 +82,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs:
 def shipped_agents(env_id: str) -> list[str]:
     """``sb3:PATH`` specs of the agents shipped in ``agents/<env_id>/<name>/model.zip`` (train.py's output layout)."""
     folder = ROOT / "agents" / env_id
-    return [f"sb3:{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}" for path in sorted(folder.glob("*/model.zip"))]
+    return [f"sb3:{os.path.relpath(path)}" for path in sorted(folder.glob("*/model.zip"))]
 
 
 def display_name(spec: str) -> str:

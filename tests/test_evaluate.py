@@ -116,3 +116,15 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
         rows = list(csv.DictReader(stream))
     assert [r["controller"] for r in rows] == ["lqr", f"sb3:{path}"]
     assert float(rows[1]["nrmse_pct"]) > float(rows[0]["nrmse_pct"]), "an untrained agent tracks worse than LQR"
+
+
+@pytest.mark.parametrize("env_id", ["PAM-v0", "DCMotor-v0"])
+def test_the_default_run_adds_and_scores_the_shipped_agent(tmp_path, env_id):
+    assert [evaluate.display_name(s) for s in evaluate.shipped_agents(env_id)] == ["sb3:sac"]
+    arguments = ["--envs", env_id, "--scenarios", "emg", "--controllers", "mpc", "--seeds", "1", "--no-plots"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "shipped"]) == 0
+    with open(tmp_path / "shipped" / "episodes.csv") as stream:
+        rows = {evaluate.display_name(r["controller"]): float(r["nrmse_pct"]) for r in csv.DictReader(stream)}
+    assert set(rows) == {"mpc", "sb3:sac"}
+    # The shipped agent tracks: within 10x of MPC's error on this episode (measured 1.2x on the PAM, 3.5x on the motor).
+    assert rows["sb3:sac"] < 10 * rows["mpc"], rows
