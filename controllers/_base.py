@@ -127,6 +127,43 @@ class LinearPolicy(ABC):
         self._u_half = 0.5 * (limits.input_upper - limits.input_lower)
         self.diagnostics: list[dict[str, Any]] = []
         self._n_envs = 0
+        self.estimator: Any = None
+        self._estimates: list[NDArray[np.float64] | None] = []
+
+    def _use_estimator(self, offset_free: Any) -> None:
+        """``offset_free``: False, True (a default :class:`DisturbanceEstimator` on the outputs) or an estimator.
+
+        The controller then acts on the estimated state and on the reference
+        minus the estimated output disturbance, which removes steady-state
+        error under model mismatch and constant loads.
+        """
+        if offset_free is False or offset_free is None:
+            return
+        from controllers.estimation import DisturbanceEstimator
+
+        estimator = DisturbanceEstimator(self.plant) if offset_free is True else offset_free
+        if not isinstance(estimator, DisturbanceEstimator):
+            raise TypeError(f"`offset_free` must be a bool or a DisturbanceEstimator, got {type(offset_free).__name__}")
+        missing = [name for name in self.plant.output_names if name not in estimator.measured]
+        if missing and tuple(estimator.measured) != tuple(self.plant.output_names):
+            raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
+        self.estimator = estimator
+        self._output_disturbance = [list(estimator.measured).index(name) for name in self.plant.output_names]
+
+    def _offset_free(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The observation with the estimated state and the disturbance-shifted reference."""
+        estimator = self.estimator
+        x, u_prev, _ = self.split(observation)
+        estimate = self._estimates[index]
+        if estimate is None:
+            estimate = estimator.initial(x)
+        else:
+            estimate = estimator.update(estimate, u_prev, estimator.measurement(x))
+        self._estimates[index] = estimate
+        shifted = observation.copy()
+        shifted[self._state] = estimator.state(estimate)
+        shifted[self._reference] -= np.tile(estimator.disturbance(estimate)[self._output_disturbance], self.reference_preview)
+        return shifted
 
     @abstractmethod
     def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
@@ -191,14 +228,15 @@ class LinearPolicy(ABC):
                 raise ValueError(f"episode_start must have one entry per env ({n}), got {starts.size}")
             for index in np.flatnonzero(np.broadcast_to(starts, (n,))):
                 self._reset(int(index))
+                self._estimates[int(index)] = None
         if obs.ndim == 1:
-            action, info = self._action(0, obs)
+            action, info = self._action(0, obs if self.estimator is None else self._offset_free(0, obs))
             self.diagnostics = [info]
             return np.minimum(np.maximum(action, -1.0), 1.0).astype(np.float32), state  # np.clip costs twice this
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []
         for index, row in enumerate(batch):
-            action, info = self._action(index, row)
+            action, info = self._action(index, row if self.estimator is None else self._offset_free(index, row))
             actions[index] = np.clip(action, -1.0, 1.0)
             diagnostics.append(info)
         self.diagnostics = diagnostics
@@ -206,4 +244,5 @@ class LinearPolicy(ABC):
 
     def _grow(self, n: int) -> None:
         """Make room for ``n`` envs' memory; subclasses extend their per-env lists here."""
+        self._estimates.extend([None] * (n - len(self._estimates)))
         self._n_envs = n

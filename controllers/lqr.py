@@ -74,6 +74,10 @@ class LQRPolicy(LinearPolicy):
         As :class:`~controllers._base.LinearPolicy`.
     q, r : array_like, optional
         Weights (matrix or diagonal); Bryson's rule from the limits if omitted.
+    offset_free : bool or DisturbanceEstimator
+        Act on a Kalman estimate of the state and an output disturbance
+        (:class:`~controllers.estimation.DisturbanceEstimator`), removing
+        steady-state error under mismatch and constant loads.
 
     Attributes
     ----------
@@ -85,8 +89,9 @@ class LQRPolicy(LinearPolicy):
         The pregain ``Kr = Nu + K Nx`` on the reference deviation.
     """
 
-    def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice], *, q: ArrayLike | None = None, r: ArrayLike | None = None) -> None:
+    def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice], *, q: ArrayLike | None = None, r: ArrayLike | None = None, offset_free: Any = False) -> None:
         super().__init__(plant, limits, observation_layout)
+        self._use_estimator(offset_free)
         default_q, default_r = bryson_weights(plant, limits)
         self.q = weight_matrix(default_q if q is None else q, "q", plant.n_states, positive_definite=False)
         self.r = weight_matrix(default_r if r is None else r, "r", plant.n_inputs, positive_definite=True)

@@ -421,6 +421,9 @@ class MPCPolicy(LinearPolicy):
         Passed to the solver (OSQP: ``eps_abs``, ``max_iter``, ...).
     strict : bool
         Raise :class:`MPCSolveError` on a failed solve instead of falling back.
+    offset_free : bool or DisturbanceEstimator
+        Solve from a Kalman estimate of the state with the targets shifted by
+        the estimated output disturbance (offset-free MPC).
     """
 
     def __init__(
@@ -441,8 +444,10 @@ class MPCPolicy(LinearPolicy):
         solver: str = "osqp",
         solver_settings: Mapping[str, Any] | None = None,
         strict: bool = False,
+        offset_free: Any = False,
     ) -> None:
         super().__init__(plant, limits, observation_layout)
+        self._use_estimator(offset_free)
         for name, value in [("horizon", horizon), ("control_horizon", control_horizon)]:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")

@@ -177,6 +177,9 @@ class TrackingEnv(gym.Env):
       every uncertain physical parameter of the simulated plant is multiplied
       by ``1 + U(-s, s)``, while ``plant`` stays the nominal model controllers
       are given.
+    - ``simulated_params``: params of the simulated plant when it should
+      differ from the nominal ``params`` in a known way (e.g. 20 % stiffer);
+      ``parameter_spread`` then perturbs these.
     - ``terminate_on_violation``, ``rate_weight``, ``violation_weight``, ``render_mode``.
     """
 
@@ -193,6 +196,7 @@ class TrackingEnv(gym.Env):
         measurement_noise: Mapping[str, float] | None = None,
         disturbance: float | str | ReferenceGenerator | ArrayLike | None = None,
         parameter_spread: float = 0.0,
+        simulated_params: PlantParams | None = None,
         terminate_on_violation: bool = False,
         rate_weight: float = 0.01,
         violation_weight: float = 1.0,
@@ -265,7 +269,10 @@ class TrackingEnv(gym.Env):
         self._u_span = (lim.input_upper - lim.input_lower).tolist()
         self._u_low, self._u_half = lim.input_lower.tolist(), (0.5 * (lim.input_upper - lim.input_lower)).tolist()
         self._x_obs_low, self._x_obs_high = self._obs_low[:nx].tolist(), self._obs_high[:nx].tolist()
-        self._set_simulated_plant(plant)
+        if simulated_params is not None and type(simulated_params) is not type(params):
+            raise TypeError(f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}")
+        self._simulated_params = params if simulated_params is None else simulated_params
+        self._set_simulated_plant(self._simulated_params.plant())
         self._k = 0
         self._x: list[float] = plant.x_op.tolist()
         self._u_prev: list[float] = np.clip(plant.u_op, lim.input_lower, lim.input_upper).tolist()
@@ -350,7 +357,8 @@ class TrackingEnv(gym.Env):
         if self.parameter_spread > 0:
             rng = np.random.default_rng(mismatch_seed)
             spread = self.parameter_spread
-            true_params = replace(self.params, **{f: getattr(self.params, f) * (1 + rng.uniform(-spread, spread)) for f in self.params.uncertain_fields})
+            base = self._simulated_params
+            true_params = replace(base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields})
             self._set_simulated_plant(true_params.plant())
         x0 = options.get("x0")
         if x0 is None:

@@ -328,3 +328,14 @@ def test_disturbance_on_a_plant_without_one_is_rejected():
                 return Limits(["u"], [-1.0], [1.0], ["x"], [-2.0], [2.0])
 
         TrackingEnv(Tiny(), disturbance=1.0)
+
+
+def test_simulated_params_set_the_true_plant_and_must_match_the_plant_type():
+    from pam_envs import DCMotorParams, PAMParams
+
+    stiffer = PAMParams(stiffness=20000.0)
+    env = gym.make("PAM-v0", simulated_params=stiffer)
+    assert env.unwrapped.simulated_plant.a[1, 0] == pytest.approx(-20000.0 / 40.0)
+    assert env.unwrapped.plant.a[1, 0] == pytest.approx(-16461.0 / 40.0), "controllers keep the nominal model"
+    with pytest.raises(TypeError, match=r"`simulated_params` must be a PAMParams like `params`, got DCMotorParams"):
+        gym.make("PAM-v0", simulated_params=DCMotorParams())
