@@ -56,6 +56,7 @@ class TrainArgs:
     subprocess: bool = field(default=False, metadata={"help": "SubprocVecEnv instead of DummyVecEnv"})
     seed: int = field(default=0, metadata={"help": "seed of the agent and the training envs"})
     preview: int = field(default=1, metadata={"help": "reference preview P in the observation (give evaluate.py the same)"})
+    spread: float = field(default=0.0, metadata={"help": "domain randomization: parameter_spread of the training envs' simulated plant"})
     output: str | None = field(default=None, metadata={"help": "output folder (default: runs/<env>-<algo>-<seed>)"})
     eval_freq: int = field(default=10_000, metadata={"help": "evaluate every this many env steps (0: never)"})
     checkpoint_freq: int = field(default=50_000, metadata={"help": "checkpoint every this many env steps (0: never)"})
@@ -77,7 +78,7 @@ def make_vec_env(args: TrainArgs) -> Any:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     return sb3_make_vec_env(
-        args.env, n_envs=args.n_envs, seed=args.seed, env_kwargs={"reference_preview": args.preview},
+        args.env, n_envs=args.n_envs, seed=args.seed, env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},
         vec_env_cls=SubprocVecEnv if args.subprocess else DummyVecEnv,
     )
 
