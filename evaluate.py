@@ -38,7 +38,16 @@ from pam_envs.cli import parse_dataclass
 from pam_envs.evaluation import Episode, rollout, score, summarize
 
 ROOT = Path(__file__).resolve().parent
-CONTROLLERS = ("lqr", "mpc", "pid")
+CONTROLLERS = ("lqr", "mpc", "pid", "mpc-of", "lqr-of")
+"""Controller names; ``-of``: offset-free (Kalman estimate of state and output disturbance). The default run uses the first three."""
+DEFAULT_CONTROLLERS = ("lqr", "mpc", "pid")
+MISMATCH_LEVELS = (-0.3, -0.15, 0.0, 0.15, 0.3)
+"""Relative perturbations of the mismatch sweep."""
+MISMATCH_AXES = {
+    "DCMotor-v0": ("inertia", "resistance", "inductance", "load"),
+    "PAM-v0": ("mass", "stiffness", "time_constant", "load"),
+}
+"""Parameters the sweep perturbs; ``load`` is a load-disturbance step of that fraction of the disturbance range."""
 SCENARIOS = {
     "step": lambda: Step(),
     "steps": lambda: Steps(),
@@ -58,7 +67,7 @@ class EvaluateArgs:
 
     envs: tuple[str, ...] = field(default=("DCMotor-v0", "PAM-v0"), metadata={"help": "env ids to evaluate"})
     scenarios: tuple[str, ...] = field(default=tuple(SCENARIOS), metadata={"help": f"reference scenarios, from {list(SCENARIOS)}"})
-    controllers: tuple[str, ...] = field(default=CONTROLLERS, metadata={"help": "lqr, mpc, pid, sb3:PATH (a model.zip of train.py); agents shipped in agents/<env>/*/ are added unless --no-agents"})
+    controllers: tuple[str, ...] = field(default=DEFAULT_CONTROLLERS, metadata={"help": "lqr, mpc, pid, sb3:PATH (a model.zip of train.py); agents shipped in agents/<env>/*/ are added unless --no-agents"})
     seeds: int = field(default=5, metadata={"help": "episodes per env x scenario x controller (seeds first_seed, first_seed + 1, ...)"})
     first_seed: int = field(default=0, metadata={"help": "first episode seed"})
     preview: int = field(default=1, metadata={"help": "reference preview P given to every controller (information parity)"})
@@ -71,6 +80,7 @@ class EvaluateArgs:
     no_agents: bool = field(default=False, metadata={"help": "do not add the agents shipped in agents/"})
     no_plots: bool = field(default=False, metadata={"help": "write no figures"})
     reproduce_seed: bool = field(default=False, metadata={"help": "run the report's experiments S1-S6 instead of the sweep"})
+    sweep: str | None = field(default=None, metadata={"help": "'mismatch': controllers designed on the nominal model against perturbed plants (heat maps)"})
 
 
 def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs:
@@ -107,10 +117,10 @@ def make_controller(spec: str, env: gym.Env) -> Any:
     """A policy with SB3's predict for a controller spec."""
     from controllers import LQRPolicy, MPCPolicy, PIDPolicy
 
-    if spec == "lqr":
-        return LQRPolicy.from_env(env)
-    if spec == "mpc":
-        return MPCPolicy.from_env(env)
+    if spec in ("lqr", "lqr-of"):
+        return LQRPolicy.from_env(env, offset_free=spec.endswith("-of"))
+    if spec in ("mpc", "mpc-of"):
+        return MPCPolicy.from_env(env, offset_free=spec.endswith("-of"))
     if spec == "pid":
         return PIDPolicy.from_env(env)
     return load_agent(spec.removeprefix("sb3:"))
@@ -188,14 +198,14 @@ def step_of(episode: Episode) -> tuple[float, float, float] | None:
     return float(episode.initial_output[0]), float(reference[-1]), float(episode.time[changed[0]] - episode.dt)
 
 
-def run_episode(task: tuple[str, str, str, int], options: dict[str, Any], keep_trace: bool) -> tuple[dict[str, Any], Episode | None]:
-    """One paired episode: the row for ``episodes.csv`` and, if asked, the recorded episode."""
+def run_episode(task: tuple[str, str, str, int], options: dict[str, Any], keep_trace: bool, extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], Episode | None]:
+    """One paired episode: the row for ``episodes.csv`` (with ``extra`` columns) and, if asked, the recorded episode."""
     env_id, scenario, controller, seed = task
     env = gym.make(env_id, reference=SCENARIOS[scenario](), **options)
     policy = make_controller(controller, env)
     episode = rollout(env, policy, seed, metadata={"env": env_id, "scenario": scenario, "controller": controller, "seed": seed})
     metrics = score(episode, step=step_of(episode) if scenario == "step" else None)
-    given = {"preview": env.unwrapped.reference_preview}
+    given = {"preview": env.unwrapped.reference_preview, **(extra or {})}
     return {"env": env_id, "scenario": scenario, "controller": controller, "seed": seed, **given, **metrics}, (episode if keep_trace else None)
 
 
@@ -520,6 +530,98 @@ def run_reproduce(folder: Path, args: EvaluateArgs) -> list[dict[str, Any]]:
     return rows
 
 
+# ---------------------------------------------------------------- the mismatch sweep
+def mismatch_options(env_id: str, axis: str, level: float, base: dict[str, Any]) -> dict[str, Any]:
+    """Env options of one sweep cell: the simulated plant's ``axis`` scaled by ``1 + level``, or a load step."""
+    from dataclasses import replace as replace_field
+
+    options = dict(base)
+    params = gym.make(env_id).unwrapped.params
+    if axis == "load":
+        high = params.disturbance_range[1]
+        options["disturbance"] = Step(level=level * high, time=0.25 * params.duration, initial=0.0)
+    else:
+        options["simulated_params"] = replace_field(params, **{axis: getattr(params, axis) * (1 + level)})
+    return options
+
+
+def mismatch_sweep(args: EvaluateArgs, plan: dict[str, list[str]], folder: Path) -> list[dict[str, Any]]:
+    """Every controller, designed on the nominal model, against each perturbed plant; heat maps of NRMSE and violations."""
+    jobs = []
+    for env_id in args.envs:
+        base = env_options(args, env_id)
+        for axis in MISMATCH_AXES[env_id]:
+            for level in MISMATCH_LEVELS:
+                options = mismatch_options(env_id, axis, level, base)
+                for scenario in args.scenarios:
+                    for controller in plan[env_id]:
+                        for seed in range(args.first_seed, args.first_seed + args.seeds):
+                            jobs.append(((env_id, scenario, controller, seed), options, {"axis": axis, "level": level}))
+    rows: list[dict[str, Any]] = []
+    with tqdm(total=len(jobs), desc="mismatch sweep", unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5) as progress:
+        if args.workers == 1:
+            for task, options, extra in jobs:
+                rows.append(run_episode(task, options, False, extra)[0])
+                progress.update()
+        else:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                for future in as_completed([pool.submit(run_episode, task, options, False, extra) for task, options, extra in jobs]):
+                    rows.append(future.result()[0])
+                    progress.update()
+    rows.sort(key=lambda r: (r["env"], MISMATCH_AXES[r["env"]].index(r["axis"]), r["level"], r["controller"], r["scenario"], r["seed"]))
+    write_atomic(folder / "sweep.csv", csv_text(rows))
+    cells = sweep_cells(rows)
+    write_atomic(folder / "summary.json", json.dumps({"arguments": asdict(args), "versions": versions(), "commit": commit(), "sweep": cells}, indent=1, default=float))
+    print(f"{'env':12s} {'controller':16s} {'mean NRMSE %':>13s} {'worst NRMSE %':>14s} {'violating steps %':>18s}")
+    for env_id in args.envs:
+        for controller in plan[env_id]:
+            mine = [c for c in cells if c["env"] == env_id and c["controller"] == controller]
+            print(f"{env_id:12s} {display_name(controller):16s} {np.mean([c['nrmse_pct'] for c in mine]):13.2f} {max(c['nrmse_pct'] for c in mine):14.2f} {100 * np.mean([c['violation_fraction'] for c in mine]):18.2f}")
+    if not args.no_plots:
+        for env_id in args.envs:
+            plot_heat_maps([c for c in cells if c["env"] == env_id], plan[env_id], env_id, folder / f"sweep_{env_id}.png")
+    return rows
+
+
+def sweep_cells(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean NRMSE and violating fraction per env, controller, axis and level (over scenarios and seeds)."""
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        groups[(row["env"], row["controller"], row["axis"], row["level"])].append(row)
+    cells = []
+    for (env_id, controller, axis, level), members in groups.items():
+        violation = [max((v for k, v in m.items() if k.endswith(".violation_fraction")), default=0.0) for m in members]
+        cells.append({"env": env_id, "controller": controller, "axis": axis, "level": level, "n": len(members),
+                      "nrmse_pct": float(np.mean([m["nrmse_pct"] for m in members])), "violation_fraction": float(np.mean(violation))})
+    return cells
+
+
+def plot_heat_maps(cells: Sequence[dict[str, Any]], controllers: Sequence[str], env_id: str, path: Path) -> None:
+    """NRMSE (top row) and violating-step percentage (bottom row) per parameter x perturbation, one column per controller."""
+    from matplotlib.figure import Figure
+
+    axes_names = MISMATCH_AXES[env_id]
+    figure = Figure(figsize=(3.1 * len(controllers), 6.4))
+    grid = np.atleast_2d(figure.subplots(2, len(controllers), squeeze=False))
+    for column, controller in enumerate(controllers):
+        for row, (key, label, scale) in enumerate((("nrmse_pct", "NRMSE %", 1.0), ("violation_fraction", "violating %", 100.0))):
+            values = np.full((len(axes_names), len(MISMATCH_LEVELS)), np.nan)
+            for cell in cells:
+                if cell["controller"] == controller:
+                    values[axes_names.index(cell["axis"]), MISMATCH_LEVELS.index(cell["level"])] = scale * cell[key]
+            ax = grid[row, column]
+            image = ax.imshow(values, cmap="viridis" if row == 0 else "magma", aspect="auto")
+            for (i, j), value in np.ndenumerate(values):
+                ax.text(j, i, f"{value:.1f}", ha="center", va="center", fontsize=7, color="white" if value < np.nanmax(values) * 0.6 else "black")
+            ax.set_xticks(range(len(MISMATCH_LEVELS)), [f"{100 * v:+.0f}%" for v in MISMATCH_LEVELS], fontsize=7)
+            ax.set_yticks(range(len(axes_names)), axes_names if column == 0 else [""] * len(axes_names), fontsize=8)
+            ax.set_title(f"{display_name(controller)}: {label}", fontsize=9)
+            figure.colorbar(image, ax=ax, fraction=0.046)
+    figure.suptitle(f"{env_id}: controllers on the nominal model vs perturbed plants")
+    figure.tight_layout()
+    save_figure(figure, path)
+
+
 def main(argv: EvaluateArgs | Sequence[str] | None = None) -> int:
     """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr)."""
     try:
@@ -530,8 +632,13 @@ def main(argv: EvaluateArgs | Sequence[str] | None = None) -> int:
             print(f"results in {folder}")
             return 0
         plan = validate(args)
+        if args.sweep not in (None, "mismatch"):
+            raise EvaluationError(f"unknown sweep {args.sweep!r}; valid sweeps are ['mismatch']")
         folder = prepare_folder(args)
-        sweep(args, plan, folder)
+        if args.sweep == "mismatch":
+            mismatch_sweep(args, plan, folder)
+        else:
+            sweep(args, plan, folder)
         print(f"results in {folder}")
         return 0
     except EvaluationError as err:

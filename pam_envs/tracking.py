@@ -233,7 +233,10 @@ class TrackingEnv(gym.Env):
         )
         if disturbance is not None and plant.n_disturbances == 0:
             raise ValueError("`disturbance` was given but this plant has no disturbance input")
-        self.disturbance = None if disturbance is None else make_reference([disturbance] if np.ndim(disturbance) == 0 and not isinstance(disturbance, str) else disturbance)
+        if disturbance is None or isinstance(disturbance, (str, ReferenceGenerator)):
+            self.disturbance = None if disturbance is None else make_reference(disturbance)
+        else:  # a constant or an array
+            self.disturbance = make_reference([float(disturbance)] if np.ndim(disturbance) == 0 else disturbance)
         self._noise_std = self._noise(measurement_noise)
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances

@@ -128,3 +128,16 @@ def test_the_default_run_adds_and_scores_the_shipped_agent(tmp_path, env_id):
     assert set(rows) == {"mpc", "sb3:sac"}
     # The shipped agent tracks: within 10x of MPC's error on this episode (measured 1.2x on the PAM, 3.5x on the motor).
     assert rows["sb3:sac"] < 10 * rows["mpc"], rows
+
+
+def test_mismatch_sweep_writes_a_grid_and_heat_maps(tmp_path):
+    arguments = ["--sweep", "mismatch", "--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "mpc", "mpc-of", "--seeds", "1", "--no-agents"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sweep"]) == 0
+    with open(tmp_path / "sweep" / "sweep.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert len(rows) == 4 * 5 * 2
+    assert {r["axis"] for r in rows} == {"mass", "stiffness", "time_constant", "load"}
+    nominal = [r for r in rows if float(r["level"]) == 0.0 and r["controller"] == "mpc"]
+    assert len({r["nrmse_pct"] for r in nominal}) == 1, "every zero-perturbation cell is the nominal plant"
+    assert (tmp_path / "sweep" / "sweep_PAM-v0.png").stat().st_size > 1000
+    assert evaluate.main(["--sweep", "grid", "--output", str(tmp_path)]) == 2

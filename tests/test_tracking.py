@@ -339,3 +339,12 @@ def test_simulated_params_set_the_true_plant_and_must_match_the_plant_type():
     assert env.unwrapped.plant.a[1, 0] == pytest.approx(-16461.0 / 40.0), "controllers keep the nominal model"
     with pytest.raises(TypeError, match=r"`simulated_params` must be a PAMParams like `params`, got DCMotorParams"):
         gym.make("PAM-v0", simulated_params=DCMotorParams())
+
+
+def test_a_disturbance_generator_is_used_as_given():
+    from pam_envs import Step as StepSignal
+
+    env = gym.make("DCMotor-v0", disturbance=StepSignal(level=50.0, time=0.1, initial=0.0), duration=0.2)
+    env.reset(seed=0)
+    loads = [env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"][0] for _ in range(200)]
+    assert loads[0] == 0.0 and loads[-1] == 50.0
