@@ -112,17 +112,30 @@ class LinearPolicy(ABC):
     def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice]) -> None:
         self.plant, self.limits, self.observation_layout = plant, limits, observation_layout
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
-        state, u_prev, reference = (observation_layout[k] for k in ("state", "u_prev", "reference"))
-        if state.stop - state.start != nx or u_prev.stop - u_prev.start != nu:
+        # An env with observe="output" shows only y: the controller then works on an internal
+        # observation [x_hat, u_prev, r] that its state estimator builds.
+        self._outputs_only = "state" not in observation_layout
+        measured_key = "output" if self._outputs_only else "state"
+        if measured_key not in observation_layout:
+            raise ValueError(f"observation_layout {dict(observation_layout)} has neither 'state' nor 'output'")
+        measured, u_prev, reference = (observation_layout[k] for k in (measured_key, "u_prev", "reference"))
+        expected = ny if self._outputs_only else nx
+        if measured.stop - measured.start != expected or u_prev.stop - u_prev.start != nu:
             raise ValueError(
-                f"observation_layout {dict(observation_layout)} does not match the plant ({nx} states, {nu} inputs)"
+                f"observation_layout {dict(observation_layout)} does not match the plant ({nx} states, {ny} outputs, {nu} inputs)"
             )
         width = reference.stop - reference.start
         if width < ny or width % ny:
             raise ValueError(f"observation_layout['reference'] must span a multiple of {ny} outputs, got {width} entries")
-        self._state, self._u_prev, self._reference = state, u_prev, reference
         self.reference_preview = width // ny
-        self.observation_size = max(state.stop, u_prev.stop, reference.stop)
+        self.observation_size = max(measured.stop, u_prev.stop, reference.stop)
+        self._external = (measured, u_prev, reference)
+        if self._outputs_only:
+            self._state, self._u_prev, self._reference = slice(0, nx), slice(nx, nx + nu), slice(nx + nu, nx + nu + width)
+            self._internal_size = nx + nu + width
+        else:
+            self._state, self._u_prev, self._reference = measured, u_prev, reference
+            self._internal_size = self.observation_size
         self._u_low, self._u_high = limits.input_lower, limits.input_upper
         self._u_half = 0.5 * (limits.input_upper - limits.input_lower)
         self.diagnostics: list[dict[str, Any]] = []
@@ -137,13 +150,17 @@ class LinearPolicy(ABC):
         minus the estimated output disturbance, which removes steady-state
         error under model mismatch and constant loads.
         """
-        if offset_free is False or offset_free is None:
+        if (offset_free is False or offset_free is None) and not self._outputs_only:
             return
         from controllers.estimation import DisturbanceEstimator
+
+        offset_free = offset_free or True  # an outputs-only observation needs the estimate
 
         estimator = DisturbanceEstimator(self.plant) if offset_free is True else offset_free
         if not isinstance(estimator, DisturbanceEstimator):
             raise TypeError(f"`offset_free` must be a bool or a DisturbanceEstimator, got {type(offset_free).__name__}")
+        if self._outputs_only and tuple(estimator.measured) != tuple(self.plant.output_names):
+            raise ValueError(f"the observation holds only the outputs {list(self.plant.output_names)}; the estimator must measure exactly those, not {list(estimator.measured)}")
         missing = [name for name in self.plant.output_names if name not in estimator.measured]
         if missing and tuple(estimator.measured) != tuple(self.plant.output_names):
             raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
@@ -153,17 +170,19 @@ class LinearPolicy(ABC):
     def _offset_free(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
         """The observation with the estimated state and the disturbance-shifted reference."""
         estimator = self.estimator
-        x, u_prev, _ = self.split(observation)
-        estimate = self._estimates[index]
-        if estimate is None:
-            estimate = estimator.initial(x)
+        measured, u_prev_slice, reference_slice = self._external
+        u_prev = observation[u_prev_slice]
+        if self._outputs_only:
+            y = observation[measured]
+            start = None if self._estimates[index] is not None else self.plant.steady_state(y)[0]  # the equilibrium showing y
         else:
-            estimate = estimator.update(estimate, u_prev, estimator.measurement(x))
+            y = estimator.measurement(observation[measured])
+            start = observation[measured]
+        estimate = self._estimates[index]
+        estimate = estimator.initial(start) if estimate is None else estimator.update(estimate, u_prev, y)
         self._estimates[index] = estimate
-        shifted = observation.copy()
-        shifted[self._state] = estimator.state(estimate)
-        shifted[self._reference] -= np.tile(estimator.disturbance(estimate)[self._output_disturbance], self.reference_preview)
-        return shifted
+        shift = np.tile(estimator.disturbance(estimate)[self._output_disturbance], self.reference_preview)
+        return np.concatenate([estimator.state(estimate), u_prev, observation[reference_slice] - shift])
 
     @abstractmethod
     def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
@@ -187,8 +206,8 @@ class LinearPolicy(ABC):
 
     def selection(self) -> NDArray[np.float64]:
         """Matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}]``, for controllers affine in the observation."""
-        picks = np.concatenate([np.arange(self.observation_size)[part] for part in (self._state, self._u_prev, self._reference)])
-        return np.eye(self.observation_size)[picks]
+        picks = np.concatenate([np.arange(self._internal_size)[part] for part in (self._state, self._u_prev, self._reference)])
+        return np.eye(self._internal_size)[picks]
 
     def predict(
         self,

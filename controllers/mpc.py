@@ -509,7 +509,7 @@ class MPCPolicy(LinearPolicy):
         theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
         self._observation_qp = self.qp.reparametrized(selection, -theta_op)
         self._observation_soft_qp = None if self.soft_qp is None else self.soft_qp.reparametrized(selection, -theta_op)
-        self._nominal_observation = np.zeros(self.observation_size)
+        self._nominal_observation = np.zeros(self._internal_size)
         self._nominal_observation[selection.argmax(axis=1)] = theta_op
         if solver == "osqp":
             # No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`

@@ -83,6 +83,7 @@ class PIDPolicy(LinearPolicy):
         derivative_filter: float = 10.0,
     ) -> None:
         super().__init__(plant, limits, observation_layout)
+        self._use_estimator(False)  # an estimator only when the observation holds the outputs alone
         if plant.n_inputs != 1 or plant.n_outputs != 1:
             raise ValueError(f"PIDPolicy needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs")
         if kp is None and ki is None and kd is None:

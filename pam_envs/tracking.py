@@ -177,6 +177,10 @@ class TrackingEnv(gym.Env):
       every uncertain physical parameter of the simulated plant is multiplied
       by ``1 + U(-s, s)``, while ``plant`` stays the nominal model controllers
       are given.
+    - ``observe``: ``"state"`` (the default) or ``"output"``: the observation
+      starts with the measured outputs ``y = C x + D u`` instead of the full
+      state, and ``observation_layout`` names that slice ``"output"``; the
+      linear controllers then estimate the state (offset-free Kalman filter).
     - ``simulated_params``: params of the simulated plant when it should
       differ from the nominal ``params`` in a known way (e.g. 20 % stiffer);
       ``parameter_spread`` then perturbs these.
@@ -197,6 +201,7 @@ class TrackingEnv(gym.Env):
         disturbance: float | str | ReferenceGenerator | ArrayLike | None = None,
         parameter_spread: float = 0.0,
         simulated_params: PlantParams | None = None,
+        observe: str = "state",
         terminate_on_violation: bool = False,
         rate_weight: float = 0.01,
         violation_weight: float = 1.0,
@@ -247,13 +252,19 @@ class TrackingEnv(gym.Env):
         y_low = np.minimum(y_low, self.reference_range[0])
         y_high = np.maximum(y_high, self.reference_range[1])
         preview = self.reference_preview
-        low = np.concatenate([x_low, lim.input_lower, np.tile(y_low, preview)])
-        high = np.concatenate([x_high, lim.input_upper, np.tile(y_high, preview)])
+        if observe not in ("state", "output"):
+            raise ValueError(f"`observe` must be 'state' or 'output', got {observe!r}")
+        self.observe = observe
+        measured_low, measured_high = (x_low, x_high) if observe == "state" else (y_low, y_high)
+        nm = measured_low.size
+        low = np.concatenate([measured_low, lim.input_lower, np.tile(y_low, preview)])
+        high = np.concatenate([measured_high, lim.input_upper, np.tile(y_high, preview)])
         self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self._obs_low, self._obs_high = self.observation_space.low.astype(np.float64), self.observation_space.high.astype(np.float64)
+        self._x_bounds = (x_low, x_high)
         self.action_space = spaces.Box(-1.0, 1.0, (nu,), dtype=np.float32)
         self.observation_layout = MappingProxyType(
-            {"state": slice(0, nx), "u_prev": slice(nx, nx + nu), "reference": slice(nx + nu, nx + nu + preview * ny)}
+            {observe: slice(0, nm), "u_prev": slice(nm, nm + nu), "reference": slice(nm + nu, nm + nu + preview * ny)}
         )
 
         # The step runs on Python floats and one matrix product: on vectors this
@@ -271,7 +282,7 @@ class TrackingEnv(gym.Env):
         self._ref_scale = (self.reference_range[1] - self.reference_range[0]).tolist()
         self._u_span = (lim.input_upper - lim.input_lower).tolist()
         self._u_low, self._u_half = lim.input_lower.tolist(), (0.5 * (lim.input_upper - lim.input_lower)).tolist()
-        self._x_obs_low, self._x_obs_high = self._obs_low[:nx].tolist(), self._obs_high[:nx].tolist()
+        self._x_obs_low, self._x_obs_high = self._obs_low[:nm].tolist(), self._obs_high[:nm].tolist()
         if simulated_params is not None and type(simulated_params) is not type(params):
             raise TypeError(f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}")
         self._simulated_params = params if simulated_params is None else simulated_params
@@ -370,9 +381,9 @@ class TrackingEnv(gym.Env):
             x0 = np.asarray(x0, dtype=np.float64)
             if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
                 raise ValueError(f"option `x0` must be a finite array of shape ({plant.n_states},) ({', '.join(plant.state_names)}), got {x0.tolist()}")
-            state = self.observation_layout["state"]
-            if np.any(x0 < self._obs_low[state]) or np.any(x0 > self._obs_high[state]):
-                raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {self._obs_low[state].tolist()} .. {self._obs_high[state].tolist()}")
+            x_low, x_high = self._x_bounds
+            if np.any(x0 < x_low) or np.any(x0 > x_high):
+                raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {x_low.tolist()} .. {x_high.tolist()}")
         self._x = x0.tolist()
         self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
         self._k = 0
@@ -400,6 +411,8 @@ class TrackingEnv(gym.Env):
         x = self._x
         if self._noise_std is not None:
             x = (np.asarray(x) + self._noise_std * self._noise_rng.standard_normal(len(x))).tolist()
+        if self.observe == "output":  # the sensors see y = C x + D u (noisy when the states are)
+            x = self._output(x, self._u_prev).tolist()
         x = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(x, self._x_obs_low, self._x_obs_high)]
         start = (self._k + 1) * self._ny
         return np.array(x + self._u_prev + self._reference_flat[start : start + self._preview_size], dtype=np.float32)

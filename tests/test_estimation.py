@@ -86,3 +86,42 @@ def test_bad_estimator_settings_raise_saying_so():
         DisturbanceEstimator(plant, measured=["angle"])
     with pytest.raises(ValueError, match=r"offset-free tracking needs the outputs \['contraction'\] among the measured quantities \['velocity'\]"):
         MPCPolicy.from_env(gym.make("PAM-v0"), offset_free=DisturbanceEstimator(plant, measured=["velocity"]))
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_an_outputs_only_observation_passes_the_checkers(env_id):
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id, observe="output", reference_preview=2)
+    layout = env.unwrapped.observation_layout
+    assert set(layout) == {"output", "u_prev", "reference"} and env.observation_space.shape == (4,)
+    obs, info = env.reset(seed=0)
+    np.testing.assert_allclose(obs[layout["output"]], info["output"], rtol=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+        sb3_check_env(env)
+
+
+@pytest.mark.parametrize("name", ["mpc", "lqr", "pid"])
+def test_controllers_track_from_the_outputs_alone(name):
+    from controllers import PIDPolicy
+
+    cls = {"mpc": MPCPolicy, "lqr": LQRPolicy, "pid": PIDPolicy}[name]
+    stiffer = dataclasses.replace(PAMParams(), stiffness=1.2 * PAMParams().stiffness)
+    env = gym.make("PAM-v0", observe="output", reference=np.full(2000, 0.045), duration=5.0, simulated_params=stiffer)
+    policy = cls.from_env(env)
+    assert policy.estimator is not None, "an outputs-only observation switches the state estimator on"
+    assert abs(final_error(env, policy)) < 0.005 * (0.045 - 0.0351)
+
+
+def test_an_estimator_on_other_quantities_is_refused_for_an_outputs_only_observation():
+    env = gym.make("PAM-v0", observe="output")
+    estimator = DisturbanceEstimator(env.unwrapped.plant, measured=["contraction", "velocity"])
+    with pytest.raises(ValueError, match=r"the observation holds only the outputs \['contraction'\]; the estimator must measure exactly those"):
+        MPCPolicy.from_env(env, offset_free=estimator)
+    with pytest.raises(ValueError, match=r"`observe` must be 'state' or 'output', got 'both'"):
+        gym.make("PAM-v0", observe="both")

@@ -43,7 +43,7 @@ def test_workers_give_the_same_rows(tmp_path):
 @pytest.mark.parametrize(
     "arguments, message",
     [
-        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid'\] or sb3:PATH"),
+        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of'\] or sb3:PATH"),
         (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0'\]"),
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
         (["--scenarios", "ramp"], r"unknown scenario 'ramp'"),
@@ -119,15 +119,16 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
 
 
 @pytest.mark.parametrize("env_id", ["PAM-v0", "DCMotor-v0"])
-def test_the_default_run_adds_and_scores_the_shipped_agent(tmp_path, env_id):
-    assert [evaluate.display_name(s) for s in evaluate.shipped_agents(env_id)] == ["sb3:sac"]
+def test_the_default_run_adds_and_scores_the_shipped_agents(tmp_path, env_id):
+    shipped = {evaluate.display_name(s) for s in evaluate.shipped_agents(env_id)}
+    assert "sb3:sac" in shipped
     arguments = ["--envs", env_id, "--scenarios", "emg", "--controllers", "mpc", "--seeds", "1", "--no-plots"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "shipped"]) == 0
     with open(tmp_path / "shipped" / "episodes.csv") as stream:
         rows = {evaluate.display_name(r["controller"]): float(r["nrmse_pct"]) for r in csv.DictReader(stream)}
-    assert set(rows) == {"mpc", "sb3:sac"}
-    # The shipped agent tracks: within 10x of MPC's error on this episode (measured 1.2x on the PAM, 3.5x on the motor).
-    assert rows["sb3:sac"] < 10 * rows["mpc"], rows
+    assert set(rows) == {"mpc"} | shipped
+    # The shipped agents track: within 10x of MPC's error on this episode (SAC measured 1.2x on the PAM, 3.5x on the motor).
+    assert all(rows[name] < 10 * rows["mpc"] for name in shipped), rows
 
 
 def test_mismatch_sweep_writes_a_grid_and_heat_maps(tmp_path):
