@@ -209,6 +209,17 @@ def run_episode(task: tuple[str, str, str, int], options: dict[str, Any], keep_t
     return {"env": env_id, "scenario": scenario, "controller": controller, "seed": seed, **given, **metrics}, (episode if keep_trace else None)
 
 
+def run_episodes(jobs: Sequence[tuple[Any, ...]], workers: int) -> Iterable[tuple[dict[str, Any], Episode | None]]:
+    """``run_episode(*job)`` for every job, in this process or in ``workers`` processes; yields as they finish."""
+    if workers == 1:
+        for job in jobs:
+            yield run_episode(*job)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for future in as_completed([pool.submit(run_episode, *job) for job in jobs]):
+            yield future.result()
+
+
 def write_atomic(path: Path, text: str) -> None:
     """Write a file whole or not at all (a temporary file in the same folder, then a rename)."""
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
@@ -385,14 +396,8 @@ def sweep(args: EvaluateArgs, plan: dict[str, list[str]], folder: Path) -> list[
             progress.set_postfix_str(f"{row['env']} {row['scenario']} {display_name(row['controller'])} seed {row['seed']}")
             progress.update()
 
-        if args.workers == 1:
-            for task in tasks:
-                record(*run_episode(task, options[task[0]], task[3] == args.first_seed))
-        else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                futures = [pool.submit(run_episode, task, options[task[0]], task[3] == args.first_seed) for task in tasks]
-                for future in as_completed(futures):
-                    record(*future.result())
+        for row, episode in run_episodes([(task, options[task[0]], task[3] == args.first_seed) for task in tasks], args.workers):
+            record(row, episode)
     progress.close()
     order = {task: i for i, task in enumerate(tasks)}
     rows.sort(key=lambda r: order[(r["env"], r["scenario"], r["controller"], r["seed"])])
@@ -556,18 +561,12 @@ def mismatch_sweep(args: EvaluateArgs, plan: dict[str, list[str]], folder: Path)
                 for scenario in args.scenarios:
                     for controller in plan[env_id]:
                         for seed in range(args.first_seed, args.first_seed + args.seeds):
-                            jobs.append(((env_id, scenario, controller, seed), options, {"axis": axis, "level": level}))
+                            jobs.append(((env_id, scenario, controller, seed), options, False, {"axis": axis, "level": level}))
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="mismatch sweep", unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5) as progress:
-        if args.workers == 1:
-            for task, options, extra in jobs:
-                rows.append(run_episode(task, options, False, extra)[0])
-                progress.update()
-        else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                for future in as_completed([pool.submit(run_episode, task, options, False, extra) for task, options, extra in jobs]):
-                    rows.append(future.result()[0])
-                    progress.update()
+        for row, _ in run_episodes(jobs, args.workers):
+            rows.append(row)
+            progress.update()
     rows.sort(key=lambda r: (r["env"], MISMATCH_AXES[r["env"]].index(r["axis"]), r["level"], r["controller"], r["scenario"], r["seed"]))
     write_atomic(folder / "sweep.csv", csv_text(rows))
     cells = sweep_cells(rows)
