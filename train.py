@@ -39,7 +39,7 @@ HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     "sac": {"buffer_size": 200_000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3, "learning_starts": 2000, "tau": 0.02, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
     "td3": {"buffer_size": 200_000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3, "learning_starts": 2000, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
 }
-TIMESTEPS = {"PAM-v0": 100_000, "DCMotor-v0": 100_000}
+TIMESTEPS = {"PAM-v0": 100_000, "PAMNonlinear-v0": 100_000, "DCMotor-v0": 100_000}
 """Default training budget per env [env steps]."""
 EVAL_SEEDS = (10_000, 10_001, 10_002)
 """Seeds of the periodic evaluation episodes (never used by evaluate.py's defaults)."""

@@ -1,6 +1,6 @@
 """pam-envs: Gymnasium environments for tracking control of a pneumatic artificial muscle and a DC motor.
 
-``import pam_envs`` registers ``PAM-v0`` and ``DCMotor-v0``; ``gym.make("pam_envs:PAM-v0")``
+``import pam_envs`` registers ``PAM-v0``, ``PAMNonlinear-v0`` and ``DCMotor-v0``; ``gym.make("pam_envs:PAM-v0")``
 works without the import.
 """
 
@@ -9,6 +9,7 @@ from gymnasium.envs.registration import register
 from pam_envs.dc_motor import DCMotorEnv, DCMotorParams
 from pam_envs.emg import EMGProcessing, EMGRecording, EMGReference
 from pam_envs.pam import PAMEnv, PAMParams
+from pam_envs.pam_nonlinear import PAMNonlinearEnv, PAMNonlinearParams
 from pam_envs.plant import Limits, LinearPlant
 from pam_envs.references import (
     ArrayReference,
@@ -31,6 +32,8 @@ __all__ = [
     "Limits",
     "LinearPlant",
     "PAMEnv",
+    "PAMNonlinearEnv",
+    "PAMNonlinearParams",
     "PAMParams",
     "RandomReference",
     "ReferenceGenerator",
@@ -47,3 +50,4 @@ __version__ = "0.1.0"
 # `duration` passed to gym.make is never cut short by a TimeLimit wrapper.
 register(id="DCMotor-v0", entry_point="pam_envs.dc_motor:DCMotorEnv")
 register(id="PAM-v0", entry_point="pam_envs.pam:PAMEnv")
+register(id="PAMNonlinear-v0", entry_point="pam_envs.pam_nonlinear:PAMNonlinearEnv")

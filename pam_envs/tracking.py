@@ -286,7 +286,7 @@ class TrackingEnv(gym.Env):
         if simulated_params is not None and type(simulated_params) is not type(params):
             raise TypeError(f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}")
         self._simulated_params = params if simulated_params is None else simulated_params
-        self._set_simulated_plant(self._simulated_params.plant())
+        self._set_simulated(self._simulated_params)
         self._k = 0
         self._x: list[float] = plant.x_op.tolist()
         self._u_prev: list[float] = np.clip(plant.u_op, lim.input_lower, lim.input_upper).tolist()
@@ -309,6 +309,14 @@ class TrackingEnv(gym.Env):
                 raise ValueError(f"`measurement_noise[{name!r}]` must be a standard deviation >= 0, got {value}")
             std[self.plant.state_names.index(name)] = value
         return std
+
+    def _set_simulated(self, params: PlantParams) -> None:
+        """Simulate the plant these params describe (the nominal ones, or a perturbed copy at reset)."""
+        self._set_simulated_plant(params.plant())
+
+    def _advance(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One control step: ``z = [x, u, w, 1]`` (absolute) to ``[x+, y+]``; a nonlinear plant overrides this."""
+        return self._transition @ z
 
     def _set_simulated_plant(self, plant: LinearPlant) -> None:
         """Cache one matrix that maps ``[x, u, w, 1]`` (absolute) to ``[x+, y+]``.
@@ -373,7 +381,7 @@ class TrackingEnv(gym.Env):
             spread = self.parameter_spread
             base = self._simulated_params
             true_params = replace(base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields})
-            self._set_simulated_plant(true_params.plant())
+            self._set_simulated(true_params)
         x0 = options.get("x0")
         if x0 is None:
             x0 = plant.x_op
@@ -453,7 +461,7 @@ class TrackingEnv(gym.Env):
         u_prev, dt, ny = self._u_prev, self.dt, self._ny
         w1 = self._no_disturbance if self._disturbance_rows is None else self._disturbance_rows[k]  # [w, 1]
         z = np.array(self._x + u + w1)
-        xy = self._transition @ z
+        xy = self._advance(z)
         nx = self._nx
         xy_list = xy.tolist()
         x_list, y_list = xy_list[:nx], xy_list[nx:]
