@@ -4,6 +4,8 @@ import pytest
 import pam_envs  # noqa: F401  (registers the ids)
 
 ENV_IDS = ["DCMotor-v0", "PAM-v0"]
+ALL_ENV_IDS = [*ENV_IDS, "PAMNonlinear-v0"]
+"""Every registered id; the generic env-contract tests run on each (ENV_IDS: the linear ones, which have presets)."""
 PRESETS = ["default", "seed"]
 
 

@@ -3,7 +3,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_IDS
+from conftest import ALL_ENV_IDS
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -19,7 +19,7 @@ def test_gymnasium_and_sb3_check_env_pass_without_warnings(env_id_preset):
         sb3_check_env(env)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_check_env_passes_with_every_option_on(env_id):
     env = gym.make(
         env_id,
@@ -64,7 +64,7 @@ def assert_same(a, b):
 OPTIONS = dict(reference="random", disturbance="random", parameter_spread=0.1)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_same_seed_same_episode_on_two_instances(env_id):
     noise = {gym.make(env_id).unwrapped.plant.state_names[-1]: 0.01}
     first = rollout(gym.make(env_id, measurement_noise=noise, **OPTIONS), seed=7, n=300)
@@ -72,7 +72,7 @@ def test_same_seed_same_episode_on_two_instances(env_id):
     assert_same(first, second)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_different_seeds_give_different_episodes(env_id):
     env = gym.make(env_id, **OPTIONS)
     a = rollout(env, seed=1, n=100)
@@ -84,7 +84,7 @@ def test_different_seeds_give_different_episodes(env_id):
     assert not np.allclose(env.unwrapped.simulated_plant.a, gym.make(env_id).unwrapped.plant.a)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_action_raises_naming_it(env_id, bad):
     env = gym.make(env_id)
@@ -93,7 +93,7 @@ def test_non_finite_action_raises_naming_it(env_id, bad):
         env.step(np.array([bad], dtype=np.float32))
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 @pytest.mark.parametrize("shape", [(2,), (1, 1), (0,)])
 def test_wrongly_shaped_action_raises_naming_the_shape(env_id, shape):
     env = gym.make(env_id)
@@ -168,7 +168,7 @@ def test_reward_is_the_documented_quadratic_cost():
     assert reward == pytest.approx(-(error**2 + 0.01 * rate**2 + violation), rel=1e-5)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_observation_layout_and_preview(env_id):
     preview = 4
     env = gym.make(env_id, reference_preview=preview, reference="random")
@@ -189,7 +189,7 @@ def test_observation_layout_and_preview(env_id):
         window = obs[layout["reference"]]
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_episode_truncates_after_duration_and_observations_stay_in_the_space(env_id):
     env = gym.make(env_id, duration=0.5, reference="random", disturbance="random", parameter_spread=0.3)
     record = rollout(env, seed=0)
@@ -294,7 +294,7 @@ def test_step_after_the_end_raises():
         env.unwrapped.step(np.zeros(1, dtype=np.float32))
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_render_draws_an_rgb_picture_of_the_episode(env_id):
     env = gym.make(env_id, render_mode="rgb_array")
     env.reset(seed=0)
@@ -348,3 +348,11 @@ def test_a_disturbance_generator_is_used_as_given():
     env.reset(seed=0)
     loads = [env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"][0] for _ in range(200)]
     assert loads[0] == 0.0 and loads[-1] == 50.0
+
+
+def test_nonlinear_env_passes_both_check_envs_without_warnings():
+    env = gym.make("PAMNonlinear-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env)

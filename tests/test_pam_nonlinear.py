@@ -1,0 +1,170 @@
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from pam_envs import PAMNonlinearParams, PAMParams
+
+DESIGN_EQUILIBRIA_MM = {1: 5.3, 2: 22.3, 3: 35.1, 4: 45.1, 5: 53.3, 6: 60.0}
+
+
+def run(env_id, voltages, seconds, **kwargs):
+    """Contraction over ``seconds`` with the voltage held at each value in turn from the 3 bar equilibrium."""
+    env = gym.make(env_id, reference="step", **kwargs)
+    env.reset(seed=0)
+    u = env.unwrapped
+    low, high = u.limits.input_lower[0], u.limits.input_upper[0]
+    out = []
+    for voltage in voltages:
+        action = np.array([2 * (voltage - low) / (high - low) - 1], dtype=np.float32)
+        for _ in range(round(seconds / u.dt)):
+            out.append(env.step(action)[4]["state"])
+    return np.array(out)
+
+
+def test_linearization_at_3_bar_reproduces_pam_v0():
+    nonlinear, linear = PAMNonlinearParams().plant(), PAMParams().plant()
+    for name in ("a", "b", "e", "ad", "bd", "ed"):
+        np.testing.assert_allclose(getattr(nonlinear, name), getattr(linear, name), rtol=0.01, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(nonlinear.x_op, linear.x_op, rtol=0.01)
+    np.testing.assert_allclose(nonlinear.u_op, linear.u_op, rtol=0.01)
+
+
+def test_design_md_muscle_numbers_at_3_bar():
+    params = PAMNonlinearParams()
+    x, u = params.equilibrium(3.0)
+    h = 1e-7
+    stiffness = -(params.muscle_force(x[0] + h, 3.0) - params.muscle_force(x[0] - h, 3.0)) / (2 * h)
+    force_gain = (params.muscle_force(x[0], 3.0 + 1e-6) - params.muscle_force(x[0], 3.0 - 1e-6)) / 2e-6
+    assert stiffness == pytest.approx(14461, rel=1e-3)
+    assert force_gain == pytest.approx(184.8, rel=1e-3)
+
+
+@pytest.mark.parametrize("pressure, expected_mm", DESIGN_EQUILIBRIA_MM.items())
+def test_static_equilibria_match_design_md_and_the_simulation_settles_there(pressure, expected_mm):
+    params = PAMNonlinearParams()
+    x, u = params.equilibrium(pressure)
+    assert 1000 * x[0] == pytest.approx(expected_mm, abs=2.0)
+    settled = run("PAMNonlinear-v0", [u[0]], 3.0)[-1]
+    assert 1000 * settled[0] == pytest.approx(1000 * x[0], abs=0.01)
+    assert settled[2] == pytest.approx(pressure, abs=1e-3)
+
+
+def test_rk4_control_step_matches_an_adaptive_reference_integrator():
+    """Each 10 ms step of RK4 (1 ms substeps) against scipy's DOP853 at rtol 1e-10, inputs random, stops untouched."""
+    env = gym.make("PAMNonlinear-v0", reference="step", disturbance="random")
+    u = env.unwrapped
+    params = u.params
+    env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(100):
+        x = u._x
+        action = rng.uniform(-0.6, 0.6, 1).astype(np.float32)
+        _, _, _, _, info = env.step(action)
+        force = info["disturbance"][0]
+        exact = solve_ivp(lambda t, s: params.derivative(s, info["input"], force), (0, u.dt), x, method="DOP853", rtol=1e-10, atol=1e-13).y[:, -1]
+        worst = max(worst, abs(exact[0] - info["state"][0]))
+    assert worst < 1e-7, f"largest contraction error {worst} m"
+
+
+def test_small_step_matches_the_linear_model_within_5_percent():
+    nonlinear = run("PAMNonlinear-v0", [5.3], 2.0)[:, 0]
+    linear = run("PAM-v0", [5.3], 2.0)[:, 0]
+    x_op = PAMNonlinearParams().equilibrium(3.0)[0][0]
+    rise_nl, rise_lin = nonlinear - x_op, linear - PAMParams().operating_contraction
+    step = abs(rise_lin[-1])
+    assert abs(rise_nl[-1] - rise_lin[-1]) <= 0.05 * step, "steady-state gain"
+    assert np.sqrt(np.mean((rise_nl - rise_lin) ** 2)) <= 0.05 * step, "the whole response, RMS"
+    # The rise itself runs against 1500 N s/m (contracting) where the linear model has the
+    # mean 1150, so the transient differs by up to 10 % of the step.
+    assert np.max(np.abs(rise_nl - rise_lin)) <= 0.12 * step
+
+
+def test_plus_minus_2_volt_steps_are_asymmetric_on_the_muscle_and_not_on_the_linear_model():
+    ratios = {}
+    for env_id, x_op in [("PAMNonlinear-v0", PAMNonlinearParams().equilibrium(3.0)[0][0]), ("PAM-v0", PAMParams().operating_contraction)]:
+        up = run(env_id, [7.0], 3.0)[-1, 0] - x_op
+        down = run(env_id, [3.0], 3.0)[-1, 0] - x_op
+        ratios[env_id] = -down / up
+    assert ratios["PAM-v0"] == pytest.approx(1.0, rel=1e-6)
+    assert ratios["PAMNonlinear-v0"] > 1.2, "the gain falls with pressure: -2 V moves further than +2 V"
+
+
+def test_analytic_and_finite_difference_jacobians_agree():
+    params = PAMNonlinearParams()
+    for state, u in [((0.035, 0.0, 3.0), 5.0), ((0.01, 0.05, 1.2), 2.0), ((0.055, -0.08, 5.5), 9.0), ((0.03, 0.001, 2.5), 4.0)]:
+        a, b = params.jacobians(state, [u])
+        a_fd, b_fd = params.jacobians(state, [u], method="fd")
+        np.testing.assert_allclose(a, a_fd, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(b, b_fd, rtol=1e-8)
+
+
+def test_linearization_off_equilibrium_keeps_the_drift():
+    params = PAMNonlinearParams()
+    state, u = np.array([0.02, 0.04, 2.2]), np.array([6.0])
+    plant = params.linearize(state, u)
+    np.testing.assert_allclose(plant.a @ (state - plant.x_op) + plant.b @ (u - plant.u_op), params.derivative(state, u), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "state, u, message",
+    [
+        ((0.09, 0.0, 3.0), 5.0, r"contraction 0.09 m outside the end stops \[0.0, 0.075\] m"),
+        ((0.03, 0.0, 7.0), 5.0, r"pressure 7.0 bar outside \[0, 6.0\] bar"),
+        ((0.03, 0.0, 3.0), 12.0, r"input 12.0 V outside the voltage bounds \[0.0, 10.0\] V"),
+        ((0.03, np.nan, 3.0), 5.0, r"finite state"),
+    ],
+)
+def test_linearization_outside_the_model_range_raises(state, u, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("PAMNonlinear-v0").unwrapped.linearize(state, [u])
+
+
+def test_end_stops_hold_the_contraction():
+    at_rest = run("PAMNonlinear-v0", [0.0], 3.0)
+    assert at_rest[:, 0].min() == 0.0 and at_rest[-1, 1] == 0.0, "no pressure: resting on the lower stop"
+    short = dataclasses.replace(PAMNonlinearParams(), stroke=(0.0, 0.05), contraction_bounds=(0.0, 0.05), reference_range=(0.005, 0.045))
+    full = run("PAMNonlinear-v0", [10.0], 3.0, params=short)
+    assert full[:, 0].max() == 0.05 and full[-1, 1] == 0.0
+
+
+def test_hysteresis_opens_a_loop_between_inflation_and_deflation():
+    def loop_gap(params):
+        env = gym.make("PAMNonlinear-v0", params=params, reference="step", duration=40.0)
+        env.reset(seed=0)
+        voltages = np.concatenate([np.linspace(5, 9, 1000), np.linspace(9, 1, 2000), np.linspace(1, 5, 1000)])
+        states = np.array([env.step(np.array([v / 5 - 1], dtype=np.float32))[4]["state"] for v in voltages])
+        rising = np.interp(5.0, states[:1000, 2], states[:1000, 0])
+        falling = np.interp(5.0, states[1000:3000, 2][::-1], states[1000:3000, 0][::-1])
+        return falling - rising
+
+    without = loop_gap(PAMNonlinearParams())
+    with_hysteresis = loop_gap(dataclasses.replace(PAMNonlinearParams(), hysteresis_force=30.0))
+    assert abs(without) < 5e-4, "only the damping's lag at this slow sweep"
+    # F_h = 30 N against the load's ~16 kN/m: up to ~2 mm each way once h saturates.
+    assert with_hysteresis > 1e-3 + abs(without), "deflating passes 5 bar at a larger contraction than inflating"
+
+
+def test_parameter_spread_randomizes_the_simulated_muscle_only():
+    env = gym.make("PAMNonlinear-v0", parameter_spread=0.2)
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert u.simulated_params != u.params and u.params == PAMNonlinearParams()
+    assert u.simulated_params.mass != u.params.mass
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(braid_angle=95.0), r"braid_angle must be in \(0, 90\) degrees, got 95.0"),
+        (dict(substep=0.003), r"dt \(0.01\) must be a whole number of substeps \(0.003\)"),
+        (dict(mass=-1.0), r"mass"),
+        (dict(operating_pressure=8.0), r"operating_pressure must be in \(0, 6.0\] bar, got 8.0"),
+    ],
+)
+def test_bad_params_raise_naming_them(change, message):
+    with pytest.raises(ValueError, match=message):
+        PAMNonlinearParams(**change)
