@@ -88,6 +88,20 @@ class QP:
         return values[:first], values[first:second], values[second:]
 
 
+@dataclass(eq=False)
+class _Design:
+    """One linear model's MPC: its QP, that QP on the raw observation, and the action at its operating input."""
+
+    plant: Any
+    terminal: NDArray[np.float64]
+    qp: QP
+    observation_qp: QP
+    theta_offset: NDArray[np.float64]
+    action_op: NDArray[np.float64]
+    soft_qp: QP | None = None
+    observation_soft_qp: QP | None = None
+
+
 def _block_diag(block: NDArray[np.float64], count: int) -> NDArray[np.float64]:
     return np.kron(np.eye(count), block)
 
@@ -309,14 +323,38 @@ class _OSQPSolver:
     """
 
     def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        self._settings, self._parameters = settings, parameters
+        self.resetups = 0
+        self._setup(qp)
+
+    def _setup(self, qp: QP) -> None:
         self._osqp = osqp.OSQP()
-        q, low, high = qp.vectors(parameters)
-        self._osqp.setup(sparse.triu(qp.hessian, format="csc"), q, qp.constraint_matrix, low, high, **settings)
-        infinity = float(self._osqp.constant("OSQP_INFTY"))
-        self.qp = replace(qp, lower0=np.maximum(qp.lower0, -infinity), upper0=np.minimum(qp.upper0, infinity))
+        q, low, high = qp.vectors(self._parameters)
+        hessian = sparse.triu(qp.hessian, format="csc")
+        self._osqp.setup(hessian, q, qp.constraint_matrix, low, high, **self._settings)
+        self._patterns = (hessian.indptr, hessian.indices, qp.constraint_matrix.indptr, qp.constraint_matrix.indices)
+        self._clamp(qp)
         self._ext = getattr(self._osqp, "_solver", None)
         if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
             self._ext = None  # another osqp release: use the public API
+
+    def _clamp(self, qp: QP) -> None:
+        self.source = qp
+        infinity = float(self._osqp.constant("OSQP_INFTY"))
+        self.qp = replace(qp, lower0=np.maximum(qp.lower0, -infinity), upper0=np.minimum(qp.upper0, infinity))
+
+    def load(self, qp: QP) -> None:
+        """Switch to another QP of the same size: its matrix values are updated in place (warm start kept)
+        when the sparsity is the same, else the workspace is set up again (counted in ``resetups``)."""
+        hessian = sparse.triu(qp.hessian, format="csc")
+        matrix = qp.constraint_matrix
+        same = all(np.array_equal(new, old) for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns))
+        if same:
+            self._osqp.update(Px=hessian.data, Ax=matrix.data)
+            self._clamp(qp)
+        else:
+            self.resetups += 1
+            self._setup(qp)
 
     def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
         q, low, high = self.qp.vectors(parameters)
@@ -338,17 +376,22 @@ class _DAQPSolver:
     """One DAQP workspace (dual active set, warm-started from the last active set)."""
 
     def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        self._settings, self._parameters = settings, parameters
+        self.load(qp)
+
+    def load(self, qp: QP) -> None:
+        """Set up for a QP (DAQP works on dense matrices: switching QPs is a new setup, cheap at these sizes)."""
         import daqp  # optional dependency, imported only when asked for
 
-        self.qp = qp
+        self.qp = self.source = qp
         n = qp.n_variables
         sense = np.where(qp.equality, 5, 0).astype(np.int32)
         self._model = daqp.Model()
-        q, low, high = qp.vectors(parameters)
+        q, low, high = qp.vectors(self._parameters)
         exitflag, _ = self._model.setup(qp.hessian.toarray(), q, qp.constraint_matrix[n:].toarray(), high, low, sense)
         if exitflag < 0:
             raise ValueError(f"DAQP could not set up this QP (exit flag {exitflag}); its Hessian must be positive definite")
-        for key, value in settings.items():
+        for key, value in self._settings.items():
             self._model.settings[key] = value
 
     def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
@@ -478,7 +521,6 @@ class MPCPolicy(LinearPolicy):
         self.terminal_cost, self.state_constraints = terminal_cost, state_constraints
         self.formulation, self.solver, self.strict = formulation, solver, bool(strict)
         self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=self.r)
-        terminal = dlqr(plant.ad, plant.bd, self.q, self.r)[1] if terminal_cost == "lqr" else self.q
         if soft_penalty is None:
             # The cost of every bounded state off by its whole span, and every input by half its
             # range, over the horizon: the scale against which a slack must be expensive.
@@ -490,27 +532,26 @@ class MPCPolicy(LinearPolicy):
             # 100-1000 times below rho1 = 10 scale on both presets: exact, with margin.
             soft_penalty = (10.0 * scale, 1e-3 * scale)
         self.soft_penalty = (float(soft_penalty[0]), float(soft_penalty[1]))
-        options = dict(
+        self._qp_options = dict(
             horizon=self.horizon,
             control_horizon=self.control_horizon,
             q=self.q,
             r=self.r,
             r_delta=self.r_delta,
-            terminal=terminal,
             preview=self.reference_preview,
             formulation=formulation,
             soft_penalty=self.soft_penalty,
         )
-        self.qp = build_qp(plant, limits, state_constraints=state_constraints, **options)
-        has_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
-        self.soft_qp = build_qp(plant, limits, state_constraints="soft", **options) if state_constraints == "hard" and has_bounds else None
-        # The solvers take the raw observation: theta = S obs - [x_op, u_op, y_op ...].
-        selection = self.selection()
+        self._has_state_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
+        self._selection = self.selection()
+        self._nominal = self._design(plant)
+        self.qp, self.soft_qp = self._nominal.qp, self._soft(self._nominal)
+        self._observation_qp, self._observation_soft_qp = self._nominal.observation_qp, self._nominal.observation_soft_qp
+        self._action_op = self._nominal.action_op
+        # Solvers are set up at the nominal operating point (any parameter would do).
         theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
-        self._observation_qp = self.qp.reparametrized(selection, -theta_op)
-        self._observation_soft_qp = None if self.soft_qp is None else self.soft_qp.reparametrized(selection, -theta_op)
         self._nominal_observation = np.zeros(self._internal_size)
-        self._nominal_observation[selection.argmax(axis=1)] = theta_op
+        self._nominal_observation[self._selection.argmax(axis=1)] = theta_op
         if solver == "osqp":
             # No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
             # says (osqp/osqp#785); the tolerances below give 1e-4 of the input range without it.
@@ -520,22 +561,42 @@ class MPCPolicy(LinearPolicy):
             defaults = {}
             self._solver_class = _DAQPSolver
         self.solver_settings = {**defaults, **(solver_settings or {})}
-        # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
-        self._action_op = self.to_action(plant.u_op)
         self._solvers: list[_OSQPSolver | _DAQPSolver] = []
         self._soft_solvers: list[_DAQPSolver | None] = []
         self._plans: list[NDArray[np.float64] | None] = []
         self._plan_ages: list[int] = []
         self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "lqr": 0}
 
+    def _design(self, plant: Any) -> _Design:
+        """The QP of one linear model, on the raw observation (its soft retry is built when first needed)."""
+        terminal = dlqr(plant.ad, plant.bd, self.q, self.r)[1] if self.terminal_cost == "lqr" else self.q
+        qp = build_qp(plant, self.limits, state_constraints=self.state_constraints, terminal=terminal, **self._qp_options)
+        # The solvers take the raw observation: theta = S obs - [x_op, u_op, y_op ...].
+        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
+        return _Design(plant, terminal, qp, qp.reparametrized(self._selection, -theta_op), -theta_op, self.to_action(plant.u_op))
+
+    def _soft(self, design: _Design) -> QP | None:
+        """The soft-constrained retry of a hard-constrained design (None when there is none), built once."""
+        if self.state_constraints != "hard" or not self._has_state_bounds:
+            return None
+        if design.soft_qp is None:
+            design.soft_qp = build_qp(design.plant, self.limits, state_constraints="soft", terminal=design.terminal, **self._qp_options)
+            design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
+        return design.soft_qp
+
+    def _design_for(self, index: int, observation: NDArray[np.float64]) -> _Design:
+        """The model env ``index`` is controlled with at this observation: the nominal one here."""
+        return self._nominal
+
     def _make_solver(self, qp: QP) -> _OSQPSolver | _DAQPSolver:
         return self._solver_class(qp, self.solver_settings, self._nominal_observation)
 
-    def _make_soft_solver(self) -> _DAQPSolver:
+    def _make_soft_solver(self, qp: QP) -> _DAQPSolver:
         # The soft retry always runs on DAQP: on these slack QPs OSQP's ADMM stalls for
         # thousands of iterations (the slack bound's multiplier is about rho1), DAQP takes a few.
         settings = self.solver_settings if self.solver == "daqp" else {}
-        return _DAQPSolver(self._observation_soft_qp, settings, self._nominal_observation)
+        return _DAQPSolver(qp, settings, self._nominal_observation)
 
     @classmethod
     def from_env(cls, env: Any, **options: Any) -> MPCPolicy:
@@ -566,17 +627,22 @@ class MPCPolicy(LinearPolicy):
     def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
         start = time.perf_counter()
         nu, m, fallback = self.plant.n_inputs, self.control_horizon, None
-        solution, status, iterations = self._solvers[index].solve(observation)
-        qp = self.qp
+        design = self._design_for(index, observation)
+        solver = self._solvers[index]
+        if solver.source is not design.observation_qp:
+            solver.load(design.observation_qp)
+        solution, status, iterations = solver.solve(observation)
+        qp = design.qp
         if solution is None and self.strict:
             x, u_prev, _ = self.split(observation)
             raise MPCSolveError(f"MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
-        if solution is None and self._observation_soft_qp is not None:
-            if self._soft_solvers[index] is None:
-                self._soft_solvers[index] = self._make_soft_solver()
-            solution, status, more = self._soft_solvers[index].solve(observation)
+        if solution is None and self._soft(design) is not None:
+            soft_solver = self._soft_solvers[index]
+            if soft_solver is None or soft_solver.source is not design.observation_soft_qp:
+                soft_solver = self._soft_solvers[index] = self._make_soft_solver(design.observation_soft_qp)
+            solution, status, more = soft_solver.solve(observation)
             iterations += more
-            qp, fallback = self.soft_qp, "soft"
+            qp, fallback = design.soft_qp, "soft"
         if solution is not None:
             plan = solution[qp.input_index : qp.input_index + m * nu]
             self._plans[index], self._plan_ages[index] = plan, 0
@@ -591,8 +657,8 @@ class MPCPolicy(LinearPolicy):
             self._plans[index] = None
             fallback = "lqr"
         if fallback is None:
-            action = self._action_op + plan[:nu]
+            action = design.action_op + plan[:nu]
         else:
             self.fallback_counts[fallback] += 1
-            action = self.lqr.action(observation) if fallback == "lqr" else self._action_op + plan[:nu]
+            action = self.lqr.action(observation) if fallback == "lqr" else design.action_op + plan[:nu]
         return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}

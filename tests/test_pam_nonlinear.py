@@ -34,7 +34,7 @@ def test_linearization_at_3_bar_reproduces_pam_v0():
 
 def test_design_md_muscle_numbers_at_3_bar():
     params = PAMNonlinearParams()
-    x, u = params.equilibrium(3.0)
+    x, _ = params.equilibrium(3.0)
     h = 1e-7
     stiffness = -(params.muscle_force(x[0] + h, 3.0) - params.muscle_force(x[0] - h, 3.0)) / (2 * h)
     force_gain = (params.muscle_force(x[0], 3.0 + 1e-6) - params.muscle_force(x[0], 3.0 - 1e-6)) / 2e-6
@@ -65,7 +65,7 @@ def test_rk4_control_step_matches_an_adaptive_reference_integrator():
         action = rng.uniform(-0.6, 0.6, 1).astype(np.float32)
         _, _, _, _, info = env.step(action)
         force = info["disturbance"][0]
-        exact = solve_ivp(lambda t, s: params.derivative(s, info["input"], force), (0, u.dt), x, method="DOP853", rtol=1e-10, atol=1e-13).y[:, -1]
+        exact = solve_ivp(lambda t, s, v=info["input"], f=force: params.derivative(s, v, f), (0, u.dt), x, method="DOP853", rtol=1e-10, atol=1e-13).y[:, -1]
         worst = max(worst, abs(exact[0] - info["state"][0]))
     assert worst < 1e-7, f"largest contraction error {worst} m"
 

@@ -1,0 +1,127 @@
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers.adaptive import AdaptiveMPCPolicy
+from controllers.mpc import MPCPolicy
+from controllers.scheduled import ScheduledMPCPolicy
+from pam_envs import Step
+from pam_envs.evaluation import rollout
+
+
+def relinearized(plant):
+    """``linearize`` of a linear plant, written the way the muscle's is: same matrices, operating point moved to
+    the local model's equilibrium with ``u_op`` the given input (``x_op = x0 - A^-1 f0``)."""
+
+    def linearize(x, u):
+        drift = plant.a @ (x - plant.x_op) + plant.b @ (u - plant.u_op)
+        return dataclasses.replace(plant, x_op=x - np.linalg.solve(plant.a, drift), u_op=np.asarray(u, dtype=np.float64))
+
+    return linearize
+
+
+def actions_of(policy, env, seed=0, steps=300):
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        action, _ = policy.predict(obs)
+        out.append(action)
+        obs, *_ = env.step(action)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("solver, atol", [("daqp", 1e-7), ("osqp", 1e-4)])
+def test_adaptive_mpc_is_plain_mpc_on_a_linear_plant(solver, atol):
+    env = gym.make("PAM-v0", reference="random")
+    plant = env.unwrapped.plant
+    plain = MPCPolicy.from_env(env, solver=solver)
+    adaptive = AdaptiveMPCPolicy.from_env(env, solver=solver, linearize=relinearized(plant))
+    np.testing.assert_allclose(actions_of(adaptive, gym.make("PAM-v0", reference="random")), actions_of(plain, env), atol=atol)
+    assert adaptive.skipped == 0
+
+
+def test_adaptive_mpc_updates_osqp_matrices_in_place():
+    env = gym.make("PAMNonlinear-v0", duration=2.0)
+    policy = AdaptiveMPCPolicy.from_env(env)
+    rollout(env, policy, seed=0)
+    solver = policy._solvers[0]
+    workspace = solver._osqp
+    assert solver.source is policy._designs[0].observation_qp and solver.source is not policy._observation_qp, "the local model was loaded"
+    assert solver.resetups == 0 and solver._osqp is workspace
+
+
+def hold(env_id, policy, level, seconds=4.0):
+    env = gym.make(env_id, reference=Step(level=level, time=0.0), duration=seconds)
+    episode = rollout(env, policy(env), seed=0)
+    return episode.output[-1, 0] - level
+
+
+def test_adaptive_and_scheduled_hold_a_low_contraction_that_the_3_bar_model_misses():
+    level = 0.010  # about 1.3 bar, where the muscle's gain is 1.7 times the 3 bar model's
+    linear = hold("PAMNonlinear-v0", MPCPolicy.from_env, level)
+    adaptive = hold("PAMNonlinear-v0", AdaptiveMPCPolicy.from_env, level)
+    assert abs(linear) > 1e-3, f"the 3 bar model's targets are off by {linear} m"
+    assert abs(adaptive) < 5e-5, "at an equilibrium the local model's target is the plant's"
+    scheduled = hold("PAMNonlinear-v0", ScheduledMPCPolicy.from_env, level)
+    assert abs(scheduled) < 0.3 * abs(linear)
+
+
+def test_adaptive_mpc_keeps_its_last_model_where_the_muscle_is_slack():
+    env = gym.make("PAMNonlinear-v0")
+    policy = AdaptiveMPCPolicy.from_env(env)
+    obs, _ = env.reset(seed=0, options={"x0": [0.04, 0.0, 0.1]})  # 0.1 bar at 40 mm: no muscle force, no gain
+    action, _ = policy.predict(obs)
+    assert policy.skipped == 1 and np.isfinite(action).all()
+
+
+def test_blend_weights_are_continuous_and_sum_to_one():
+    policy = ScheduledMPCPolicy.from_env(gym.make("PAMNonlinear-v0"))
+    values = np.linspace(policy.points[0] - 0.01, policy.points[-1] + 0.01, 2001)
+    blends = np.array([[dict(policy.weights(v)).get(i, 0.0) for i in range(len(policy.points))] for v in values])
+    np.testing.assert_allclose(blends.sum(axis=1), 1.0)
+    assert np.abs(np.diff(blends, axis=0)).max() < 0.01, "no jump in the blend"
+    for i, point in enumerate(policy.points):
+        assert dict(policy.weights(point))[i] == pytest.approx(1.0)
+
+
+def test_scheduled_action_has_no_bump_between_designs():
+    env = gym.make("PAMNonlinear-v0")
+    policy = ScheduledMPCPolicy.from_env(env, solver="daqp")
+    obs, _ = env.reset(seed=0)
+    middle = 0.5 * (policy.points[1] + policy.points[2])
+    actions = []
+    for contraction in middle + np.linspace(-1e-3, 1e-3, 41):
+        probe = obs.astype(np.float64).copy()
+        probe[0] = contraction
+        actions.append(policy.predict(probe)[0][0])
+    assert np.abs(np.diff(actions)).max() < 0.05
+
+
+def test_scheduled_mpc_with_one_model_everywhere_is_plain_mpc():
+    env = gym.make("PAM-v0", reference="random")
+    plant = env.unwrapped.plant
+    shifted = relinearized(plant)(plant.x_op, plant.u_op + 1.0)  # the same model about the 6 V equilibrium
+    assert shifted.x_op[0] > plant.x_op[0]
+    weights = env.unwrapped.params.mpc_weights
+    options = dict(horizon=10, control_horizon=3, q=weights.state, r=weights.input, solver="daqp")
+    scheduled = ScheduledMPCPolicy([plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, schedule="contraction", **options)
+    plain = MPCPolicy.from_env(env, solver="daqp")
+    np.testing.assert_allclose(actions_of(scheduled, gym.make("PAM-v0", reference="random")), actions_of(plain, env), atol=1e-7)
+
+
+def test_bad_scheduling_input_raises():
+    env = gym.make("PAMNonlinear-v0")
+    plant, limits, layout = env.unwrapped.plant, env.unwrapped.limits, env.unwrapped.observation_layout
+    with pytest.raises(ValueError, match="at least two plants, got 1"):
+        ScheduledMPCPolicy([plant], limits, layout, schedule="contraction")
+    with pytest.raises(ValueError, match=r"unknown scheduling state 'angle'; valid names are \['contraction', 'velocity', 'pressure'\]"):
+        ScheduledMPCPolicy([plant, plant], limits, layout, schedule="angle")
+    with pytest.raises(ValueError, match="must differ in 'contraction'"):
+        ScheduledMPCPolicy([plant, plant], limits, layout, schedule="contraction")
+    for cls in (ScheduledMPCPolicy, AdaptiveMPCPolicy):
+        with pytest.raises(TypeError, match="PAMNonlinear-v0"):
+            cls.from_env(gym.make("PAM-v0"))
+    with pytest.raises(ValueError, match="does not take `offset_free`"):
+        AdaptiveMPCPolicy.from_env(env, offset_free=True)
