@@ -3,6 +3,7 @@
     python evaluate.py                      # default sweep: both envs, five scenarios, LQR / MPC / PID (+ shipped agents)
     python evaluate.py --envs PAM-v0 --scenarios emg --controllers mpc sb3:agents/PAM-v0/sac.zip --seeds 10
     python evaluate.py --reproduce-seed     # the report's experiments S1-S6 and its claims
+    python evaluate.py --envs PAMNonlinear-v0 --scenarios emg --seeds 10   # linear vs adaptive, scheduled, Koopman MPC and RL
 
 All controllers see the same seeds, hence the same references, noise and
 disturbances (paired). Results go to ``results/<run>/``: ``episodes.csv`` (one
@@ -29,6 +30,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+# The matrices here are at most a few dozen wide, so BLAS threads only contend: with --workers, or
+# anything else busy, a 5x5 expm took 7.7 ms with two OpenBLAS threads against 41 us with one.
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
 import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
@@ -38,14 +44,18 @@ from pam_envs.cli import parse_dataclass
 from pam_envs.evaluation import Episode, rollout, score, summarize
 
 ROOT = Path(__file__).resolve().parent
-CONTROLLERS = ("lqr", "mpc", "pid", "mpc-of", "lqr-of")
-"""Controller names; ``-of``: offset-free (Kalman estimate of state and output disturbance). The default run uses the first three."""
+CONTROLLERS = ("lqr", "mpc", "pid", "mpc-of", "lqr-of", "adaptive-mpc", "scheduled-mpc", "koopman-mpc")
+"""Controller names; ``-of``: offset-free (Kalman estimate of state and output disturbance). The default run uses the first three.
+``adaptive-mpc`` and ``scheduled-mpc`` need an env with a nonlinear model (``PAMNonlinear-v0``); ``koopman-mpc``
+the env's model from fit_koopman.py in ``models/<env>/koopman.npz``."""
+NONLINEAR_CONTROLLERS = ("adaptive-mpc", "scheduled-mpc")
 DEFAULT_CONTROLLERS = ("lqr", "mpc", "pid")
 MISMATCH_LEVELS = (-0.3, -0.15, 0.0, 0.15, 0.3)
 """Relative perturbations of the mismatch sweep."""
 MISMATCH_AXES = {
     "DCMotor-v0": ("inertia", "resistance", "inductance", "load"),
     "PAM-v0": ("mass", "stiffness", "time_constant", "load"),
+    "PAMNonlinear-v0": ("mass", "spring", "time_constant", "load"),
 }
 """Parameters the sweep perturbs; ``load`` is a load-disturbance step of that fraction of the disturbance range."""
 SCENARIOS = {
@@ -67,7 +77,7 @@ class EvaluateArgs:
 
     envs: tuple[str, ...] = field(default=("DCMotor-v0", "PAM-v0"), metadata={"help": "env ids to evaluate"})
     scenarios: tuple[str, ...] = field(default=tuple(SCENARIOS), metadata={"help": f"reference scenarios, from {list(SCENARIOS)}"})
-    controllers: tuple[str, ...] = field(default=DEFAULT_CONTROLLERS, metadata={"help": "lqr, mpc, pid, sb3:PATH (a model.zip of train.py); agents shipped in agents/<env>/*/ are added unless --no-agents"})
+    controllers: tuple[str, ...] = field(default=DEFAULT_CONTROLLERS, metadata={"help": f"from {list(CONTROLLERS)} or sb3:PATH (a model.zip of train.py); agents shipped in agents/<env>/*/ are added unless --no-agents, and by default adaptive-, scheduled- and koopman-mpc on envs with a nonlinear model"})
     seeds: int = field(default=5, metadata={"help": "episodes per env x scenario x controller (seeds first_seed, first_seed + 1, ...)"})
     first_seed: int = field(default=0, metadata={"help": "first episode seed"})
     preview: int = field(default=1, metadata={"help": "reference preview P given to every controller (information parity)"})
@@ -113,9 +123,17 @@ def load_agent(path: str) -> Any:
         raise EvaluationError(str(err)) from err
 
 
+def koopman_model_path(env_id: str) -> Path:
+    """Where ``koopman-mpc`` reads the env's Koopman model (fit_koopman.py's output)."""
+    return ROOT / "models" / env_id / "koopman.npz"
+
+
 def make_controller(spec: str, env: gym.Env) -> Any:
     """A policy with SB3's predict for a controller spec."""
     from controllers import LQRPolicy, MPCPolicy, PIDPolicy
+    from controllers.adaptive import AdaptiveMPCPolicy
+    from controllers.koopman import KoopmanMPCPolicy
+    from controllers.scheduled import ScheduledMPCPolicy
 
     if spec in ("lqr", "lqr-of"):
         return LQRPolicy.from_env(env, offset_free=spec.endswith("-of"))
@@ -123,6 +141,12 @@ def make_controller(spec: str, env: gym.Env) -> Any:
         return MPCPolicy.from_env(env, offset_free=spec.endswith("-of"))
     if spec == "pid":
         return PIDPolicy.from_env(env)
+    if spec == "adaptive-mpc":
+        return AdaptiveMPCPolicy.from_env(env)
+    if spec == "scheduled-mpc":
+        return ScheduledMPCPolicy.from_env(env)
+    if spec == "koopman-mpc":
+        return KoopmanMPCPolicy.from_env(env, koopman_model_path(env.spec.id if env.spec else ""))
     return load_agent(spec.removeprefix("sb3:"))
 
 
@@ -155,8 +179,16 @@ def validate(args: EvaluateArgs) -> dict[str, list[str]]:
             raise EvaluationError(f"--{name} must be >= 1, got {value}")
     plan = {}
     for env_id in args.envs:
-        specs = list(args.controllers) + ([] if args.no_agents else shipped_agents(env_id))
+        specs = list(args.controllers)
+        if args.controllers == DEFAULT_CONTROLLERS and hasattr(gym.make(env_id).unwrapped, "linearize"):
+            specs += [*NONLINEAR_CONTROLLERS, "koopman-mpc"]
+        specs += [] if args.no_agents else shipped_agents(env_id)
         for spec in specs:
+            if spec in NONLINEAR_CONTROLLERS and not hasattr(gym.make(env_id).unwrapped, "linearize"):
+                raise EvaluationError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
+            if spec == "koopman-mpc" and not koopman_model_path(env_id).is_file():
+                path = os.path.relpath(koopman_model_path(env_id))
+                raise EvaluationError(f"koopman-mpc needs a Koopman model of {env_id} at {path}; fit one with `python fit_koopman.py --env {env_id} --output {path}`")
             if spec in CONTROLLERS:
                 continue
             if not spec.startswith("sb3:"):

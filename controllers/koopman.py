@@ -193,8 +193,8 @@ class KoopmanModel:
         """Write a ``.npz`` (a few tens of KB)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        l = self.lifting
-        np.savez(path, a=self.a, b=self.b, centers=l.centers, shift=l.shift, scale=l.scale, n_states=l.n_states, delays=self.delays, dt=self.dt)
+        lifting = self.lifting
+        np.savez(path, a=self.a, b=self.b, centers=lifting.centers, shift=lifting.shift, scale=lifting.scale, n_states=lifting.n_states, delays=self.delays, dt=self.dt)
         return path
 
     @classmethod

@@ -43,8 +43,10 @@ def test_workers_give_the_same_rows(tmp_path):
 @pytest.mark.parametrize(
     "arguments, message",
     [
-        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of'\] or sb3:PATH"),
-        (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0'\]"),
+        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of', 'adaptive-mpc', 'scheduled-mpc', 'koopman-mpc'\] or sb3:PATH"),
+        (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
+        (["--envs", "PAM-v0", "--controllers", "adaptive-mpc"], r"adaptive-mpc re-linearizes a nonlinear model; PAM-v0 has none"),
+        (["--envs", "DCMotor-v0", "--controllers", "koopman-mpc"], r"koopman-mpc needs a Koopman model of DCMotor-v0 at .*models/DCMotor-v0/koopman.npz; fit one with `python fit_koopman.py --env DCMotor-v0"),
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
         (["--scenarios", "ramp"], r"unknown scenario 'ramp'"),
     ],
@@ -142,3 +144,13 @@ def test_mismatch_sweep_writes_a_grid_and_heat_maps(tmp_path):
     assert len({r["nrmse_pct"] for r in nominal}) == 1, "every zero-perturbation cell is the nominal plant"
     assert (tmp_path / "sweep" / "sweep_PAM-v0.png").stat().st_size > 1000
     assert evaluate.main(["--sweep", "grid", "--output", str(tmp_path)]) == 2
+
+
+def test_the_nonlinear_env_gets_adaptive_scheduled_and_koopman_mpc_by_default(tmp_path):
+    arguments = ["--envs", "PAMNonlinear-v0", "--scenarios", "emg", "--seeds", "1", "--no-agents", "--no-plots"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "nonlinear"]) == 0
+    with open(tmp_path / "nonlinear" / "episodes.csv") as stream:
+        rows = {r["controller"]: r for r in csv.DictReader(stream)}
+    assert set(rows) == {"lqr", "mpc", "pid", "adaptive-mpc", "scheduled-mpc", "koopman-mpc"}
+    for name in ("adaptive-mpc", "scheduled-mpc", "koopman-mpc"):
+        assert float(rows[name]["nrmse_pct"]) < float(rows["mpc"]["nrmse_pct"]), name
