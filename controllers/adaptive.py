@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
-from controllers.mpc import MPCPolicy, _Design
+from controllers.mpc import QP, MPCPolicy, _Design
 
 __all__ = ["AdaptiveMPCPolicy"]
 
@@ -19,6 +20,139 @@ def _dc_gain(plant: Any) -> NDArray[np.float64]:
         return plant.c @ np.linalg.solve(np.eye(plant.n_states) - plant.ad, plant.bd) + plant.d
     except np.linalg.LinAlgError:
         return np.full((plant.n_outputs, plant.n_inputs), np.inf)
+
+
+class _Recondenser:
+    """The condensed, hard-constrained MPC QP of a new ``(Ad, Bd)`` on the raw observation, built fast.
+
+    Everything that does not depend on the model (holds, weights, rate rows,
+    bounds' selection) is computed once; a new model costs about thirty
+    small products instead of :func:`~controllers.mpc.build_qp`'s few hundred
+    operations, and gives the same QP (checked against it in the tests).
+    """
+
+    def __init__(self, policy: MPCPolicy) -> None:
+        plant, lim = policy.plant, policy.limits
+        p, m, preview = policy.horizon, policy.control_horizon, policy.reference_preview
+        nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
+        self.sizes = (p, m, preview, nx, nu, ny)
+        self.u_scale = 0.5 * (lim.input_upper - lim.input_lower)
+        self.u_lower, self.u_upper = lim.input_lower, lim.input_upper
+        ds = np.diag(np.tile(self.u_scale, m))
+        hold_u = np.zeros((p, m))
+        hold_u[np.arange(p), np.minimum(np.arange(p), m - 1)] = 1.0
+        self.hold_u = np.kron(hold_u, np.eye(nu))
+        self.hold_r = np.zeros((p, preview))
+        self.hold_r[np.arange(p), np.minimum(np.arange(p), preview - 1)] = 1.0
+        self.q_bar = np.kron(np.eye(p), policy.q)
+        r_bar = np.kron(np.eye(m), policy.r)
+        difference = np.eye(m * nu) - np.eye(m * nu, k=-nu)
+        first = np.zeros((m * nu, nu))
+        first[:nu] = np.eye(nu)
+        rd = np.kron(np.eye(m), policy.r_delta)
+        self.ds, self.ds_r_bar = ds, ds @ r_bar
+        self.hessian_inputs = ds @ (r_bar + difference.T @ rd @ difference) @ ds
+        self.f_u = -ds @ difference.T @ rd @ first
+        rows = np.arange(p)[:, None] - np.arange(p)[None, :]
+        self.toeplitz = np.where(rows >= 0, rows, p)  # block (i, j) = Ad^(i-j) Bd, zero above the diagonal
+        self.bounded = np.flatnonzero(np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)) if policy.state_constraints == "hard" else np.array([], dtype=int)
+        self.select = np.concatenate([i * nx + self.bounded for i in range(p)]) if self.bounded.size else np.array([], dtype=int)
+        self.state_lower, self.state_upper = np.tile(lim.state_lower[self.bounded], p), np.tile(lim.state_upper[self.bounded], p)
+        rated = np.flatnonzero(np.isfinite(lim.input_rate))
+        rate_rows = np.concatenate([np.arange(j, m * nu, nu) for j in rated]) if rated.size else np.array([], dtype=int)
+        self.rate_matrix = (difference @ ds)[rate_rows]
+        self.rate_step = np.tile(lim.input_rate * plant.dt, m)[rate_rows]
+        self.rate_first = first[rate_rows]  # the rows' dependence on u_prev
+        self.selection = policy._selection
+        self.state_part, self.input_part = self.selection[:nx], self.selection[nx : nx + nu]
+        self.identity = np.eye(m * nu)
+        self.n_observation = self.selection.shape[1]
+        self.square = ny == nu
+        self.target_rhs = np.vstack([np.zeros((nx, ny)), np.eye(ny)])
+        # Fixed sparsity: the structural nonzeros of the constraint matrix (from a model with no zero entries).
+        rng = np.random.default_rng(0)
+        dense = self._matrices(rng.uniform(0.1, 1.0, (nx, nx)), rng.uniform(0.1, 1.0, (nx, nu)))
+        self._hessian_pattern = self._pattern(np.ones_like(dense[0]))
+        self._constraint_pattern = self._pattern(dense[1] != 0)
+        self._lhs = np.zeros((nx + ny, nx + nu))
+        self._eye = np.eye(nx)
+
+    def _matrices(self, ad: NDArray[np.float64], bd: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Dense Hessian and constraint matrix, and the predictions ``phi`` and weighted ``moves' Q`` behind them."""
+        p, _, _, nx, nu, _ = self.sizes
+        impulses = np.zeros((p + 1, nx, nu))
+        powers = np.empty((p, nx, nx))
+        impulse, power = bd, ad
+        for k in range(p):
+            impulses[k], powers[k] = impulse, power
+            impulse, power = ad @ impulse, ad @ power
+        gamma = impulses[self.toeplitz].transpose(0, 2, 1, 3).reshape(p * nx, p * nu)
+        phi = powers.reshape(p * nx, nx)
+        moves = gamma @ self.hold_u @ self.ds  # predicted states per normalized move
+        weighted = moves.T @ self.q_bar
+        hessian = weighted @ moves + self.hessian_inputs
+        hessian = 0.5 * (hessian + hessian.T)
+        matrix = np.vstack([self.identity, self.rate_matrix, moves[self.select]])
+        return hessian, matrix, phi, weighted
+
+    @staticmethod
+    def _pattern(mask: NDArray[Any]) -> tuple[Any, ...]:
+        """``(rows, columns, indices, indptr, shape)`` of a CSC sparsity."""
+        pattern = sparse.csc_matrix(mask)
+        columns = np.repeat(np.arange(pattern.shape[1]), np.diff(pattern.indptr))
+        return pattern.indices, columns, pattern.indices, pattern.indptr, pattern.shape
+
+    @staticmethod
+    def _sparse(dense: NDArray[np.float64], pattern: tuple[Any, ...]) -> sparse.csc_matrix:
+        """``dense`` on a fixed sparsity (its entries outside it are structurally zero)."""
+        rows, columns, indices, indptr, shape = pattern
+        return sparse.csc_matrix((dense[rows, columns], indices, indptr), shape=shape)
+
+    def _targets(self, plant: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``plant.steady_state_gains()``, by one square solve when there are as many outputs as inputs."""
+        if not self.square:
+            return plant.steady_state_gains()
+        nx = plant.n_states
+        lhs = self._lhs
+        lhs[:nx, :nx] = plant.ad
+        lhs[:nx, :nx] -= self._eye
+        lhs[:nx, nx:] = plant.bd
+        lhs[nx:, :nx] = plant.c
+        lhs[nx:, nx:] = plant.d
+        solution = np.linalg.solve(lhs, self.target_rhs)
+        return solution[:nx], solution[nx:]
+
+    def qp(self, plant: Any) -> QP:
+        p, m, preview, nx, nu, ny = self.sizes
+        state_gain, input_gain = self._targets(plant)
+        hessian, matrix, phi, weighted = self._matrices(plant.ad, plant.bd)
+        f_x = weighted @ phi
+        # The targets of the held reference samples: kron(hold_r, gain), written as one broadcast product.
+        target_x = (self.hold_r[:, None, :, None] * state_gain[None, :, None, :]).reshape(p * nx, preview * ny)
+        target_u = (self.hold_r[:m, None, :, None] * input_gain[None, :, None, :]).reshape(m * nu, preview * ny)
+        linear = np.hstack([f_x, self.f_u, -(weighted @ target_x + self.ds_r_bar @ target_u)])
+        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, preview)])
+        zeros = np.zeros((m * nu, self.n_observation))
+        rate_map = self.rate_first @ self.input_part
+        rate_shift = self.rate_first @ plant.u_op
+        bound_map = -phi[self.select] @ self.state_part
+        bound_shift = phi[self.select] @ plant.x_op - np.tile(plant.x_op[self.bounded], p)
+        lower = [np.tile((self.u_lower - plant.u_op) / self.u_scale, m), -self.rate_step - rate_shift, self.state_lower + bound_shift]
+        upper = [np.tile((self.u_upper - plant.u_op) / self.u_scale, m), self.rate_step - rate_shift, self.state_upper + bound_shift]
+        maps = np.vstack([zeros, rate_map, bound_map])
+        return QP(
+            hessian=self._sparse(hessian, self._hessian_pattern),
+            constraint_matrix=self._sparse(matrix, self._constraint_pattern),
+            linear0=-linear @ theta_op,
+            linear_map=linear @ self.selection,
+            lower0=np.concatenate(lower),
+            lower_map=maps,
+            upper0=np.concatenate(upper),
+            upper_map=maps,
+            equality=np.zeros(matrix.shape[0], dtype=bool),
+            input_index=0,
+            n_moves=m,
+        )
 
 
 class AdaptiveMPCPolicy(MPCPolicy):
@@ -82,6 +216,8 @@ class AdaptiveMPCPolicy(MPCPolicy):
         self.min_gain_ratio = float(min_gain_ratio)
         self._nominal_gain = _dc_gain(plant)
         self._designs: list[_Design] = []
+        fast = self.formulation == "condensed" and self.terminal_cost == "none" and self.state_constraints in ("hard", "none")
+        self._recondenser = _Recondenser(self) if fast else None
         self.skipped = 0
         """Steps whose linearization was refused (the last good model was kept)."""
 
@@ -128,8 +264,20 @@ class AdaptiveMPCPolicy(MPCPolicy):
             ratio = gain / self._nominal_gain
             if not (np.all(np.isfinite(gain)) and np.all(ratio >= self.min_gain_ratio)):
                 plant = None
+        if plant is not None:
+            try:
+                design = self._design(plant)
+            except (ValueError, np.linalg.LinAlgError):  # no steady state for the outputs: no use for tracking
+                plant = None
         if plant is None:
             self.skipped += 1
             return self._designs[index]
-        design = self._designs[index] = self._design(plant)
+        self._designs[index] = design
         return design
+
+    def _design(self, plant: Any) -> _Design:
+        if getattr(self, "_recondenser", None) is None:  # the nominal design (built in MPCPolicy's init) or a slow variant
+            return super()._design(plant)
+        qp = self._recondenser.qp(plant)  # already on the raw observation
+        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        return _Design(plant, self.q, qp, qp, -theta_op, self.to_action(plant.u_op))

@@ -330,9 +330,12 @@ class _OSQPSolver:
     def _setup(self, qp: QP) -> None:
         self._osqp = osqp.OSQP()
         q, low, high = qp.vectors(self._parameters)
-        hessian = sparse.triu(qp.hessian, format="csc")
-        self._osqp.setup(hessian, q, qp.constraint_matrix, low, high, **self._settings)
-        self._patterns = (hessian.indptr, hessian.indices, qp.constraint_matrix.indptr, qp.constraint_matrix.indices)
+        hessian, matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
+        # Where the upper triangle's entries sit in the full Hessian's data (numbered from 1: triu drops zeros).
+        numbered = sparse.csc_matrix((np.arange(1, hessian.nnz + 1, dtype=np.float64), hessian.indices, hessian.indptr), shape=hessian.shape)
+        self._upper = sparse.triu(numbered, format="csc").data.astype(np.int64) - 1
+        self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
+        self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
         self._clamp(qp)
         self._ext = getattr(self._osqp, "_solver", None)
         if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
@@ -346,11 +349,10 @@ class _OSQPSolver:
     def load(self, qp: QP) -> None:
         """Switch to another QP of the same size: its matrix values are updated in place (warm start kept)
         when the sparsity is the same, else the workspace is set up again (counted in ``resetups``)."""
-        hessian = sparse.triu(qp.hessian, format="csc")
-        matrix = qp.constraint_matrix
-        same = all(np.array_equal(new, old) for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns))
+        hessian, matrix = qp.hessian, qp.constraint_matrix
+        same = all(new is old or np.array_equal(new, old) for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns))
         if same:
-            self._osqp.update(Px=hessian.data, Ax=matrix.data)
+            self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
             self._clamp(qp)
         else:
             self.resetups += 1

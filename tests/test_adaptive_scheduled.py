@@ -52,6 +52,26 @@ def test_adaptive_mpc_updates_osqp_matrices_in_place():
     assert solver.resetups == 0 and solver._osqp is workspace
 
 
+def test_fast_recondensed_qp_equals_the_generic_build():
+    env = gym.make("PAMNonlinear-v0", limits={"voltage_rate": 300.0}, reference_preview=3)
+    policy = AdaptiveMPCPolicy.from_env(env)
+    rng = np.random.default_rng(0)
+    checked = 0
+    while checked < 10:
+        state = [rng.uniform(0.005, 0.06), rng.uniform(-0.1, 0.1), rng.uniform(1.0, 6.0)]
+        plant = env.unwrapped.linearize(state, [rng.uniform(0, 10)])
+        try:
+            generic = MPCPolicy._design(policy, plant).observation_qp
+        except ValueError:  # a slack muscle: no steady state to track
+            continue
+        fast = policy._design(plant).observation_qp
+        np.testing.assert_allclose(fast.hessian.toarray(), generic.hessian.toarray(), rtol=1e-12, atol=1e-12 * abs(generic.hessian).max())
+        np.testing.assert_array_equal(fast.constraint_matrix.toarray(), generic.constraint_matrix.toarray())
+        for name in ("linear0", "linear_map", "lower0", "lower_map", "upper0", "upper_map"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=1e-10, atol=1e-10, err_msg=name)
+        checked += 1
+
+
 def hold(env_id, policy, level, seconds=4.0):
     env = gym.make(env_id, reference=Step(level=level, time=0.0), duration=seconds)
     episode = rollout(env, policy(env), seed=0)
