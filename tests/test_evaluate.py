@@ -154,3 +154,15 @@ def test_the_nonlinear_env_gets_adaptive_scheduled_and_koopman_mpc_by_default(tm
     assert set(rows) == {"lqr", "mpc", "pid", "adaptive-mpc", "scheduled-mpc", "koopman-mpc"}
     for name in ("adaptive-mpc", "scheduled-mpc", "koopman-mpc"):
         assert float(rows[name]["nrmse_pct"]) < float(rows["mpc"]["nrmse_pct"]), name
+
+
+def test_every_mismatch_axis_is_a_physical_parameter_of_its_env():
+    import gymnasium as gym
+
+    for env_id, axes in evaluate.MISMATCH_AXES.items():
+        params = gym.make(env_id).unwrapped.params
+        for axis in axes:
+            assert axis == "load" or axis in params.uncertain_fields, (env_id, axis)
+            options = evaluate.mismatch_options(env_id, axis, 0.15, {})
+            if axis != "load":
+                assert getattr(options["simulated_params"], axis) == pytest.approx(1.15 * getattr(params, axis))
