@@ -295,7 +295,8 @@ class PAMNonlinearEnv(TrackingEnv):
 
     :class:`PAMNonlinearParams`' model (DMSP-20-300 force law, orthosis load,
     direction-dependent damping, pressure regulator, end stops), integrated by
-    RK4 with 1 ms sub-steps under the 10 ms control step, the input held.
+    RK4 with 1 ms sub-steps under the 10 ms control step, the input held (the
+    regulator's linear pressure lag in closed form at each RK4 stage).
     Everything else is ``PAM-v0``'s: spaces, reward, limits, info, options.
     ``plant`` is the linearization at 3 bar (``PAM-v0``'s matrices), so every
     linear controller runs on this env unchanged; :meth:`linearize` gives it
@@ -363,6 +364,8 @@ class PAMNonlinearEnv(TrackingEnv):
         return super().reset(seed=seed, options=options)
 
     def _advance(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        # RK4 on (x, v, h) with the pressure in closed form: tau P' = K u - P is linear with u held,
+        # so P at each stage is exact. Written out on floats: this loop is the env's whole cost.
         s, v, p, u = z[:4].tolist()
         force = float(z[4]) if z.size > 5 else 0.0
         aa, kl, ab, f0, kel, b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, inv_xh = self._constants
@@ -370,41 +373,45 @@ class PAMNonlinearEnv(TrackingEnv):
         target = gain * u
         load = fs0 + force
         hysteresis = fh > 0.0
-        hyst = self._hysteresis
+        q = self._hysteresis
         low, high = self._stroke
         h = self._h
-        half = 0.5 * h
+        half, sixth = 0.5 * h, h / 6.0
+        decay = math.exp(-half * inv_tau)  # pressure relaxation over half a sub-step
         tanh = math.tanh
 
-        def rates(s: float, v: float, p: float, q: float) -> tuple[float, float, float, float]:
+        def acceleration(s: float, v: float, p: float, q: float) -> float:
             ratio = 1.0 - kl * s
             f = p * (aa * ratio * ratio - ab) - f0 - kel * s
-            if f < 0.0:
-                f = 0.0
-            acc = (f - fh * q - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-            if hysteresis:
-                dq = v * inv_xh * (1.0 - (abs(q) if q * v > 0.0 else 0.0))
-            else:
-                dq = 0.0
-            return v, acc, (target - p) * inv_tau, dq
+            return ((f if f > 0.0 else 0.0) - fh * q - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
+
+        def hysteresis_rate(v: float, q: float) -> float:
+            return v * inv_xh * (1.0 - (abs(q) if q * v > 0.0 else 0.0))
 
         for _ in range(self._substeps):
-            k1 = rates(s, v, p, hyst)
-            k2 = rates(s + half * k1[0], v + half * k1[1], p + half * k1[2], hyst + half * k1[3])
-            k3 = rates(s + half * k2[0], v + half * k2[1], p + half * k2[2], hyst + half * k2[3])
-            k4 = rates(s + h * k3[0], v + h * k3[1], p + h * k3[2], hyst + h * k3[3])
-            sixth = h / 6.0
-            s += sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            v += sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            p += sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+            p_mid = target + (p - target) * decay
+            p_end = target + (p_mid - target) * decay
+            a1 = acceleration(s, v, p, q)
+            v2 = v + half * a1
+            q1 = hysteresis_rate(v, q) if hysteresis else 0.0
+            a2 = acceleration(s + half * v, v2, p_mid, q + half * q1)
+            v3 = v + half * a2
+            q2 = hysteresis_rate(v2, q + half * q1) if hysteresis else 0.0
+            a3 = acceleration(s + half * v2, v3, p_mid, q + half * q2)
+            v4 = v + h * a3
+            q3 = hysteresis_rate(v3, q + half * q2) if hysteresis else 0.0
+            a4 = acceleration(s + h * v3, v4, p_end, q + h * q3)
+            s += sixth * (v + 2.0 * (v2 + v3) + v4)
             if hysteresis:
-                hyst += sixth * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-                hyst = -1.0 if hyst < -1.0 else 1.0 if hyst > 1.0 else hyst
+                q += sixth * (q1 + 2.0 * (q2 + q3) + hysteresis_rate(v4, q + h * q3))
+                q = -1.0 if q < -1.0 else 1.0 if q > 1.0 else q
+            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            p = p_end
             if s < low:  # inelastic end stops
                 s = low
                 v = v if v > 0.0 else 0.0
             elif s > high:
                 s = high
                 v = v if v < 0.0 else 0.0
-        self._hysteresis = hyst
+        self._hysteresis = q
         return np.array([s, v, p, s])
