@@ -37,10 +37,13 @@ def generic_adaptive(env: gym.Env) -> AdaptiveMPCPolicy:
     return policy
 
 
-def sac(env: gym.Env):
-    from controllers.sb3 import SB3Policy
+def agent(name: str):
+    def load(env: gym.Env):
+        from controllers.sb3 import SB3Policy
 
-    return SB3Policy.load(ROOT / "agents" / "PAMNonlinear-v0" / "sac")
+        return SB3Policy.load(ROOT / "agents" / "PAMNonlinear-v0" / name)
+
+    return load
 
 
 CONTROLLERS = {
@@ -49,7 +52,8 @@ CONTROLLERS = {
     "adaptive-mpc (build_qp)": generic_adaptive,
     "scheduled-mpc": ScheduledMPCPolicy.from_env,
     "koopman-mpc": lambda env: KoopmanMPCPolicy.from_env(env, ROOT / "models" / "PAMNonlinear-v0" / "koopman.npz"),
-    "sb3:sac": sac,
+    "sb3:sac": agent("sac"),
+    "sb3:td3": agent("td3"),
 }
 
 

@@ -250,9 +250,11 @@ class KoopmanMPCPolicy(LinearPolicy):
     q : array_like
         Output-error weight (per output): 1e6 per m^2, 1 per mm, as the PAM presets' contraction weight.
     r_delta : array_like
-        Move weight (per input): 0.004 per V^2, a 16 V move costing as much as
-        a 1 mm error (of 0.04, 0.01, 0.004 and 0.001 on PAMNonlinear-v0's EMG
-        episodes, seeds 100-102, the error fell with the weight, little below 0.004).
+        Move weight (per input): 0.04 per V^2, a 5 V move costing as much as a
+        1 mm error. Lower tracks closer and moves the valve more: on
+        PAMNonlinear-v0's EMG episodes (seeds 100-102) 0.1 / 0.04 / 0.01 / 0.004
+        gave 3.8 / 3.5 / 3.2 / 3.0 % NRMSE at a mean |du/dt| of 73 / 85 / 98 / 109
+        V/s, against 60 V/s for the linear MPCs.
     solver : {"osqp", "daqp"}
     """
 
@@ -266,7 +268,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         horizon: int = 10,
         control_horizon: int = 3,
         q: ArrayLike = 1e6,
-        r_delta: ArrayLike = 0.004,
+        r_delta: ArrayLike = 0.04,
         solver: str = "osqp",
         solver_settings: Mapping[str, Any] | None = None,
     ) -> None:
