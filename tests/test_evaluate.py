@@ -120,7 +120,7 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
     assert float(rows[1]["nrmse_pct"]) > float(rows[0]["nrmse_pct"]), "an untrained agent tracks worse than LQR"
 
 
-@pytest.mark.parametrize("env_id", ["PAM-v0", "DCMotor-v0"])
+@pytest.mark.parametrize("env_id", ["PAM-v0", "DCMotor-v0", "PAMNonlinear-v0"])
 def test_the_default_run_adds_and_scores_the_shipped_agents(tmp_path, env_id):
     shipped = {evaluate.display_name(s) for s in evaluate.shipped_agents(env_id)}
     assert "sb3:sac" in shipped
