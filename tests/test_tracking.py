@@ -350,8 +350,12 @@ def test_a_disturbance_generator_is_used_as_given():
     assert loads[0] == 0.0 and loads[-1] == 50.0
 
 
-def test_nonlinear_env_passes_both_check_envs_without_warnings():
-    env = gym.make("PAMNonlinear-v0")
+def test_nonlinear_env_with_hysteresis_passes_both_check_envs_without_warnings():
+    import dataclasses
+
+    from pam_envs import PAMNonlinearParams
+
+    env = gym.make("PAMNonlinear-v0", params=dataclasses.replace(PAMNonlinearParams(), hysteresis_force=30.0), parameter_spread=0.2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check_env(env.unwrapped)
