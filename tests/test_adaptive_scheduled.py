@@ -145,3 +145,13 @@ def test_bad_scheduling_input_raises():
             cls.from_env(gym.make("PAM-v0"))
     with pytest.raises(ValueError, match="does not take `offset_free`"):
         AdaptiveMPCPolicy.from_env(env, offset_free=True)
+
+
+def test_adaptive_mpc_falls_back_to_its_soft_retry_when_the_bounds_cannot_hold():
+    env = gym.make("PAMNonlinear-v0", limits={"contraction": (0.0, 0.03)}, duration=1.0)
+    policy = AdaptiveMPCPolicy.from_env(env)
+    obs, _ = env.reset(seed=0, options={"x0": [0.05, 0.0, 4.5]})  # 20 mm above the bound: no move brings it back in one step
+    action, _ = policy.predict(obs)
+    assert policy.diagnostics[0]["fallback"] == "soft" and np.isfinite(action).all()
+    episode = rollout(env, policy, seed=0, options={"x0": [0.05, 0.0, 4.5]})
+    assert episode.state[-1, 0] < 0.03, "back within the bound by the end"
