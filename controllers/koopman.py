@@ -150,8 +150,8 @@ class KoopmanModel:
         n_states = None
         for states, inputs in trajectories:
             x, u = np.asarray(states, dtype=np.float64), np.asarray(inputs, dtype=np.float64)
-            u = u.reshape(x.shape[0] - 1, -1)
-            if x.shape[0] != u.shape[0] + 1:
+            u = u.reshape(u.shape[0], -1) if u.ndim else u.reshape(1, 1)
+            if x.ndim != 2 or x.shape[0] != u.shape[0] + 1:
                 raise ValueError(f"a trajectory needs one more state than inputs, got {x.shape[0]} states and {u.shape[0]} inputs")
             n_states = x.shape[1]
             if x.shape[0] <= delays + 1:

@@ -155,3 +155,16 @@ def test_adaptive_mpc_falls_back_to_its_soft_retry_when_the_bounds_cannot_hold()
     assert policy.diagnostics[0]["fallback"] == "soft" and np.isfinite(action).all()
     episode = rollout(env, policy, seed=0, options={"x0": [0.05, 0.0, 4.5]})
     assert episode.state[-1, 0] < 0.03, "back within the bound by the end"
+
+
+def test_more_bad_options_raise():
+    env = gym.make("PAMNonlinear-v0")
+    with pytest.raises(ValueError, match=r"`min_gain_ratio` must be in \[0, 1\), got 1.5"):
+        AdaptiveMPCPolicy.from_env(env, min_gain_ratio=1.5)
+    with pytest.raises(TypeError, match=r"`linearize` must be a callable \(x, u\) -> LinearPlant, got str"):
+        AdaptiveMPCPolicy.from_env(env, linearize="no")
+    outputs = gym.make("PAMNonlinear-v0", observe="output")
+    with pytest.raises(ValueError, match="linearizes at the measured state: make the env with observe='state'"):
+        AdaptiveMPCPolicy.from_env(outputs)
+    with pytest.raises(ValueError, match="blends on a measured state: make the env with observe='state'"):
+        ScheduledMPCPolicy.from_env(outputs)

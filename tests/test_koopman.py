@@ -175,3 +175,29 @@ def test_bad_policy_options_raise():
         KoopmanMPCPolicy.from_env(gym.make("PAM-v0", params=dataclasses.replace(PAMParams(), dt=0.001)), model)
     with pytest.raises(ValueError, match=r"the Koopman model has 3 states and 1 inputs, the env's plant 2 and 1"):
         KoopmanMPCPolicy.from_env(gym.make("DCMotor-v0"), model)
+
+
+def test_more_bad_koopman_inputs_raise(tmp_path):
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match=r"must be \(samples, n\) with one row per sample"):
+        edmdc(rng.normal(size=(10, 2)), rng.normal(size=(9, 1)), rng.normal(size=(10, 2)))
+    with pytest.raises(ValueError, match=r"`ridge` must be a finite number >= 0, got -1"):
+        edmdc(rng.normal(size=(10, 2)), rng.normal(size=(10, 1)), rng.normal(size=(10, 2)), ridge=-1)
+    with pytest.raises(ValueError, match=r"`delays` must be an integer >= 0, got -1"):
+        KoopmanModel.fit([], 0.01, delays=-1)
+    with pytest.raises(ValueError, match=r"`n_centers` must be an integer >= 0, got 2.5"):
+        KoopmanModel.fit([], 0.01, n_centers=2.5)
+    with pytest.raises(ValueError, match=r"a trajectory needs one more state than inputs, got 5 states and 5 inputs"):
+        KoopmanModel.fit([(rng.normal(size=(5, 3)), rng.normal(size=(5, 1)))], 0.01)
+    with pytest.raises(ValueError, match=r"no trajectory is longer than the 3 delays"):
+        KoopmanModel.fit([(rng.normal(size=(4, 3)), rng.normal(size=(3, 1)))], 0.01, delays=3)
+    np.savez(tmp_path / "partial.npz", a=np.eye(2))
+    with pytest.raises(ValueError, match=r"lacks \['b', 'centers', 'delays', 'dt', 'n_states', 'scale', 'shift'\]"):
+        KoopmanModel.load(tmp_path / "partial.npz")
+    with pytest.raises(ValueError, match=r"`episodes` must be an integer >= 1, got 0"):
+        random_input_trajectories(gym.make("PAMNonlinear-v0"), 0)
+    model = KoopmanModel.load("models/PAMNonlinear-v0/koopman.npz")
+    with pytest.raises(ValueError, match=r"`solver` must be one of \['osqp', 'daqp'\], got 'cvx'"):
+        KoopmanMPCPolicy.from_env(gym.make("PAMNonlinear-v0"), model, solver="cvx")
+    with pytest.raises(ValueError, match="lifts the measured state: make the env with observe='state'"):
+        KoopmanMPCPolicy.from_env(gym.make("PAMNonlinear-v0", observe="output"), model)

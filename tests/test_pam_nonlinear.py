@@ -168,3 +168,13 @@ def test_parameter_spread_randomizes_the_simulated_muscle_only():
 def test_bad_params_raise_naming_them(change, message):
     with pytest.raises(ValueError, match=message):
         PAMNonlinearParams(**change)
+
+
+def test_other_bad_inputs_raise_naming_them():
+    params = PAMNonlinearParams()
+    with pytest.raises(ValueError, match=r"PAMNonlinearParams.force_offset must be a finite number >= 0, got -1.0"):
+        PAMNonlinearParams(force_offset=-1.0)
+    with pytest.raises(ValueError, match=r"pressure 6.5 bar lies outside the regulator's range \[0, 6.0\] bar"):
+        params.equilibrium(6.5)
+    with pytest.raises(ValueError, match=r"`method` must be 'analytic' or 'fd', got 'complex'"):
+        params.jacobians([0.035, 0.0, 3.0], [5.0], method="complex")
