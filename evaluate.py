@@ -179,12 +179,13 @@ def validate(args: EvaluateArgs) -> dict[str, list[str]]:
             raise EvaluationError(f"--{name} must be >= 1, got {value}")
     plan = {}
     for env_id in args.envs:
+        nonlinear = hasattr(gym.make(env_id).unwrapped, "linearize")
         specs = list(args.controllers)
-        if args.controllers == DEFAULT_CONTROLLERS and hasattr(gym.make(env_id).unwrapped, "linearize"):
+        if args.controllers == DEFAULT_CONTROLLERS and nonlinear:
             specs += [*NONLINEAR_CONTROLLERS, "koopman-mpc"]
         specs += [] if args.no_agents else shipped_agents(env_id)
         for spec in specs:
-            if spec in NONLINEAR_CONTROLLERS and not hasattr(gym.make(env_id).unwrapped, "linearize"):
+            if spec in NONLINEAR_CONTROLLERS and not nonlinear:
                 raise EvaluationError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
             if spec == "koopman-mpc" and not koopman_model_path(env_id).is_file():
                 path = os.path.relpath(koopman_model_path(env_id))

@@ -56,7 +56,8 @@ def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list, ste
             truth = states[k + 1 : k + 1 + steps, 0]
             moves = inputs[k : k + steps]
             errors["Koopman (EDMDc)"].append(model.predict(windows[k - d], moves)[:, 0] - truth)
-            for name, plant in [("local linearization", core.linearize(np.clip(states[k], [0, -np.inf, 0], [0.075, np.inf, 6.0]), inputs[max(k - 1, 0)])), ("linear model at 3 bar", nominal)]:
+            local = core.linearize(np.clip(states[k], *core.params.state_range), inputs[max(k - 1, 0)])
+            for name, plant in [("local linearization", local), ("linear model at 3 bar", nominal)]:
                 x = states[k] - plant.x_op
                 path = []
                 for u in moves:

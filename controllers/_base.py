@@ -10,7 +10,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LinearPolicy", "bryson_weights", "env_model", "preset_weights", "weight_matrix"]
+__all__ = ["LinearPolicy", "bryson_weights", "env_core", "env_model", "preset_weights", "weight_matrix"]
+
+
+def env_core(env: Any) -> Any:
+    """The unwrapped env behind a Gymnasium wrapper or an SB3 DummyVecEnv (its first env)."""
+    if hasattr(env, "envs"):  # an SB3 DummyVecEnv
+        env = env.envs[0]
+    return getattr(env, "unwrapped", env)
 
 
 def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
@@ -21,9 +28,7 @@ def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
     TypeError
         If ``env`` does not expose them (it is not a pam_envs ``TrackingEnv``).
     """
-    if hasattr(env, "envs"):  # an SB3 DummyVecEnv
-        env = env.envs[0]
-    core = getattr(env, "unwrapped", env)
+    core = env_core(env)
     missing = [name for name in ("plant", "limits", "observation_layout") if not hasattr(core, name)]
     if missing:
         raise TypeError(

@@ -9,7 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
-from controllers.mpc import QP, MPCPolicy, _Design
+from controllers._base import env_core
+from controllers.mpc import QP, MPCPolicy, _Design, hold_pattern, move_differences
 
 __all__ = ["AdaptiveMPCPolicy"]
 
@@ -39,16 +40,11 @@ class _Recondenser:
         self.u_scale = 0.5 * (lim.input_upper - lim.input_lower)
         self.u_lower, self.u_upper = lim.input_lower, lim.input_upper
         ds = np.diag(np.tile(self.u_scale, m))
-        hold_u = np.zeros((p, m))
-        hold_u[np.arange(p), np.minimum(np.arange(p), m - 1)] = 1.0
-        self.hold_u = np.kron(hold_u, np.eye(nu))
-        self.hold_r = np.zeros((p, preview))
-        self.hold_r[np.arange(p), np.minimum(np.arange(p), preview - 1)] = 1.0
+        self.hold_u = np.kron(hold_pattern(p, m), np.eye(nu))
+        self.hold_r = hold_pattern(p, preview)
         self.q_bar = np.kron(np.eye(p), policy.q)
         r_bar = np.kron(np.eye(m), policy.r)
-        difference = np.eye(m * nu) - np.eye(m * nu, k=-nu)
-        first = np.zeros((m * nu, nu))
-        first[:nu] = np.eye(nu)
+        difference, first = move_differences(m, nu)
         rd = np.kron(np.eye(m), policy.r_delta)
         self.ds, self.ds_r_bar = ds, ds @ r_bar
         self.hessian_inputs = ds @ (r_bar + difference.T @ rd @ difference) @ ds
@@ -67,15 +63,11 @@ class _Recondenser:
         self.state_part, self.input_part = self.selection[:nx], self.selection[nx : nx + nu]
         self.identity = np.eye(m * nu)
         self.n_observation = self.selection.shape[1]
-        self.square = ny == nu
-        self.target_rhs = np.vstack([np.zeros((nx, ny)), np.eye(ny)])
         # Fixed sparsity: the structural nonzeros of the constraint matrix (from a model with no zero entries).
         rng = np.random.default_rng(0)
         dense = self._matrices(rng.uniform(0.1, 1.0, (nx, nx)), rng.uniform(0.1, 1.0, (nx, nu)))
         self._hessian_pattern = self._pattern(np.ones_like(dense[0]))
         self._constraint_pattern = self._pattern(dense[1] != 0)
-        self._lhs = np.zeros((nx + ny, nx + nu))
-        self._eye = np.eye(nx)
 
     def _matrices(self, ad: NDArray[np.float64], bd: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         """Dense Hessian and constraint matrix, and the predictions ``phi`` and weighted ``moves' Q`` behind them."""
@@ -108,30 +100,16 @@ class _Recondenser:
         rows, columns, indices, indptr, shape = pattern
         return sparse.csc_matrix((dense[rows, columns], indices, indptr), shape=shape)
 
-    def _targets(self, plant: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``plant.steady_state_gains()``, by one square solve when there are as many outputs as inputs."""
-        if not self.square:
-            return plant.steady_state_gains()
-        nx = plant.n_states
-        lhs = self._lhs
-        lhs[:nx, :nx] = plant.ad
-        lhs[:nx, :nx] -= self._eye
-        lhs[:nx, nx:] = plant.bd
-        lhs[nx:, :nx] = plant.c
-        lhs[nx:, nx:] = plant.d
-        solution = np.linalg.solve(lhs, self.target_rhs)
-        return solution[:nx], solution[nx:]
-
-    def qp(self, plant: Any) -> QP:
+    def qp(self, plant: Any, theta_op: NDArray[np.float64]) -> QP:
+        """The QP of ``plant`` on the raw observation; ``theta_op = [x_op, u_op, y_op ...]`` is its operating point."""
         p, m, preview, nx, nu, ny = self.sizes
-        state_gain, input_gain = self._targets(plant)
+        state_gain, input_gain = plant.steady_state_gains()
         hessian, matrix, phi, weighted = self._matrices(plant.ad, plant.bd)
         f_x = weighted @ phi
         # The targets of the held reference samples: kron(hold_r, gain), written as one broadcast product.
         target_x = (self.hold_r[:, None, :, None] * state_gain[None, :, None, :]).reshape(p * nx, preview * ny)
         target_u = (self.hold_r[:m, None, :, None] * input_gain[None, :, None, :]).reshape(m * nu, preview * ny)
         linear = np.hstack([f_x, self.f_u, -(weighted @ target_x + self.ds_r_bar @ target_u)])
-        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, preview)])
         zeros = np.zeros((m * nu, self.n_observation))
         rate_map = self.rate_first @ self.input_part
         rate_shift = self.rate_first @ plant.u_op
@@ -210,6 +188,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
             raise TypeError(f"`linearize` must be a callable (x, u) -> LinearPlant, got {type(linearize).__name__}")
         if not (np.isfinite(min_gain_ratio) and 0 <= min_gain_ratio < 1):
             raise ValueError(f"`min_gain_ratio` must be in [0, 1), got {min_gain_ratio}")
+        self._recondenser: _Recondenser | None = None  # MPCPolicy's init builds the nominal design the generic way
         super().__init__(plant, limits, observation_layout, **options)
         self._linearize = linearize
         self.state_range = None if state_range is None else tuple(np.asarray(v, dtype=np.float64) for v in state_range)
@@ -232,14 +211,13 @@ class AdaptiveMPCPolicy(MPCPolicy):
         TypeError
             If the env has no ``linearize`` and none is given.
         """
-        core = getattr(env.envs[0] if hasattr(env, "envs") else env, "unwrapped", env)
-        if "linearize" not in options and not hasattr(core, "linearize"):
-            raise TypeError(f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__} has no `linearize`")
-        params = core.params
+        core = env_core(env)
         if "linearize" not in options:
+            if not hasattr(core, "linearize"):
+                raise TypeError(f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__} has no `linearize`")
             options["linearize"] = core.linearize
-        if hasattr(params, "stroke") and hasattr(params, "max_pressure"):
-            options.setdefault("state_range", ([params.stroke[0], -np.inf, 0.0], [params.stroke[1], np.inf, params.max_pressure]))
+        if hasattr(core.params, "state_range"):
+            options.setdefault("state_range", core.params.state_range)
         return super().from_env(env, **options)  # type: ignore[return-value]
 
     def _grow(self, n: int) -> None:
@@ -276,8 +254,8 @@ class AdaptiveMPCPolicy(MPCPolicy):
         return design
 
     def _design(self, plant: Any) -> _Design:
-        if getattr(self, "_recondenser", None) is None:  # the nominal design (built in MPCPolicy's init) or a slow variant
+        if self._recondenser is None:  # the nominal design, or a variant the fast path does not cover
             return super()._design(plant)
-        qp = self._recondenser.qp(plant)  # already on the raw observation
         theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        qp = self._recondenser.qp(plant, theta_op)  # already on the raw observation
         return _Design(plant, self.q, qp, qp, -theta_op, self.to_action(plant.u_op))

@@ -10,10 +10,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import sparse
 
 from controllers._base import LinearPolicy, env_model, weight_matrix
-from controllers.mpc import QP, SOLVERS, _DAQPSolver, _OSQPSolver
+from controllers.mpc import (
+    OSQP_SETTINGS,
+    QP,
+    SOLVERS,
+    _DAQPSolver,
+    _OSQPSolver,
+    _Rows,
+    check_horizons,
+    hold_pattern,
+    move_differences,
+    preset_horizons,
+)
 
 __all__ = ["KoopmanMPCPolicy", "KoopmanModel", "ThinPlateLifting", "delay_windows", "edmdc", "random_input_trajectories"]
 
@@ -279,11 +289,7 @@ class KoopmanMPCPolicy(LinearPolicy):
             raise ValueError(f"the Koopman model has {model.n_states} states and {model.b.shape[1]} inputs, the env's plant {plant.n_states} and {plant.n_inputs}")
         if not np.isclose(model.dt, plant.dt):
             raise ValueError(f"the Koopman model was fitted at dt = {model.dt} s, the env steps at {plant.dt} s")
-        for name, value in [("horizon", horizon), ("control_horizon", control_horizon)]:
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")
-        if control_horizon > horizon:
-            raise ValueError(f"`control_horizon` must be <= `horizon` ({horizon}), got {control_horizon}")
+        check_horizons(horizon, control_horizon)
         if solver not in SOLVERS:
             raise ValueError(f"`solver` must be one of {list(SOLVERS)}, got {solver!r}")
         self.model, self.horizon, self.control_horizon, self.solver = model, int(horizon), int(control_horizon), solver
@@ -292,7 +298,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         self.qp = self._build(state_bounds=True)
         self.relaxed_qp = self._build(state_bounds=False)
         if solver == "osqp":
-            self._solver_class, defaults = _OSQPSolver, {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
+            self._solver_class, defaults = _OSQPSolver, OSQP_SETTINGS
         else:
             self._solver_class, defaults = _DAQPSolver, {}
         self.solver_settings = {**defaults, **(solver_settings or {})}
@@ -307,10 +313,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         plant, limits, layout, params = env_model(env)
         if not isinstance(model, KoopmanModel):
             model = KoopmanModel.load(model)
-        for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
-            if hasattr(params, field):
-                options.setdefault(option, getattr(params, field))
-        return cls(plant, limits, layout, model=model, **options)
+        return cls(plant, limits, layout, model=model, **preset_horizons(params, options))
 
     def _build(self, state_bounds: bool) -> QP:
         """The QP in the moves normalized to [-1, 1], affine in ``theta = [z_0, u_prev, r_{k+1..k+P}]``."""
@@ -339,13 +342,8 @@ class KoopmanMPCPolicy(LinearPolicy):
         c1 = np.tile(centre, m)
         out = np.kron(np.eye(p), plant.c)  # Y = out X (D u ignored: the plants here have D = 0)
         q_bar = np.kron(np.eye(p), self.q)
-        hold_r = np.zeros((p * ny, preview * ny))
-        for i in range(p):
-            k = min(i, preview - 1)
-            hold_r[i * ny : (i + 1) * ny, k * ny : (k + 1) * ny] = np.eye(ny)
-        difference = np.eye(m * nu) - np.eye(m * nu, k=-nu)
-        first = np.zeros((m * nu, nu))
-        first[:nu] = np.eye(nu)
+        hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
+        difference, first = move_differences(m, nu)
         rd_bar = np.kron(np.eye(m), self.r_delta)
         g = out @ gamma  # Y = out phi z0 + g U
         hessian = hb @ (g.T @ q_bar @ g + difference.T @ rd_bar @ difference) @ hb
@@ -353,46 +351,24 @@ class KoopmanMPCPolicy(LinearPolicy):
         n_theta = nz + nu + preview * ny
         linear_map = np.hstack([hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r])
         linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)
-        rows = [np.eye(m * nu)]
-        lower0, upper0 = [np.full(m * nu, -1.0)], [np.full(m * nu, 1.0)]
-        lower_maps, upper_maps = [np.zeros((m * nu, n_theta))], [np.zeros((m * nu, n_theta))]
+        rows = _Rows(m * nu)
+        rows.add(np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta)))
         rated = np.flatnonzero(np.isfinite(limits.input_rate))
         if rated.size:
             picks = np.concatenate([np.arange(j, m * nu, nu) for j in rated])
             step = np.tile(limits.input_rate * plant.dt, m)[picks]
             rate_map = np.zeros((picks.size, n_theta))
             rate_map[:, nz : nz + nu] = first[picks]
-            rows.append((difference @ hb)[picks])
             offset = (first @ centre)[picks]
-            lower0.append(-step - offset)
-            upper0.append(step - offset)
-            lower_maps.append(rate_map)
-            upper_maps.append(rate_map)
+            rows.add((difference @ hb)[picks], -step - offset, rate_map, step - offset, rate_map)
         bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_bounds else np.array([], dtype=int)
         if bounded.size:
             picks = np.concatenate([i * nx + bounded for i in range(p)])
             state_map = np.zeros((picks.size, n_theta))
             state_map[:, :nz] = -phi[picks]
             base = (gamma @ c1)[picks]
-            rows.append((gamma @ hb)[picks])
-            lower0.append(np.tile(limits.state_lower[bounded], p) - base)
-            upper0.append(np.tile(limits.state_upper[bounded], p) - base)
-            lower_maps.append(state_map)
-            upper_maps.append(state_map)
-        matrix = np.vstack(rows)
-        return QP(
-            hessian=sparse.csc_matrix(hessian),
-            constraint_matrix=sparse.csc_matrix(matrix),
-            linear0=linear0,
-            linear_map=linear_map,
-            lower0=np.concatenate(lower0),
-            lower_map=np.vstack(lower_maps),
-            upper0=np.concatenate(upper0),
-            upper_map=np.vstack(upper_maps),
-            equality=np.zeros(matrix.shape[0], dtype=bool),
-            input_index=0,
-            n_moves=m,
-        )
+            rows.add((gamma @ hb)[picks], np.tile(limits.state_lower[bounded], p) - base, state_map, np.tile(limits.state_upper[bounded], p) - base, state_map)
+        return rows.qp(hessian, linear0, linear_map, input_index=0, n_moves=m)
 
     def _grow(self, n: int) -> None:
         nominal = np.zeros(self.qp.n_parameters)

@@ -106,6 +106,74 @@ def _block_diag(block: NDArray[np.float64], count: int) -> NDArray[np.float64]:
     return np.kron(np.eye(count), block)
 
 
+# No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
+# says (osqp/osqp#785); these tolerances give 1e-4 of the input range without it.
+OSQP_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
+"""OSQP settings of every MPC here (a policy's ``solver_settings`` override them)."""
+
+
+def check_horizons(horizon: int, control_horizon: int) -> None:
+    """Raise ``ValueError`` unless ``1 <= control_horizon <= horizon`` are integers."""
+    for name, value in [("horizon", horizon), ("control_horizon", control_horizon)]:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")
+    if control_horizon > horizon:
+        raise ValueError(f"`control_horizon` must be <= `horizon` ({horizon}), got {control_horizon}")
+
+
+def preset_horizons(params: Any, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with ``horizon`` and ``control_horizon`` defaulted to the preset's ``mpc_horizon`` and ``mpc_control_horizon``."""
+    for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
+        if hasattr(params, field):
+            options.setdefault(option, getattr(params, field))
+    return options
+
+
+def hold_pattern(rows: int, columns: int) -> NDArray[np.float64]:
+    """0/1 matrix whose row ``i`` picks column ``min(i, columns - 1)``: the last move (or previewed sample) held."""
+    pattern = np.zeros((rows, columns))
+    pattern[np.arange(rows), np.minimum(np.arange(rows), columns - 1)] = 1.0
+    return pattern
+
+
+def move_differences(moves: int, n_inputs: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(D, E)`` with ``D U - E u_prev = [u_0 - u_prev, u_1 - u_0, ...]`` for stacked moves ``U``."""
+    difference = np.eye(moves * n_inputs) - np.eye(moves * n_inputs, k=-n_inputs)
+    first = np.zeros((moves * n_inputs, n_inputs))
+    first[:n_inputs] = np.eye(n_inputs)
+    return difference, first
+
+
+class _Rows:
+    """The constraint rows of a QP being built: blocks of ``A`` with bounds affine in the parameter."""
+
+    def __init__(self, n_variables: int) -> None:
+        self.n_variables = n_variables
+        self._blocks: list[tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]] = []
+
+    def add(self, matrix: NDArray, low0: NDArray, low_map: NDArray, high0: NDArray, high_map: NDArray, is_equal: bool = False) -> None:
+        """Rows ``low0 + low_map theta <= matrix z <= high0 + high_map theta`` (``matrix`` zero-padded on the right)."""
+        if matrix.shape[1] < self.n_variables:
+            matrix = np.hstack([matrix, np.zeros((matrix.shape[0], self.n_variables - matrix.shape[1]))])
+        self._blocks.append((matrix, low0, low_map, high0, high_map, np.full(matrix.shape[0], is_equal)))
+
+    def qp(self, hessian: NDArray, linear0: NDArray, linear_map: NDArray, input_index: int, n_moves: int) -> QP:
+        matrix, low0, low_map, high0, high_map, equal = (list(part) for part in zip(*self._blocks))
+        return QP(
+            hessian=sparse.csc_matrix(hessian),
+            constraint_matrix=sparse.csc_matrix(np.vstack(matrix)),
+            linear0=linear0,
+            linear_map=linear_map,
+            lower0=np.concatenate(low0),
+            lower_map=np.vstack(low_map),
+            upper0=np.concatenate(high0),
+            upper_map=np.vstack(high_map),
+            equality=np.concatenate(equal),
+            input_index=input_index,
+            n_moves=n_moves,
+        )
+
+
 def build_qp(
     plant: Any,
     limits: Any,
@@ -152,21 +220,14 @@ def build_qp(
     span = x_scale[bounded]
 
     # Input sequence over p steps from the m moves, reference hold, targets.
-    hold_u = np.zeros((p * nu, m * nu))
-    for j in range(p):
-        hold_u[j * nu : (j + 1) * nu, min(j, m - 1) * nu : (min(j, m - 1) + 1) * nu] = np.eye(nu)
-    hold_r = np.zeros((p * ny, preview * ny))
-    for i in range(p):
-        k = min(i, preview - 1)
-        hold_r[i * ny : (i + 1) * ny, k * ny : (k + 1) * ny] = np.eye(ny)
+    hold_u = np.kron(hold_pattern(p, m), np.eye(nu))
+    hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
     target_x = _block_diag(state_gain, p) @ hold_r  # Xs = target_x dR
     target_u = _block_diag(input_gain, m) @ hold_r[: m * ny]  # Us = target_u dR
     q_bar = _block_diag(q, p)
     q_bar[-nx:, -nx:] = terminal
     r_bar = _block_diag(r, m)
-    difference = np.eye(m * nu) - np.eye(m * nu, k=-nu)
-    first = np.zeros((m * nu, nu))
-    first[:nu] = np.eye(nu)
+    difference, first = move_differences(m, nu)
     rd_bar = difference.T @ _block_diag(r_delta, m) @ difference
     n_theta = nx + nu + preview * ny
 
@@ -262,25 +323,16 @@ def build_qp(
         linear0[n_decision:] = 0.5 * rho1
     hessian = 0.5 * (hessian + hessian.T)  # exact symmetry for the solvers' triangle reads
 
-    rows, lower0, upper0, lower_maps, upper_maps, equal = [], [], [], [], [], []
-
-    def add(matrix: NDArray, low0: NDArray, low_map: NDArray, high0: NDArray, high_map: NDArray, is_equal: bool = False) -> None:
-        rows.append(np.hstack([matrix, np.zeros((matrix.shape[0], n - matrix.shape[1]))]) if matrix.shape[1] < n else matrix)
-        lower0.append(low0)
-        upper0.append(high0)
-        lower_maps.append(low_map)
-        upper_maps.append(high_map)
-        equal.append(np.full(matrix.shape[0], is_equal))
-
+    rows = _Rows(n)
     zero_map = np.zeros((n, n_theta))
-    add(np.eye(n), np.concatenate([var_lower, np.zeros(n_eps)]), zero_map, np.concatenate([var_upper, np.full(n_eps, np.inf)]), zero_map)
+    rows.add(np.eye(n), np.concatenate([var_lower, np.zeros(n_eps)]), zero_map, np.concatenate([var_upper, np.full(n_eps, np.inf)]), zero_map)
     for matrix, low_map, high_map in equality_rows:
-        add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
+        rows.add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
     if rate_rows.size:
         rate_matrix = np.zeros((rate_rows.size, n))
         rate_matrix[:, input_index : input_index + m * nu] = (difference @ ds)[rate_rows]
         rate_map = theta_map(du=first[rate_rows], rows=rate_rows.size)
-        add(rate_matrix, -rate_step, rate_map, rate_step, rate_map)
+        rows.add(rate_matrix, -rate_step, rate_map, rate_step, rate_map)
     if nb and (soft or formulation == "condensed"):  # sparse hard bounds are variable bounds
         block = np.zeros((select.size, n))
         block[:, : bound_rows.shape[1]] = bound_rows
@@ -292,23 +344,11 @@ def build_qp(
             upper_block, lower_block = block.copy(), block.copy()
             upper_block[:, n_decision:] = -slack
             lower_block[:, n_decision:] = slack
-            add(upper_block, np.full(select.size, -np.inf), np.zeros_like(offset_map), high, offset_map)
-            add(lower_block, low, offset_map, np.full(select.size, np.inf), np.zeros_like(offset_map))
+            rows.add(upper_block, np.full(select.size, -np.inf), np.zeros_like(offset_map), high, offset_map)
+            rows.add(lower_block, low, offset_map, np.full(select.size, np.inf), np.zeros_like(offset_map))
         else:
-            add(block, low, offset_map, high, offset_map)
-    return QP(
-        hessian=sparse.csc_matrix(hessian),
-        constraint_matrix=sparse.csc_matrix(np.vstack(rows)),
-        linear0=linear0,
-        linear_map=linear_map,
-        lower0=np.concatenate(lower0),
-        lower_map=np.vstack(lower_maps),
-        upper0=np.concatenate(upper0),
-        upper_map=np.vstack(upper_maps),
-        equality=np.concatenate(equal),
-        input_index=input_index,
-        n_moves=m,
-    )
+            rows.add(block, low, offset_map, high, offset_map)
+    return rows.qp(hessian, linear0, linear_map, input_index, m)
 
 
 class _OSQPSolver:
@@ -493,11 +533,7 @@ class MPCPolicy(LinearPolicy):
     ) -> None:
         super().__init__(plant, limits, observation_layout)
         self._use_estimator(offset_free)
-        for name, value in [("horizon", horizon), ("control_horizon", control_horizon)]:
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")
-        if control_horizon > horizon:
-            raise ValueError(f"`control_horizon` must be <= `horizon` ({horizon}), got {control_horizon}")
+        check_horizons(horizon, control_horizon)
         for name, value, options in [
             ("terminal_cost", terminal_cost, TERMINAL_COSTS),
             ("state_constraints", state_constraints, STATE_CONSTRAINTS),
@@ -551,13 +587,10 @@ class MPCPolicy(LinearPolicy):
         self._observation_qp, self._observation_soft_qp = self._nominal.observation_qp, self._nominal.observation_soft_qp
         self._action_op = self._nominal.action_op
         # Solvers are set up at the nominal operating point (any parameter would do).
-        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
         self._nominal_observation = np.zeros(self._internal_size)
-        self._nominal_observation[self._selection.argmax(axis=1)] = theta_op
+        self._nominal_observation[self._selection.argmax(axis=1)] = -self._nominal.theta_offset
         if solver == "osqp":
-            # No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
-            # says (osqp/osqp#785); the tolerances below give 1e-4 of the input range without it.
-            defaults = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
+            defaults = OSQP_SETTINGS
             self._solver_class = _OSQPSolver
         else:
             defaults = {}
@@ -609,10 +642,7 @@ class MPCPolicy(LinearPolicy):
         when its params have them; any keyword of the constructor overrides.
         """
         plant, limits, layout, params = env_model(env)
-        preset_weights(params, "mpc_weights", options)
-        for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
-            if hasattr(params, field):
-                options.setdefault(option, getattr(params, field))
+        preset_horizons(params, preset_weights(params, "mpc_weights", options))
         return cls(plant, limits, layout, **options)
 
     def _grow(self, n: int) -> None:

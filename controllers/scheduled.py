@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controllers._base import LinearPolicy, env_model
-from controllers.mpc import MPCPolicy
+from controllers._base import LinearPolicy, env_core, env_model, preset_weights
+from controllers.mpc import MPCPolicy, preset_horizons
 
 __all__ = ["ScheduledMPCPolicy"]
 
@@ -72,17 +72,11 @@ class ScheduledMPCPolicy(LinearPolicy):
             If the env has no ``linearize`` and ``params.equilibrium``.
         """
         _, limits, layout, params = env_model(env)
-        core = getattr(env.envs[0] if hasattr(env, "envs") else env, "unwrapped", env)
+        core = env_core(env)
         if not (hasattr(core, "linearize") and hasattr(params, "equilibrium")):
             raise TypeError(f"gain-scheduled MPC needs an env with a nonlinear model (PAMNonlinear-v0); {type(core).__name__} has no `linearize`")
         plants = [core.linearize(*params.equilibrium(p)) for p in np.atleast_1d(np.asarray(pressures, dtype=np.float64))]
-        weights = getattr(params, "mpc_weights", None)
-        if weights is not None:
-            options.setdefault("q", weights.state)
-            options.setdefault("r", weights.input)
-        for option, field in [("horizon", "mpc_horizon"), ("control_horizon", "mpc_control_horizon")]:
-            if hasattr(params, field):
-                options.setdefault(option, getattr(params, field))
+        preset_horizons(params, preset_weights(params, "mpc_weights", options))
         return cls(plants, limits, layout, schedule=schedule, **options)
 
     def weights(self, value: float) -> list[tuple[int, float]]:

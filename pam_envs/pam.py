@@ -6,11 +6,12 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = ["PRESETS", "PAMEnv", "PAMParams"]
+__all__ = ["PRESETS", "PAMEnv", "PAMParams", "muscle_limits", "muscle_plant"]
 
 
 @dataclass(frozen=True)
@@ -139,38 +140,57 @@ class PAMParams:
         """The linear model about the operating point; output contraction, disturbance an external force."""
         m, k, b, ga = self.mass, self.stiffness, self.damping, self.force_gain
         tau, gain = self.time_constant, self.regulator_gain
-        return LinearPlant(
+        return muscle_plant(
             a=[[0.0, 1.0, 0.0], [-k / m, -b / m, ga / m], [0.0, 0.0, -1 / tau]],
             b=[[0.0], [0.0], [gain / tau]],
-            c=[[1.0, 0.0, 0.0]],
-            d=[[0.0]],
-            e=[[0.0], [-1 / m], [0.0]],
+            mass=m,
             dt=self.dt,
             x_op=[self.operating_contraction, 0.0, gain * self.operating_voltage],
             u_op=[self.operating_voltage],
-            state_names=("contraction", "velocity", "pressure"),
-            state_units=("m", "m/s", "bar"),
-            input_names=("voltage",),
-            input_units=("V",),
-            output_names=("contraction",),
-            output_units=("m",),
-            disturbance_names=("force",),
-            disturbance_units=("N",),
         )
 
     def limits(self) -> Limits:
         """Default limits: contraction and pressure ranges, regulator input range."""
-        bounds = [self.contraction_bounds, self.velocity_bounds, self.pressure_bounds]
-        rate = np.inf if self.voltage_rate_limit is None else self.voltage_rate_limit
-        return Limits(
-            input_names=("voltage",),
-            input_lower=[self.voltage_bounds[0]],
-            input_upper=[self.voltage_bounds[1]],
-            state_names=("contraction", "velocity", "pressure"),
-            state_lower=[-np.inf if b is None else b[0] for b in bounds],
-            state_upper=[np.inf if b is None else b[1] for b in bounds],
-            input_rate=[rate],
-        )
+        return muscle_limits(self)
+
+
+def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: ArrayLike, u_op: ArrayLike) -> LinearPlant:
+    """A muscle model in ``PAM-v0``'s layout: states contraction [m], velocity [m/s], pressure [bar],
+    input voltage [V], output contraction, disturbance an external force [N] on the ``mass`` [kg]."""
+    return LinearPlant(
+        a=a,
+        b=b,
+        c=[[1.0, 0.0, 0.0]],
+        d=[[0.0]],
+        e=[[0.0], [-1 / mass], [0.0]],
+        dt=dt,
+        x_op=x_op,
+        u_op=u_op,
+        state_names=("contraction", "velocity", "pressure"),
+        state_units=("m", "m/s", "bar"),
+        input_names=("voltage",),
+        input_units=("V",),
+        output_names=("contraction",),
+        output_units=("m",),
+        disturbance_names=("force",),
+        disturbance_units=("N",),
+    )
+
+
+def muscle_limits(params: Any) -> Limits:
+    """Limits from a muscle's params fields ``contraction_bounds``, ``velocity_bounds``, ``pressure_bounds``,
+    ``voltage_bounds`` and ``voltage_rate_limit`` (None: unbounded)."""
+    bounds = [params.contraction_bounds, params.velocity_bounds, params.pressure_bounds]
+    rate = np.inf if params.voltage_rate_limit is None else params.voltage_rate_limit
+    return Limits(
+        input_names=("voltage",),
+        input_lower=[params.voltage_bounds[0]],
+        input_upper=[params.voltage_bounds[1]],
+        state_names=("contraction", "velocity", "pressure"),
+        state_lower=[-np.inf if b is None else b[0] for b in bounds],
+        state_upper=[np.inf if b is None else b[1] for b in bounds],
+        input_rate=[rate],
+    )
 
 
 PRESETS: dict[str, PAMParams] = {"default": PAMParams(), "seed": PAMParams.seed()}

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
-from pam_envs.pam import PAMParams
+from pam_envs.pam import PAMParams, muscle_limits, muscle_plant
 from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
@@ -154,6 +154,11 @@ class PAMNonlinearParams:
         """The regulator's largest pressure ``K u_max`` [bar]."""
         return self.regulator_gain * self.voltage_bounds[1]
 
+    @property
+    def state_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The box the model is valid in, ``(low, high)`` over (contraction, velocity, pressure): the end stops and ``[0, K u_max]``."""
+        return np.array([self.stroke[0], -np.inf, 0.0]), np.array([self.stroke[1], np.inf, self.max_pressure])
+
     def muscle_force(self, contraction: ArrayLike, pressure: ArrayLike) -> NDArray[np.float64]:
         """``F(x, P)`` [N] at contraction [m] and pressure [bar] (broadcast)."""
         a, b = self.coefficients
@@ -258,24 +263,7 @@ class PAMNonlinearParams:
         a, b = self.jacobians(x0, u0, method)
         drift = self.derivative(x0, u0)
         equilibrium = x0 - np.linalg.solve(a, drift)
-        return LinearPlant(
-            a=a,
-            b=b,
-            c=[[1.0, 0.0, 0.0]],
-            d=[[0.0]],
-            e=[[0.0], [-1 / self.mass], [0.0]],
-            dt=self.dt,
-            x_op=equilibrium,
-            u_op=u0,
-            state_names=("contraction", "velocity", "pressure"),
-            state_units=("m", "m/s", "bar"),
-            input_names=("voltage",),
-            input_units=("V",),
-            output_names=("contraction",),
-            output_units=("m",),
-            disturbance_names=("force",),
-            disturbance_units=("N",),
-        )
+        return muscle_plant(a, b, mass=self.mass, dt=self.dt, x_op=equilibrium, u_op=u0)
 
     def plant(self) -> LinearPlant:
         """The linearization at the equilibrium of ``operating_pressure`` (3 bar: ``PAM-v0``'s model)."""
@@ -283,7 +271,7 @@ class PAMNonlinearParams:
 
     def limits(self) -> Limits:
         """As :meth:`PAMParams.limits`: contraction 0-60 mm, pressure 0-6 bar, input 0-10 V."""
-        return PAMParams.limits(self)  # type: ignore[arg-type]  (same fields)
+        return muscle_limits(self)
 
 
 PRESETS: dict[str, PAMNonlinearParams] = {"default": PAMNonlinearParams()}
@@ -357,7 +345,6 @@ class PAMNonlinearEnv(TrackingEnv):
         self._substeps = round(params.dt / params.substep)
         self._h = params.substep
         self._stroke = params.stroke
-        self._max_pressure = params.max_pressure
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
         self._hysteresis = 0.0
@@ -366,8 +353,7 @@ class PAMNonlinearEnv(TrackingEnv):
     def _advance(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         # RK4 on (x, v, h) with the pressure in closed form: tau P' = K u - P is linear with u held,
         # so P at each stage is exact. Written out on floats: this loop is the env's whole cost.
-        s, v, p, u = z[:4].tolist()
-        force = float(z[4]) if z.size > 5 else 0.0
+        s, v, p, u, force = z[:5].tolist()  # [x, u, w, 1]: this plant has one disturbance, the external force
         aa, kl, ab, f0, kel, b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, inv_xh = self._constants
         u = 0.0 if u < 0.0 else 10.0 if u > 10.0 else u
         target = gain * u

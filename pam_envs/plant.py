@@ -216,6 +216,12 @@ class LinearPlant:
         nx, ny = self.n_states, self.n_outputs
         lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
         rhs = np.vstack([np.zeros((nx, ny)), np.eye(ny)])
+        if ny == self.n_inputs:  # square: one LU solve (adaptive MPC calls this every step)
+            try:
+                solution = np.linalg.solve(lhs, rhs)
+                return solution[:nx], solution[nx:]
+            except np.linalg.LinAlgError:
+                pass  # singular: least squares decides below whether an exact solution exists
         solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
         if not np.allclose(lhs @ solution, rhs, rtol=0.0, atol=1e-9):
             raise ValueError(
