@@ -14,15 +14,19 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import tyro
+from numpy.typing import NDArray
+from tqdm import tqdm
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers.koopman import KoopmanModel, delay_windows, random_input_trajectories
-from pam_envs.cli import parse_dataclass
+from controllers.identification import KoopmanModel, delay_windows
+from pam_envs.evaluation.plots import plot_prediction_errors, save_figure
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_MODEL = ROOT / "models" / "PAMNonlinear-v0" / "koopman.npz"
@@ -30,21 +34,84 @@ DEFAULT_MODEL = ROOT / "models" / "PAMNonlinear-v0" / "koopman.npz"
 
 @dataclass(frozen=True)
 class FitArgs:
-    """Arguments of ``fit_koopman.py``; each field is a command-line option of the same name."""
+    """Fit the Koopman model (EDMDc) of koopman-mpc and plot its held-out prediction error."""
 
-    env: str = field(default="PAMNonlinear-v0", metadata={"help": "env id (one with a `linearize`, for the comparison plot)"})
-    episodes: int = field(default=20, metadata={"help": "training episodes of random inputs (10 s each)"})
-    test_episodes: int = field(default=4, metadata={"help": "held-out episodes for the prediction error"})
-    centers: int = field(default=40, metadata={"help": "thin-plate RBF centers (k-means of the data)"})
-    delays: int = field(default=0, metadata={"help": "past states and inputs in the lifted window"})
-    ridge: float = field(default=0.0, metadata={"help": "Tikhonov regularization of the least squares"})
-    seed: int = field(default=0, metadata={"help": "seed of the inputs and of k-means"})
-    steps_ahead: int = field(default=50, metadata={"help": "prediction horizon of the error plot [steps]"})
-    output: str = field(default=str(DEFAULT_MODEL.relative_to(ROOT)), metadata={"help": "the model's .npz"})
-    plot: str | None = field(default="docs/koopman_prediction.png", metadata={"help": "prediction-error figure (empty: none)"})
+    env: str = "PAMNonlinear-v0"
+    """env id (one whose params can linearize, for the comparison plot)"""
+    episodes: int = 20
+    """training episodes of random inputs (10 s each)"""
+    test_episodes: int = 4
+    """held-out episodes for the prediction error"""
+    centers: int = 40
+    """thin-plate RBF centers (k-means of the data)"""
+    delays: int = 0
+    """past states and inputs in the lifted window"""
+    ridge: float = 0.0
+    """Tikhonov regularization of the least squares"""
+    seed: int = 0
+    """seed of the inputs and of k-means"""
+    steps_ahead: int = 50
+    """prediction horizon of the error plot [steps]"""
+    output: str = str(DEFAULT_MODEL.relative_to(ROOT))
+    """the model's .npz"""
+    plot: str | None = "docs/koopman_prediction.png"
+    """prediction-error figure (None: none)"""
 
 
-def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list, steps: int, stride: int = 7) -> dict[str, np.ndarray]:
+def random_input_trajectories(env: gym.Env, episodes: int, seed: int = 0, hold: tuple[float, float] = (0.05, 1.0), progress: bool = False) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Excite an env with random piecewise-constant actions over the whole range.
+
+    Each level is drawn uniformly in [-1, 1] and held a uniform ``hold`` time [s].
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+    episodes : int
+        How many episodes to record.
+    seed : int
+        Seed of the levels and hold times (episode ``i`` resets with seed ``seed * 100003 + i``).
+    hold : (float, float)
+        Range of the hold times [s].
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    list of (ndarray, ndarray)
+        One ``(states, inputs)`` per episode: ``info["state"]`` (true, noise-free) and the applied inputs.
+
+    Raises
+    ------
+    ValueError
+        If ``episodes`` is not an integer >= 1.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"`episodes` must be an integer >= 1, got {episodes!r}")
+    rng = np.random.default_rng(seed)
+    core = env.unwrapped
+    iterator: Any = range(episodes)
+    if progress:
+        iterator = tqdm(iterator, desc="collecting", unit="episode")
+    trajectories = []
+    for episode in iterator:
+        _, info = env.reset(seed=seed * 100_003 + episode)
+        states, inputs = [info["state"]], []
+        level, left = 0.0, 0
+        done = False
+        while not done:
+            if left <= 0:
+                level = rng.uniform(-1.0, 1.0)
+                left = max(1, round(rng.uniform(*hold) / core.dt))
+            left -= 1
+            _, _, terminated, truncated, info = env.step(np.full(env.action_space.shape, level, dtype=np.float32))
+            states.append(info["state"])
+            inputs.append(info["input"])
+            done = terminated or truncated
+        trajectories.append((np.array(states), np.array(inputs)))
+    return trajectories
+
+
+def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list[tuple[NDArray[np.float64], NDArray[np.float64]]], steps: int, stride: int = 7) -> dict[str, NDArray[np.float64]]:
     """RMSE of the predicted contraction [m] 1..``steps`` ahead for the Koopman model, the local linearization, the operating-point model."""
     core = env.unwrapped
     nominal = core.plant
@@ -56,7 +123,7 @@ def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list, ste
             truth = states[k + 1 : k + 1 + steps, 0]
             moves = inputs[k : k + steps]
             errors["Koopman (EDMDc)"].append(model.predict(windows[k - d], moves)[:, 0] - truth)
-            local = core.linearize(np.clip(states[k], *core.params.state_range), inputs[max(k - 1, 0)])
+            local = core.params.linearize(np.clip(states[k], *core.params.state_range), inputs[max(k - 1, 0)])
             for name, plant in [("local linearization", local), ("linear model at 3 bar", nominal)]:
                 x = states[k] - plant.x_op
                 path = []
@@ -67,41 +134,24 @@ def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list, ste
     return {name: np.sqrt(np.mean(np.square(values), axis=0)) for name, values in errors.items()}
 
 
-def draw(errors: dict[str, np.ndarray], dt: float, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6), layout="constrained")
-    for name, rmse in errors.items():
-        ax.plot(np.arange(1, rmse.size + 1) * dt * 1000, 1000 * rmse, label=name)
-    ax.set_xlabel("prediction horizon [ms]")
-    ax.set_ylabel("contraction RMSE [mm]")
-    ax.set_title("Held-out multi-step prediction error, random inputs")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def main(argv: FitArgs | Sequence[str] | None = None) -> Path:
     """Fit, save, report; return the model's path."""
-    args = argv if isinstance(argv, FitArgs) else parse_dataclass(FitArgs, argv, "fit_koopman.py", __doc__)
+    args = argv if isinstance(argv, FitArgs) else tyro.cli(FitArgs, args=argv, prog="fit_koopman.py", description=__doc__)
     env = gym.make(args.env, reference="step")
     train = random_input_trajectories(env, args.episodes, seed=args.seed, progress=True)
     test = random_input_trajectories(env, args.test_episodes, seed=args.seed + 1, progress=True)
     model = KoopmanModel.fit(train, env.unwrapped.dt, n_centers=args.centers, delays=args.delays, ridge=args.ridge, seed=args.seed)
     path = model.save(args.output)
     print(f"fitted {model.a.shape[0]} lifted states ({args.centers} centers, {args.delays} delays) on {sum(len(u) for _, u in train)} steps -> {path} ({path.stat().st_size // 1024} KB)")
-    if hasattr(env.unwrapped, "linearize"):
+    if hasattr(env.unwrapped.params, "linearize"):  # type: ignore[attr-defined]
         errors = prediction_errors(model, env, test, args.steps_ahead)
         for name, rmse in errors.items():
             picks = {steps: rmse[steps - 1] for steps in (1, 10, args.steps_ahead)}
             print(f"  {name:24s} " + "  ".join(f"{s:3d} steps {1000 * e:6.3f} mm" for s, e in picks.items()))
         if args.plot:
-            draw(errors, env.unwrapped.dt, Path(args.plot))
+            path_plot = Path(args.plot)
+            path_plot.parent.mkdir(parents=True, exist_ok=True)
+            save_figure(plot_prediction_errors(errors, env.unwrapped.dt), path_plot, dpi=120)  # type: ignore[attr-defined]
             print(f"  plot -> {args.plot}")
     return path
 

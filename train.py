@@ -21,17 +21,17 @@ import shutil
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.sb3 import ALGORITHMS, SB3Policy, algorithm_class
-from pam_envs.cli import parse_dataclass
-from pam_envs.evaluation import rollout, score
+from pam_envs.evaluation import rollout, score, worst_violation
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # One row per algorithm, shared by both envs; `timesteps` per env below.
@@ -47,30 +47,45 @@ EVAL_SEEDS = (10_000, 10_001, 10_002)
 
 @dataclass(frozen=True)
 class TrainArgs:
-    """Arguments of ``train.py``; each field is a command-line option of the same name."""
+    """Train a Stable-Baselines3 agent on a pam_envs env."""
 
-    env: str = field(default="PAM-v0", metadata={"help": "env id"})
-    algo: str = field(default="sac", metadata={"help": f"algorithm, one of {list(ALGORITHMS)}"})
-    timesteps: int | None = field(default=None, metadata={"help": f"training budget [env steps]; per env by default: {TIMESTEPS}"})
-    n_envs: int = field(default=1, metadata={"help": "parallel training envs"})
-    subprocess: bool = field(default=False, metadata={"help": "SubprocVecEnv instead of DummyVecEnv"})
-    seed: int = field(default=0, metadata={"help": "seed of the agent and the training envs"})
-    preview: int = field(default=1, metadata={"help": "reference preview P in the observation (give evaluate.py the same)"})
-    spread: float = field(default=0.0, metadata={"help": "domain randomization: parameter_spread of the training envs' simulated plant"})
-    output: str | None = field(default=None, metadata={"help": "output folder (default: runs/<env>-<algo>-<seed>)"})
-    eval_freq: int = field(default=10_000, metadata={"help": "evaluate every this many env steps (0: never)"})
-    checkpoint_freq: int = field(default=50_000, metadata={"help": "checkpoint every this many env steps (0: never)"})
-    tensorboard: bool = field(default=False, metadata={"help": "log to TensorBoard in <output>/tensorboard (needs tensorboard)"})
-    resume: str | None = field(default=None, metadata={"help": "continue from a checkpoint zip (its run's args.json supplies the rest)"})
-    progress: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
+    env: str = "PAM-v0"
+    """env id"""
+    algo: str = "sac"
+    """algorithm: ppo, sac or td3"""
+    timesteps: int | None = None
+    """training budget [env steps]; 100k per env by default"""
+    n_envs: int = 1
+    """parallel training envs"""
+    subprocess: bool = False
+    """SubprocVecEnv instead of DummyVecEnv"""
+    seed: int = 0
+    """seed of the agent and the training envs"""
+    preview: int = 1
+    """reference preview P in the observation (give evaluate.py the same)"""
+    spread: float = 0.0
+    """domain randomization: parameter_spread of the training envs' simulated plant"""
+    output: str | None = None
+    """output folder (default: runs/<env>-<algo>-<seed>)"""
+    eval_freq: int = 10_000
+    """evaluate every this many env steps (0: never)"""
+    checkpoint_freq: int = 50_000
+    """checkpoint every this many env steps (0: never)"""
+    tensorboard: bool = False
+    """log to TensorBoard in <output>/tensorboard (needs tensorboard)"""
+    resume: str | None = None
+    """continue from a checkpoint zip (its run's args.json supplies the rest)"""
+    progress: bool = True
+    """show SB3's progress bar"""
 
     def resolved(self) -> TrainArgs:
+        """These arguments with the budget and the output folder filled in."""
         return replace(self, timesteps=self.timesteps or TIMESTEPS.get(self.env, 100_000), output=self.output or f"runs/{self.env}-{self.algo}-{self.seed}")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
     """Command line -> :class:`TrainArgs` (one option per field)."""
-    return parse_dataclass(TrainArgs, argv, "train.py", __doc__)
+    return tyro.cli(TrainArgs, args=argv, prog="train.py", description=__doc__)
 
 
 def make_vec_env(args: TrainArgs) -> Any:
@@ -88,7 +103,7 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
     policy = SB3Policy(model, normalizer)
     env = gym.make(args.env, reference_preview=args.preview)
     scores = [score(rollout(env, policy, seed)) for seed in EVAL_SEEDS]
-    violation = max((max((v for k, v in s.items() if k.endswith(".violation_fraction")), default=0.0) for s in scores), default=0.0)
+    violation = max((worst_violation(s) for s in scores), default=0.0)
     return {"nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])), "violation_fraction": violation, "return": float(np.mean([s["return"] for s in scores]))}
 
 

@@ -1,8 +1,33 @@
-"""Controllers with Stable-Baselines3's ``predict()``: LQR, MPC (OSQP or DAQP), PID, and trained SB3 agents."""
+"""Controllers with Stable-Baselines3's ``predict()``: LQR, the MPC family (OSQP or DAQP), PID, and trained SB3 agents.
 
+:func:`make_policy` (``controllers.registry``) builds any of them from a
+spec string (``"mpc"``, ``"lqr-of"``, ``"sb3:PATH"``, ...): the policy
+factory the evaluator takes.
+"""
+
+from controllers.estimation import DisturbanceEstimator
+from controllers.identification import KoopmanModel
 from controllers.lqr import LQRPolicy, dlqr
-from controllers.mpc import MPCPolicy, MPCSolveError
+from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, MPCSettings, MPCSolveError, ScheduledMPCPolicy
 from controllers.pid import PIDPolicy, simc_gains
+from controllers.registry import CONTROLLERS, display_name, make_policy
 from controllers.sb3 import SB3Policy
 
-__all__ = ["LQRPolicy", "MPCPolicy", "MPCSolveError", "PIDPolicy", "SB3Policy", "dlqr", "simc_gains"]
+__all__ = [
+    "CONTROLLERS",
+    "AdaptiveMPCPolicy",
+    "DisturbanceEstimator",
+    "KoopmanMPCPolicy",
+    "KoopmanModel",
+    "LQRPolicy",
+    "MPCPolicy",
+    "MPCSettings",
+    "MPCSolveError",
+    "PIDPolicy",
+    "SB3Policy",
+    "ScheduledMPCPolicy",
+    "display_name",
+    "dlqr",
+    "make_policy",
+    "simc_gains",
+]

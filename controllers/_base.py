@@ -1,27 +1,89 @@
-"""What every controller here shares: reading an env, weight checks, SB3's ``predict``."""
+"""What every linear controller here shares: reading an env, SB3's ``predict``, and the hooks a controller implements."""
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LinearPolicy", "bryson_weights", "env_core", "env_model", "preset_weights", "weight_matrix"]
+from controllers.estimation import StateObserver
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecEnv
+    from typing_extensions import NotRequired, TypeAlias
+
+    from pam_envs.plant import Limits, LinearPlant
+
+    EnvLike: TypeAlias = "gym.Env[Any, Any] | VecEnv"
+    """A pam_envs env, a Gymnasium wrapper of one, or an SB3 vectorized env of them."""
+
+__all__ = ["EnvLike", "LinearPolicy", "SolveInfo", "env_core", "env_model"]
 
 
-def env_core(env: Any) -> Any:
-    """The unwrapped env behind a Gymnasium wrapper or an SB3 DummyVecEnv (its first env)."""
+class SolveInfo(TypedDict):
+    """One env's diagnostics after a ``predict``: what the controller did to answer.
+
+    Attributes
+    ----------
+    solve_time : float
+        Wall time of the controller's own work [s].
+    status : str
+        The solver's status (``"closed_form"`` for LQR and PID, ``"policy"`` for a network).
+    iterations : int
+        Solver iterations (0 when there was no iterative solve).
+    fallback : str or None
+        Which fallback answered (``"soft"``, ``"shifted"``, ``"lqr"``, ...); None when the primary method did.
+    blend : dict of int to float, optional
+        Gain-scheduled MPC: the weight of each design that acted.
+    """
+
+    solve_time: float
+    status: str
+    iterations: int
+    fallback: str | None
+    blend: NotRequired[dict[int, float]]
+
+
+
+
+def env_core(env: EnvLike) -> Any:
+    """The pam_envs env behind Gymnasium wrappers or a vectorized env.
+
+    Parameters
+    ----------
+    env : object
+        A pam_envs env, a Gymnasium wrapper of one, or an SB3 ``DummyVecEnv`` (its first env).
+
+    Returns
+    -------
+    TrackingEnv
+        ``env.unwrapped`` (or the object itself when it has no ``unwrapped``).
+    """
     if hasattr(env, "envs"):  # an SB3 DummyVecEnv
         env = env.envs[0]
     return getattr(env, "unwrapped", env)
 
 
-def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
-    """Return ``(plant, limits, observation_layout, params)`` of a pam_envs env, wrapped or vectorized.
+def env_model(env: EnvLike) -> tuple[LinearPlant, Limits, Mapping[str, slice], Any]:
+    """What a controller reads of an env: its nominal model, limits, observation layout and params.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A pam_envs env, wrapped or vectorized (see :func:`env_core`).
+
+    Returns
+    -------
+    plant : LinearPlant
+    limits : Limits
+    observation_layout : mapping of str to slice
+    params : object or None
+        The env's params dataclass (its ``tuning`` holds the preset's controller defaults).
 
     Raises
     ------
@@ -38,64 +100,15 @@ def env_model(env: Any) -> tuple[Any, Any, Mapping[str, slice], Any]:
     return core.plant, core.limits, core.observation_layout, getattr(core, "params", None)
 
 
-def preset_weights(params: Any, field: str, options: dict[str, Any]) -> dict[str, Any]:
-    """``options`` with ``q`` and ``r`` defaulted to the preset's ``Weights`` in ``params.<field>``, when it has them."""
-    weights = getattr(params, field, None)
-    if weights is not None:
-        options.setdefault("q", weights.state)
-        options.setdefault("r", weights.input)
-    return options
-
-
-def weight_matrix(value: ArrayLike, name: str, size: int, *, positive_definite: bool) -> NDArray[np.float64]:
-    """Return a symmetric weight matrix from a scalar, a diagonal ``(size,)`` or a matrix ``(size, size)``.
-
-    Raises
-    ------
-    ValueError
-        On a wrong shape, a non-finite or asymmetric matrix, or one that is not
-        positive semidefinite (or definite, when asked); the message names ``name``.
-    """
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim == 0:
-        array = np.full(size, float(array))
-    if array.ndim == 1:
-        if array.shape != (size,):
-            raise ValueError(f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}")
-        array = np.diag(array)
-    if array.shape != (size, size):
-        raise ValueError(f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"`{name}` must be finite, got {array.tolist()}")
-    if not np.allclose(array, array.T, rtol=1e-10, atol=0.0):
-        raise ValueError(f"`{name}` must be symmetric, got {array.tolist()}")
-    smallest = float(np.linalg.eigvalsh(array).min())
-    tolerance = 1e-12 * max(1.0, float(np.abs(array).max()))
-    if positive_definite and smallest <= tolerance:
-        raise ValueError(f"`{name}` must be positive definite, its smallest eigenvalue is {smallest:.3g}")
-    if smallest < -tolerance:
-        raise ValueError(f"`{name}` must be positive semidefinite, its smallest eigenvalue is {smallest:.3g}")
-    return array
-
-
-def bryson_weights(plant: Any, limits: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Bryson's rule: ``Q_ii = 1 / dx_max^2`` per bounded state, ``R_jj = 1 / du_max^2``.
-
-    ``dx_max`` is the largest distance from the operating point to the
-    state's bounds (a state without bounds gets no weight) and ``du_max`` that
-    of the input to the actuator limits.
-    """
-    distance = np.maximum(np.abs(limits.state_lower - plant.x_op), np.abs(limits.state_upper - plant.x_op))
-    q = np.where(np.isfinite(distance) & (distance > 0), 1.0 / np.square(np.where(np.isfinite(distance), distance, 1.0)), 0.0)
-    u_distance = np.maximum(np.abs(limits.input_lower - plant.u_op), np.abs(limits.input_upper - plant.u_op))
-    return np.diag(q), np.diag(1.0 / np.square(u_distance))
-
-
 class LinearPolicy(ABC):
-    """SB3-style ``predict`` over a pam_envs observation, for controllers of a linear plant.
+    """SB3-style ``predict`` over a pam_envs observation, for controllers of a linear model.
 
-    Subclasses implement :meth:`_action` (one env's observation to a
-    normalized action) and :meth:`_reset` (forget one env's memory).
+    :meth:`predict` validates the observation (one or a batch), resets the
+    memory of envs whose episode starts, passes each row through the
+    observer (when there is one) and calls the hook :meth:`act` per env.
+    A subclass implements :meth:`act` and, if it keeps memory per env,
+    :meth:`reset_memory`; both are public so composite policies (gain
+    scheduling) call them on their parts.
 
     Parameters
     ----------
@@ -103,28 +116,38 @@ class LinearPolicy(ABC):
         The nominal model (``env.unwrapped.plant``).
     limits : Limits
         The env's limits (``env.unwrapped.limits``); actions are normalized onto its input range.
-    observation_layout : mapping
-        ``env.unwrapped.observation_layout``: slices of state, previous input and reference preview.
+    observation_layout : mapping of str to slice
+        ``env.unwrapped.observation_layout``: slices of state (or output), previous input and reference preview.
+    observer : StateObserver, optional
+        Builds the observation :meth:`act` sees (estimated state, shifted
+        references); required when the env observes only its outputs.
 
     Attributes
     ----------
-    diagnostics : list of dict
-        After each :meth:`predict`, one dict per env of the batch: ``solve_time``
-        [s], ``status``, ``iterations``, ``fallback`` (None when the primary
-        method answered).
+    diagnostics : list of SolveInfo
+        After each :meth:`predict`, one per env of the batch.
+    reference_preview : int
+        Previewed reference samples P in the observation.
+    observation_size : int
+        Length of one env's observation.
+    inner_layout : mapping of str to slice
+        The layout of the observation :meth:`act` sees (``"state"``, ``"u_prev"``, ``"reference"``).
+
+    Raises
+    ------
+    ValueError
+        If the layout does not match the plant, or the env observes only its outputs and no observer is given.
     """
 
-    def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice]) -> None:
+    def __init__(self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], observer: StateObserver | None = None) -> None:
         self.plant, self.limits, self.observation_layout = plant, limits, observation_layout
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
-        # An env with observe="output" shows only y: the controller then works on an internal
-        # observation [x_hat, u_prev, r] that its state estimator builds.
-        self._outputs_only = "state" not in observation_layout
-        measured_key = "output" if self._outputs_only else "state"
+        outputs_only = "state" not in observation_layout
+        measured_key = "output" if outputs_only else "state"
         if measured_key not in observation_layout:
             raise ValueError(f"observation_layout {dict(observation_layout)} has neither 'state' nor 'output'")
         measured, u_prev, reference = (observation_layout[k] for k in (measured_key, "u_prev", "reference"))
-        expected = ny if self._outputs_only else nx
+        expected = ny if outputs_only else nx
         if measured.stop - measured.start != expected or u_prev.stop - u_prev.start != nu:
             raise ValueError(
                 f"observation_layout {dict(observation_layout)} does not match the plant ({nx} states, {ny} outputs, {nu} inputs)"
@@ -132,85 +155,100 @@ class LinearPolicy(ABC):
         width = reference.stop - reference.start
         if width < ny or width % ny:
             raise ValueError(f"observation_layout['reference'] must span a multiple of {ny} outputs, got {width} entries")
+        if outputs_only and observer is None:
+            raise ValueError("the env observes only its outputs: give the policy a StateObserver (offset_free=True does)")
+        self.observer = observer
         self.reference_preview = width // ny
         self.observation_size = max(measured.stop, u_prev.stop, reference.stop)
-        self._external = (measured, u_prev, reference)
-        if self._outputs_only:
-            self._state, self._u_prev, self._reference = slice(0, nx), slice(nx, nx + nu), slice(nx + nu, nx + nu + width)
-            self._internal_size = nx + nu + width
-        else:
-            self._state, self._u_prev, self._reference = measured, u_prev, reference
-            self._internal_size = self.observation_size
+        # What act() sees: the raw observation, or the observer's [x_hat, u_prev, r - d_hat].
+        inner = observation_layout if observer is None else observer.layout
+        self.inner_layout: Mapping[str, slice] = {key: inner[key] for key in ("state", "u_prev", "reference")}
+        self._state, self._u_prev, self._reference = inner["state"], inner["u_prev"], inner["reference"]
+        self._internal_size = self.observation_size if observer is None else nx + nu + width
         self._u_low, self._u_high = limits.input_lower, limits.input_upper
         self._u_half = 0.5 * (limits.input_upper - limits.input_lower)
-        self.diagnostics: list[dict[str, Any]] = []
-        self._n_envs = 0
-        self.estimator: Any = None
-        self._estimates: list[NDArray[np.float64] | None] = []
-
-    def _use_estimator(self, offset_free: Any) -> None:
-        """``offset_free``: False, True (a default :class:`DisturbanceEstimator` on the outputs) or an estimator.
-
-        The controller then acts on the estimated state and on the reference
-        minus the estimated output disturbance, which removes steady-state
-        error under model mismatch and constant loads.
-        """
-        if (offset_free is False or offset_free is None) and not self._outputs_only:
-            return
-        from controllers.estimation import DisturbanceEstimator
-
-        offset_free = offset_free or True  # an outputs-only observation needs the estimate
-
-        estimator = DisturbanceEstimator(self.plant) if offset_free is True else offset_free
-        if not isinstance(estimator, DisturbanceEstimator):
-            raise TypeError(f"`offset_free` must be a bool or a DisturbanceEstimator, got {type(offset_free).__name__}")
-        if self._outputs_only and tuple(estimator.measured) != tuple(self.plant.output_names):
-            raise ValueError(f"the observation holds only the outputs {list(self.plant.output_names)}; the estimator must measure exactly those, not {list(estimator.measured)}")
-        missing = [name for name in self.plant.output_names if name not in estimator.measured]
-        if missing and tuple(estimator.measured) != tuple(self.plant.output_names):
-            raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
-        self.estimator = estimator
-        self._output_disturbance = [list(estimator.measured).index(name) for name in self.plant.output_names]
-
-    def _offset_free(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The observation with the estimated state and the disturbance-shifted reference."""
-        estimator = self.estimator
-        measured, u_prev_slice, reference_slice = self._external
-        u_prev = observation[u_prev_slice]
-        if self._outputs_only:
-            y = observation[measured]
-            start = None if self._estimates[index] is not None else self.plant.steady_state(y)[0]  # the equilibrium showing y
-        else:
-            y = estimator.measurement(observation[measured])
-            start = observation[measured]
-        estimate = self._estimates[index]
-        estimate = estimator.initial(start) if estimate is None else estimator.update(estimate, u_prev, y)
-        self._estimates[index] = estimate
-        shift = np.tile(estimator.disturbance(estimate)[self._output_disturbance], self.reference_preview)
-        return np.concatenate([estimator.state(estimate), u_prev, observation[reference_slice] - shift])
+        self.diagnostics: list[SolveInfo] = []
 
     @abstractmethod
-    def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
-        """Return env ``index``'s normalized action (before clipping to [-1, 1]) and its diagnostics."""
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """The hook: env ``index``'s normalized action (before clipping to [-1, 1]) and its diagnostics.
 
-    def _reset(self, index: int) -> None:  # noqa: B027  (an optional hook: stateless controllers keep the no-op)
-        """Forget env ``index``'s memory (warm starts, integrators, plans)."""
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch (its memory's key).
+        observation : ndarray
+            The observation to act on (float64): the env's, or the observer's when there is one.
 
-    def reset(self) -> None:
-        """Forget every env's memory."""
-        for index in range(self._n_envs):
-            self._reset(index)
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
+
+    def reset_memory(self, index: int) -> None:  # noqa: B027  (an optional hook: stateless controllers keep the no-op)
+        """The hook that forgets env ``index``'s memory (warm starts, integrators, plans) at an episode start.
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+
+    def reset(self, n_envs: int = 1) -> None:
+        """Forget the memory of envs ``0 .. n_envs - 1``.
+
+        Parameters
+        ----------
+        n_envs : int
+            How many envs of the batch to reset.
+        """
+        for index in range(n_envs):
+            self._start(index)
+
+    def _start(self, index: int) -> None:
+        self.reset_memory(index)
+        if self.observer is not None:
+            self.observer.reset(index)
 
     def split(self, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """``(x, u_prev, reference)`` of one observation; the reference has shape ``(P, ny)``."""
+        """Split the observation :meth:`act` sees.
+
+        Parameters
+        ----------
+        observation : ndarray
+
+        Returns
+        -------
+        x : ndarray, shape (nx,)
+        u_prev : ndarray, shape (nu,)
+        reference : ndarray, shape (P, ny)
+        """
         return observation[self._state], observation[self._u_prev], observation[self._reference].reshape(self.reference_preview, -1)
 
     def to_action(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Normalize an absolute input onto the action space (not clipped)."""
+        """Normalize an absolute input onto the action space (not clipped).
+
+        Parameters
+        ----------
+        u : ndarray, shape (nu,)
+            Absolute input.
+
+        Returns
+        -------
+        ndarray, shape (nu,)
+            ``2 (u - u_min) / (u_max - u_min) - 1``.
+        """
         return (u - self._u_low) / self._u_half - 1.0
 
     def selection(self) -> NDArray[np.float64]:
-        """Matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}]``, for controllers affine in the observation."""
+        """The matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}]`` for the observation :meth:`act` sees.
+
+        Returns
+        -------
+        ndarray, shape (nx + nu + P ny, observation size)
+            For controllers affine in the observation (LQR, MPC's QP vectors).
+        """
         picks = np.concatenate([np.arange(self._internal_size)[part] for part in (self._state, self._u_prev, self._reference)])
         return np.eye(self._internal_size)[picks]
 
@@ -221,12 +259,25 @@ class LinearPolicy(ABC):
         episode_start: ArrayLike | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
-        """Return ``(action, state)`` for one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)``.
+        """SB3's ``predict``: actions for one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)``.
 
-        Actions are in the env's normalized space ``[-1, 1]``, shaped like the
-        observation's batch. ``state`` is passed through (the memory lives in
-        the controller); ``episode_start`` (one bool per env) resets it;
-        ``deterministic`` is accepted for SB3 compatibility.
+        Parameters
+        ----------
+        observation : array_like
+            The env's raw observation(s) (not VecNormalize's).
+        state : object, optional
+            Passed through (the memory lives in the controller).
+        episode_start : array_like of bool, optional
+            One flag per env (or one for all); a set flag resets that env's memory first.
+        deterministic : bool
+            Accepted for SB3 compatibility (these controllers are deterministic).
+
+        Returns
+        -------
+        action : ndarray of float32, shape (nu,) or (n_envs, nu)
+            In the env's normalized space ``[-1, 1]``, shaped like the observation's batch.
+        state : object
+            ``state`` as given.
 
         Raises
         ------
@@ -244,29 +295,22 @@ class LinearPolicy(ABC):
         if not math.isfinite(np.add.reduce(batch, axis=None)):  # one reduction: NaN and inf both survive a sum
             raise ValueError(f"observation must be finite, got {obs.tolist()}")
         n = batch.shape[0]
-        if n > self._n_envs:
-            self._grow(n)
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.size not in (1, n):
                 raise ValueError(f"episode_start must have one entry per env ({n}), got {starts.size}")
             for index in np.flatnonzero(np.broadcast_to(starts, (n,))):
-                self._reset(int(index))
-                self._estimates[int(index)] = None
+                self._start(int(index))
+        observer = self.observer
         if obs.ndim == 1:
-            action, info = self._action(0, obs if self.estimator is None else self._offset_free(0, obs))
+            action, info = self.act(0, obs if observer is None else observer(0, obs))
             self.diagnostics = [info]
             return np.minimum(np.maximum(action, -1.0), 1.0).astype(np.float32), state  # np.clip costs twice this
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []
         for index, row in enumerate(batch):
-            action, info = self._action(index, row if self.estimator is None else self._offset_free(index, row))
+            action, info = self.act(index, row if observer is None else observer(index, row))
             actions[index] = np.clip(action, -1.0, 1.0)
             diagnostics.append(info)
         self.diagnostics = diagnostics
         return actions, state
-
-    def _grow(self, n: int) -> None:
-        """Make room for ``n`` envs' memory; subclasses extend their per-env lists here."""
-        self._estimates.extend([None] * (n - len(self._estimates)))
-        self._n_envs = n

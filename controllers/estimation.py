@@ -1,17 +1,26 @@
-"""Steady-state Kalman filter on the plant augmented with output-disturbance integrators (offset-free tracking)."""
+"""Offset-free tracking: a steady-state Kalman filter with disturbance integrators, and the observer a policy composes it in.
+
+:class:`DisturbanceEstimator` is the filter; :class:`StateObserver` turns an
+env's observation into the one a linear controller acts on (estimated state,
+previous input, reference shifted by the estimated disturbance) and keeps
+each env's estimate. :func:`make_observer` is how policies build one.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
-from controllers._base import weight_matrix
+from controllers.weights import weight_matrix
 
-__all__ = ["DisturbanceEstimator"]
+if TYPE_CHECKING:
+    from pam_envs.plant import LinearPlant
+
+__all__ = ["DisturbanceEstimator", "StateObserver", "make_observer"]
 
 
 class DisturbanceEstimator:
@@ -47,7 +56,7 @@ class DisturbanceEstimator:
         measurements that leaves the augmented system unobservable.
     """
 
-    def __init__(self, plant: Any, measured: Sequence[str] | None = None, process_noise: ArrayLike | None = None, measurement_noise: ArrayLike | None = None) -> None:
+    def __init__(self, plant: LinearPlant, measured: Sequence[str] | None = None, process_noise: ArrayLike | None = None, measurement_noise: ArrayLike | None = None) -> None:
         nx, nu = plant.n_states, plant.n_inputs
         if measured is None:
             c, self.measured = plant.c, tuple(plant.output_names)
@@ -80,24 +89,205 @@ class DisturbanceEstimator:
         self._y_op = c @ plant.x_op
         self.n_states, self.n_measured = nx, nm
 
-    def initial(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Augmented estimate ``[dx, d]`` at an episode's start: the measured quantities explained by the state, no disturbance."""
+    def initial(self, x: ArrayLike) -> NDArray[np.float64]:
+        """The augmented estimate at an episode's start: the measured quantities explained by the state, no disturbance.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Absolute state.
+
+        Returns
+        -------
+        ndarray, shape (nx + nm,)
+            ``[x - x_op, 0]``.
+        """
         return np.concatenate([np.asarray(x, dtype=np.float64) - self._x_op, np.zeros(self.n_measured)])
 
-    def measurement(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """What the estimator measures of an observed (absolute) state."""
+    def measurement(self, x: ArrayLike) -> NDArray[np.float64]:
+        """What the estimator measures of an observed state.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Absolute state.
+
+        Returns
+        -------
+        ndarray, shape (nm,)
+        """
         return self._measure @ np.asarray(x, dtype=np.float64)
 
-    def update(self, estimate: NDArray[np.float64], u_prev: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """One step: predict with the applied input, correct with the measurement ``y`` (absolute)."""
+    def update(self, estimate: NDArray[np.float64], u_prev: ArrayLike, y: ArrayLike) -> NDArray[np.float64]:
+        """One filter step: predict with the applied input, correct with the measurement.
+
+        Parameters
+        ----------
+        estimate : ndarray, shape (nx + nm,)
+            The last augmented estimate.
+        u_prev : array_like, shape (nu,)
+            The input applied since (absolute).
+        y : array_like, shape (nm,)
+            The new measurement (absolute).
+
+        Returns
+        -------
+        ndarray, shape (nx + nm,)
+        """
         prior = self.a @ estimate + self.b @ (np.asarray(u_prev, dtype=np.float64) - self._u_op)
         innovation = (np.asarray(y, dtype=np.float64) - self._y_op) - self.c @ prior
         return prior + self.gain @ innovation
 
     def state(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Absolute state of an augmented estimate."""
+        """The absolute state of an augmented estimate.
+
+        Parameters
+        ----------
+        estimate : ndarray, shape (nx + nm,)
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+        """
         return self._x_op + estimate[: self.n_states]
 
     def disturbance(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Output disturbance of an augmented estimate."""
+        """The disturbance part of an augmented estimate.
+
+        Parameters
+        ----------
+        estimate : ndarray, shape (nx + nm,)
+
+        Returns
+        -------
+        ndarray, shape (nm,)
+            One output disturbance per measured quantity.
+        """
         return estimate[self.n_states :]
+
+
+class StateObserver:
+    """What an offset-free linear controller sees: ``[x_hat, u_prev, r - d_hat]`` from an env's observation.
+
+    Each call updates env ``index``'s estimate with the observed measurement
+    and the applied previous input, and returns the observation the
+    controller acts on: the estimated state, the previous input, and the
+    previewed references minus the estimated output disturbance (which
+    shifts the steady-state targets, removing steady-state error under
+    constant loads and model mismatch).
+
+    Parameters
+    ----------
+    estimator : DisturbanceEstimator
+        The filter.
+    plant : LinearPlant
+        The controller's model.
+    observation_layout : mapping of str to slice
+        The env's layout: ``"state"`` (or ``"output"`` for an outputs-only
+        observation), ``"u_prev"``, ``"reference"``.
+
+    Attributes
+    ----------
+    layout : dict of str to slice
+        The layout of the returned observation: ``"state"``, ``"u_prev"``, ``"reference"``.
+
+    Raises
+    ------
+    ValueError
+        If the observation holds only the outputs and the estimator measures
+        something else, or if the plant's outputs are not among the measured quantities.
+    """
+
+    def __init__(self, estimator: DisturbanceEstimator, plant: LinearPlant, observation_layout: Mapping[str, slice]) -> None:
+        self.estimator = estimator
+        self.outputs_only = "state" not in observation_layout
+        outputs = tuple(plant.output_names)
+        if self.outputs_only and tuple(estimator.measured) != outputs:
+            raise ValueError(f"the observation holds only the outputs {list(outputs)}; the estimator must measure exactly those, not {list(estimator.measured)}")
+        missing = [name for name in outputs if name not in estimator.measured]
+        if missing and tuple(estimator.measured) != outputs:
+            raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
+        self._output_disturbance = [list(estimator.measured).index(name) for name in outputs]
+        self._plant = plant
+        self._measured = observation_layout["output" if self.outputs_only else "state"]
+        self._u_prev, self._reference = observation_layout["u_prev"], observation_layout["reference"]
+        nx, nu, width = plant.n_states, plant.n_inputs, self._reference.stop - self._reference.start
+        self.layout = {"state": slice(0, nx), "u_prev": slice(nx, nx + nu), "reference": slice(nx + nu, nx + nu + width)}
+        self._preview = width // plant.n_outputs
+        self._estimates: dict[int, NDArray[np.float64]] = {}
+
+    def reset(self, index: int) -> None:
+        """Forget env ``index``'s estimate (a new episode).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+        self._estimates.pop(index, None)
+
+    def __call__(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Update env ``index``'s estimate and return the observation the controller acts on.
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+            The env's raw observation (float64).
+
+        Returns
+        -------
+        ndarray
+            ``[x_hat, u_prev, r - d_hat]``, laid out as :attr:`layout`.
+        """
+        estimator = self.estimator
+        u_prev = observation[self._u_prev]
+        estimate = self._estimates.get(index)
+        if self.outputs_only:
+            y = observation[self._measured]
+            start = self._plant.steady_state(y)[0] if estimate is None else None  # the equilibrium showing y
+        else:
+            y = estimator.measurement(observation[self._measured])
+            start = observation[self._measured]
+        estimate = estimator.initial(start) if estimate is None else estimator.update(estimate, u_prev, y)
+        self._estimates[index] = estimate
+        shift = np.tile(estimator.disturbance(estimate)[self._output_disturbance], self._preview)
+        return np.concatenate([estimator.state(estimate), u_prev, observation[self._reference] - shift])
+
+
+def make_observer(plant: LinearPlant, observation_layout: Mapping[str, slice], offset_free: bool | DisturbanceEstimator | None) -> StateObserver | None:
+    """The observer a linear policy composes, if any.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The controller's model.
+    observation_layout : mapping of str to slice
+        The env's observation layout.
+    offset_free : bool, DisturbanceEstimator or None
+        False or None: no observer (unless the observation holds only the
+        outputs, which needs one); True: a default :class:`DisturbanceEstimator`
+        on the outputs; an estimator: that one.
+
+    Returns
+    -------
+    StateObserver or None
+
+    Raises
+    ------
+    TypeError
+        For an ``offset_free`` of another type.
+    ValueError
+        As :class:`StateObserver`.
+    """
+    outputs_only = "state" not in observation_layout
+    if (offset_free is False or offset_free is None) and not outputs_only:
+        return None
+    if offset_free is None or isinstance(offset_free, bool):
+        estimator = DisturbanceEstimator(plant)
+    elif isinstance(offset_free, DisturbanceEstimator):
+        estimator = offset_free
+    else:
+        raise TypeError(f"`offset_free` must be a bool or a DisturbanceEstimator, got {type(offset_free).__name__}")
+    return StateObserver(estimator, plant, observation_layout)

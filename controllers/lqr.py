@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
-from controllers._base import LinearPolicy, bryson_weights, env_model, preset_weights, weight_matrix
+from controllers._base import LinearPolicy, SolveInfo, env_model
+from controllers.estimation import DisturbanceEstimator, StateObserver, make_observer
+from controllers.weights import bryson_weights, weight_matrix
+
+if TYPE_CHECKING:
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
 
 __all__ = ["LQRPolicy", "dlqr"]
 
@@ -70,13 +76,17 @@ class LQRPolicy(LinearPolicy):
 
     Parameters
     ----------
-    plant, limits, observation_layout
-        As :class:`~controllers._base.LinearPolicy`.
+    plant : LinearPlant
+        The nominal model.
+    limits : Limits
+        The env's limits.
+    observation_layout : mapping of str to slice
+        The env's observation layout.
     q, r : array_like, optional
         Weights (matrix or diagonal); Bryson's rule from the limits if omitted.
-    offset_free : bool or DisturbanceEstimator
+    observer : StateObserver, optional
         Act on a Kalman estimate of the state and an output disturbance
-        (:class:`~controllers.estimation.DisturbanceEstimator`), removing
+        (:func:`~controllers.estimation.make_observer`), removing
         steady-state error under mismatch and constant loads.
 
     Attributes
@@ -89,9 +99,11 @@ class LQRPolicy(LinearPolicy):
         The pregain ``Kr = Nu + K Nx`` on the reference deviation.
     """
 
-    def __init__(self, plant: Any, limits: Any, observation_layout: Mapping[str, slice], *, q: ArrayLike | None = None, r: ArrayLike | None = None, offset_free: Any = False) -> None:
-        super().__init__(plant, limits, observation_layout)
-        self._use_estimator(offset_free)
+    def __init__(
+        self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], *,
+        q: ArrayLike | None = None, r: ArrayLike | None = None, observer: StateObserver | None = None,
+    ) -> None:  # fmt: skip
+        super().__init__(plant, limits, observation_layout, observer)
         default_q, default_r = bryson_weights(plant, limits)
         self.q = weight_matrix(default_q if q is None else q, "q", plant.n_states, positive_definite=False)
         self.r = weight_matrix(default_r if r is None else r, "r", plant.n_inputs, positive_definite=True)
@@ -109,16 +121,58 @@ class LQRPolicy(LinearPolicy):
         self._action_offset = self.to_action(u_offset)
 
     @classmethod
-    def from_env(cls, env: Any, **options: Any) -> LQRPolicy:
-        """Build from an env's nominal model; ``q`` and ``r`` default to the preset's ``lqr_weights``."""
+    def from_env(cls, env: EnvLike, *, q: ArrayLike | None = None, r: ArrayLike | None = None, offset_free: bool | DisturbanceEstimator = False) -> LQRPolicy:
+        """Build from an env's nominal model.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env (wrapped or vectorized).
+        q, r : array_like, optional
+            Weights; by default the preset's ``tuning.lqr`` (Bryson's rule if it has none).
+        offset_free : bool or DisturbanceEstimator
+            Compose an offset-free observer (:func:`~controllers.estimation.make_observer`).
+
+        Returns
+        -------
+        LQRPolicy
+        """
         plant, limits, layout, params = env_model(env)
-        return cls(plant, limits, layout, **preset_weights(params, "lqr_weights", options))
+        weights = getattr(getattr(params, "tuning", None), "lqr", None)
+        if weights is not None:
+            q = weights.state if q is None else q
+            r = weights.input if r is None else r
+        return cls(plant, limits, layout, q=q, r=r, observer=make_observer(plant, layout, offset_free))
 
     def action(self, observation: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The law's normalized action for one observation (not yet clipped)."""
+        """The law's normalized action for one observation.
+
+        Parameters
+        ----------
+        observation : ndarray
+            The observation :meth:`act` sees.
+
+        Returns
+        -------
+        ndarray, shape (nu,)
+            Not yet clipped to [-1, 1].
+        """
         return self._action_offset + self._action_gain @ observation
 
-    def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """The saturated tracking law (see :meth:`LinearPolicy.act`).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch (LQR keeps no memory).
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
         start = time.perf_counter()
         action = self.action(observation)
         return action, {"solve_time": time.perf_counter() - start, "status": "closed_form", "iterations": 0, "fallback": None}

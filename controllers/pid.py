@@ -5,18 +5,23 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers._base import LinearPolicy, env_model
+from controllers._base import LinearPolicy, SolveInfo, env_model
+from controllers.estimation import make_observer
+
+if TYPE_CHECKING:
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
 
 __all__ = ["PIDPolicy", "simc_gains"]
 
 
-def simc_gains(plant: Any) -> tuple[float, float, float]:
-    """Default ``(kp, ki, kd)`` of a SISO plant by Skogestad's SIMC rules.
+def simc_gains(plant: LinearPlant) -> tuple[float, float, float]:
+    """Default PID gains of a SISO plant by Skogestad's SIMC rules.
 
     The continuous-time poles give time constants ``T_i = 1 / |lambda_i|``
     (slowest first; a complex pair counts as two of ``1 / |lambda|``). By the
@@ -25,6 +30,16 @@ def simc_gains(plant: Any) -> tuple[float, float, float]:
     With ``tau_c = max(theta, T2)``:
     ``kp = T1 / (K (tau_c + theta))``, ``Ti = min(T1, 4 (tau_c + theta))``,
     ``Td = T2``, where ``K`` is the DC gain.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        A stable single-input single-output model.
+
+    Returns
+    -------
+    kp, ki, kd : float
+        Proportional [input unit per output unit], integral [per s] and derivative [times s] gains.
 
     Raises
     ------
@@ -62,19 +77,28 @@ class PIDPolicy(LinearPolicy):
 
     Parameters
     ----------
-    plant, limits, observation_layout
-        As :class:`~controllers._base.LinearPolicy`; the plant must be SISO.
+    plant : LinearPlant
+        The nominal model (single-input single-output).
+    limits : Limits
+        The env's limits: the actuator range and the rate bound it respects.
+    observation_layout : mapping of str to slice
+        The env's observation layout (an outputs-only one gets a state observer).
     kp, ki, kd : float, optional
         Gains [input unit per output unit, per second, times second]; all
         three default to :func:`simc_gains` when none is given.
     derivative_filter : float
         ``N``: the derivative's filter time constant is ``Td / N``.
+
+    Raises
+    ------
+    ValueError
+        For a plant that is not SISO, non-finite gains, ``kp = 0`` with another gain set, or a non-positive filter.
     """
 
     def __init__(
         self,
-        plant: Any,
-        limits: Any,
+        plant: LinearPlant,
+        limits: Limits,
         observation_layout: Mapping[str, slice],
         *,
         kp: float | None = None,
@@ -82,8 +106,8 @@ class PIDPolicy(LinearPolicy):
         kd: float | None = None,
         derivative_filter: float = 10.0,
     ) -> None:
-        super().__init__(plant, limits, observation_layout)
-        self._use_estimator(False)  # an estimator only when the observation holds the outputs alone
+        # A state observer only when the observation holds the outputs alone: PID needs just y.
+        super().__init__(plant, limits, observation_layout, make_observer(plant, observation_layout, False))
         if plant.n_inputs != 1 or plant.n_outputs != 1:
             raise ValueError(f"PIDPolicy needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs")
         if kp is None and ki is None and kd is None:
@@ -108,28 +132,58 @@ class PIDPolicy(LinearPolicy):
         self._u_op = float(plant.u_op[0])
         self._rate_step = float(limits.input_rate[0] * dt)
         self._dt = dt
-        self._memory: list[dict[str, float] | None] = []
+        self._memory: dict[int, dict[str, float]] = {}
 
     @classmethod
-    def from_env(cls, env: Any, **options: Any) -> PIDPolicy:
-        """Build from an env's nominal model; gains default to SIMC on that model."""
+    def from_env(cls, env: EnvLike, *, kp: float | None = None, ki: float | None = None, kd: float | None = None, derivative_filter: float = 10.0) -> PIDPolicy:
+        """Build from an env's nominal model.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env with one input and one output.
+        kp, ki, kd : float, optional
+            Gains; SIMC on the env's model when none is given.
+        derivative_filter : float
+            ``N`` of the derivative filter.
+
+        Returns
+        -------
+        PIDPolicy
+        """
         plant, limits, layout, _ = env_model(env)
-        return cls(plant, limits, layout, **options)
+        return cls(plant, limits, layout, kp=kp, ki=ki, kd=kd, derivative_filter=derivative_filter)
 
-    def _grow(self, n: int) -> None:
-        self._memory.extend([None] * (n - len(self._memory)))
-        super()._grow(n)
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s integrator and derivative filter.
 
-    def _reset(self, index: int) -> None:
-        self._memory[index] = None
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+        self._memory.pop(index, None)
 
-    def _action(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """One PID step (see :meth:`LinearPolicy.act`).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (1,)
+        info : SolveInfo
+        """
         start = time.perf_counter()
         x, u_prev, reference = self.split(observation)
         previous = float(u_prev[0])
         y = float(self._output_row @ np.concatenate([x, u_prev])) + self._output_offset
         error = float(reference[0, 0]) - y
-        memory = self._memory[index]
+        memory = self._memory.get(index)
         if memory is None:
             memory = self._memory[index] = {"integral": 0.0, "derivative": 0.0, "measurement": y}
         dt = self._dt

@@ -6,18 +6,39 @@ import json
 import pickle
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from controllers._base import SolveInfo
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.vec_env import VecNormalize
 
 __all__ = ["ALGORITHMS", "SB3Policy"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
 
 
-def algorithm_class(name: str) -> Any:
-    """The SB3 class of an algorithm name in :data:`ALGORITHMS`."""
+def algorithm_class(name: str) -> type[BaseAlgorithm]:
+    """The SB3 class of an algorithm name.
+
+    Parameters
+    ----------
+    name : {"ppo", "sac", "td3"}
+
+    Returns
+    -------
+    type
+        ``stable_baselines3.PPO``, ``SAC`` or ``TD3`` (imported here: torch loads only when an agent does).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name.
+    """
     from stable_baselines3 import PPO, SAC, TD3
 
     classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
@@ -38,15 +59,31 @@ class SB3Policy:
         normalized with them before ``model.predict``.
     info : dict, optional
         What ``train.py`` recorded (``args.json``): env, algorithm, preview, ...
+
+    Attributes
+    ----------
+    diagnostics : list of SolveInfo
+        After each :meth:`predict`, one per env (the wall time split evenly).
     """
 
-    def __init__(self, model: Any, normalizer: Any = None, info: dict[str, Any] | None = None) -> None:
+    def __init__(self, model: BaseAlgorithm, normalizer: VecNormalize | None = None, info: dict[str, Any] | None = None) -> None:
         self.model, self.normalizer, self.info = model, normalizer, dict(info or {})
-        self.diagnostics: list[dict[str, Any]] = []
+        self.diagnostics: list[SolveInfo] = []
 
     @classmethod
     def load(cls, path: str | Path, *, device: str = "cpu") -> SB3Policy:
-        """Load ``model.zip`` (and ``vecnormalize.pkl`` and ``args.json`` beside it) from a run folder or a zip path.
+        """Load an agent: ``model.zip`` and, beside it, ``vecnormalize.pkl`` and ``args.json`` when present.
+
+        Parameters
+        ----------
+        path : str or Path
+            A run folder of train.py or a zip's path.
+        device : str
+            Torch device.
+
+        Returns
+        -------
+        SB3Policy
 
         Raises
         ------
@@ -88,7 +125,24 @@ class SB3Policy:
         return cls(model, normalizer, info)
 
     def predict(self, observation: ArrayLike, state: Any = None, episode_start: ArrayLike | None = None, deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        """SB3's ``predict`` on raw observations ``(obs_dim,)`` or ``(n_envs, obs_dim)``."""
+        """SB3's ``predict`` on raw observations.
+
+        Parameters
+        ----------
+        observation : array_like, shape (obs_dim,) or (n_envs, obs_dim)
+            The env's raw observation(s); normalized here with the training statistics.
+        state : object, optional
+            The model's recurrent state (passed through).
+        episode_start : array_like of bool, optional
+            Passed to the model.
+        deterministic : bool
+            The model's deterministic action.
+
+        Returns
+        -------
+        action : ndarray
+        state : object
+        """
         began = time.perf_counter()
         obs = np.asarray(observation, dtype=np.float32)
         if self.normalizer is not None:

@@ -1,16 +1,17 @@
 """pam-envs: Gymnasium environments for tracking control of a pneumatic artificial muscle and a DC motor.
 
 ``import pam_envs`` registers ``PAM-v0``, ``PAMNonlinear-v0`` and ``DCMotor-v0``; ``gym.make("pam_envs:PAM-v0")``
-works without the import.
+works without the import. The evaluator is :mod:`pam_envs.evaluation`.
 """
 
 from gymnasium.envs.registration import register
 
 from pam_envs.dc_motor import DCMotorEnv, DCMotorParams
-from pam_envs.emg import EMGProcessing, EMGRecording, EMGReference
+from pam_envs.emg import EMGProcessing, EMGReference
 from pam_envs.pam import PAMEnv, PAMParams
 from pam_envs.pam_nonlinear import PAMNonlinearEnv, PAMNonlinearParams
-from pam_envs.plant import Limits, LinearPlant
+from pam_envs.plant import Limits, LinearPlant, Tuning, Weights
+from pam_envs.recordings import EMGRecording, load_recording
 from pam_envs.references import (
     ArrayReference,
     RandomReference,
@@ -20,9 +21,11 @@ from pam_envs.references import (
     Step,
     Steps,
 )
+from pam_envs.signals import REFERENCES, make_reference
 from pam_envs.tracking import TrackingEnv
 
 __all__ = [
+    "REFERENCES",
     "ArrayReference",
     "DCMotorEnv",
     "DCMotorParams",
@@ -42,9 +45,13 @@ __all__ = [
     "Step",
     "Steps",
     "TrackingEnv",
+    "Tuning",
+    "Weights",
+    "load_recording",
+    "make_reference",
 ]
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # No max_episode_steps: each env truncates itself after its `duration`, so that a
 # `duration` passed to gym.make is never cut short by a TimeLimit wrapper.

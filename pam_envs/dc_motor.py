@@ -7,8 +7,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
-from pam_envs.tracking import TrackingEnv, resolve_params
+from pam_envs.plant import Limits, LinearPlant, Tuning, Weights, check_interval, check_positive
+from pam_envs.tracking import LinearSimulator, TrackingEnv, resolve_params
 
 __all__ = ["PRESETS", "DCMotorEnv", "DCMotorParams"]
 
@@ -51,15 +51,14 @@ class DCMotorParams:
         speed the 400 V converter leaves about 64 A, i.e. 125 rad/s^2.
     disturbance_range : (float, float)
         Span of random load torques T_L [N m].
-    lqr_weights, mpc_weights : Weights
-        Diagonal Q (current, speed) and R (voltage) the controllers default
-        to. Physical preset: a 1 rad/s speed error costs as much as 96 A of
-        current or 126 V of voltage (Bryson's rule with a 1 rad/s speed
-        tolerance and R raised tenfold), tuned so that MPC (p 10, m 3) tracks
-        random and sine references to about 0.5 % of the range while holding
-        96 A. Seed preset: the report's Q = diag(10, 1e4), R = 1.
-    mpc_horizon, mpc_control_horizon : int
-        Prediction and control horizons p and m the MPC defaults to.
+    tuning : Tuning
+        The controllers' defaults: diagonal Q (current, speed) and R (voltage)
+        of LQR and MPC; the MPC's horizons are its own (p 10, m 3). Default
+        preset: a 1 rad/s speed error costs as much as 96 A of current or
+        126 V of voltage (Bryson's rule with a 1 rad/s speed tolerance and R
+        raised tenfold), tuned so that MPC (p 10, m 3) tracks random and sine
+        references to about 0.5 % of the range while holding 96 A. Report
+        preset: the report's Q = diag(10, 1e4), R = 1.
     """
 
     resistance: float = 0.705
@@ -76,10 +75,10 @@ class DCMotorParams:
     reference_range: tuple[float, float] = (-91.0, 91.0)
     reference_max_rate: float = 100.0
     disturbance_range: tuple[float, float] = (-200.0, 200.0)
-    lqr_weights: Weights = Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,))
-    mpc_weights: Weights = Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,))
-    mpc_horizon: int = 10
-    mpc_control_horizon: int = 3
+    tuning: Tuning = Tuning(
+        lqr=Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,)),
+        mpc=Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,)),
+    )
 
     uncertain_fields: ClassVar[tuple[str, ...]] = ("resistance", "inductance", "machine_constant", "inertia", "friction")
 
@@ -90,9 +89,15 @@ class DCMotorParams:
         check_interval(self, "reference_range", "disturbance_range")
 
     @classmethod
-    def seed(cls) -> DCMotorParams:
-        """The report's setup: dt 4 ms, 0.2 s episodes, constraints off (|u|, |i|, |omega| <= 1e4)."""
-        report = Weights(state=(10.0, 1e4), input=(1.0,))
+    def report(cls) -> DCMotorParams:
+        """The report's setup: dt 4 ms, 0.2 s episodes, constraints off (|u|, |i|, |omega| <= 1e4).
+
+        Returns
+        -------
+        DCMotorParams
+            The ``"report"`` preset, with the report's Q = diag(10, 1e4) and R = 1 for LQR and MPC.
+        """
+        weights = Weights(state=(10.0, 1e4), input=(1.0,))
         return cls(
             dt=4e-3,
             duration=0.2,
@@ -100,12 +105,17 @@ class DCMotorParams:
             current_limit=1e4,
             speed_limit=1e4,
             reference_max_rate=1e4,
-            lqr_weights=report,
-            mpc_weights=report,
+            tuning=Tuning(lqr=weights, mpc=weights),
         )
 
     def plant(self) -> LinearPlant:
-        """The state-space model: states (current, speed), input voltage, output speed, load torque disturbance."""
+        """The state-space model.
+
+        Returns
+        -------
+        LinearPlant
+            States (current, speed), input voltage, output speed, disturbance the load torque; operating point rest.
+        """
         r, ind, c, j, b = self.resistance, self.inductance, self.machine_constant, self.inertia, self.friction
         return LinearPlant(
             a=[[-r / ind, -c / ind], [c / j, -b / j]],
@@ -125,7 +135,13 @@ class DCMotorParams:
         )
 
     def limits(self) -> Limits:
-        """Default limits: the converter's voltage range, current and speed bounds."""
+        """Default limits.
+
+        Returns
+        -------
+        Limits
+            The converter's voltage range, the current and speed bounds, and the voltage-rate bound if set.
+        """
         rate = np.inf if self.voltage_rate_limit is None else self.voltage_rate_limit
         return Limits(
             input_names=("voltage",),
@@ -137,8 +153,17 @@ class DCMotorParams:
             input_rate=[rate],
         )
 
+    def simulator(self) -> LinearSimulator:
+        """The true plant's simulator: the model itself, exactly discretized.
 
-PRESETS: dict[str, DCMotorParams] = {"default": DCMotorParams(), "seed": DCMotorParams.seed()}
+        Returns
+        -------
+        LinearSimulator
+        """
+        return LinearSimulator(self.plant())
+
+
+PRESETS: dict[str, DCMotorParams] = {"default": DCMotorParams(), "report": DCMotorParams.report()}
 """Named parameter sets for ``DCMotor-v0``'s ``params=`` option."""
 
 
@@ -175,18 +200,18 @@ class DCMotorEnv(TrackingEnv):
     ## Episode End
 
     Truncated after ``duration`` (2 s = 2000 steps by default, 0.2 s = 50
-    steps under ``"seed"``).
+    steps under ``"report"``).
 
     ## Arguments
 
     ``params``: a :class:`DCMotorParams` or a preset name (``"default"``,
-    ``"seed"``); the rest as :class:`~pam_envs.tracking.TrackingEnv`. The
+    ``"report"``); the rest as :class:`~pam_envs.tracking.TrackingEnv`. The
     constraints monitored are ``"current"``, ``"speed"`` and, when a rate
     bound is set, ``"voltage_rate"``; the disturbance is a load torque [N m].
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version (the report's preset was named ``"seed"`` before 0.2.0).
     """
 
     def __init__(self, params: DCMotorParams | str = "default", **kwargs: Any) -> None:

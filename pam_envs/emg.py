@@ -1,4 +1,4 @@
-"""Surface EMG: simulation, loading, the processing chain, and the reference it yields.
+"""Surface EMG: simulation, the processing chain, and the reference it yields (files: :mod:`pam_envs.recordings`).
 
 The chain, in order (DESIGN.md, "References and EMG"): band-pass 20-450 Hz
 (Butterworth, order 4, SOS) -> optional 50/60 Hz notch -> full-wave
@@ -24,24 +24,20 @@ import scipy.io
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
+from pam_envs.recordings import SAMPLE_RECORDING, EMGRecording, load_recording
 from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
 
 __all__ = [
-    "SAMPLE_RECORDING",
+    "EMG_RATE",
     "EMGChain",
     "EMGProcessing",
-    "EMGRecording",
     "EMGReference",
-    "load_recording",
-    "plot_emg_chain",
+    "butter_sos",
     "process",
     "simulate_activation",
     "simulate_emg",
     "write_sample_recording",
 ]
-
-SAMPLE_RECORDING = Path(__file__).parent / "data" / "sample_emg.mat"
-"""A 12 s, 2-channel (agonist, antagonist) recording at 2 kHz made by :func:`write_sample_recording` (NinaPro layout)."""
 
 EMG_RATE = 2000.0
 """Sampling rate of simulated EMG [Hz]."""
@@ -96,101 +92,6 @@ class EMGProcessing:
         if self.envelope_cutoff is not None:
             return self.envelope_cutoff
         return 4.0 if causal else 6.0
-
-
-@dataclass(frozen=True, eq=False)
-class EMGRecording:
-    """EMG samples ``(n, channels)`` at ``rate`` Hz; ``enveloped`` if already rectified and smoothed.
-
-    Raises
-    ------
-    ValueError
-        For an empty array, a NaN or infinite sample, or a non-positive rate.
-    """
-
-    emg: NDArray[np.float64]
-    rate: float
-    enveloped: bool = False
-    stimulus: NDArray[np.int_] | None = None
-    source: str = "array"
-
-    def __post_init__(self) -> None:
-        emg = np.asarray(self.emg, dtype=np.float64)
-        emg = emg[:, None] if emg.ndim == 1 else emg
-        if emg.ndim != 2 or emg.size == 0:
-            raise ValueError(f"EMG in {self.source} is empty or not (samples, channels): shape {np.shape(self.emg)}")
-        bad = np.argwhere(~np.isfinite(emg))
-        if bad.size:
-            raise ValueError(f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0].tolist())}; clean or interpolate it first")
-        if not self.rate > 0:
-            raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
-        object.__setattr__(self, "emg", emg)
-
-    @property
-    def duration(self) -> float:
-        """Length [s]."""
-        return self.emg.shape[0] / self.rate
-
-
-def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, key: str = "emg") -> EMGRecording:
-    """Load EMG from ``.mat`` (NinaPro layout), ``.csv`` or ``.npy``.
-
-    Parameters
-    ----------
-    path : str or Path
-        The file. A ``.mat`` file needs the key ``key`` (samples x channels)
-        and may hold ``frequency`` [Hz] and ``stimulus`` / ``restimulus``
-        (movement labels); ``.csv`` (comma-separated, optional header row) and
-        ``.npy`` hold the samples only.
-    channels : sequence of int, optional
-        Columns to keep; all if None.
-    rate : float, optional
-        Sampling rate [Hz]; required unless a ``.mat`` file has ``frequency``.
-    enveloped : bool, optional
-        Whether the data are already envelopes; by default, when the rate is
-        below 1 kHz (NinaPro DB1's 100 Hz), which leaves no room for the 20-450 Hz band.
-
-    Raises
-    ------
-    ValueError
-        For an unknown extension, a missing key or rate, an empty array, a
-        NaN sample or a channel that does not exist; each message says what is expected.
-    """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    stimulus = None
-    if suffix == ".mat":
-        data = scipy.io.loadmat(path)
-        if key not in data:
-            found = sorted(k for k in data if not k.startswith("__"))
-            raise ValueError(f"{path.name} has no key {key!r}: a NinaPro-style .mat needs '{key}' (samples x channels), optionally 'frequency' and 'stimulus'/'restimulus'; found {found}")
-        emg = data[key]
-        if rate is None and "frequency" in data:
-            rate = float(np.squeeze(data["frequency"]))
-        for label in ("restimulus", "stimulus"):
-            if label in data:
-                stimulus = np.asarray(data[label]).reshape(-1)
-                break
-    elif suffix == ".csv":
-        try:
-            emg = np.loadtxt(path, delimiter=",", ndmin=2)
-        except ValueError:
-            emg = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=1)
-    elif suffix == ".npy":
-        emg = np.load(path)
-    else:
-        raise ValueError(f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy")
-    if rate is None:
-        raise ValueError(f"the sampling rate of {path.name} is unknown: pass `rate` [Hz] (or store 'frequency' in the .mat)")
-    emg = np.asarray(emg, dtype=np.float64)
-    if emg.ndim == 2 and channels is not None:
-        missing = [c for c in channels if not -emg.shape[1] <= c < emg.shape[1]]
-        if missing:
-            raise ValueError(f"{path.name} has {emg.shape[1]} channel(s); channels {missing} do not exist")
-        emg = emg[:, list(channels)]
-    if enveloped is None:
-        enveloped = rate < 1000.0
-    return EMGRecording(emg, float(rate), bool(enveloped), stimulus, source=path.name)
 
 
 def simulate_activation(duration: float, rate: float, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -325,10 +226,10 @@ class EMGReference(ReferenceGenerator):
 
     Parameters
     ----------
-    source : {"simulated", "seed"} or EMGRecording
+    source : {"simulated", "report"} or EMGRecording
         ``"simulated"``: random activation profiles (one channel, or an
         agonist/antagonist pair when the range is signed) through
-        :func:`simulate_emg`. ``"seed"``: the report's demo signal, three sinc
+        :func:`simulate_emg`. ``"report"``: the report's demo signal, three sinc
         bursts plus ``randn`` noise, low-passed (20 Hz) and smoothed (150 ms). A recording: a
         segment of it, its start drawn from the env's RNG.
     processing : EMGProcessing
@@ -347,8 +248,8 @@ class EMGReference(ReferenceGenerator):
     warmup: float = 1.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.source, str) and self.source not in ("simulated", "seed"):
-            raise ValueError(f"EMGReference source must be 'simulated', 'seed' or an EMGRecording, got {self.source!r}")
+        if isinstance(self.source, str) and self.source not in ("simulated", "report"):
+            raise ValueError(f"EMGReference source must be 'simulated', 'report' or an EMGRecording, got {self.source!r}")
         if not self.warmup >= 0:
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
 
@@ -364,8 +265,8 @@ class EMGReference(ReferenceGenerator):
         """Run the whole chain for one episode and keep every stage."""
         if spec.low.size != 1:
             raise ValueError(f"EMG references drive one output, the env has {spec.low.size}")
-        if self.source == "seed":
-            return self._seed_chain(spec, rng)
+        if self.source == "report":
+            return self._report_chain(spec, rng)
         signed = bool(spec.low[0] < 0 < spec.high[0])
         processing = self.processing
         span = spec.duration + spec.dt + processing.delay
@@ -406,7 +307,7 @@ class EMGReference(ReferenceGenerator):
         truth = None if true_activation is None else true_activation[window]
         return EMGChain(rate, raw[window], stages["filtered"][window], envelope[window], normalized[window], truth, spec.dt, np.clip(reference, spec.low, spec.high))
 
-    def _seed_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
+    def _report_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
         """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (150 ms moving average)."""
         rate = 1000.0
         t = np.arange(round(spec.duration * rate) + 1) / rate
@@ -432,29 +333,3 @@ def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0
     path.parent.mkdir(parents=True, exist_ok=True)
     scipy.io.savemat(path, {"emg": emg.astype(np.float32), "stimulus": moving[:n, None], "restimulus": moving[:n, None], "frequency": EMG_RATE}, do_compression=True)
     return path
-
-
-def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processing chain") -> Any:
-    """A matplotlib Figure: raw EMG, filtered, envelope (with the true activation if simulated), and the reference."""
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(9, 8))
-    axes = figure.subplots(4, 1, sharex=True)
-    t = np.arange(chain.raw.shape[0]) / chain.rate
-    for j in range(chain.raw.shape[1]):
-        color = f"C{j}"
-        axes[0].plot(t, chain.raw[:, j], linewidth=0.4, color=color, alpha=0.7)
-        axes[1].plot(t, chain.filtered[:, j], linewidth=0.4, color=color, alpha=0.7)
-        axes[2].plot(t, chain.activation[:, j], linewidth=1.2, color=color, label=f"normalized envelope, channel {j}")
-        if chain.true_activation is not None:
-            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, color=color, label=f"true activation, channel {j}")
-    axes[0].set_ylabel("raw EMG")
-    axes[1].set_ylabel("band-passed")
-    axes[2].set_ylabel("activation")
-    axes[2].legend(fontsize="x-small", loc="upper right")
-    axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, chain.reference[:, 0], color="black")
-    axes[3].set_ylabel(f"reference [{units}]" if units else "reference")
-    axes[3].set_xlabel("time [s]")
-    figure.suptitle(title)
-    figure.tight_layout()
-    return figure

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
-from pam_envs.tracking import TrackingEnv, resolve_params
+from pam_envs.plant import Limits, LinearPlant, Tuning, Weights, check_interval, check_positive
+from pam_envs.tracking import LinearSimulator, TrackingEnv, resolve_params
 
-__all__ = ["PRESETS", "PAMEnv", "PAMParams", "muscle_limits", "muscle_plant"]
+__all__ = ["PRESETS", "MuscleBounds", "PAMEnv", "PAMParams", "muscle_limits", "muscle_plant"]
 
 
 @dataclass(frozen=True)
@@ -57,16 +57,14 @@ class PAMParams:
         Largest contraction speed a smooth reference asks for [m/s].
     disturbance_range : (float, float)
         Span of random external forces on the load [N] (positive opposes contraction).
-    lqr_weights, mpc_weights : Weights
-        Diagonal Q (contraction, velocity, pressure) and R (voltage) the
-        controllers default to. Physical preset: a 1 mm contraction error
-        costs as much as 3 bar of pressure or 5 V of input (velocity free),
-        tuned so that MPC (p 10, m 3) tracks random references to about 1.2 %
-        of the range. Seed preset: the report's MPC Q = diag(8000, 10, 100),
-        R = 1e-9, and LQR Q = diag(1e4, 10, 100), R = 1.
-    mpc_horizon, mpc_control_horizon : int
-        Prediction and control horizons p and m the MPC defaults to (the
-        report's 35 and 6 under ``"seed"``).
+    tuning : Tuning
+        The controllers' defaults: diagonal Q (contraction, velocity,
+        pressure) and R (voltage) of LQR and MPC, and the MPC's horizons.
+        Default preset: a 1 mm contraction error costs as much as 3 bar of
+        pressure or 5 V of input (velocity free), tuned so that MPC (p 10,
+        m 3, its own defaults) tracks random references to about 1.2 % of the
+        range. Report preset: the report's MPC Q = diag(8000, 10, 100),
+        R = 1e-9, p 35, m 6, and LQR Q = diag(1e4, 10, 100), R = 1.
     """
 
     mass: float = 40.0
@@ -87,10 +85,10 @@ class PAMParams:
     reference_range: tuple[float, float] = (0.005, 0.055)
     reference_max_rate: float = 0.1
     disturbance_range: tuple[float, float] = (-50.0, 50.0)
-    lqr_weights: Weights = Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,))
-    mpc_weights: Weights = Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,))
-    mpc_horizon: int = 10
-    mpc_control_horizon: int = 3
+    tuning: Tuning = Tuning(
+        lqr=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
+        mpc=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
+    )
 
     uncertain_fields: ClassVar[tuple[str, ...]] = ("mass", "stiffness", "damping", "force_gain", "time_constant", "regulator_gain")
 
@@ -105,11 +103,16 @@ class PAMParams:
                 raise ValueError(f"PAMParams.{name} must be finite, got {getattr(self, name)!r}")
 
     @classmethod
-    def seed(cls) -> PAMParams:
+    def report(cls) -> PAMParams:
         """The report's code values: m 0.03, b 0.5, k 0.04, K 0.6, tau 0.05, gamma 2000, A 3.14e-4.
 
         dt 0.02 s and 250 steps, |u| <= 6000, |du| <= 200 per step (1e4 V/s),
         state bounds (1, 1000, 1000), operating point zero.
+
+        Returns
+        -------
+        PAMParams
+            The ``"report"`` preset, with the report's weights and horizons (p 35, m 6).
         """
         return cls(
             mass=0.03,
@@ -130,14 +133,23 @@ class PAMParams:
             reference_range=(-1.0, 1.0),
             reference_max_rate=10.0,
             disturbance_range=(-0.1, 0.1),
-            lqr_weights=Weights(state=(1e4, 10.0, 100.0), input=(1.0,)),
-            mpc_weights=Weights(state=(8000.0, 10.0, 100.0), input=(1e-9,)),
-            mpc_horizon=35,
-            mpc_control_horizon=6,
+            tuning=Tuning(
+                lqr=Weights(state=(1e4, 10.0, 100.0), input=(1.0,)),
+                mpc=Weights(state=(8000.0, 10.0, 100.0), input=(1e-9,)),
+                horizon=35,
+                control_horizon=6,
+            ),
         )
 
     def plant(self) -> LinearPlant:
-        """The linear model about the operating point; output contraction, disturbance an external force."""
+        """The linear model about the operating point.
+
+        Returns
+        -------
+        LinearPlant
+            States contraction [m], velocity [m/s], pressure [bar]; input voltage; output contraction;
+            disturbance an external force [N].
+        """
         m, k, b, ga = self.mass, self.stiffness, self.damping, self.force_gain
         tau, gain = self.time_constant, self.regulator_gain
         return muscle_plant(
@@ -150,13 +162,46 @@ class PAMParams:
         )
 
     def limits(self) -> Limits:
-        """Default limits: contraction and pressure ranges, regulator input range."""
+        """Default limits.
+
+        Returns
+        -------
+        Limits
+            Contraction and pressure ranges, the regulator's input range, the voltage-rate bound if set.
+        """
         return muscle_limits(self)
+
+    def simulator(self) -> LinearSimulator:
+        """The true plant's simulator: the linear model itself, exactly discretized.
+
+        Returns
+        -------
+        LinearSimulator
+        """
+        return LinearSimulator(self.plant())
 
 
 def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: ArrayLike, u_op: ArrayLike) -> LinearPlant:
-    """A muscle model in ``PAM-v0``'s layout: states contraction [m], velocity [m/s], pressure [bar],
-    input voltage [V], output contraction, disturbance an external force [N] on the ``mass`` [kg]."""
+    """A muscle model in ``PAM-v0``'s layout (the linear PAM's and every linearization of the nonlinear one).
+
+    Parameters
+    ----------
+    a : array_like, shape (3, 3)
+        State matrix over contraction [m], velocity [m/s], pressure [bar].
+    b : array_like, shape (3, 1)
+        Input matrix of the regulator setpoint [V].
+    mass : float
+        Load mass [kg]; an external force [N] enters the velocity through ``-1 / mass``.
+    dt : float
+        Sample time [s].
+    x_op, u_op : array_like, shapes (3,) and (1,)
+        Operating point (absolute).
+
+    Returns
+    -------
+    LinearPlant
+        Output contraction, disturbance the external force.
+    """
     return LinearPlant(
         a=a,
         b=b,
@@ -177,9 +222,29 @@ def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: Ar
     )
 
 
-def muscle_limits(params: Any) -> Limits:
-    """Limits from a muscle's params fields ``contraction_bounds``, ``velocity_bounds``, ``pressure_bounds``,
-    ``voltage_bounds`` and ``voltage_rate_limit`` (None: unbounded)."""
+class MuscleBounds(Protocol):
+    """The bound fields every muscle's params have (``PAMParams``, ``PAMNonlinearParams``)."""
+
+    contraction_bounds: tuple[float, float] | None
+    velocity_bounds: tuple[float, float] | None
+    pressure_bounds: tuple[float, float] | None
+    voltage_bounds: tuple[float, float]
+    voltage_rate_limit: float | None
+
+
+def muscle_limits(params: MuscleBounds) -> Limits:
+    """The limits of a muscle's params (linear or nonlinear: the fields are the same).
+
+    Parameters
+    ----------
+    params : MuscleBounds
+        Its ``contraction_bounds``, ``velocity_bounds``, ``pressure_bounds``,
+        ``voltage_bounds`` and ``voltage_rate_limit`` (None: unbounded).
+
+    Returns
+    -------
+    Limits
+    """
     bounds = [params.contraction_bounds, params.velocity_bounds, params.pressure_bounds]
     rate = np.inf if params.voltage_rate_limit is None else params.voltage_rate_limit
     return Limits(
@@ -193,7 +258,7 @@ def muscle_limits(params: Any) -> Limits:
     )
 
 
-PRESETS: dict[str, PAMParams] = {"default": PAMParams(), "seed": PAMParams.seed()}
+PRESETS: dict[str, PAMParams] = {"default": PAMParams(), "report": PAMParams.report()}
 """Named parameter sets for ``PAM-v0``'s ``params=`` option."""
 
 
@@ -233,19 +298,19 @@ class PAMEnv(TrackingEnv):
     ## Episode End
 
     Truncated after ``duration`` (10 s = 1000 steps by default, 5 s = 250
-    steps under ``"seed"``).
+    steps under ``"report"``).
 
     ## Arguments
 
     ``params``: a :class:`PAMParams` or a preset name (``"default"``,
-    ``"seed"``); the rest as :class:`~pam_envs.tracking.TrackingEnv`. The
+    ``"report"``); the rest as :class:`~pam_envs.tracking.TrackingEnv`. The
     constraints monitored are ``"contraction"`` (0-60 mm), ``"pressure"``
     (0-6 bar), and ``"velocity"`` / ``"voltage_rate"`` when bounded; the
     disturbance is an external force [N].
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version (the report's preset was named ``"seed"`` before 0.2.0).
     """
 
     def __init__(self, params: PAMParams | str = "default", **kwargs: Any) -> None:

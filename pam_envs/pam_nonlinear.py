@@ -1,23 +1,80 @@
-"""Nonlinear pneumatic artificial muscle (FESTO DMSP-20-300 force law): parameters and ``PAMNonlinear-v0``."""
+"""Nonlinear pneumatic artificial muscle (FESTO DMSP-20-300 force law): its params, its RK4 simulator and ``PAMNonlinear-v0``.
+
+The force law is one function, :func:`muscle_force`: the model
+(:meth:`PAMNonlinearParams.derivative`, equilibria, linearizations), its
+Jacobians and the integrator (:class:`MuscleSimulator`) all call it.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
 from pam_envs.pam import PAMParams, muscle_limits, muscle_plant
-from pam_envs.plant import Limits, LinearPlant, Weights, check_interval, check_positive
+from pam_envs.plant import Limits, LinearPlant, Tuning, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = ["PRESETS", "PAMNonlinearEnv", "PAMNonlinearParams"]
+__all__ = ["PRESETS", "ForceLaw", "MuscleSimulator", "PAMNonlinearEnv", "PAMNonlinearParams", "muscle_force"]
 
 _PASCAL_PER_BAR = 1e5
 _LINEAR = PAMParams()
+
+Value = TypeVar("Value", float, NDArray[np.float64])
+
+
+class ForceLaw(NamedTuple):
+    """Coefficients of the muscle's force law ``F = max(0, P (c_a r^2 - c_b) - F0 - k_x x)``, ``r = 1 - k_r x``.
+
+    Attributes
+    ----------
+    active_area : float
+        ``c_a = pi r0^2 a`` in N/bar (``a = 3 / tan^2 alpha0``).
+    contraction_gain : float
+        ``k_r = k / L0`` [1/m]: the Tondu-Lopez correction per metre of contraction.
+    passive_area : float
+        ``c_b = pi r0^2 b`` in N/bar (``b = 1 / sin^2 alpha0``).
+    offset : float
+        ``F0`` [N].
+    elastic : float
+        ``k_x = k_el / L0`` [N/m].
+    """
+
+    active_area: float
+    contraction_gain: float
+    passive_area: float
+    offset: float
+    elastic: float
+
+
+def muscle_force(contraction: Value, pressure: Value, law: ForceLaw) -> Value:
+    """The muscle's force law, on floats or arrays (broadcast).
+
+    ``F(x, P) = max(0, P (c_a (1 - k_r x)^2 - c_b) - F0 - k_x x)`` with the
+    coefficients of ``law`` (:attr:`PAMNonlinearParams.force_law`).
+
+    Parameters
+    ----------
+    contraction : float or ndarray
+        Contraction x [m].
+    pressure : float or ndarray
+        Muscle pressure P [bar].
+    law : ForceLaw
+        The muscle's coefficients.
+
+    Returns
+    -------
+    float or ndarray
+        Force F [N] (0 where the muscle is slack).
+    """
+    active_area, contraction_gain, passive_area, offset, elastic = law
+    ratio = 1.0 - contraction_gain * contraction
+    force = pressure * (active_area * ratio * ratio - passive_area) - offset - elastic * contraction
+    return 0.5 * (force + abs(force))  # max(force, 0) on floats and arrays alike
 
 
 @dataclass(frozen=True)
@@ -72,8 +129,14 @@ class PAMNonlinearParams:
     operating_pressure : float
         Pressure [bar] whose equilibrium is the operating point of ``plant()``.
     dt, duration, contraction_bounds, velocity_bounds, pressure_bounds, voltage_bounds, voltage_rate_limit,
-    reference_range, reference_max_rate, disturbance_range, lqr_weights, mpc_weights, mpc_horizon, mpc_control_horizon
+    reference_range, reference_max_rate, disturbance_range, tuning
         As :class:`~pam_envs.PAMParams` (the same defaults).
+
+    Raises
+    ------
+    ValueError
+        For a field out of its range (the message names it), a ``dt`` that is
+        not a whole number of ``substep``, or an operating pressure outside ``(0, K u_max]``.
     """
 
     radius: float = 0.010
@@ -105,10 +168,7 @@ class PAMNonlinearParams:
     reference_range: tuple[float, float] = _LINEAR.reference_range
     reference_max_rate: float = _LINEAR.reference_max_rate
     disturbance_range: tuple[float, float] = _LINEAR.disturbance_range
-    lqr_weights: Weights = _LINEAR.lqr_weights
-    mpc_weights: Weights = _LINEAR.mpc_weights
-    mpc_horizon: int = _LINEAR.mpc_horizon
-    mpc_control_horizon: int = _LINEAR.mpc_control_horizon
+    tuning: Tuning = _LINEAR.tuning
 
     uncertain_fields: ClassVar[tuple[str, ...]] = (
         "force_offset",
@@ -150,6 +210,18 @@ class PAMNonlinearParams:
         return 3.0 / math.tan(alpha) ** 2, 1.0 / math.sin(alpha) ** 2
 
     @property
+    def force_law(self) -> ForceLaw:
+        """The coefficients :func:`muscle_force` takes."""
+        a, b = self.coefficients
+        area = math.pi * self.radius**2 * _PASCAL_PER_BAR
+        return ForceLaw(area * a, self.contraction_factor / self.rest_length, area * b, self.force_offset, self.elastic_force / self.rest_length)
+
+    @property
+    def damping_terms(self) -> tuple[float, float]:
+        """``(b_mean, b_half)``: damping ``c(v) = (b_mean + b_half tanh(v / v_s)) v`` [N s/m]."""
+        return 0.5 * (self.damping_contracting + self.damping_relaxing), 0.5 * (self.damping_contracting - self.damping_relaxing)
+
+    @property
     def max_pressure(self) -> float:
         """The regulator's largest pressure ``K u_max`` [bar]."""
         return self.regulator_gain * self.voltage_bounds[1]
@@ -160,15 +232,36 @@ class PAMNonlinearParams:
         return np.array([self.stroke[0], -np.inf, 0.0]), np.array([self.stroke[1], np.inf, self.max_pressure])
 
     def muscle_force(self, contraction: ArrayLike, pressure: ArrayLike) -> NDArray[np.float64]:
-        """``F(x, P)`` [N] at contraction [m] and pressure [bar] (broadcast)."""
-        a, b = self.coefficients
-        eps = np.asarray(contraction, dtype=np.float64) / self.rest_length
-        area = math.pi * self.radius**2 * _PASCAL_PER_BAR
-        force = area * np.asarray(pressure, dtype=np.float64) * (a * (1 - self.contraction_factor * eps) ** 2 - b) - self.force_offset - self.elastic_force * eps
-        return np.maximum(force, 0.0)
+        """The force law :func:`muscle_force` with these params' coefficients.
+
+        Parameters
+        ----------
+        contraction : array_like
+            Contraction [m].
+        pressure : array_like
+            Pressure [bar] (broadcast against ``contraction``).
+
+        Returns
+        -------
+        ndarray
+            Force [N].
+        """
+        return muscle_force(np.asarray(contraction, dtype=np.float64), np.asarray(pressure, dtype=np.float64), self.force_law)
 
     def equilibrium(self, pressure: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The static equilibrium ``(x, u)`` at a pressure [bar]: muscle force = spring + preload (or the lower stop).
+        """The static equilibrium at a pressure: muscle force = spring + preload (or an end stop).
+
+        Parameters
+        ----------
+        pressure : float
+            Muscle pressure [bar].
+
+        Returns
+        -------
+        x : ndarray, shape (3,)
+            (contraction [m], 0 m/s, pressure [bar]).
+        u : ndarray, shape (1,)
+            The regulator setpoint that holds that pressure [V].
 
         Raises
         ------
@@ -179,9 +272,10 @@ class PAMNonlinearParams:
         if not 0.0 <= pressure <= self.max_pressure:
             raise ValueError(f"pressure {pressure} bar lies outside the regulator's range [0, {self.max_pressure}] bar")
         low, high = self.stroke
+        law = self.force_law
 
         def net(x: float) -> float:
-            return float(self.muscle_force(x, pressure)) - self.spring * x - self.spring_preload
+            return muscle_force(x, pressure, law) - self.spring * x - self.spring_preload
 
         if net(max(low, 0.0)) <= 0.0:
             contraction = max(low, 0.0)
@@ -192,19 +286,51 @@ class PAMNonlinearParams:
         return np.array([contraction, 0.0, pressure]), np.array([pressure / self.regulator_gain])
 
     def derivative(self, state: ArrayLike, u: ArrayLike, force: float = 0.0) -> NDArray[np.float64]:
-        """``(x', v', P')`` at a state ``(x, v, P)``, input [V] and external force [N] (hysteresis at rest)."""
+        """The model ``(x', v', P')`` (the hysteresis state at rest).
+
+        Parameters
+        ----------
+        state : array_like, shape (3,)
+            (contraction [m], velocity [m/s], pressure [bar]).
+        u : array_like, shape (1,)
+            Regulator setpoint [V], saturated to ``voltage_bounds``.
+        force : float
+            External force on the load [N] (positive opposes contraction).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+        """
         s, v, pressure = np.asarray(state, dtype=np.float64)
-        voltage = float(np.clip(np.asarray(u, dtype=np.float64).reshape(-1)[0], 0.0, 10.0))
-        b_mean, b_half = self._damping
-        acceleration = (float(self.muscle_force(s, pressure)) - (b_mean + b_half * math.tanh(v / self.damping_blend)) * v - self.spring * s - self.spring_preload - force) / self.mass
+        low, high = self.voltage_bounds
+        voltage = float(np.clip(np.asarray(u, dtype=np.float64).reshape(-1)[0], low, high))
+        b_mean, b_half = self.damping_terms
+        damping = (b_mean + b_half * math.tanh(v / self.damping_blend)) * v
+        acceleration = (float(muscle_force(float(s), float(pressure), self.force_law)) - damping - self.spring * s - self.spring_preload - force) / self.mass
         return np.array([v, acceleration, (self.regulator_gain * voltage - pressure) / self.time_constant])
 
-    @property
-    def _damping(self) -> tuple[float, float]:
-        return 0.5 * (self.damping_contracting + self.damping_relaxing), 0.5 * (self.damping_contracting - self.damping_relaxing)
-
     def jacobians(self, state: ArrayLike, u: ArrayLike, method: str = "analytic") -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(df/dx, df/du)`` at a state and input, analytic or by central differences (``method="fd"``)."""
+        """``(df/dx, df/du)`` of :meth:`derivative`, analytic or by central differences.
+
+        Parameters
+        ----------
+        state : array_like, shape (3,)
+            (contraction, velocity, pressure).
+        u : array_like, shape (1,)
+            Input [V].
+        method : {"analytic", "fd"}
+            The force law's partial derivatives, or central differences of :meth:`derivative`.
+
+        Returns
+        -------
+        a : ndarray, shape (3, 3)
+        b : ndarray, shape (3, 1)
+
+        Raises
+        ------
+        ValueError
+            For an unknown ``method``.
+        """
         state = np.asarray(state, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64).reshape(1)
         if method == "fd":
@@ -214,15 +340,14 @@ class PAMNonlinearParams:
             return a, b
         if method != "analytic":
             raise ValueError(f"`method` must be 'analytic' or 'fd', got {method!r}")
-        s, v, pressure = state
-        a_coef, b_coef = self.coefficients
-        area = math.pi * self.radius**2 * _PASCAL_PER_BAR
-        eps = s / self.rest_length
-        ratio = 1 - self.contraction_factor * eps
-        active = float(self.muscle_force(s, pressure)) > 0.0
-        df_ds = (-2 * area * pressure * a_coef * self.contraction_factor * ratio - self.elastic_force) / self.rest_length if active else 0.0
-        df_dp = area * (a_coef * ratio**2 - b_coef) if active else 0.0
-        b_mean, b_half = self._damping
+        s, v, pressure = (float(value) for value in state)
+        law = self.force_law
+        ratio = 1.0 - law.contraction_gain * s
+        # The partial derivatives of muscle_force; zero where the muscle is slack.
+        active = muscle_force(s, pressure, law) > 0.0
+        df_ds = -2.0 * pressure * law.active_area * law.contraction_gain * ratio - law.elastic if active else 0.0
+        df_dp = law.active_area * ratio * ratio - law.passive_area if active else 0.0
+        b_mean, b_half = self.damping_terms
         t = math.tanh(v / self.damping_blend)
         dc_dv = b_mean + b_half * t + v * b_half * (1 - t * t) / self.damping_blend
         m, tau = self.mass, self.time_constant
@@ -238,6 +363,20 @@ class PAMNonlinearParams:
         drift ``f0``; the returned plant writes it as ``A (x - x_op) + B (u - u0)``
         with ``x_op = x0 - A^-1 f0``, the local model's own equilibrium, so
         that every linear controller (steady-state targets included) uses it as is.
+
+        Parameters
+        ----------
+        x_op : array_like, shape (3,)
+            State to linearize at (absolute).
+        u_op : array_like, shape (1,)
+            Input to linearize at [V].
+        method : {"analytic", "fd"}
+            How :meth:`jacobians` differentiates.
+
+        Returns
+        -------
+        LinearPlant
+            In ``PAM-v0``'s layout, sampled at ``dt``.
 
         Raises
         ------
@@ -266,12 +405,180 @@ class PAMNonlinearParams:
         return muscle_plant(a, b, mass=self.mass, dt=self.dt, x_op=equilibrium, u_op=u0)
 
     def plant(self) -> LinearPlant:
-        """The linearization at the equilibrium of ``operating_pressure`` (3 bar: ``PAM-v0``'s model)."""
+        """The nominal linear model controllers are given.
+
+        Returns
+        -------
+        LinearPlant
+            The linearization at the equilibrium of ``operating_pressure`` (3 bar: ``PAM-v0``'s model).
+        """
         return self.linearize(*self.equilibrium(self.operating_pressure))
 
     def limits(self) -> Limits:
-        """As :meth:`PAMParams.limits`: contraction 0-60 mm, pressure 0-6 bar, input 0-10 V."""
+        """Default limits, as :meth:`PAMParams.limits`.
+
+        Returns
+        -------
+        Limits
+            Contraction 0-60 mm, pressure 0-6 bar, input 0-10 V.
+        """
         return muscle_limits(self)
+
+    def simulator(self) -> MuscleSimulator:
+        """The true plant's simulator: RK4 on the nonlinear model.
+
+        Returns
+        -------
+        MuscleSimulator
+        """
+        return MuscleSimulator(self)
+
+
+class MuscleSimulator:
+    """RK4 integration of :class:`PAMNonlinearParams`' model under a held input, ``dt / substep`` substeps per step.
+
+    The pressure lag ``tau P' = K sat(u) - P`` is linear with ``u`` held, so
+    the pressure at each RK4 stage is exact (closed form); RK4 integrates
+    contraction, velocity and the optional hysteresis state, with inelastic
+    end stops after each substep. The loop is written out on Python floats
+    (it is the env's whole cost) and calls :func:`muscle_force` for the
+    force; the tests check it against SciPy's DOP853 on :meth:`PAMNonlinearParams.derivative`.
+
+    Parameters
+    ----------
+    params : PAMNonlinearParams
+        The muscle to simulate.
+    """
+
+    def __init__(self, params: PAMNonlinearParams) -> None:
+        self.params = params
+        self.law = params.force_law
+        b_mean, b_half = params.damping_terms
+        self._constants = (
+            b_mean, b_half, 1.0 / params.damping_blend, params.spring, params.spring_preload, 1.0 / params.mass,
+            params.regulator_gain, 1.0 / params.time_constant, params.hysteresis_force, 1.0 / params.hysteresis_length,
+        )  # fmt: skip
+        self._substeps = round(params.dt / params.substep)
+        self._h = params.substep
+        self._stroke = params.stroke
+        self._voltage = params.voltage_bounds
+        self.hysteresis = 0.0
+        """The hysteresis state h in [-1, 1]."""
+
+    def reset(self) -> None:
+        """Start the hysteresis state at 0."""
+        self.hysteresis = 0.0
+
+    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """The measured contraction.
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            State (contraction, velocity, pressure).
+        u : array_like, shape (1,)
+            Input (unused: no feedthrough).
+
+        Returns
+        -------
+        ndarray, shape (1,)
+        """
+        return np.array([float(np.asarray(x, dtype=np.float64)[0])])
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (6,)
+            ``[contraction, velocity, pressure, input, external force, 1]`` (absolute).
+
+        Returns
+        -------
+        ndarray, shape (4,)
+            ``[contraction, velocity, pressure, contraction]``: the state and the output after the step.
+        """
+        s, v, p, u, force = z[:5].tolist()
+        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, inv_xh = self._constants
+        law = self.law
+        u_low, u_high = self._voltage
+        u = u_low if u < u_low else u_high if u > u_high else u
+        target = gain * u
+        load = fs0 + force
+        low, high = self._stroke
+        h = self._h
+        half, sixth = 0.5 * h, h / 6.0
+        decay = math.exp(-half * inv_tau)  # pressure relaxation over half a substep
+        tanh = math.tanh
+        if fh > 0.0:
+            return self._step_with_hysteresis(s, v, p, target, load, decay)
+
+        def acceleration(s: float, v: float, p: float) -> float:
+            return (muscle_force(s, p, law) - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
+
+        for _ in range(self._substeps):
+            p_mid = target + (p - target) * decay
+            p_end = target + (p_mid - target) * decay
+            a1 = acceleration(s, v, p)
+            v2 = v + half * a1
+            a2 = acceleration(s + half * v, v2, p_mid)
+            v3 = v + half * a2
+            a3 = acceleration(s + half * v2, v3, p_mid)
+            v4 = v + h * a3
+            a4 = acceleration(s + h * v3, v4, p_end)
+            s += sixth * (v + 2.0 * (v2 + v3) + v4)
+            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            p = p_end
+            if s < low:  # inelastic end stops
+                s = low
+                v = v if v > 0.0 else 0.0
+            elif s > high:
+                s = high
+                v = v if v < 0.0 else 0.0
+        return np.array([s, v, p, s])
+
+    def _step_with_hysteresis(self, s: float, v: float, p: float, target: float, load: float, decay: float) -> NDArray[np.float64]:
+        """:meth:`step` with the hysteresis state integrated beside (x, v): a loop of its own keeps the default one lean."""
+        b_mean, b_half, inv_blend, ks, _, inv_m, _, _, fh, inv_xh = self._constants
+        law = self.law
+        low, high = self._stroke
+        h = self._h
+        half, sixth = 0.5 * h, h / 6.0
+        tanh = math.tanh
+        q = self.hysteresis
+
+        def acceleration(s: float, v: float, p: float, q: float) -> float:
+            return (muscle_force(s, p, law) - fh * q - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
+
+        def rate(v: float, q: float) -> float:
+            return v * inv_xh * (1.0 - (abs(q) if q * v > 0.0 else 0.0))
+
+        for _ in range(self._substeps):
+            p_mid = target + (p - target) * decay
+            p_end = target + (p_mid - target) * decay
+            a1 = acceleration(s, v, p, q)
+            v2 = v + half * a1
+            q1 = rate(v, q)
+            a2 = acceleration(s + half * v, v2, p_mid, q + half * q1)
+            v3 = v + half * a2
+            q2 = rate(v2, q + half * q1)
+            a3 = acceleration(s + half * v2, v3, p_mid, q + half * q2)
+            v4 = v + h * a3
+            q3 = rate(v3, q + half * q2)
+            a4 = acceleration(s + h * v3, v4, p_end, q + h * q3)
+            s += sixth * (v + 2.0 * (v2 + v3) + v4)
+            q += sixth * (q1 + 2.0 * (q2 + q3) + rate(v4, q + h * q3))
+            q = -1.0 if q < -1.0 else 1.0 if q > 1.0 else q
+            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            p = p_end
+            if s < low:
+                s = low
+                v = v if v > 0.0 else 0.0
+            elif s > high:
+                s = high
+                v = v if v < 0.0 else 0.0
+        self.hysteresis = q
+        return np.array([s, v, p, s])
 
 
 PRESETS: dict[str, PAMNonlinearParams] = {"default": PAMNonlinearParams()}
@@ -287,7 +594,7 @@ class PAMNonlinearEnv(TrackingEnv):
     regulator's linear pressure lag in closed form at each RK4 stage).
     Everything else is ``PAM-v0``'s: spaces, reward, limits, info, options.
     ``plant`` is the linearization at 3 bar (``PAM-v0``'s matrices), so every
-    linear controller runs on this env unchanged; :meth:`linearize` gives it
+    linear controller runs on this env unchanged; ``params.linearize`` gives it
     anywhere else. The local gain falls from 16.9 mm/bar at 1 bar to 6.8 at
     6 bar: one linear model is wrong at the extremes.
 
@@ -326,78 +633,3 @@ class PAMNonlinearEnv(TrackingEnv):
 
     def __init__(self, params: PAMNonlinearParams | str = "default", **kwargs: Any) -> None:
         super().__init__(resolve_params(params, PAMNonlinearParams, PRESETS), **kwargs)
-
-    def linearize(self, x_op: ArrayLike, u_op: ArrayLike, method: str = "analytic") -> LinearPlant:
-        """The nominal model linearized at ``(x_op, u_op)``: see :meth:`PAMNonlinearParams.linearize`."""
-        return self.params.linearize(x_op, u_op, method)
-
-    def _set_simulated(self, params: PAMNonlinearParams) -> None:
-        self.simulated_params = params
-        self._set_simulated_plant(params.plant())  # for the output map y = x1
-        a, b = params.coefficients
-        area = math.pi * params.radius**2 * _PASCAL_PER_BAR
-        b_mean, b_half = params._damping
-        self._constants = (
-            area * a, params.contraction_factor / params.rest_length, area * b, params.force_offset, params.elastic_force / params.rest_length,
-            b_mean, b_half, 1.0 / params.damping_blend, params.spring, params.spring_preload, 1.0 / params.mass,
-            params.regulator_gain, 1.0 / params.time_constant, params.hysteresis_force, 1.0 / params.hysteresis_length,
-        )  # fmt: skip
-        self._substeps = round(params.dt / params.substep)
-        self._h = params.substep
-        self._stroke = params.stroke
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        self._hysteresis = 0.0
-        return super().reset(seed=seed, options=options)
-
-    def _advance(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        # RK4 on (x, v, h) with the pressure in closed form: tau P' = K u - P is linear with u held,
-        # so P at each stage is exact. Written out on floats: this loop is the env's whole cost.
-        s, v, p, u, force = z[:5].tolist()  # [x, u, w, 1]: this plant has one disturbance, the external force
-        aa, kl, ab, f0, kel, b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, inv_xh = self._constants
-        u = 0.0 if u < 0.0 else 10.0 if u > 10.0 else u
-        target = gain * u
-        load = fs0 + force
-        hysteresis = fh > 0.0
-        q = self._hysteresis
-        low, high = self._stroke
-        h = self._h
-        half, sixth = 0.5 * h, h / 6.0
-        decay = math.exp(-half * inv_tau)  # pressure relaxation over half a sub-step
-        tanh = math.tanh
-
-        def acceleration(s: float, v: float, p: float, q: float) -> float:
-            ratio = 1.0 - kl * s
-            f = p * (aa * ratio * ratio - ab) - f0 - kel * s
-            return ((f if f > 0.0 else 0.0) - fh * q - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-
-        def hysteresis_rate(v: float, q: float) -> float:
-            return v * inv_xh * (1.0 - (abs(q) if q * v > 0.0 else 0.0))
-
-        for _ in range(self._substeps):
-            p_mid = target + (p - target) * decay
-            p_end = target + (p_mid - target) * decay
-            a1 = acceleration(s, v, p, q)
-            v2 = v + half * a1
-            q1 = hysteresis_rate(v, q) if hysteresis else 0.0
-            a2 = acceleration(s + half * v, v2, p_mid, q + half * q1)
-            v3 = v + half * a2
-            q2 = hysteresis_rate(v2, q + half * q1) if hysteresis else 0.0
-            a3 = acceleration(s + half * v2, v3, p_mid, q + half * q2)
-            v4 = v + h * a3
-            q3 = hysteresis_rate(v3, q + half * q2) if hysteresis else 0.0
-            a4 = acceleration(s + h * v3, v4, p_end, q + h * q3)
-            s += sixth * (v + 2.0 * (v2 + v3) + v4)
-            if hysteresis:
-                q += sixth * (q1 + 2.0 * (q2 + q3) + hysteresis_rate(v4, q + h * q3))
-                q = -1.0 if q < -1.0 else 1.0 if q > 1.0 else q
-            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            p = p_end
-            if s < low:  # inelastic end stops
-                s = low
-                v = v if v > 0.0 else 0.0
-            elif s > high:
-                s = high
-                v = v if v < 0.0 else 0.0
-        self._hysteresis = q
-        return np.array([s, v, p, s])

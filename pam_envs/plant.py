@@ -1,9 +1,11 @@
-"""Linear plant models and their operating limits.
+"""The shared vocabulary of envs and controllers: linear plants, their limits, and a preset's tuning.
 
 A :class:`LinearPlant` is continuous-time data ``(A, B, C, D)`` plus a sample
 time, names and units, an operating point and an optional disturbance input;
 it carries its exact zero-order-hold discretization. A :class:`Limits` holds
-the named bounds an environment monitors and a controller respects.
+the named bounds an environment monitors and a controller respects. A
+:class:`Tuning` is what a preset suggests to the controllers (weights,
+horizons); controllers read all three through duck-typed env attributes.
 """
 
 from __future__ import annotations
@@ -15,10 +17,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
-__all__ = ["Limits", "LinearPlant", "as_matrix", "check_interval", "check_positive", "zoh"]
+__all__ = ["Limits", "LinearPlant", "Tuning", "Weights", "check_interval", "check_positive", "zoh"]
 
 
-def as_matrix(value: ArrayLike, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+def _as_matrix(value: ArrayLike, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
     """Return ``value`` as a finite float64 array of exactly ``shape``.
 
     Raises
@@ -149,13 +151,13 @@ class LinearPlant:
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"`dt` must be a positive finite sample time [s], got {self.dt}")
         values = {
-            "a": as_matrix(a, "a", (nx, nx)),
-            "b": as_matrix(b, "b", (nx, nu)),
-            "c": as_matrix(c, "c", (ny, nx)),
-            "d": as_matrix(self.d, "d", (ny, nu)),
-            "e": as_matrix(e, "e", (nx, nw)),
-            "x_op": as_matrix(np.zeros(nx) if self.x_op is None else self.x_op, "x_op", (nx,)),
-            "u_op": as_matrix(np.zeros(nu) if self.u_op is None else self.u_op, "u_op", (nu,)),
+            "a": _as_matrix(a, "a", (nx, nx)),
+            "b": _as_matrix(b, "b", (nx, nu)),
+            "c": _as_matrix(c, "c", (ny, nx)),
+            "d": _as_matrix(self.d, "d", (ny, nu)),
+            "e": _as_matrix(e, "e", (nx, nw)),
+            "x_op": _as_matrix(np.zeros(nx) if self.x_op is None else self.x_op, "x_op", (nx,)),
+            "u_op": _as_matrix(np.zeros(nu) if self.u_op is None else self.u_op, "u_op", (nu,)),
             "dt": float(self.dt),
             "state_names": _names(self.state_names, "state_names", nx),
             "state_units": _names(self.state_units, "state_units", nx),
@@ -243,7 +245,7 @@ class LinearPlant:
         ValueError
             If the plant has no equilibrium for its outputs (see :meth:`steady_state_gains`).
         """
-        y = as_matrix(np.atleast_1d(y), "y", (self.n_outputs,))
+        y = _as_matrix(np.atleast_1d(y), "y", (self.n_outputs,))
         nx_gain, nu_gain = self.steady_state_gains()
         return self.x_op + nx_gain @ (y - self.y_op), self.u_op + nu_gain @ (y - self.y_op)
 
@@ -385,7 +387,20 @@ class Limits:
 
 
 def check_positive(owner: object, *names: str) -> None:
-    """Raise ``ValueError`` naming the first field of ``owner`` that is not a positive finite number."""
+    """Check that fields of a params dataclass are positive finite numbers.
+
+    Parameters
+    ----------
+    owner : object
+        The dataclass instance whose fields are checked.
+    *names : str
+        Field names to check, in order.
+
+    Raises
+    ------
+    ValueError
+        Naming the first field (``Owner.field``) that is not a positive finite number, with its value.
+    """
     for name in names:
         value = getattr(owner, name)
         if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value > 0):
@@ -393,7 +408,22 @@ def check_positive(owner: object, *names: str) -> None:
 
 
 def check_interval(owner: object, *names: str, optional: bool = False) -> None:
-    """Raise ``ValueError`` naming the first field of ``owner`` that is not a finite ``(low, high)`` with low < high."""
+    """Check that fields of a params dataclass are finite intervals ``(low, high)`` with ``low < high``.
+
+    Parameters
+    ----------
+    owner : object
+        The dataclass instance whose fields are checked.
+    *names : str
+        Field names to check, in order.
+    optional : bool
+        Accept None (no bound) for these fields.
+
+    Raises
+    ------
+    ValueError
+        Naming the first field that is not such a pair, with its value.
+    """
     for name in names:
         value = getattr(owner, name)
         if value is None and optional:
@@ -416,6 +446,11 @@ class Weights:
         Diagonal of Q (>= 0), per state in the plant's units (cost per unit^2).
     input : tuple of float, shape (nu,)
         Diagonal of R (> 0), per input.
+
+    Raises
+    ------
+    ValueError
+        If a state weight is negative or not finite, or an input weight is not positive.
     """
 
     state: tuple[float, ...]
@@ -426,3 +461,42 @@ class Weights:
             raise ValueError(f"Weights.state must be finite and >= 0, got {self.state}")
         if not all(np.isfinite(v) and v > 0 for v in self.input):
             raise ValueError(f"Weights.input must be finite and > 0, got {self.input}")
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """The controller defaults a preset suggests: the one place each of them lives.
+
+    A field left None hands the choice to the controller's own default
+    (Bryson's rule for weights, ``MPCSettings``' horizons), so a preset
+    states only what it tunes.
+
+    Parameters
+    ----------
+    lqr : Weights, optional
+        Diagonal Q and R of LQR.
+    mpc : Weights, optional
+        Diagonal Q and R of MPC (and of the MPC variants built on it).
+    horizon : int, optional
+        MPC prediction horizon p.
+    control_horizon : int, optional
+        MPC control horizon m (``1 <= m <= p``).
+
+    Raises
+    ------
+    ValueError
+        If a horizon is not an integer >= 1 or ``control_horizon > horizon``.
+    """
+
+    lqr: Weights | None = None
+    mpc: Weights | None = None
+    horizon: int | None = None
+    control_horizon: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "control_horizon"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+                raise ValueError(f"Tuning.{name} must be an integer >= 1 or None, got {value!r}")
+        if self.horizon is not None and self.control_horizon is not None and self.control_horizon > self.horizon:
+            raise ValueError(f"Tuning.control_horizon must be <= horizon ({self.horizon}), got {self.control_horizon}")

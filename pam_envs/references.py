@@ -5,15 +5,16 @@ environment's random generator, so the same seed gives the same reference for
 every policy. Every generator keeps its values inside ``[low, high]`` of the
 :class:`ReferenceSpec` it is given (the env's ``reference_range``).
 
-:class:`~pam_envs.emg.EMGReference` (``"emg"``) lives in ``emg.py``. The
-same generators serve as disturbance signals (a load-torque step, a random
-force): the env hands them a spec whose range is the disturbance range.
+This module knows nothing of EMG: :class:`~pam_envs.emg.EMGReference` builds
+on it, and :mod:`pam_envs.signals` names them all. The same generators serve
+as disturbance signals (a load-torque step, a random force): the env hands
+them a spec whose range is the disturbance range.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 __all__ = [
-    "REFERENCES",
     "ArrayReference",
     "RandomReference",
     "ReferenceGenerator",
@@ -29,7 +29,6 @@ __all__ = [
     "Sine",
     "Step",
     "Steps",
-    "make_reference",
     "rate_limit",
 ]
 
@@ -293,37 +292,3 @@ class ArrayReference(ReferenceGenerator):
             source = np.arange(values.shape[0]) * self.dt
             out = np.column_stack([np.interp(spec.times, source, column) for column in values.T])
         return out
-
-
-def _emg() -> ReferenceGenerator:
-    from pam_envs.emg import EMGReference  # emg.py builds on this module: import it late
-
-    return EMGReference()
-
-
-REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
-    "step": Step,
-    "steps": Steps,
-    "sine": Sine,
-    "random": RandomReference,
-    "emg": _emg,
-}
-"""Reference names accepted by the envs' ``reference=`` option, each with its default settings."""
-
-
-def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGenerator:
-    """Resolve a reference option: a name in :data:`REFERENCES`, a generator, or an array.
-
-    Raises
-    ------
-    ValueError
-        For an unknown name; the message lists the valid names.
-    """
-    if isinstance(value, ReferenceGenerator):
-        return value
-    if isinstance(value, str):
-        try:
-            return REFERENCES[value]()
-        except KeyError:
-            raise ValueError(f"unknown reference {value!r}; valid names are {sorted(REFERENCES)}") from None
-    return ArrayReference(value)

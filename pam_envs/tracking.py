@@ -1,11 +1,17 @@
-"""The one Gymnasium env core shared by every linear plant: :class:`TrackingEnv`."""
+"""The one Gymnasium env core shared by every plant: :class:`TrackingEnv`, its linear simulator and observation bounds.
+
+A plant is data: a params dataclass (:class:`PlantParams`) that builds the
+nominal :class:`~pam_envs.plant.LinearPlant` controllers are given, its
+:class:`~pam_envs.plant.Limits`, and the simulator that advances the true
+plant (:class:`LinearSimulator` here, the muscle's RK4 in
+:mod:`pam_envs.pam_nonlinear`). The env never asks what kind of plant it has.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import replace
-from types import MappingProxyType
 from typing import Any, ClassVar, Protocol
 
 import gymnasium as gym
@@ -13,10 +19,29 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from pam_envs.plant import Limits, LinearPlant
-from pam_envs.references import ReferenceGenerator, ReferenceSpec, make_reference
+from pam_envs.plant import Limits, LinearPlant, Tuning
+from pam_envs.references import ReferenceGenerator, ReferenceSpec
+from pam_envs.signals import make_reference
 
-__all__ = ["PlantParams", "TrackingEnv", "observation_bounds", "resolve_params"]
+__all__ = ["LinearSimulator", "ObservationLayout", "PlantParams", "Simulator", "TrackingEnv", "observation_bounds", "resolve_params"]
+
+
+class Simulator(Protocol):
+    """What advances the true plant of a :class:`TrackingEnv` by one control step.
+
+    The env hands it ``z = [x (nx), u (nu), w (nw), 1]`` (absolute state,
+    applied input, disturbance) and reads back ``[x+ (nx), y+ (ny)]``: one
+    vector in, one out, which is all a linear plant needs (one matrix product).
+    """
+
+    def reset(self) -> None:
+        """Forget internal state that is not part of ``x`` (e.g. a hysteresis state)."""
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance one control step: ``[x, u, w, 1]`` to ``[x+, y+]``."""
+
+    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """The measured output ``y`` at state ``x`` and input ``u`` (absolute)."""
 
 
 class PlantParams(Protocol):
@@ -28,16 +53,129 @@ class PlantParams(Protocol):
     reference_range: tuple[float, float]
     reference_max_rate: float
     disturbance_range: tuple[float, float]
+    tuning: Tuning
 
     def plant(self) -> LinearPlant:
-        """The linear model (absolute operating point, ZOH at the params' dt)."""
+        """The nominal linear model (absolute operating point, ZOH at the params' dt)."""
 
     def limits(self) -> Limits:
         """The default limits."""
 
+    def simulator(self) -> Simulator:
+        """A simulator of the plant these params describe."""
+
+
+class LinearSimulator:
+    """Exact zero-order-hold simulation of a :class:`~pam_envs.plant.LinearPlant`.
+
+    One cached matrix maps ``z = [x, u, w, 1]`` (absolute) to ``[x+, y+]``::
+
+        x+ = Ad x + Bd u + Ed w + (x_op - Ad x_op - Bd u_op)
+        y+ = C x+ + D u + (y_op - C x_op - D u_op)
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The plant to simulate (the nominal one, or a perturbed copy).
+    """
+
+    def __init__(self, plant: LinearPlant) -> None:
+        self.plant = plant
+        x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
+        y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
+        state_rows = np.hstack([plant.ad, plant.bd, plant.ed, x_offset[:, None]])
+        output_rows = plant.c @ state_rows
+        output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
+        output_rows[:, -1] += y_offset
+        self.transition = np.vstack([state_rows, output_rows])
+
+    def reset(self) -> None:
+        """Nothing to forget: the state is all there is."""
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance one control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (nx + nu + nw + 1,)
+            ``[x, u, w, 1]`` in absolute units.
+
+        Returns
+        -------
+        ndarray, shape (nx + ny,)
+            ``[x+, y+]``.
+        """
+        return self.transition @ z
+
+    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """The output ``y = y_op + C (x - x_op) + D (u - u_op)``.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Absolute state.
+        u : array_like, shape (nu,)
+            Absolute input.
+
+        Returns
+        -------
+        ndarray, shape (ny,)
+        """
+        plant = self.plant
+        return plant.y_op + plant.c @ (np.asarray(x) - plant.x_op) + plant.d @ (np.asarray(u) - plant.u_op)
+
+
+class ObservationLayout(Mapping[str, slice]):
+    """A read-only mapping from observation part (``"state"`` or ``"output"``, ``"u_prev"``, ``"reference"``) to its slice.
+
+    Unlike :class:`types.MappingProxyType` it pickles and deep-copies, so an env can be sent to a worker process.
+
+    Parameters
+    ----------
+    parts : mapping of str to slice
+        The slices, in observation order.
+    """
+
+    __slots__ = ("_parts",)
+
+    def __init__(self, parts: Mapping[str, slice]) -> None:
+        object.__setattr__(self, "_parts", dict(parts))
+
+    def __getitem__(self, key: str) -> slice:
+        return self._parts[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._parts)
+
+    def __len__(self) -> int:
+        return len(self._parts)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("ObservationLayout is read-only")
+
+    def __reduce__(self) -> tuple[type[ObservationLayout], tuple[dict[str, slice]]]:
+        return (ObservationLayout, (self._parts,))
+
+    def __repr__(self) -> str:
+        return f"ObservationLayout({self._parts!r})"
+
 
 def resolve_params(value: Any, cls: type, presets: Mapping[str, Any]) -> Any:
     """Return ``value`` if it is a ``cls`` instance, else the preset it names.
+
+    Parameters
+    ----------
+    value : object
+        A ``cls`` instance or a preset name.
+    cls : type
+        The params dataclass of the env.
+    presets : mapping of str to params
+        The env's named presets.
+
+    Returns
+    -------
+    params
+        An instance of ``cls``.
 
     Raises
     ------
@@ -64,6 +202,22 @@ def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tu
     disturbances within theirs) move each state. That interval, joined with the
     state bounds and the operating point, is widened ``margin`` times about its
     centre.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The nominal model.
+    limits : Limits
+        Input range and state bounds.
+    disturbance_range : (float, float), optional
+        Range of every disturbance input; none if None.
+    margin : float
+        Widening factor about the interval's centre.
+
+    Returns
+    -------
+    low, high : ndarray, shape (nx,)
+        Finite bounds per state.
 
     Raises
     ------
@@ -102,11 +256,13 @@ def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tu
 
 
 class TrackingEnv(gym.Env):
-    """Output tracking on a sampled linear plant under monitored constraints.
+    """Output tracking on a sampled plant under monitored constraints.
 
     The plant-specific envs (:class:`~pam_envs.DCMotorEnv`,
-    :class:`~pam_envs.PAMEnv`) document their spaces, units and numbers; this
-    class holds what they share.
+    :class:`~pam_envs.PAMEnv`, :class:`~pam_envs.PAMNonlinearEnv`) document
+    their spaces, units and numbers; this class holds what they share. The
+    plant is data: ``params.plant()`` is the nominal model controllers get,
+    ``params.simulator()`` what advances the true plant.
 
     ## Action Space
 
@@ -160,7 +316,7 @@ class TrackingEnv(gym.Env):
     ## Arguments
 
     - ``params``: the plant's params dataclass (a preset name is resolved by the plant's env).
-    - ``reference``: a name in :data:`~pam_envs.references.REFERENCES`, a
+    - ``reference``: a name in :data:`~pam_envs.signals.REFERENCES`, a
       :class:`~pam_envs.references.ReferenceGenerator` or an array
       (absolute units, sampled at ``dt``). ``reset(options={"reference": ...})``
       replaces it for one episode.
@@ -263,7 +419,7 @@ class TrackingEnv(gym.Env):
         self._obs_low, self._obs_high = self.observation_space.low.astype(np.float64), self.observation_space.high.astype(np.float64)
         self._x_bounds = (x_low, x_high)
         self.action_space = spaces.Box(-1.0, 1.0, (nu,), dtype=np.float32)
-        self.observation_layout = MappingProxyType(
+        self.observation_layout = ObservationLayout(
             {observe: slice(0, nm), "u_prev": slice(nm, nm + nu), "reference": slice(nm + nu, nm + nu + preview * ny)}
         )
 
@@ -285,8 +441,10 @@ class TrackingEnv(gym.Env):
         self._x_obs_low, self._x_obs_high = self._obs_low[:nm].tolist(), self._obs_high[:nm].tolist()
         if simulated_params is not None and type(simulated_params) is not type(params):
             raise TypeError(f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}")
-        self._simulated_params = params if simulated_params is None else simulated_params
-        self._set_simulated(self._simulated_params)
+        self._simulated_base = params if simulated_params is None else simulated_params
+        self.simulated_params = self._simulated_base
+        """The params of the plant being simulated this episode (perturbed at reset by ``parameter_spread``)."""
+        self._simulator = self._simulated_base.simulator()
         self._k = 0
         self._x: list[float] = plant.x_op.tolist()
         self._u_prev: list[float] = np.clip(plant.u_op, lim.input_lower, lim.input_upper).tolist()
@@ -310,37 +468,18 @@ class TrackingEnv(gym.Env):
             std[self.plant.state_names.index(name)] = value
         return std
 
-    def _set_simulated(self, params: PlantParams) -> None:
-        """Simulate the plant these params describe (the nominal ones, or a perturbed copy at reset)."""
-        self._set_simulated_plant(params.plant())
-
-    def _advance(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """One control step: ``z = [x, u, w, 1]`` (absolute) to ``[x+, y+]``; a nonlinear plant overrides this."""
-        return self._transition @ z
-
-    def _set_simulated_plant(self, plant: LinearPlant) -> None:
-        """Cache one matrix that maps ``[x, u, w, 1]`` (absolute) to ``[x+, y+]``.
-
-        ``x+ = Ad x + Bd u + Ed w + (x_op - Ad x_op - Bd u_op)`` and
-        ``y+ = C x+ + D u + (y_op - C x_op - D u_op)``.
-        """
-        self.simulated_plant = plant
-        x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
-        y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
-        state_rows = np.hstack([plant.ad, plant.bd, plant.ed, x_offset[:, None]])
-        output_rows = plant.c @ state_rows
-        output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
-        output_rows[:, -1] += y_offset
-        self._transition = np.vstack([state_rows, output_rows])
-
-    def _output(self, x: list[float], u: list[float]) -> NDArray[np.float64]:
-        plant = self.simulated_plant
-        return plant.y_op + plant.c @ (np.asarray(x) - plant.x_op) + plant.d @ (np.asarray(u) - plant.u_op)
-
     def reference_spec(self, start: ArrayLike | None = None) -> ReferenceSpec:
         """What this env asks of a reference generator for one episode (its length, range, rate).
 
-        ``start`` is the output at the initial state (the operating point's if None), clipped to the range.
+        Parameters
+        ----------
+        start : array_like, shape (ny,), optional
+            The output at the initial state (the operating point's if None), clipped to the range.
+
+        Returns
+        -------
+        ReferenceSpec
+            ``episode_steps + reference_preview + 1`` samples at ``dt`` within ``reference_range``.
         """
         low, high = self.reference_range
         start = self.plant.y_op if start is None else np.asarray(start, dtype=np.float64)
@@ -379,9 +518,10 @@ class TrackingEnv(gym.Env):
         if self.parameter_spread > 0:
             rng = np.random.default_rng(mismatch_seed)
             spread = self.parameter_spread
-            base = self._simulated_params
-            true_params = replace(base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields})
-            self._set_simulated(true_params)
+            base = self._simulated_base
+            self.simulated_params = replace(base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields})
+            self._simulator = self.simulated_params.simulator()
+        self._simulator.reset()
         x0 = options.get("x0")
         if x0 is None:
             x0 = plant.x_op
@@ -396,7 +536,7 @@ class TrackingEnv(gym.Env):
         self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
         self._k = 0
 
-        y0 = self._output(self._x, self._u_prev)
+        y0 = self._simulator.output(self._x, self._u_prev)
         spec = self.reference_spec(y0)
         generator = make_reference(options["reference"]) if "reference" in options else self.reference
         self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
@@ -420,7 +560,7 @@ class TrackingEnv(gym.Env):
         if self._noise_std is not None:
             x = (np.asarray(x) + self._noise_std * self._noise_rng.standard_normal(len(x))).tolist()
         if self.observe == "output":  # the sensors see y = C x + D u (noisy when the states are)
-            x = self._output(x, self._u_prev).tolist()
+            x = self._simulator.output(x, self._u_prev).tolist()
         x = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(x, self._x_obs_low, self._x_obs_high)]
         start = (self._k + 1) * self._ny
         return np.array(x + self._u_prev + self._reference_flat[start : start + self._preview_size], dtype=np.float32)
@@ -461,7 +601,7 @@ class TrackingEnv(gym.Env):
         u_prev, dt, ny = self._u_prev, self.dt, self._ny
         w1 = self._no_disturbance if self._disturbance_rows is None else self._disturbance_rows[k]  # [w, 1]
         z = np.array(self._x + u + w1)
-        xy = self._advance(z)
+        xy = self._simulator.step(z)
         nx = self._nx
         xy_list = xy.tolist()
         x_list, y_list = xy_list[:nx], xy_list[nx:]
@@ -514,10 +654,18 @@ class TrackingEnv(gym.Env):
             history[key].append(info[key])
 
     def render(self) -> NDArray[np.uint8] | None:
-        """Draw the episode so far (output vs reference, input, bounded states) as an RGB array."""
+        """Draw the episode so far (output vs reference, input, bounded states).
+
+        Returns
+        -------
+        ndarray of uint8, shape (height, width, 3) or None
+            The picture, or None (with a warning) when the env was made without ``render_mode="rgb_array"``.
+        """
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
             return None
-        from pam_envs._render import draw_episode
+        from pam_envs.evaluation.plots import draw_episode
 
-        return draw_episode(self, self._history)
+        return draw_episode(
+            self._history, self.plant, self.limits, duration=self.duration, title=f"{type(self).__name__}  t = {self._history['time'][-1]:.3f} s"
+        )

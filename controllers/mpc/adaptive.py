@@ -1,21 +1,30 @@
-"""Adaptive MPC: the linear MPC re-linearized at the measured state every step."""
+"""Adaptive MPC: the linear MPC re-linearized at the measured state every step, its QP re-condensed in place."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 
-from controllers._base import env_core
-from controllers.mpc import QP, MPCPolicy, _Design, hold_pattern, move_differences
+from controllers._base import SolveInfo, env_core, env_model
+from controllers.mpc.linear import MPCDesign, MPCPolicy
+from controllers.mpc.qp import QP, hold_pattern, move_differences, prediction_matrices
+from controllers.mpc.settings import MPCSettings, settings_for
+
+if TYPE_CHECKING:
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
 
 __all__ = ["AdaptiveMPCPolicy"]
 
+Linearize = Callable[[NDArray[np.float64], NDArray[np.float64]], "LinearPlant"]
+"""``linearize(x, u) -> LinearPlant``: a nonlinear model's local linearization."""
 
-def _dc_gain(plant: Any) -> NDArray[np.float64]:
+
+def _dc_gain(plant: LinearPlant) -> NDArray[np.float64]:
     """Steady-state gain from the inputs to the outputs, ``C (I - Ad)^-1 Bd + D`` (inf where singular)."""
     try:
         return plant.c @ np.linalg.solve(np.eye(plant.n_states) - plant.ad, plant.bd) + plant.d
@@ -28,7 +37,7 @@ class _Recondenser:
 
     Everything that does not depend on the model (holds, weights, rate rows,
     bounds' selection) is computed once; a new model costs about thirty
-    small products instead of :func:`~controllers.mpc.build_qp`'s few hundred
+    small products instead of :func:`~controllers.mpc.qp.build_qp`'s few hundred
     operations, and gives the same QP (checked against it in the tests).
     """
 
@@ -40,7 +49,6 @@ class _Recondenser:
         self.u_scale = 0.5 * (lim.input_upper - lim.input_lower)
         self.u_lower, self.u_upper = lim.input_lower, lim.input_upper
         ds = np.diag(np.tile(self.u_scale, m))
-        self.hold_u = np.kron(hold_pattern(p, m), np.eye(nu))
         self.hold_r = hold_pattern(p, preview)
         self.q_bar = np.kron(np.eye(p), policy.q)
         r_bar = np.kron(np.eye(m), policy.r)
@@ -49,8 +57,6 @@ class _Recondenser:
         self.ds, self.ds_r_bar = ds, ds @ r_bar
         self.hessian_inputs = ds @ (r_bar + difference.T @ rd @ difference) @ ds
         self.f_u = -ds @ difference.T @ rd @ first
-        rows = np.arange(p)[:, None] - np.arange(p)[None, :]
-        self.toeplitz = np.where(rows >= 0, rows, p)  # block (i, j) = Ad^(i-j) Bd, zero above the diagonal
         self.bounded = np.flatnonzero(np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)) if policy.state_constraints == "hard" else np.array([], dtype=int)
         self.select = np.concatenate([i * nx + self.bounded for i in range(p)]) if self.bounded.size else np.array([], dtype=int)
         self.state_lower, self.state_upper = np.tile(lim.state_lower[self.bounded], p), np.tile(lim.state_upper[self.bounded], p)
@@ -59,7 +65,7 @@ class _Recondenser:
         self.rate_matrix = (difference @ ds)[rate_rows]
         self.rate_step = np.tile(lim.input_rate * plant.dt, m)[rate_rows]
         self.rate_first = first[rate_rows]  # the rows' dependence on u_prev
-        self.selection = policy._selection
+        self.selection = policy.selection()
         self.state_part, self.input_part = self.selection[:nx], self.selection[nx : nx + nu]
         self.identity = np.eye(m * nu)
         self.n_observation = self.selection.shape[1]
@@ -71,16 +77,9 @@ class _Recondenser:
 
     def _matrices(self, ad: NDArray[np.float64], bd: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         """Dense Hessian and constraint matrix, and the predictions ``phi`` and weighted ``moves' Q`` behind them."""
-        p, _, _, nx, nu, _ = self.sizes
-        impulses = np.zeros((p + 1, nx, nu))
-        powers = np.empty((p, nx, nx))
-        impulse, power = bd, ad
-        for k in range(p):
-            impulses[k], powers[k] = impulse, power
-            impulse, power = ad @ impulse, ad @ power
-        gamma = impulses[self.toeplitz].transpose(0, 2, 1, 3).reshape(p * nx, p * nu)
-        phi = powers.reshape(p * nx, nx)
-        moves = gamma @ self.hold_u @ self.ds  # predicted states per normalized move
+        p, m = self.sizes[:2]
+        phi, gamma = prediction_matrices(ad, bd, p, m)
+        moves = gamma @ self.ds  # predicted states per normalized move
         weighted = moves.T @ self.q_bar
         hessian = weighted @ moves + self.hessian_inputs
         hessian = 0.5 * (hessian + hessian.T)
@@ -100,7 +99,7 @@ class _Recondenser:
         rows, columns, indices, indptr, shape = pattern
         return sparse.csc_matrix((dense[rows, columns], indices, indptr), shape=shape)
 
-    def qp(self, plant: Any, theta_op: NDArray[np.float64]) -> QP:
+    def qp(self, plant: LinearPlant, theta_op: NDArray[np.float64]) -> QP:
         """The QP of ``plant`` on the raw observation; ``theta_op = [x_op, u_op, y_op ...]`` is its operating point."""
         p, m, preview, nx, nu, ny = self.sizes
         state_gain, input_gain = plant.steady_state_gains()
@@ -155,33 +154,47 @@ class AdaptiveMPCPolicy(MPCPolicy):
 
     Parameters
     ----------
-    plant, limits, observation_layout
-        The nominal model, as :class:`MPCPolicy`.
+    plant : LinearPlant
+        The nominal model.
+    limits : Limits
+        The env's limits.
+    observation_layout : mapping of str to slice
+        The env's observation layout (the state must be observed).
+    settings : MPCSettings, optional
+        As :class:`MPCPolicy`.
     linearize : callable
         ``linearize(x, u) -> LinearPlant`` with the nominal plant's sizes, names and ``dt``
-        (``env.unwrapped.linearize`` of ``PAMNonlinear-v0``).
+        (``env.unwrapped.params.linearize`` of ``PAMNonlinear-v0``).
     state_range : (array_like, array_like), optional
         Box the measured state is clipped into before linearizing (the
         model's range; measurement noise can leave it). None: no clipping.
     min_gain_ratio : float
         Smallest accepted local DC gain as a fraction of the nominal one.
-    **options
-        The rest of :class:`MPCPolicy`'s options, except ``offset_free``.
+
+    Attributes
+    ----------
+    skipped : int
+        Steps whose linearization was refused (the last good model was kept).
+
+    Raises
+    ------
+    ValueError
+        For an outputs-only observation or a ``min_gain_ratio`` outside [0, 1).
+    TypeError
+        If ``linearize`` is not callable.
     """
 
     def __init__(
         self,
-        plant: Any,
-        limits: Any,
+        plant: LinearPlant,
+        limits: Limits,
         observation_layout: Mapping[str, slice],
+        settings: MPCSettings | None = None,
         *,
-        linearize: Callable[[NDArray[np.float64], NDArray[np.float64]], Any],
-        state_range: tuple[Any, Any] | None = None,
+        linearize: Linearize,
+        state_range: tuple[ArrayLike, ArrayLike] | None = None,
         min_gain_ratio: float = 0.2,
-        **options: Any,
     ) -> None:
-        if options.get("offset_free"):
-            raise ValueError("AdaptiveMPCPolicy does not take `offset_free`: its local models already track without offset at equilibria")
         if "state" not in observation_layout:
             raise ValueError("AdaptiveMPCPolicy linearizes at the measured state: make the env with observe='state'")
         if not callable(linearize):
@@ -189,47 +202,93 @@ class AdaptiveMPCPolicy(MPCPolicy):
         if not (np.isfinite(min_gain_ratio) and 0 <= min_gain_ratio < 1):
             raise ValueError(f"`min_gain_ratio` must be in [0, 1), got {min_gain_ratio}")
         self._recondenser: _Recondenser | None = None  # MPCPolicy's init builds the nominal design the generic way
-        super().__init__(plant, limits, observation_layout, **options)
+        super().__init__(plant, limits, observation_layout, settings)
         self._linearize = linearize
-        self.state_range = None if state_range is None else tuple(np.asarray(v, dtype=np.float64) for v in state_range)
+        self.state_range = None if state_range is None else (np.asarray(state_range[0], dtype=np.float64), np.asarray(state_range[1], dtype=np.float64))
         self.min_gain_ratio = float(min_gain_ratio)
         self._nominal_gain = _dc_gain(plant)
-        self._designs: list[_Design] = []
-        fast = self.formulation == "condensed" and self.terminal_cost == "none" and self.state_constraints in ("hard", "none")
+        self._designs: dict[int, MPCDesign] = {}
+        s = self.settings
+        fast = s.formulation == "condensed" and s.terminal_cost == "none" and s.state_constraints in ("hard", "none")
         self._recondenser = _Recondenser(self) if fast else None
         self.skipped = 0
-        """Steps whose linearization was refused (the last good model was kept)."""
 
     @classmethod
-    def from_env(cls, env: Any, **options: Any) -> AdaptiveMPCPolicy:
-        """Build from an env that exposes ``linearize`` (``PAMNonlinear-v0``); options as :meth:`MPCPolicy.from_env`.
+    def from_env(  # type: ignore[override]
+        cls, env: EnvLike, settings: MPCSettings | None = None, *, linearize: Linearize | None = None, state_range: tuple[ArrayLike, ArrayLike] | None = None,
+        min_gain_ratio: float = 0.2, offset_free: bool = False, **overrides: Any,
+    ) -> AdaptiveMPCPolicy:  # fmt: skip
+        """Build from an env whose params can ``linearize`` (``PAMNonlinear-v0``).
 
-        The state is clipped into the end stops and the regulator's pressure range before linearizing.
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env with a nonlinear model.
+        settings : MPCSettings, optional
+            As :meth:`MPCPolicy.from_env` (the preset's by default).
+        linearize : callable, optional
+            The local linearization; the env params' ``linearize`` by default.
+        state_range : (array_like, array_like), optional
+            The box to clip the state into; the params' ``state_range`` (end stops and pressure range) by default.
+        min_gain_ratio : float
+            As the constructor.
+        offset_free : bool
+            Refused: the local models track without offset at equilibria.
+        **overrides
+            :class:`MPCSettings` fields to replace.
+
+        Returns
+        -------
+        AdaptiveMPCPolicy
 
         Raises
         ------
         TypeError
-            If the env has no ``linearize`` and none is given.
+            If the env has no nonlinear model and no ``linearize`` is given.
+        ValueError
+            For ``offset_free``.
         """
+        if offset_free:
+            raise ValueError("AdaptiveMPCPolicy does not take `offset_free`: its local models already track without offset at equilibria")
         core = env_core(env)
-        if "linearize" not in options:
-            if not hasattr(core, "linearize"):
-                raise TypeError(f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__} has no `linearize`")
-            options["linearize"] = core.linearize
-        if hasattr(core.params, "state_range"):
-            options.setdefault("state_range", core.params.state_range)
-        return super().from_env(env, **options)  # type: ignore[return-value]
+        params = getattr(core, "params", None)
+        if linearize is None:
+            if not hasattr(params, "linearize"):
+                raise TypeError(f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__}'s params have no `linearize`")
+            linearize = params.linearize  # type: ignore[union-attr]
+        if state_range is None and hasattr(params, "state_range"):
+            state_range = params.state_range  # type: ignore[union-attr]
+        plant, limits, layout, _ = env_model(env)
+        return cls(plant, limits, layout, settings_for(params, settings, overrides), linearize=linearize, state_range=state_range, min_gain_ratio=min_gain_ratio)
 
-    def _grow(self, n: int) -> None:
-        while len(self._designs) < n:
-            self._designs.append(self._nominal)
-        super()._grow(n)
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s plan and local model.
 
-    def _reset(self, index: int) -> None:
-        self._designs[index] = self._nominal
-        super()._reset(index)
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+        self._designs.pop(index, None)
+        super().reset_memory(index)
 
-    def _design_for(self, index: int, observation: NDArray[np.float64]) -> _Design:
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Linearize at the observed state and previous input, then solve that design (see :meth:`MPCPolicy.solve`).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
+        return self.solve(index, observation, self._local_design(index, observation))
+
+    def _local_design(self, index: int, observation: NDArray[np.float64]) -> MPCDesign:
         x, u_prev, _ = self.split(observation)
         if self.state_range is not None:
             x = np.minimum(np.maximum(x, self.state_range[0]), self.state_range[1])
@@ -244,18 +303,28 @@ class AdaptiveMPCPolicy(MPCPolicy):
                 plant = None
         if plant is not None:
             try:
-                design = self._design(plant)
+                design = self.design(plant)
             except (ValueError, np.linalg.LinAlgError):  # no steady state for the outputs: no use for tracking
                 plant = None
         if plant is None:
             self.skipped += 1
-            return self._designs[index]
+            return self._designs.get(index, self.nominal)
         self._designs[index] = design
         return design
 
-    def _design(self, plant: Any) -> _Design:
+    def design(self, plant: LinearPlant) -> MPCDesign:
+        """The MPC of one local model, re-condensed fast when the settings allow (condensed, no terminal cost, hard or no state bounds).
+
+        Parameters
+        ----------
+        plant : LinearPlant
+
+        Returns
+        -------
+        MPCDesign
+        """
         if self._recondenser is None:  # the nominal design, or a variant the fast path does not cover
-            return super()._design(plant)
+            return super().design(plant)
         theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
         qp = self._recondenser.qp(plant, theta_op)  # already on the raw observation
-        return _Design(plant, self.q, qp, qp, -theta_op, self.to_action(plant.u_op))
+        return MPCDesign(plant, qp, qp, -theta_op, self.to_action(plant.u_op))

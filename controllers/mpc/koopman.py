@@ -1,0 +1,287 @@
+"""Koopman MPC: a condensed linear MPC on a lifted Koopman model (:mod:`controllers.identification` fits it)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controllers._base import LinearPolicy, SolveInfo, env_model
+from controllers.identification import KoopmanModel
+from controllers.mpc.linear import MPCSolveError
+from controllers.mpc.qp import QP, RowBuilder, hold_pattern, move_differences, prediction_matrices
+from controllers.mpc.settings import MPCSettings, settings_for
+from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
+from controllers.weights import weight_matrix
+
+if TYPE_CHECKING:
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
+
+__all__ = ["MOVE_WEIGHT", "OUTPUT_WEIGHT", "KoopmanMPCPolicy"]
+
+OUTPUT_WEIGHT = 1e6
+"""Default output-error weight: 1e6 per m^2 (1 per mm), as the PAM presets' contraction weight."""
+MOVE_WEIGHT = 0.04
+"""Default move weight R_delta [per V^2]: a 5 V move costs as much as a 1 mm error.
+
+Lower tracks closer and moves the valve more: on PAMNonlinear-v0's EMG
+episodes (seeds 100-102) 0.1 / 0.04 / 0.01 / 0.004 gave 3.8 / 3.5 / 3.2 /
+3.0 % NRMSE at a mean |du/dt| of 73 / 85 / 98 / 109 V/s, against 60 V/s for
+the linear MPCs.
+"""
+
+
+class KoopmanMPCPolicy(LinearPolicy):
+    """Condensed linear MPC on a lifted Koopman model, with SB3's ``predict``.
+
+    Each step lifts the observed window, ``z_0 = psi(x_k, ...)``, and solves,
+    with ``y = C x = C z[:n_x]`` and moves ``u_0 .. u_{m-1}`` held after m::
+
+        min  sum_{i=1..p} |y_i - r_{k+i}|_Q^2 + sum_{j<m} |u_j - u_{j-1}|_{R_delta}^2
+        s.t. z_{i+1} = A z_i + B u_i,  u_min <= u_j <= u_max,  |u_j - u_{j-1}| <= rate dt,
+             x_min <= z_i[:n_x] <= x_max   (hard, or none; dropped on a failed solve)
+
+    The predictions are linear in ``z_0`` and the moves, so ``z_0`` enters
+    only the linear cost and the bounds: the QP has the m moves as variables,
+    is set up once, and each step updates its vectors (as :class:`MPCPolicy`).
+    There is no input-level weight: the move weight and the lifted model's
+    own steady state decide the input, so tracking is offset-free as far as
+    the model is right. A failed solve never crashes an episode: the QP
+    without state bounds, then the previous input held (``strict=True`` raises
+    :class:`~controllers.mpc.MPCSolveError` instead).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The env's nominal model: it gives the sizes and ``C``.
+    limits : Limits
+        The env's limits.
+    observation_layout : mapping of str to slice
+        The env's observation layout (the state must be observed).
+    model : KoopmanModel
+        The lifted model.
+    settings : MPCSettings, optional
+        Horizons, ``r_delta`` (the move weight; :data:`MOVE_WEIGHT` by
+        default), ``state_constraints`` ("hard" or "none"), solver, solver
+        settings, ``strict``. Its ``q`` and ``r`` must be None (this MPC weighs
+        the output and the moves), its formulation condensed and its terminal cost "none".
+    output_weight : array_like
+        Output-error weight Q per output (:data:`OUTPUT_WEIGHT`).
+
+    Raises
+    ------
+    ValueError
+        For an outputs-only observation, a model of other sizes or sample
+        time than the env's, or settings this MPC cannot honour.
+    """
+
+    def __init__(
+        self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], model: KoopmanModel,
+        settings: MPCSettings | None = None, *, output_weight: ArrayLike = OUTPUT_WEIGHT,
+    ) -> None:  # fmt: skip
+        if "state" not in observation_layout:
+            raise ValueError("KoopmanMPCPolicy lifts the measured state: make the env with observe='state'")
+        super().__init__(plant, limits, observation_layout)
+        if model.n_states != plant.n_states or model.b.shape[1] != plant.n_inputs:
+            raise ValueError(f"the Koopman model has {model.n_states} states and {model.b.shape[1]} inputs, the env's plant {plant.n_states} and {plant.n_inputs}")
+        if not np.isclose(model.dt, plant.dt):
+            raise ValueError(f"the Koopman model was fitted at dt = {model.dt} s, the env steps at {plant.dt} s")
+        settings = MPCSettings(r_delta=MOVE_WEIGHT) if settings is None else settings
+        unsupported = {
+            "q": settings.q is not None, "r": settings.r is not None, "terminal_cost": settings.terminal_cost != "none",
+            "formulation": settings.formulation != "condensed", "state_constraints": settings.state_constraints == "soft",
+        }  # fmt: skip
+        refused = [name for name, bad in unsupported.items() if bad]
+        if refused:
+            raise ValueError(
+                f"KoopmanMPCPolicy cannot honour the settings {refused}: it weighs the output error (`output_weight`) and the moves "
+                "(`r_delta`), is condensed, has no terminal cost, and takes hard or no state bounds"
+            )
+        self.model, self.settings = model, settings
+        self.q = weight_matrix(output_weight, "output_weight", plant.n_outputs, positive_definite=False)
+        self.r_delta = weight_matrix(settings.r_delta, "r_delta", plant.n_inputs, positive_definite=True)
+        self.qp = self._build(state_bounds=settings.state_constraints == "hard")
+        self.relaxed_qp = self._build(state_bounds=False)
+        self._setup_parameters = np.zeros(self.qp.n_parameters)
+        self._setup_parameters[: model.a.shape[0]] = model.lift(model.lifting.shift)
+        self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
+        self._relaxed_solvers: dict[int, OSQPSolver | DAQPSolver] = {}
+        self._windows: dict[int, list[NDArray[np.float64]]] = {}
+        self.fallback_counts: dict[str, int] = {"relaxed": 0, "hold": 0}
+
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon p."""
+        return self.settings.horizon
+
+    @property
+    def control_horizon(self) -> int:
+        """Control horizon m."""
+        return self.settings.control_horizon
+
+    @classmethod
+    def from_env(cls, env: EnvLike, model: KoopmanModel | str | Path, settings: MPCSettings | None = None, *, output_weight: ArrayLike = OUTPUT_WEIGHT, **overrides: Any) -> KoopmanMPCPolicy:
+        """Build from an env and a model.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env (its model fitted by ``fit_koopman.py``).
+        model : KoopmanModel, str or Path
+            The model, or the path of its ``.npz``.
+        settings : MPCSettings, optional
+            By default the preset's horizons with :data:`MOVE_WEIGHT` as ``r_delta``.
+        output_weight : array_like
+            Output-error weight.
+        **overrides
+            :class:`MPCSettings` fields to replace.
+
+        Returns
+        -------
+        KoopmanMPCPolicy
+
+        Raises
+        ------
+        FileNotFoundError
+            If the model file does not exist (the message gives the fitting command).
+        """
+        plant, limits, layout, params = env_model(env)
+        if not isinstance(model, KoopmanModel):
+            model = KoopmanModel.load(model)
+        if settings is None:
+            settings = settings_for(params, None, {"r_delta": MOVE_WEIGHT}, weights=False)
+        return cls(plant, limits, layout, model, settings_for(params, settings, overrides), output_weight=output_weight)
+
+    def _build(self, state_bounds: bool) -> QP:
+        """The QP in the moves normalized to [-1, 1], affine in ``theta = [z_0, u_prev, r_{k+1..k+P}]``."""
+        model, plant, limits = self.model, self.plant, self.limits
+        a, b = model.a, model.b
+        nz, nu, ny, nx = a.shape[0], b.shape[1], plant.n_outputs, plant.n_states
+        p, m, preview = self.horizon, self.control_horizon, self.reference_preview
+        half = 0.5 * (limits.input_upper - limits.input_lower)
+        centre = 0.5 * (limits.input_upper + limits.input_lower)
+        # Predicted states X_i = Phi_i z0 + sum_j Gamma_ij u_j (moves held after m): the x rows of the lifted predictions.
+        lifted_phi, lifted_gamma = prediction_matrices(a, b, p, m)
+        rows_x = (np.arange(p)[:, None] * nz + np.arange(nx)[None, :]).ravel()
+        phi, gamma = lifted_phi[rows_x], lifted_gamma[rows_x]
+        hb = np.kron(np.eye(m), np.diag(half))
+        c1 = np.tile(centre, m)
+        out = np.kron(np.eye(p), plant.c)  # Y = out X (D u ignored: the plants here have D = 0)
+        q_bar = np.kron(np.eye(p), self.q)
+        hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
+        difference, first = move_differences(m, nu)
+        rd_bar = np.kron(np.eye(m), self.r_delta)
+        g = out @ gamma  # Y = out phi z0 + g U
+        hessian = hb @ (g.T @ q_bar @ g + difference.T @ rd_bar @ difference) @ hb
+        hessian = 0.5 * (hessian + hessian.T)
+        n_theta = nz + nu + preview * ny
+        linear_map = np.hstack([hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r])
+        linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)
+        rows = RowBuilder(m * nu)
+        rows.add(np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta)))
+        rated = np.flatnonzero(np.isfinite(limits.input_rate))
+        if rated.size:
+            picks = np.concatenate([np.arange(j, m * nu, nu) for j in rated])
+            step = np.tile(limits.input_rate * plant.dt, m)[picks]
+            rate_map = np.zeros((picks.size, n_theta))
+            rate_map[:, nz : nz + nu] = first[picks]
+            offset = (first @ centre)[picks]
+            rows.add((difference @ hb)[picks], -step - offset, rate_map, step - offset, rate_map)
+        bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_bounds else np.array([], dtype=int)
+        if bounded.size:
+            picks = np.concatenate([i * nx + bounded for i in range(p)])
+            state_map = np.zeros((picks.size, n_theta))
+            state_map[:, :nz] = -phi[picks]
+            base = (gamma @ c1)[picks]
+            rows.add((gamma @ hb)[picks], np.tile(limits.state_lower[bounded], p) - base, state_map, np.tile(limits.state_upper[bounded], p) - base, state_map)
+        return rows.qp(hessian, linear0, linear_map, input_index=0, n_moves=m)
+
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s delay window.
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+        self._windows.pop(index, None)
+
+    def window(self, index: int, x: NDArray[np.float64], u_prev: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The delay window of env ``index`` after observing a state.
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        x : ndarray, shape (nx,)
+            The observed state.
+        u_prev : ndarray, shape (nu,)
+            The input that led to it.
+
+        Returns
+        -------
+        ndarray
+            ``[x_k, ..., x_{k-d}, u_{k-1}, ..., u_{k-d}]`` (at an episode's start, the first state and input repeated).
+        """
+        delays = self.model.delays
+        if delays == 0:
+            return x
+        history = self._windows.get(index)
+        if history is None:  # at rest before the episode: the first state and input repeated
+            history = [x] * (delays + 1) + [u_prev] * delays
+        else:
+            states, inputs = history[: delays + 1], history[delays + 1 :]
+            history = [x, *states[:-1], u_prev, *inputs[:-1]]
+        self._windows[index] = history
+        return np.concatenate(history)
+
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Lift the window and solve the QP, with its fallbacks (see the class docstring).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+
+        Raises
+        ------
+        MPCSolveError
+            On a failed solve with ``strict=True``.
+        """
+        start = time.perf_counter()
+        x, u_prev, reference = self.split(observation)
+        theta = np.concatenate([self.model.lift(self.window(index, x, u_prev)), u_prev, reference.ravel()])
+        settings = self.settings
+        solver = self._solvers.get(index)
+        if solver is None:
+            solver = self._solvers[index] = make_solver(settings.solver, self.qp, settings.solver_settings, self._setup_parameters)
+        solution, status, iterations = solver.solve(theta)
+        fallback = None
+        if solution is None and settings.strict:
+            raise MPCSolveError(f"Koopman MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
+        if solution is None:
+            relaxed = self._relaxed_solvers.get(index)
+            if relaxed is None:
+                relaxed = self._relaxed_solvers[index] = make_solver(settings.solver, self.relaxed_qp, settings.solver_settings, self._setup_parameters)
+            solution, status, more = relaxed.solve(theta)
+            iterations += more
+            fallback = "relaxed"
+        if solution is None:
+            fallback = "hold"
+            action = self.to_action(u_prev)
+        else:
+            action = solution[: self.plant.n_inputs]
+        if fallback is not None:
+            self.fallback_counts[fallback] += 1
+        return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}

@@ -1,0 +1,333 @@
+"""Linear MPC with SB3's ``predict``: :class:`MPCPolicy`, its per-model :class:`MPCDesign`, and :class:`MPCSolveError`."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers._base import LinearPolicy, SolveInfo, env_model
+from controllers.estimation import DisturbanceEstimator, StateObserver, make_observer
+from controllers.lqr import LQRPolicy
+from controllers.mpc.qp import QP, build_qp
+from controllers.mpc.settings import MPCSettings, settings_for
+from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
+
+if TYPE_CHECKING:
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
+
+__all__ = ["MPCDesign", "MPCPolicy", "MPCSolveError"]
+
+
+class MPCSolveError(RuntimeError):
+    """The MPC's QP failed (infeasible, or the solver gave up) and ``strict=True`` forbids a fallback."""
+
+
+@dataclass(eq=False)
+class MPCDesign:
+    """One linear model's MPC: its QP, that QP on the observation the policy acts on, and the action at its operating input.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The model.
+    qp : QP
+        The QP in ``theta = [dx0, du_prev, dR]`` (deviations from the model's operating point).
+    observation_qp : QP
+        The same QP in the observation itself: ``theta = S obs + theta_offset``.
+    theta_offset : ndarray
+        ``-[x_op, u_op, y_op, ...]``.
+    action_op : ndarray, shape (nu,)
+        The normalized action of the operating input (a move is relative to it).
+    soft_qp, observation_soft_qp : QP, optional
+        The soft-constrained retry of a hard-constrained design, built when first needed.
+    """
+
+    plant: LinearPlant
+    qp: QP
+    observation_qp: QP
+    theta_offset: NDArray[np.float64]
+    action_op: NDArray[np.float64]
+    soft_qp: QP | None = None
+    observation_soft_qp: QP | None = None
+
+
+class MPCPolicy(LinearPolicy):
+    """Linear MPC on the nominal model with SB3's ``predict`` (DESIGN.md's formulation).
+
+    Each step solves, in deviations from the operating point and with
+    ``x_0`` the observed state::
+
+        min  sum_{i=1..p} |x_i - xs_i|_Q^2  (Q -> P_f at i = p if terminal_cost="lqr")
+           + sum_{j=0..m-1} |u_j - us_j|_R^2 + |u_j - u_{j-1}|_{R_delta}^2
+        s.t. x_{i+1} = Ad x_i + Bd u_i,  u_j = u_{m-1} for j >= m,
+             u_min <= u_j <= u_max,  |u_j - u_{j-1}| <= rate dt  (u_{-1} = u_prev observed),
+             x_min <= x_i <= x_max  (hard, soft with slacks, or none)
+
+    where ``(xs_i, us_{i-1})`` is the equilibrium whose output is ``r_{k+i}``
+    (the last previewed sample is held beyond the preview). The QP's matrices
+    do not depend on the state: the solver is set up once per env of a batch,
+    and each step only updates its vectors and warm-starts.
+
+    A failed solve never crashes an episode: a soft-constrained retry (when
+    the state bounds were hard; always solved by DAQP, which handles the
+    slack QP in a few iterations where OSQP stalls), then the next move of
+    the last plan (while it has moves of its own left: m - 1 times), then
+    saturated LQR; ``diagnostics[i]["fallback"]`` says which answered and
+    ``fallback_counts`` counts them. ``strict=True`` raises :class:`MPCSolveError`
+    instead.
+
+    Variants change the model: :meth:`design` is the hook that builds the QP
+    of one linear model (adaptive MPC re-condenses it fast), :meth:`solve`
+    solves a design for one env with every fallback, and :meth:`act` (the
+    :class:`~controllers._base.LinearPolicy` hook) picks the design, here
+    always the nominal one.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The nominal model.
+    limits : Limits
+        The env's limits.
+    observation_layout : mapping of str to slice
+        The env's observation layout.
+    settings : MPCSettings
+        Horizons, weights, constraint handling, formulation, solver (Bryson's rule for weights left None).
+    observer : StateObserver, optional
+        Solve from an offset-free estimate (:func:`~controllers.estimation.make_observer`).
+
+    Attributes
+    ----------
+    q, r, r_delta : ndarray
+        The weight matrices in use.
+    soft_penalty : (float, float)
+        ``(rho1, rho2)`` of the soft constraints and of the soft retry.
+    nominal : MPCDesign
+        The design of ``plant``.
+    qp, soft_qp : QP
+        The nominal design's QP and its soft retry (None when there is none).
+    lqr : LQRPolicy
+        The last fallback, on the same model and weights.
+    fallback_counts : dict of str to int
+        How often each fallback answered.
+
+    Raises
+    ------
+    ValueError
+        For weights that fail their checks (the message names them).
+    """
+
+    def __init__(self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], settings: MPCSettings | None = None, *, observer: StateObserver | None = None) -> None:
+        super().__init__(plant, limits, observation_layout, observer)
+        settings = MPCSettings() if settings is None else settings
+        if settings.state_constraints == "soft" and settings.solver == "osqp":
+            warnings.warn(
+                "OSQP converges slowly on soft-constrained MPC QPs (thousands of iterations, often its "
+                "iteration limit); use solver='daqp', or the default state_constraints='hard', whose soft retry runs on DAQP",
+                stacklevel=3,
+            )
+        self.settings = settings
+        self.q, self.r, self.r_delta = settings.weights(plant, limits)
+        self.soft_penalty = settings.penalty(self.q, self.r, limits)
+        # Every design takes the resolved weights and penalty, so a variant's models share them.
+        self._qp_settings = replace(settings, q=self.q, r=self.r, r_delta=self.r_delta, soft_penalty=self.soft_penalty)
+        self.lqr = LQRPolicy(plant, limits, self.inner_layout, q=self.q, r=self.r)  # acts on what act() sees
+        self._has_state_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
+        self._selection = self.selection()
+        self.nominal = self.design(plant)
+        self.qp, self.soft_qp = self.nominal.qp, self.soft(self.nominal)
+        # Solvers are set up at the nominal operating point (any parameter would do).
+        self._setup_observation = np.zeros(self._internal_size)
+        self._setup_observation[self._selection.argmax(axis=1)] = -self.nominal.theta_offset
+        self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
+        self._soft_solvers: dict[int, DAQPSolver | OSQPSolver] = {}
+        self._plans: dict[int, NDArray[np.float64]] = {}
+        self._plan_ages: dict[int, int] = {}
+        self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "lqr": 0}
+
+    # Settings as attributes, for reading (and for the tests' and users' habits).
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon p."""
+        return self.settings.horizon
+
+    @property
+    def control_horizon(self) -> int:
+        """Control horizon m."""
+        return self.settings.control_horizon
+
+    @property
+    def terminal_cost(self) -> str:
+        """``"none"`` or ``"lqr"``."""
+        return self.settings.terminal_cost
+
+    @property
+    def state_constraints(self) -> str:
+        """``"hard"``, ``"soft"`` or ``"none"``."""
+        return self.settings.state_constraints
+
+    @classmethod
+    def from_env(cls, env: EnvLike, settings: MPCSettings | None = None, *, offset_free: bool | DisturbanceEstimator = False, **overrides: Any) -> MPCPolicy:
+        """Build from an env's nominal model.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env (wrapped or vectorized).
+        settings : MPCSettings, optional
+            The settings to start from; by default the preset's
+            (:meth:`MPCSettings.from_tuning` of ``params.tuning``).
+        offset_free : bool or DisturbanceEstimator
+            Compose an offset-free observer.
+        **overrides
+            :class:`MPCSettings` fields to replace (``horizon=30``, ``solver="daqp"``, ...).
+
+        Returns
+        -------
+        MPCPolicy
+
+        Raises
+        ------
+        ValueError
+            For an invalid setting (the message names it).
+        TypeError
+            For a keyword that is not an :class:`MPCSettings` field.
+        """
+        plant, limits, layout, params = env_model(env)
+        return cls(plant, limits, layout, settings_for(params, settings, overrides), observer=make_observer(plant, layout, offset_free))
+
+    def design(self, plant: LinearPlant) -> MPCDesign:
+        """The hook that builds the MPC of one linear model (its soft retry is built when first needed).
+
+        Parameters
+        ----------
+        plant : LinearPlant
+            A model with the nominal one's sizes, names and ``dt``.
+
+        Returns
+        -------
+        MPCDesign
+        """
+        qp = build_qp(plant, self.limits, self._qp_settings, self.reference_preview)
+        # The solvers take the observation: theta = S obs - [x_op, u_op, y_op ...].
+        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
+        return MPCDesign(plant, qp, qp.reparametrized(self._selection, -theta_op), -theta_op, self.to_action(plant.u_op))
+
+    def soft(self, design: MPCDesign) -> QP | None:
+        """The soft-constrained retry of a hard-constrained design, built once.
+
+        Parameters
+        ----------
+        design : MPCDesign
+
+        Returns
+        -------
+        QP or None
+            None when the state constraints are not hard or there are no state bounds.
+        """
+        if self.settings.state_constraints != "hard" or not self._has_state_bounds:
+            return None
+        if design.soft_qp is None:
+            design.soft_qp = build_qp(design.plant, self.limits, replace(self._qp_settings, state_constraints="soft"), self.reference_preview)
+            design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
+        return design.soft_qp
+
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s last plan (its solver's warm start stays: it only speeds the next solve).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        """
+        self._plans.pop(index, None)
+
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Solve the nominal design for env ``index`` (see :meth:`solve`).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
+        return self.solve(index, observation, self.nominal)
+
+    def solve(self, index: int, observation: NDArray[np.float64], design: MPCDesign) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Solve one design's QP for env ``index``, with every fallback.
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch (its solver workspace and plan).
+        observation : ndarray
+            The observation :meth:`act` sees.
+        design : MPCDesign
+            The model to control with this step.
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+            Normalized, not yet clipped.
+        info : SolveInfo
+
+        Raises
+        ------
+        MPCSolveError
+            On a failed solve with ``strict=True``.
+        """
+        start = time.perf_counter()
+        nu, m, fallback = self.plant.n_inputs, self.settings.control_horizon, None
+        solver = self._solvers.get(index)
+        if solver is None:
+            solver = self._solvers[index] = make_solver(self.settings.solver, design.observation_qp, self.settings.solver_settings, self._setup_observation)
+        elif solver.source is not design.observation_qp:
+            solver.load(design.observation_qp)
+        solution, status, iterations = solver.solve(observation)
+        qp = design.qp
+        if solution is None and self.settings.strict:
+            x, u_prev, _ = self.split(observation)
+            raise MPCSolveError(f"MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
+        if solution is None and self.soft(design) is not None:
+            soft_qp = design.observation_soft_qp
+            assert soft_qp is not None  # built by soft() with design.soft_qp
+            soft_solver = self._soft_solvers.get(index)
+            if soft_solver is None or soft_solver.source is not soft_qp:
+                # The soft retry always runs on DAQP: on these slack QPs OSQP's ADMM stalls for
+                # thousands of iterations (the slack bound's multiplier is about rho1), DAQP takes a few.
+                settings = self.settings.solver_settings if self.settings.solver == "daqp" else {}
+                soft_solver = self._soft_solvers[index] = make_solver("daqp", soft_qp, settings, self._setup_observation)
+            solution, status, more = soft_solver.solve(observation)
+            iterations += more
+            qp, fallback = design.soft_qp, "soft"  # type: ignore[assignment]
+        plan = self._plans.get(index)
+        if solution is not None:
+            plan = solution[qp.input_index : qp.input_index + m * nu]
+            self._plans[index], self._plan_ages[index] = plan, 0
+        elif plan is not None and self._plan_ages[index] + 1 < m:
+            # The last plan still has moves of its own left: take the next one.
+            plan = np.concatenate([plan[nu:], plan[-nu:]])
+            self._plans[index] = plan
+            self._plan_ages[index] += 1
+            fallback = "shifted"
+        else:
+            self._plans.pop(index, None)
+            fallback = "lqr"
+        if fallback is None:
+            action = design.action_op + plan[:nu]  # type: ignore[index]
+        else:
+            self.fallback_counts[fallback] += 1
+            action = self.lqr.action(observation) if fallback == "lqr" else design.action_op + plan[:nu]  # type: ignore[index]
+        return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}

@@ -1,0 +1,229 @@
+"""QP solver adapters with one interface: ``load(qp)``, ``solve(parameters) -> (solution or None, status, iterations)``.
+
+:class:`OSQPSolver` (ADMM, sparse, the default) and :class:`DAQPSolver` (dual
+active set, dense; fastest at these sizes). The OSQP extension fast path is
+isolated here: it is the only place that reaches past a library's public API.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import osqp
+from numpy.typing import NDArray
+from scipy import sparse
+
+from controllers.mpc.qp import QP
+
+__all__ = ["OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "QPSolver", "make_solver"]
+
+# No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
+# says (osqp/osqp#785); these tolerances give 1e-4 of the input range without it.
+OSQP_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
+"""OSQP settings of every MPC here (a policy's ``solver_settings`` override them)."""
+
+
+class OSQPSolver:
+    """One OSQP workspace for a QP; ``solve(w)`` updates the vectors and warm-starts from the last solution.
+
+    Per step it calls the extension object that ``osqp.OSQP`` wraps (its
+    ``update_data_vec`` and ``solve``, as ``OSQP.update`` / ``OSQP.solve``
+    do): the wrapper re-imports its algebra module and rebuilds a namespace of
+    every info field on each call, which costs more than the solve itself on
+    QPs this small. Infinite bounds become OSQP_INFTY once, here, as the
+    wrapper would do every step (their rows do not depend on the parameter).
+
+    Parameters
+    ----------
+    qp : QP
+        The problem (its matrices are set up once).
+    settings : mapping
+        OSQP settings (:data:`OSQP_SETTINGS` and the caller's).
+    parameters : ndarray, shape (n_theta,)
+        A parameter value to set the vectors up at (any would do).
+
+    Attributes
+    ----------
+    source : QP
+        The QP as given (``qp`` holds it with infinite bounds clamped).
+    resetups : int
+        How often :meth:`load` had to set the workspace up again.
+    """
+
+    def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        self._settings, self._parameters = settings, parameters
+        self.resetups = 0
+        self._setup(qp)
+
+    def _setup(self, qp: QP) -> None:
+        self._osqp = osqp.OSQP()
+        q, low, high = qp.vectors(self._parameters)
+        hessian, matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
+        # Where the upper triangle's entries sit in the full Hessian's data (numbered from 1: triu drops zeros).
+        numbered = sparse.csc_matrix((np.arange(1, hessian.nnz + 1, dtype=np.float64), hessian.indices, hessian.indptr), shape=hessian.shape)
+        self._upper = sparse.triu(numbered, format="csc").data.astype(np.int64) - 1
+        self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
+        self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
+        self._clamp(qp)
+        self._ext = getattr(self._osqp, "_solver", None)
+        if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
+            self._ext = None  # another osqp release: use the public API
+
+    def _clamp(self, qp: QP) -> None:
+        self.source = qp
+        infinity = float(self._osqp.constant("OSQP_INFTY"))
+        self.qp = replace(qp, lower0=np.maximum(qp.lower0, -infinity), upper0=np.minimum(qp.upper0, infinity))
+
+    def load(self, qp: QP) -> None:
+        """Switch to another QP of the same size.
+
+        Its matrix values are updated in place (warm start kept) when the
+        sparsity is the same, else the workspace is set up again (counted in ``resetups``).
+
+        Parameters
+        ----------
+        qp : QP
+        """
+        hessian, matrix = qp.hessian, qp.constraint_matrix
+        same = all(new is old or np.array_equal(new, old) for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns))
+        if same:
+            self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
+            self._clamp(qp)
+        else:
+            self.resetups += 1
+            self._setup(qp)
+
+    def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
+        """Solve at a parameter value, warm-started from the last solution.
+
+        Parameters
+        ----------
+        parameters : ndarray, shape (n_theta,)
+
+        Returns
+        -------
+        solution : ndarray or None
+            The minimizer, or None when OSQP did not solve (infeasible, iteration limit, ...).
+        status : str
+            OSQP's status text.
+        iterations : int
+        """
+        q, low, high = self.qp.vectors(parameters)
+        if self._ext is None:
+            self._osqp.update(q=q, l=low, u=high)
+            result = self._osqp.solve(raise_error=False)
+            info, x = result.info, result.x
+        else:
+            self._ext.update_data_vec(q=q, l=low, u=high)
+            self._ext.solve()
+            info, x = self._ext.info, np.array(self._ext.solution.x)
+        return (x if info.status_val in _OSQP_SUCCESS else None), info.status, info.iter
+
+
+_OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+class DAQPSolver:
+    """One DAQP workspace (dual active set, warm-started from the last active set).
+
+    Parameters
+    ----------
+    qp : QP
+        The problem.
+    settings : mapping
+        DAQP settings.
+    parameters : ndarray, shape (n_theta,)
+        A parameter value to set the vectors up at.
+
+    Attributes
+    ----------
+    source : QP
+        The QP it was set up for.
+    """
+
+    def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
+        self._settings, self._parameters = settings, parameters
+        self.load(qp)
+
+    def load(self, qp: QP) -> None:
+        """Set up for a QP (DAQP works on dense matrices: switching QPs is a new setup, cheap at these sizes).
+
+        Parameters
+        ----------
+        qp : QP
+
+        Raises
+        ------
+        ValueError
+            If DAQP refuses the QP (a Hessian that is not positive definite).
+        """
+        import daqp  # optional dependency, imported only when asked for
+
+        self.qp = self.source = qp
+        n = qp.n_variables
+        sense = np.where(qp.equality, 5, 0).astype(np.int32)
+        self._model = daqp.Model()
+        q, low, high = qp.vectors(self._parameters)
+        exitflag, _ = self._model.setup(qp.hessian.toarray(), q, qp.constraint_matrix[n:].toarray(), high, low, sense)
+        if exitflag < 0:
+            raise ValueError(f"DAQP could not set up this QP (exit flag {exitflag}); its Hessian must be positive definite")
+        for key, value in self._settings.items():
+            self._model.settings[key] = value
+
+    def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
+        """Solve at a parameter value, warm-started from the last active set.
+
+        Parameters
+        ----------
+        parameters : ndarray, shape (n_theta,)
+
+        Returns
+        -------
+        solution : ndarray or None
+            The minimizer, or None when DAQP did not solve.
+        status : str
+        iterations : int
+        """
+        q, low, high = self.qp.vectors(parameters)
+        self._model.update(f=q, bupper=high, blower=low)
+        x, _, exitflag, info = self._model.solve()
+        return (x if exitflag > 0 else None), _DAQP_STATUS.get(exitflag, f"daqp exit {exitflag}"), info["iterations"]
+
+
+# DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
+_DAQP_STATUS = {1: "solved", 2: "solved (soft constraints violated)", -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex", -6: "initial point infeasible"}
+
+
+QPSolver = OSQPSolver | DAQPSolver
+"""Either adapter."""
+
+
+def make_solver(name: str, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> OSQPSolver | DAQPSolver:
+    """A solver workspace by name.
+
+    Parameters
+    ----------
+    name : {"osqp", "daqp"}
+    qp : QP
+    settings : mapping
+        The solver's settings, over its defaults (:data:`OSQP_SETTINGS` for OSQP).
+    parameters : ndarray, shape (n_theta,)
+        A parameter value to set the vectors up at.
+
+    Returns
+    -------
+    OSQPSolver or DAQPSolver
+
+    Raises
+    ------
+    ValueError
+        For an unknown name.
+    """
+    if name == "osqp":
+        return OSQPSolver(qp, {**OSQP_SETTINGS, **settings}, parameters)
+    if name == "daqp":
+        return DAQPSolver(qp, dict(settings), parameters)
+    raise ValueError(f"`solver` must be one of ['osqp', 'daqp'], got {name!r}")

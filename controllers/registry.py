@@ -1,0 +1,217 @@
+"""Controllers by name: :func:`make_policy` (the evaluator's policy factory), the known names, shipped agents, display names.
+
+A spec is a name of :data:`CONTROLLERS` or ``"sb3:PATH"`` (a ``model.zip``
+written by ``train.py``, or any SB3 zip). ``-of`` means offset-free (a
+Kalman estimate of the state and an output disturbance). Agents and
+fitted models live beside the code, under a root folder: ``agents/<env>/*/``
+and ``models/<env>/koopman.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import gymnasium as gym
+
+from controllers.lqr import LQRPolicy
+from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
+from controllers.pid import PIDPolicy
+from controllers.sb3 import SB3Policy
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.type_aliases import PolicyPredictor
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_CONTROLLERS",
+    "NONLINEAR_CONTROLLERS",
+    "controllers_for",
+    "display_name",
+    "has_nonlinear_model",
+    "koopman_model_path",
+    "make_policy",
+    "shipped_agents",
+]
+
+CONTROLLERS = ("lqr", "mpc", "pid", "mpc-of", "lqr-of", "adaptive-mpc", "scheduled-mpc", "koopman-mpc")
+"""Controller names. ``adaptive-mpc`` and ``scheduled-mpc`` need an env with a nonlinear model
+(``PAMNonlinear-v0``); ``koopman-mpc`` the env's model from fit_koopman.py in ``models/<env>/koopman.npz``."""
+DEFAULT_CONTROLLERS = ("lqr", "mpc", "pid")
+"""What ``evaluate.py`` runs by default, with the shipped agents and, on an env with a nonlinear model, :data:`NONLINEAR_CONTROLLERS`."""
+NONLINEAR_CONTROLLERS = ("adaptive-mpc", "scheduled-mpc", "koopman-mpc")
+"""The MPCs built for a nonlinear model."""
+
+
+def koopman_model_path(env_id: str, root: str | Path = ".") -> Path:
+    """Where ``koopman-mpc`` reads an env's Koopman model.
+
+    Parameters
+    ----------
+    env_id : str
+    root : str or Path
+        The folder holding ``models/``.
+
+    Returns
+    -------
+    Path
+        ``root/models/<env_id>/koopman.npz`` (fit_koopman.py's output).
+    """
+    return Path(root) / "models" / env_id / "koopman.npz"
+
+
+def shipped_agents(env_id: str, root: str | Path = ".") -> list[str]:
+    """The specs of the agents shipped for an env.
+
+    Parameters
+    ----------
+    env_id : str
+    root : str or Path
+        The folder holding ``agents/``.
+
+    Returns
+    -------
+    list of str
+        ``sb3:PATH`` of each ``root/agents/<env_id>/<name>/model.zip`` (train.py's output layout), paths relative to the working directory.
+    """
+    folder = Path(root) / "agents" / env_id
+    return [f"sb3:{os.path.relpath(path)}" for path in sorted(folder.glob("*/model.zip"))]
+
+
+def display_name(spec: str) -> str:
+    """A controller spec's short name for tables and legends.
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    str
+        The spec itself, or for an agent ``sb3:<run folder>`` (``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``).
+    """
+    if not spec.startswith("sb3:"):
+        return spec
+    path = Path(spec.removeprefix("sb3:"))
+    return f"sb3:{path.parent.name if path.name == 'model.zip' else path.stem}"
+
+
+def has_nonlinear_model(env: gym.Env) -> bool:
+    """Whether an env's params can linearize a nonlinear model (what adaptive and scheduled MPC need).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    bool
+    """
+    return hasattr(getattr(env.unwrapped, "params", None), "linearize")
+
+
+def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
+    if spec in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
+        raise ValueError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
+    if spec == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
+        path = os.path.relpath(koopman_model_path(env_id, root))
+        raise ValueError(f"koopman-mpc needs a Koopman model of {env_id} at {path}; fit one with `python fit_koopman.py --env {env_id} --output {path}`")
+    if spec in CONTROLLERS:
+        return
+    if not spec.startswith("sb3:"):
+        raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
+    path = Path(spec.removeprefix("sb3:"))
+    if not path.is_file():
+        raise ValueError(f"agent file {path} does not exist; train one with train.py or give the path of a model.zip")
+    trained = path.parent / "args.json"
+    if trained.is_file():
+        saved = json.loads(trained.read_text())
+        if saved.get("env", env_id) != env_id:
+            raise ValueError(f"agent {path} was trained on {saved['env']}, not {env_id}")
+        if saved.get("preview", 1) != preview:
+            raise ValueError(f"agent {path} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
+
+
+def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, agents: bool = True, root: str | Path = ".") -> list[str]:
+    """The checked controller specs to run on an env.
+
+    The default request (:data:`DEFAULT_CONTROLLERS`) gains
+    :data:`NONLINEAR_CONTROLLERS` on an env with a nonlinear model; the
+    shipped agents are added unless ``agents`` is False.
+
+    Parameters
+    ----------
+    env_id : str
+        A registered env id.
+    requested : sequence of str
+        Specs asked for.
+    preview : int
+        The reference preview every controller will see (an agent must have been trained with it).
+    agents : bool
+        Add :func:`shipped_agents`.
+    root : str or Path
+        The folder holding ``agents/`` and ``models/``.
+
+    Returns
+    -------
+    list of str
+        Without duplicates, in order.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name, a controller the env cannot run, a missing model
+        or agent file, or an agent trained on another env or preview; the message says how to fix it.
+    """
+    nonlinear = has_nonlinear_model(gym.make(env_id))
+    specs = list(requested)
+    if tuple(requested) == DEFAULT_CONTROLLERS and nonlinear:
+        specs += list(NONLINEAR_CONTROLLERS)
+    if agents:
+        specs += shipped_agents(env_id, root)
+    for spec in specs:
+        _check(spec, env_id, nonlinear, preview, root)
+    return list(dict.fromkeys(specs))
+
+
+def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPredictor:
+    """A policy with SB3's ``predict`` for a controller spec, built from the env's nominal model.
+
+    Parameters
+    ----------
+    spec : str
+        A name of :data:`CONTROLLERS` or ``"sb3:PATH"``.
+    env : gymnasium.Env
+        The env it will control.
+    root : str or Path
+        The folder holding ``models/`` (for ``koopman-mpc``).
+
+    Returns
+    -------
+    PolicyPredictor
+
+    Raises
+    ------
+    ValueError
+        For an unknown spec, or an agent file that cannot be read as an SB3 model.
+    FileNotFoundError
+        For a missing agent or model file.
+    """
+    if spec in ("lqr", "lqr-of"):
+        return LQRPolicy.from_env(env, offset_free=spec.endswith("-of"))
+    if spec in ("mpc", "mpc-of"):
+        return MPCPolicy.from_env(env, offset_free=spec.endswith("-of"))
+    if spec == "pid":
+        return PIDPolicy.from_env(env)
+    if spec == "adaptive-mpc":
+        return AdaptiveMPCPolicy.from_env(env)
+    if spec == "scheduled-mpc":
+        return ScheduledMPCPolicy.from_env(env)
+    if spec == "koopman-mpc":
+        return KoopmanMPCPolicy.from_env(env, koopman_model_path(env.spec.id if env.spec else "", root))
+    if spec.startswith("sb3:"):
+        return SB3Policy.load(spec.removeprefix("sb3:"))
+    raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")

@@ -1,0 +1,27 @@
+"""The evaluator as a library: run episodes of any policy, score them, sweep controllers, write and draw results.
+
+``episode`` (:func:`rollout`, :class:`Episode`), ``metrics`` (:func:`score`,
+:func:`summarize`, ...) and ``scenarios`` are imported here; ``sweep``,
+``results``, ``plots`` and ``report`` are submodules to import by name (they
+bring in process pools, files and matplotlib). Nothing here imports the
+controllers: sweeps and the report take a policy factory ``make_policy(spec, env)``.
+"""
+
+from pam_envs.evaluation.episode import Episode, rollout
+from pam_envs.evaluation.metrics import VIOLATION_TOLERANCE, score, step_of, step_response, summarize, worst_violation
+from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, scenario
+
+__all__ = [
+    "DEFAULT_SCENARIOS",
+    "SCENARIOS",
+    "VIOLATION_TOLERANCE",
+    "Episode",
+    "Scenario",
+    "rollout",
+    "scenario",
+    "score",
+    "step_of",
+    "step_response",
+    "summarize",
+    "worst_violation",
+]

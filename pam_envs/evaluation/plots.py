@@ -1,0 +1,374 @@
+"""Every figure of the project: the env's render, the evaluator's plots, the report's, the EMG chain and the Koopman fit.
+
+Figures are :class:`matplotlib.figure.Figure` objects drawn without pyplot
+(no global state, no display needed); :func:`save_figure` writes them atomically.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from pam_envs.evaluation.episode import Episode
+from pam_envs.evaluation.metrics import worst_violation
+from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
+
+if TYPE_CHECKING:
+    from pam_envs.emg import EMGChain
+    from pam_envs.plant import Limits, LinearPlant
+
+__all__ = [
+    "draw_episode",
+    "plot_emg_chain",
+    "plot_heat_maps",
+    "plot_pair",
+    "plot_prediction_errors",
+    "plot_predict_times",
+    "plot_traces",
+    "plot_violations",
+    "save_figure",
+]
+
+
+def save_figure(figure: Figure, path: Path, dpi: int = 80) -> None:
+    """Save a figure whole or not at all: a hidden temporary file beside it, then a rename.
+
+    Parameters
+    ----------
+    figure : Figure
+    path : Path
+        The PNG to write.
+    dpi : int
+        Resolution.
+    """
+    temporary = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        figure.savefig(temporary, dpi=dpi)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def _bounds(ax: Axes, low: float, high: float) -> None:
+    for value in (low, high):
+        if np.isfinite(value):
+            ax.axhline(value, color="tab:red", linestyle=":", linewidth=1)
+
+
+def draw_episode(history: Mapping[str, Sequence[Any]], plant: LinearPlant, limits: Limits, *, duration: float, title: str = "", width: float = 8.0) -> NDArray[np.uint8]:
+    """An RGB picture of an episode: output vs reference, input with its range, bounded states with their bounds.
+
+    Parameters
+    ----------
+    history : mapping
+        ``time``, ``output``, ``reference``, ``state`` (one entry per sample from reset) and ``input`` (one per step).
+    plant : LinearPlant
+        Names and units of states, inputs and outputs.
+    limits : Limits
+        The bounds drawn dotted.
+    duration : float
+        Right end of the time axis [s].
+    title : str
+        Figure title.
+    width : float
+        Figure width [inch] (at 80 dpi).
+
+    Returns
+    -------
+    ndarray of uint8, shape (height, width, 3)
+    """
+    # The output panel already shows an output's own bounds.
+    bounded = [
+        i
+        for i, name in enumerate(plant.state_names)
+        if (np.isfinite(limits.state_lower[i]) or np.isfinite(limits.state_upper[i])) and name not in plant.output_names
+    ]
+    rows = 2 + len(bounded)
+    figure = Figure(figsize=(width, 1.8 * rows + 0.6), dpi=80)
+    canvas = FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, 1, sharex=True)
+    time = np.asarray(history.get("time", [0.0]))
+    output = np.asarray(history.get("output", [np.full(plant.n_outputs, np.nan)]))
+    reference = np.asarray(history.get("reference", [np.full(plant.n_outputs, np.nan)]))
+    for j, name in enumerate(plant.output_names):
+        ax = axes[0]
+        ax.plot(time, reference[:, j], color="black", linestyle="--", linewidth=1, label=f"reference {name}")
+        ax.plot(time, output[:, j], linewidth=1.5, label=name)
+        if name in plant.state_names:
+            i = plant.state_names.index(name)
+            _bounds(ax, limits.state_lower[i], limits.state_upper[i])
+        ax.set_ylabel(f"{name} [{plant.output_units[j]}]")
+    axes[0].legend(loc="best", fontsize="small")
+    inputs = np.asarray(history.get("input") or np.zeros((0, plant.n_inputs)))
+    ax = axes[1]
+    for j, name in enumerate(plant.input_names):
+        ax.step(time[1 : 1 + len(inputs)], inputs[:, j], where="pre", linewidth=1.2, label=name)
+        _bounds(ax, limits.input_lower[j], limits.input_upper[j])
+        ax.set_ylabel(f"{name} [{plant.input_units[j]}]")
+    states = np.asarray(history.get("state", [plant.x_op]))
+    for ax, i in zip(axes[2:], bounded):
+        ax.plot(time, states[:, i], linewidth=1.2)
+        _bounds(ax, limits.state_lower[i], limits.state_upper[i])
+        ax.set_ylabel(f"{plant.state_names[i]} [{plant.state_units[i]}]")
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(0.0, duration)
+    figure.suptitle(title)
+    figure.tight_layout()
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def plot_traces(episodes: Sequence[Episode], title: str, label: Callable[[str], str] = str) -> Figure:
+    """Output vs reference and input of every controller on the same episode.
+
+    Parameters
+    ----------
+    episodes : sequence of Episode
+        The same env, scenario and seed; ``metadata["controller"]`` names each.
+    title : str
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    Figure
+    """
+    figure = Figure(figsize=(9, 6))
+    top, bottom = figure.subplots(2, 1, sharex=True)
+    first = episodes[0]
+    top.plot(first.time, first.reference[:, 0], "k--", linewidth=1, label="reference")
+    for episode in episodes:
+        name = label(episode.metadata["controller"])
+        top.plot(episode.time, episode.output[:, 0], linewidth=1.2, label=name)
+        bottom.step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=name)
+    top.set_ylabel(first.output_names[0])
+    bottom.set_ylabel("input")
+    bottom.set_xlabel("time [s]")
+    top.legend(fontsize="small")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_violations(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> Figure:
+    """Fraction of steps violating any constraint, per env x scenario, one bar per controller.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        ``episodes.csv`` rows.
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    Figure
+    """
+    envs = sorted({r["env"] for r in rows})
+    figure = Figure(figsize=(10, 3.5 * len(envs)))
+    axes = np.atleast_1d(figure.subplots(len(envs), 1))
+    known = [*DEFAULT_SCENARIOS, *sorted({r["scenario"] for r in rows} - set(DEFAULT_SCENARIOS))]
+    for ax, env_id in zip(axes, envs):
+        scenarios = [s for s in known if any(r["env"] == env_id and r["scenario"] == s for r in rows)]
+        controllers = list(dict.fromkeys(r["controller"] for r in rows if r["env"] == env_id))
+        width = 0.8 / max(1, len(controllers))
+        for c, controller in enumerate(controllers):
+            heights = []
+            for scenario in scenarios:
+                members = [r for r in rows if (r["env"], r["scenario"], r["controller"]) == (env_id, scenario, controller)]
+                fractions = [worst_violation(m) for m in members]
+                heights.append(100 * float(np.mean(fractions)) if fractions else 0.0)
+            ax.bar(np.arange(len(scenarios)) + c * width, heights, width, label=label(controller))
+        ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios)
+        ax.set_ylabel("steps violating a constraint [%]")
+        ax.set_title(env_id)
+        ax.legend(fontsize="small")
+    figure.tight_layout()
+    return figure
+
+
+def plot_predict_times(episodes: Sequence[Episode], label: Callable[[str], str] = str) -> Figure:
+    """Distribution of predict wall time per controller, against the env's dt.
+
+    Parameters
+    ----------
+    episodes : sequence of Episode
+        ``metadata["env"]`` and ``metadata["controller"]`` name each.
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    Figure
+    """
+    envs = sorted({e.metadata["env"] for e in episodes})
+    figure = Figure(figsize=(9, 3.5 * len(envs)))
+    axes = np.atleast_1d(figure.subplots(len(envs), 1))
+    for ax, env_id in zip(axes, envs):
+        mine = [e for e in episodes if e.metadata["env"] == env_id]
+        controllers = list(dict.fromkeys(e.metadata["controller"] for e in mine))
+        data = [np.concatenate([e.predict_time for e in mine if e.metadata["controller"] == c]) * 1e6 for c in controllers]
+        ax.boxplot(data, showfliers=True, whis=(1, 99))
+        ax.set_xticks(range(1, len(controllers) + 1), [label(c) for c in controllers])
+        ax.axhline(mine[0].dt * 1e6, color="tab:red", linestyle=":", label=f"dt = {mine[0].dt * 1e3:g} ms")
+        ax.set_yscale("log")
+        ax.set_ylabel("predict time [us]")
+        ax.set_title(env_id)
+        ax.legend(fontsize="small")
+    figure.tight_layout()
+    return figure
+
+
+def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processing chain") -> Figure:
+    """Every stage of one episode's EMG reference: raw EMG, band-passed, envelope (and the true activation), reference.
+
+    Parameters
+    ----------
+    chain : EMGChain
+        From :meth:`pam_envs.EMGReference.chain`.
+    units : str
+        Unit of the reference axis.
+    title : str
+
+    Returns
+    -------
+    Figure
+    """
+    figure = Figure(figsize=(9, 8))
+    axes = figure.subplots(4, 1, sharex=True)
+    t = np.arange(chain.raw.shape[0]) / chain.rate
+    for j in range(chain.raw.shape[1]):
+        color = f"C{j}"
+        axes[0].plot(t, chain.raw[:, j], linewidth=0.4, color=color, alpha=0.7)
+        axes[1].plot(t, chain.filtered[:, j], linewidth=0.4, color=color, alpha=0.7)
+        axes[2].plot(t, chain.activation[:, j], linewidth=1.2, color=color, label=f"normalized envelope, channel {j}")
+        if chain.true_activation is not None:
+            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, color=color, label=f"true activation, channel {j}")
+    axes[0].set_ylabel("raw EMG")
+    axes[1].set_ylabel("band-passed")
+    axes[2].set_ylabel("activation")
+    axes[2].legend(fontsize="x-small", loc="upper right")
+    axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, chain.reference[:, 0], color="black")
+    axes[3].set_ylabel(f"reference [{units}]" if units else "reference")
+    axes[3].set_xlabel("time [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_heat_maps(cells: Sequence[Mapping[str, Any]], controllers: Sequence[str], axes_names: Sequence[str], levels: Sequence[float], title: str, label: Callable[[str], str] = str) -> Figure:
+    """Mismatch-sweep heat maps: NRMSE (top row) and violating-step percentage (bottom row), one column per controller.
+
+    Parameters
+    ----------
+    cells : sequence of mapping
+        ``sweep_cells`` output of one env.
+    controllers : sequence of str
+        Controller specs, one column each.
+    axes_names : sequence of str
+        The perturbed parameters (rows of each map).
+    levels : sequence of float
+        The relative perturbations (columns of each map).
+    title : str
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    Figure
+    """
+    axes_names, levels = list(axes_names), list(levels)
+    figure = Figure(figsize=(3.1 * len(controllers), 6.4))
+    grid = np.atleast_2d(figure.subplots(2, len(controllers), squeeze=False))
+    for column, controller in enumerate(controllers):
+        for row, (key, name, scale) in enumerate((("nrmse_pct", "NRMSE %", 1.0), ("violation_fraction", "violating %", 100.0))):
+            values = np.full((len(axes_names), len(levels)), np.nan)
+            for cell in cells:
+                if cell["controller"] == controller:
+                    values[axes_names.index(cell["axis"]), levels.index(cell["level"])] = scale * cell[key]
+            ax = grid[row, column]
+            image = ax.imshow(values, cmap="viridis" if row == 0 else "magma", aspect="auto")
+            for (i, j), value in np.ndenumerate(values):
+                ax.text(j, i, f"{value:.1f}", ha="center", va="center", fontsize=7, color="white" if value < np.nanmax(values) * 0.6 else "black")
+            ax.set_xticks(range(len(levels)), [f"{100 * v:+.0f}%" for v in levels], fontsize=7)
+            ax.set_yticks(range(len(axes_names)), axes_names if column == 0 else [""] * len(axes_names), fontsize=8)
+            ax.set_title(f"{label(controller)}: {name}", fontsize=9)
+            figure.colorbar(image, ax=ax, fraction=0.046)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_pair(episodes: Mapping[str, Episode], states: Sequence[tuple[int, str]], title: str, bounds: Mapping[int, float] | None = None) -> Figure:
+    """One panel per state (and the input), the controllers overlaid; symmetric bounds dotted (the report's figures).
+
+    Parameters
+    ----------
+    episodes : mapping of str to Episode
+        Controller name -> its episode (same env and reference).
+    states : sequence of (int, str)
+        State index and axis label of each panel; a label starting with ``x1`` also shows the reference.
+    title : str
+    bounds : mapping of int to float, optional
+        State index -> magnitude of its bound.
+
+    Returns
+    -------
+    Figure
+    """
+    figure = Figure(figsize=(9, 2.3 * (len(states) + 1)))
+    axes = figure.subplots(len(states) + 1, 1, sharex=True)
+    for ax, (index, name) in zip(axes, states):
+        first = next(iter(episodes.values()))
+        if index == 0 and first.reference.shape[1] and name.startswith("x1"):
+            ax.plot(first.time, first.reference[:, 0], "k--", linewidth=1, label="reference")
+        for controller, episode in episodes.items():
+            ax.plot(episode.time, episode.state[:, index], linewidth=1.3, label=controller)
+        if bounds and index in bounds:
+            for value in (bounds[index], -bounds[index]):
+                ax.axhline(value, color="tab:red", linestyle=":", linewidth=1)
+        ax.set_ylabel(name)
+        ax.legend(fontsize="small")
+    for controller, episode in episodes.items():
+        axes[-1].step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=controller)
+    axes[-1].set_ylabel("input")
+    axes[-1].set_xlabel("time [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_prediction_errors(errors: Mapping[str, NDArray[np.float64]], dt: float, title: str = "Held-out multi-step prediction error, random inputs") -> Figure:
+    """RMSE of predicted contraction against the prediction horizon, one line per model (the Koopman fit's figure).
+
+    Parameters
+    ----------
+    errors : mapping of str to ndarray, shape (steps,)
+        Model name -> RMSE [m] 1 .. steps ahead.
+    dt : float
+        Sample time [s].
+    title : str
+
+    Returns
+    -------
+    Figure
+    """
+    figure = Figure(figsize=(6, 3.6), layout="constrained")
+    ax = figure.subplots()
+    for name, rmse in errors.items():
+        ax.plot(np.arange(1, rmse.size + 1) * dt * 1000, 1000 * rmse, label=name)
+    ax.set_xlabel("prediction horizon [ms]")
+    ax.set_ylabel("contraction RMSE [mm]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return figure

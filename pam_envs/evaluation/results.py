@@ -1,0 +1,232 @@
+"""Result files: atomic writes, CSV, the partial log of a running sweep, summaries and run metadata."""
+
+from __future__ import annotations
+
+import csv
+import importlib.metadata
+import io
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from pam_envs.evaluation.metrics import summarize, worst_violation
+from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
+
+__all__ = ["KEY_COLUMNS", "PartialLog", "csv_text", "format_table", "prepare_folder", "run_metadata", "summary_rows", "write_atomic"]
+
+KEY_COLUMNS = ("env", "scenario", "controller", "seed")
+"""The columns that name an episode; every other column of ``episodes.csv`` is a metric or a setting."""
+
+_PACKAGES = ("pam-envs", "numpy", "scipy", "gymnasium", "osqp", "daqp", "stable-baselines3", "torch", "matplotlib")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write a file whole or not at all: a temporary file in the same folder, then a rename.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+    text : str
+        Its content.
+    """
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(handle, "w", newline="") as stream:
+            stream.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Rows as CSV text, with the union of their keys as columns (in first-seen order).
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        One dict per row; a missing key is an empty cell.
+
+    Returns
+    -------
+    str
+    """
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    buffer = io.StringIO(newline="")
+    writer = csv.DictWriter(buffer, fieldnames=columns, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def prepare_folder(output: str | Path, run: str | None = None) -> Path:
+    """Create ``output/run`` (``run`` a timestamp by default) and prove it is writable.
+
+    Parameters
+    ----------
+    output : str or Path
+        The results folder.
+    run : str, optional
+        This run's subfolder.
+
+    Returns
+    -------
+    Path
+        The run folder.
+
+    Raises
+    ------
+    ValueError
+        If the folder cannot be created or written to; the message says which and why.
+    """
+    folder = Path(output) / (run or time.strftime("%Y%m%d-%H%M%S"))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise ValueError(f"cannot write results to {folder}: {err.strerror or err}; choose another --output") from err
+    return folder
+
+
+class PartialLog:
+    """The episodes a running sweep has finished, one JSON line each, flushed as they come.
+
+    Use as a context manager; :meth:`finish` removes the file once the
+    complete results are written, so a file that remains means the run was
+    interrupted and holds what it had done.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.jsonl`` file (created empty).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._stream = open(path, "w")  # noqa: SIM115  (closed by __exit__ or finish)
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        """Append one row and flush it to disk.
+
+        Parameters
+        ----------
+        row : mapping
+            One episode's row.
+        """
+        self._stream.write(json.dumps(row, default=float) + "\n")
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """Close and remove the log: the complete results are written."""
+        self._stream.close()
+        self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> PartialLog:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None) -> None:
+        self._stream.close()
+
+
+def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("preview",)) -> list[dict[str, Any]]:
+    """Mean and 95 % bootstrap interval of every metric per env, scenario and controller.
+
+    Parameters
+    ----------
+    rows : iterable of mapping
+        ``episodes.csv`` rows.
+    settings : sequence of str
+        Columns that are settings, not metrics (skipped).
+
+    Returns
+    -------
+    list of dict
+        Long format: ``env, scenario, controller, metric, n, mean, ci_low, ci_high``.
+    """
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = defaultdict(list)
+    for row in rows:
+        groups[(row["env"], row["scenario"], row["controller"])].append(row)
+    out = []
+    skip = {*KEY_COLUMNS, *settings}
+    for (env_id, scenario, controller), members in groups.items():
+        metrics = [k for k in members[0] if k not in skip]
+        for metric in metrics:
+            mean, low, high = summarize([m[metric] for m in members if metric in m])
+            out.append({"env": env_id, "scenario": scenario, "controller": controller, "metric": metric, "n": len(members), "mean": mean, "ci_low": low, "ci_high": high})
+    return out
+
+
+def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
+    """The evaluator's table: NRMSE [95 % CI], worst violating fraction, predict time and fallbacks per cell.
+
+    Parameters
+    ----------
+    summary : sequence of mapping
+        :func:`summary_rows` output.
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    str
+        The table, one line per env, scenario and controller.
+    """
+    index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
+    order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
+    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    header = f"{'env':12s} {'scenario':9s} {'controller':28s} {'NRMSE % [95% CI]':>24s} {'violating steps %':>18s} {'predict us':>11s} {'fallbacks %':>11s}"
+    lines = [header, "-" * len(header)]
+    for env_id, scenario, controller in keys:
+        nrmse = index[(env_id, scenario, controller, "nrmse_pct")]
+        fractions = {m: r["mean"] for (e, s, c, m), r in index.items() if (e, s, c) == (env_id, scenario, controller)}
+        worst = worst_violation(fractions) * 100
+        predict = index[(env_id, scenario, controller, "predict_mean")]["mean"] * 1e6
+        fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
+        ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
+        lines.append(f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}")
+    return "\n".join(lines)
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _commit(repository: Path) -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=repository, capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def run_metadata(arguments: Mapping[str, Any], repository: Path) -> dict[str, Any]:
+    """What ``summary.json`` records of a run besides its results.
+
+    Parameters
+    ----------
+    arguments : mapping
+        The run's arguments.
+    repository : Path
+        The git checkout the code came from.
+
+    Returns
+    -------
+    dict
+        ``arguments``, ``versions`` (Python and the main packages) and ``commit`` (None outside git).
+    """
+    return {"arguments": dict(arguments), "versions": _versions(), "commit": _commit(repository)}

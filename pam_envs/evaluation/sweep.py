@@ -1,0 +1,315 @@
+"""Paired sweeps: every controller on the same episodes, and the mismatch grid; rows and episodes, no drawing.
+
+A sweep takes a policy factory ``make_policy(spec, env) -> policy`` (the
+scripts pass ``controllers.make_policy``), so this package never imports the
+controllers. Jobs run in this process or in a local process pool; either way
+they yield rows as they finish, so a caller can log each one at once.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections import defaultdict
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from pam_envs.evaluation.episode import Episode, rollout
+from pam_envs.evaluation.metrics import score, step_of, worst_violation
+from pam_envs.evaluation.scenarios import scenario as lookup_scenario
+from pam_envs.references import Step
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.type_aliases import PolicyPredictor
+
+__all__ = [
+    "MISMATCH_AXES",
+    "MISMATCH_LEVELS",
+    "Job",
+    "PolicyFactory",
+    "env_options",
+    "limit_blas_threads",
+    "mismatch_jobs",
+    "mismatch_options",
+    "paired_jobs",
+    "run_episode",
+    "run_episodes",
+    "sweep_cells",
+]
+
+MISMATCH_LEVELS = (-0.3, -0.15, 0.0, 0.15, 0.3)
+"""Relative perturbations of the mismatch sweep."""
+MISMATCH_AXES = {
+    "DCMotor-v0": ("inertia", "resistance", "inductance", "load"),
+    "PAM-v0": ("mass", "stiffness", "time_constant", "load"),
+    "PAMNonlinear-v0": ("mass", "spring", "time_constant", "load"),
+}
+"""Parameters the mismatch sweep perturbs per env; ``load`` is a load-disturbance step of that fraction of the disturbance range."""
+
+
+class PolicyFactory(Protocol):
+    """``make_policy(spec, env)``: a policy with SB3's ``predict`` for a controller spec on an env."""
+
+    def __call__(self, spec: str, env: gym.Env) -> PolicyPredictor:
+        """Build the policy ``spec`` names for ``env``."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One paired episode to run.
+
+    Parameters
+    ----------
+    env_id, scenario, controller : str
+        What to run: an env id, a scenario name and a controller spec.
+    seed : int
+        The episode seed (the same for every controller: paired).
+    options : mapping
+        Keyword arguments of ``gym.make`` besides the reference.
+    keep_trace : bool
+        Return the recorded :class:`Episode` too (for plots).
+    extra : mapping
+        Columns added to the row (e.g. the mismatch cell).
+    """
+
+    env_id: str
+    scenario: str
+    controller: str
+    seed: int
+    options: Mapping[str, Any] = field(default_factory=dict)
+    keep_trace: bool = False
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+def env_options(env_id: str, *, preview: int = 1, mismatch: float = 0.0, noise: float = 0.0, disturbance: str | float | None = None) -> dict[str, Any]:
+    """Keyword arguments of ``gym.make`` that every controller of a sweep shares.
+
+    Parameters
+    ----------
+    env_id : str
+    preview : int
+        Reference preview P (the same for every controller: information parity).
+    mismatch : float
+        ``parameter_spread`` of the simulated plant.
+    noise : float
+        Measurement noise std as a fraction of each bounded state's bound span.
+    disturbance : str or float, optional
+        A signal name (``"step"``, ``"random"``, ...), a number string, or a constant load.
+
+    Returns
+    -------
+    dict
+    """
+    options: dict[str, Any] = {"reference_preview": preview, "parameter_spread": mismatch}
+    if disturbance is not None:
+        try:
+            options["disturbance"] = float(disturbance)
+        except ValueError:
+            options["disturbance"] = disturbance
+    if noise > 0:
+        limits = gym.make(env_id).unwrapped.limits  # type: ignore[attr-defined]
+        span = limits.state_upper - limits.state_lower
+        options["measurement_noise"] = {n: noise * s for n, s in zip(limits.state_names, span) if np.isfinite(s)}
+    return options
+
+
+def paired_jobs(plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]], trace_seed: int | None = None) -> list[Job]:
+    """Every env x scenario x controller x seed, in that order.
+
+    Parameters
+    ----------
+    plan : mapping of str to sequence of str
+        Env id -> controller specs.
+    scenarios : sequence of str
+    seeds : sequence of int
+    options : mapping of str to mapping
+        Env id -> its ``gym.make`` options.
+    trace_seed : int, optional
+        Keep the recorded episodes of this seed (for plots).
+
+    Returns
+    -------
+    list of Job
+    """
+    return [
+        Job(env_id, name, controller, seed, options[env_id], keep_trace=seed == trace_seed)
+        for env_id, controllers in plan.items()
+        for name in scenarios
+        for controller in controllers
+        for seed in seeds
+    ]
+
+
+def mismatch_options(env_id: str, axis: str, level: float, base: Mapping[str, Any]) -> dict[str, Any]:
+    """The env options of one mismatch cell: the simulated plant's ``axis`` scaled by ``1 + level``, or a load step.
+
+    Parameters
+    ----------
+    env_id : str
+    axis : str
+        A physical parameter of the env's params, or ``"load"``.
+    level : float
+        Relative perturbation (for ``"load"``: the step's fraction of the disturbance range, at a quarter of the episode).
+    base : mapping
+        The options every cell shares.
+
+    Returns
+    -------
+    dict
+    """
+    options = dict(base)
+    params = gym.make(env_id).unwrapped.params  # type: ignore[attr-defined]
+    if axis == "load":
+        high = params.disturbance_range[1]
+        options["disturbance"] = Step(level=level * high, time=0.25 * params.duration, initial=0.0)
+    else:
+        options["simulated_params"] = replace(params, **{axis: getattr(params, axis) * (1 + level)})
+    return options
+
+
+def mismatch_jobs(plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]]) -> list[Job]:
+    """Every env x axis x level x scenario x controller x seed of the mismatch grid.
+
+    Parameters
+    ----------
+    plan : mapping of str to sequence of str
+        Env id -> controller specs (designed on the nominal model).
+    scenarios : sequence of str
+    seeds : sequence of int
+    options : mapping of str to mapping
+        Env id -> the options every cell of it shares.
+
+    Returns
+    -------
+    list of Job
+        Each with ``extra = {"axis": ..., "level": ...}``.
+    """
+    jobs = []
+    for env_id, controllers in plan.items():
+        for axis in MISMATCH_AXES[env_id]:
+            for level in MISMATCH_LEVELS:
+                cell = mismatch_options(env_id, axis, level, options[env_id])
+                for name in scenarios:
+                    for controller in controllers:
+                        for seed in seeds:
+                            jobs.append(Job(env_id, name, controller, seed, cell, extra={"axis": axis, "level": level}))
+    return jobs
+
+
+def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Episode | None]:
+    """Run one job.
+
+    Parameters
+    ----------
+    job : Job
+    make_policy : PolicyFactory
+
+    Returns
+    -------
+    row : dict
+        ``env, scenario, controller, seed``, the settings (``preview`` and ``extra``), then :func:`~pam_envs.evaluation.metrics.score`'s metrics.
+    episode : Episode or None
+        The recording, if ``job.keep_trace``.
+    """
+    chosen = lookup_scenario(job.scenario)
+    env = gym.make(job.env_id, reference=chosen.reference(), **job.options)
+    policy = make_policy(job.controller, env)
+    metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
+    episode = rollout(env, policy, job.seed, metadata=metadata)
+    metrics = score(episode, step=step_of(episode) if chosen.step_metrics else None)
+    settings = {"preview": env.unwrapped.reference_preview, **job.extra}  # type: ignore[attr-defined]
+    return {**metadata, **settings, **metrics}, (episode if job.keep_trace else None)
+
+
+def limit_blas_threads() -> None:
+    """One BLAS thread in this process: the matrices here are a few dozen wide, so more threads only contend.
+
+    With two busy worker processes a 5x5 ``expm`` took 7.7 ms with two
+    OpenBLAS threads against 41 us with one. Called by the scripts' ``main``
+    and by every worker process at start, never at import.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")  # for processes started from this one
+
+
+def run_episodes(
+    jobs: Sequence[Job], make_policy: PolicyFactory, workers: int = 1, progress: str | None = None, label: Callable[[str], str] = str
+) -> Iterator[tuple[dict[str, Any], Episode | None]]:
+    """:func:`run_episode` for every job, here or in ``workers`` processes; yields each result as it finishes.
+
+    Parameters
+    ----------
+    jobs : sequence of Job
+    make_policy : PolicyFactory
+        Must pickle (a module-level function, or a ``functools.partial`` of one) when ``workers > 1``.
+    workers : int
+        Processes; 1 runs in this process.
+    progress : str, optional
+        Label of a progress bar on stderr; none if None.
+    label : callable
+        Display name of a controller spec, for the progress bar.
+
+    Yields
+    ------
+    row : dict
+    episode : Episode or None
+    """
+    bar = None if progress is None else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    try:
+        if workers == 1:
+            for job in jobs:
+                result = run_episode(job, make_policy)
+                _advance(bar, result[0], label)
+                yield result
+            return
+        with ProcessPoolExecutor(max_workers=workers, initializer=limit_blas_threads) as pool:
+            for future in as_completed([pool.submit(run_episode, job, make_policy) for job in jobs]):
+                result = future.result()
+                _advance(bar, result[0], label)
+                yield result
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _advance(bar: tqdm[Any] | None, row: Mapping[str, Any], label: Callable[[str], str]) -> None:
+    if bar is not None:
+        bar.set_postfix_str(f"{row['env']} {row['scenario']} {label(row['controller'])} seed {row['seed']}", refresh=False)
+        bar.update()
+
+
+def sweep_cells(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Mean NRMSE and violating fraction per env, controller, axis and level of a mismatch sweep (over scenarios and seeds).
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        Rows of :func:`mismatch_jobs`' episodes.
+
+    Returns
+    -------
+    list of dict
+        ``env, controller, axis, level, n, nrmse_pct, violation_fraction``.
+    """
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
+    for row in rows:
+        groups[(row["env"], row["controller"], row["axis"], row["level"])].append(row)
+    cells = []
+    for (env_id, controller, axis, level), members in groups.items():
+        cells.append({
+            "env": env_id, "controller": controller, "axis": axis, "level": level, "n": len(members),
+            "nrmse_pct": float(np.mean([m["nrmse_pct"] for m in members])),
+            "violation_fraction": float(np.mean([worst_violation(m) for m in members])),
+        })  # fmt: skip
+    return cells
+
+

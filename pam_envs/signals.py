@@ -1,0 +1,61 @@
+"""The one name registry of signals: the names ``reference=`` and ``disturbance=`` accept.
+
+Envs resolve a name here (``gym.make("PAM-v0", reference="steps")``) and so
+does the evaluator's scenario registry (:mod:`pam_envs.evaluation.scenarios`):
+one list of names for both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from numpy.typing import ArrayLike
+
+from pam_envs.emg import EMGReference
+from pam_envs.references import ArrayReference, RandomReference, ReferenceGenerator, Sine, Step, Steps
+
+__all__ = ["REFERENCES", "make_reference"]
+
+REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
+    "step": Step,
+    "steps": Steps,
+    "sine": Sine,
+    "random": RandomReference,
+    "emg": EMGReference,
+    "emg-file": EMGReference.from_file,
+}
+"""Signal names, each with the generator of its default settings.
+
+``"emg"`` is simulated EMG through the processing chain; ``"emg-file"`` the
+shipped 12 s NinaPro-style recording through the same chain.
+"""
+
+
+def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGenerator:
+    """Resolve a signal option: a name in :data:`REFERENCES`, a generator, or an array.
+
+    Parameters
+    ----------
+    value : str, ReferenceGenerator or array_like
+        A name (its default generator), a generator (returned as is), or
+        samples in physical units (an :class:`~pam_envs.references.ArrayReference`).
+
+    Returns
+    -------
+    ReferenceGenerator
+        The generator the env draws each episode's signal from.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name; the message lists the valid names.
+    """
+    if isinstance(value, ReferenceGenerator):
+        return value
+    if isinstance(value, str):
+        try:
+            factory = REFERENCES[value]
+        except KeyError:
+            raise ValueError(f"unknown reference {value!r}; valid names are {sorted(REFERENCES)}") from None
+        return factory()
+    return ArrayReference(value)
