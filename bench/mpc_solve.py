@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -23,9 +22,10 @@ import osqp
 from scipy import sparse
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers import MPCPolicy
-from controllers._base import LinearPolicy
+from controllers import LinearPolicy, MPCPolicy, SolveInfo
+from controllers.mpc.solvers import OSQP_SETTINGS
 
+NO_INFO: SolveInfo = {"solve_time": 0.0, "status": "", "iterations": 0, "fallback": None}
 SCENARIOS = {
     "DCMotor-v0": dict(reference="steps", duration=1.0),
     "PAM-v0": dict(reference="steps", limits={"voltage_rate": 20.0}, duration=5.0),
@@ -37,14 +37,14 @@ class NaiveOSQP(LinearPolicy):
 
     def __init__(self, mpc: MPCPolicy) -> None:
         super().__init__(mpc.plant, mpc.limits, mpc.observation_layout)
-        self.qp, self.settings = mpc._observation_qp, mpc.solver_settings
+        self.qp, self.settings = mpc.nominal.observation_qp, {**OSQP_SETTINGS, **mpc.settings.solver_settings}
 
-    def _action(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
         q, low, high = self.qp.vectors(observation)
         solver = osqp.OSQP()
         solver.setup(sparse.triu(self.qp.hessian, format="csc"), q, self.qp.constraint_matrix, low, high, **self.settings)
         result = solver.solve(raise_error=False)
-        return self.to_action(self.plant.u_op + result.x[: self.plant.n_inputs] * self._u_half), {}
+        return self.to_action(self.plant.u_op + result.x[: self.plant.n_inputs] * self.u_half), NO_INFO
 
 
 class ClosedForm(LinearPolicy):
@@ -52,13 +52,13 @@ class ClosedForm(LinearPolicy):
 
     def __init__(self, mpc: MPCPolicy) -> None:
         super().__init__(mpc.plant, mpc.limits, mpc.observation_layout)
-        qp = mpc._observation_qp
+        qp = mpc.nominal.observation_qp
         n = self.plant.n_inputs
         solve = -np.linalg.solve(qp.hessian.toarray(), np.hstack([qp.linear_map, qp.linear0[:, None]]))[:n]
-        self._gain, self._offset = solve[:, :-1], solve[:, -1] + mpc._action_op
+        self._gain, self._offset = solve[:, :-1], solve[:, -1] + mpc.nominal.action_op
 
-    def _action(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        return self._offset + self._gain @ observation, {}
+    def act(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
+        return self._offset + self._gain @ observation, NO_INFO
 
 
 def psd_root(matrix: np.ndarray) -> np.ndarray:
@@ -80,7 +80,7 @@ class CvxpyDPP(LinearPolicy):
         self.x0, self.u_prev, self.r = cp.Parameter(nx), cp.Parameter(nu), cp.Parameter(plant.n_outputs)
         # Inputs normalized by half their range, as MPCPolicy does: OSQP needs that scaling to converge.
         self.u_normalized = cp.Variable((p, nu))
-        self.u = self.u_normalized @ np.diag(self._u_half)
+        self.u = self.u_normalized @ np.diag(self.u_half)
         x = cp.Variable((p + 1, nx))
         xs, us = state_gain @ self.r, input_gain @ self.r
         # sum_squares of a square root keeps the problem DPP (quad_form of a parametric argument is not).
@@ -106,13 +106,13 @@ class CvxpyDPP(LinearPolicy):
         if not self.problem.is_dpp():
             raise RuntimeError("the cvxpy peer must be DPP, or it recompiles at every solve")
 
-    def _action(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(self, index: int, observation: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
         x, u_prev, reference = self.split(observation)
         self.x0.value = x - self.plant.x_op
         self.u_prev.value = u_prev - self.plant.u_op
         self.r.value = reference[0] - self.plant.y_op
         self.problem.solve(solver="OSQP", warm_start=True, eps_abs=1e-6, eps_rel=1e-6, polishing=False, max_iter=10000)
-        return self.to_action(self.plant.u_op + self.u_normalized.value[0] * self._u_half), {}
+        return self.to_action(self.plant.u_op + self.u_normalized.value[0] * self.u_half), NO_INFO
 
 
 def episode_times(env_id: str, policy: LinearPolicy, seed: int = 0) -> tuple[np.ndarray, float]:

@@ -32,8 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def generic_adaptive(env: gym.Env) -> AdaptiveMPCPolicy:
-    policy = AdaptiveMPCPolicy.from_env(env)
-    policy._recondenser = None  # every step through build_qp
+    policy = AdaptiveMPCPolicy.from_env(env, recondense=False)  # every step through build_qp
     return policy
 
 

@@ -5,6 +5,7 @@ spec string (``"mpc"``, ``"lqr-of"``, ``"sb3:PATH"``, ...): the policy
 factory the evaluator takes.
 """
 
+from controllers._base import LinearPolicy, SolveInfo
 from controllers.estimation import DisturbanceEstimator
 from controllers.identification import KoopmanModel
 from controllers.lqr import LQRPolicy, dlqr
@@ -20,12 +21,14 @@ __all__ = [
     "KoopmanMPCPolicy",
     "KoopmanModel",
     "LQRPolicy",
+    "LinearPolicy",
     "MPCPolicy",
     "MPCSettings",
     "MPCSolveError",
     "PIDPolicy",
     "SB3Policy",
     "ScheduledMPCPolicy",
+    "SolveInfo",
     "display_name",
     "dlqr",
     "make_policy",

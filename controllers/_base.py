@@ -166,7 +166,8 @@ class LinearPolicy(ABC):
         self._state, self._u_prev, self._reference = inner["state"], inner["u_prev"], inner["reference"]
         self._internal_size = self.observation_size if observer is None else nx + nu + width
         self._u_low, self._u_high = limits.input_lower, limits.input_upper
-        self._u_half = 0.5 * (limits.input_upper - limits.input_lower)
+        self.u_half = 0.5 * (limits.input_upper - limits.input_lower)
+        """Half the actuator range per input: one unit of normalized action."""
         self.diagnostics: list[SolveInfo] = []
 
     @abstractmethod
@@ -239,7 +240,7 @@ class LinearPolicy(ABC):
         ndarray, shape (nu,)
             ``2 (u - u_min) / (u_max - u_min) - 1``.
         """
-        return (u - self._u_low) / self._u_half - 1.0
+        return (u - self._u_low) / self.u_half - 1.0
 
     def selection(self) -> NDArray[np.float64]:
         """The matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}]`` for the observation :meth:`act` sees.

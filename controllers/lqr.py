@@ -117,7 +117,7 @@ class LQRPolicy(LinearPolicy):
         law[:, :nx] = -self.gain
         law[:, nx + nu : nx + nu + ny] = self.reference_gain
         u_offset = plant.u_op + self.gain @ plant.x_op - self.reference_gain @ plant.y_op
-        self._action_gain = (law / self._u_half[:, None]) @ self.selection()
+        self._action_gain = (law / self.u_half[:, None]) @ self.selection()
         self._action_offset = self.to_action(u_offset)
 
     @classmethod

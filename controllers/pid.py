@@ -17,7 +17,10 @@ if TYPE_CHECKING:
     from controllers._base import EnvLike
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["PIDPolicy", "simc_gains"]
+__all__ = ["DERIVATIVE_FILTER", "PIDPolicy", "simc_gains"]
+
+DERIVATIVE_FILTER = 10.0
+"""Default ``N`` of the derivative filter: its time constant is ``Td / N``."""
 
 
 def simc_gains(plant: LinearPlant) -> tuple[float, float, float]:
@@ -104,7 +107,7 @@ class PIDPolicy(LinearPolicy):
         kp: float | None = None,
         ki: float | None = None,
         kd: float | None = None,
-        derivative_filter: float = 10.0,
+        derivative_filter: float = DERIVATIVE_FILTER,
     ) -> None:
         # A state observer only when the observation holds the outputs alone: PID needs just y.
         super().__init__(plant, limits, observation_layout, make_observer(plant, observation_layout, False))
@@ -135,7 +138,7 @@ class PIDPolicy(LinearPolicy):
         self._memory: dict[int, dict[str, float]] = {}
 
     @classmethod
-    def from_env(cls, env: EnvLike, *, kp: float | None = None, ki: float | None = None, kd: float | None = None, derivative_filter: float = 10.0) -> PIDPolicy:
+    def from_env(cls, env: EnvLike, *, kp: float | None = None, ki: float | None = None, kd: float | None = None, derivative_filter: float = DERIVATIVE_FILTER) -> PIDPolicy:
         """Build from an env's nominal model.
 
         Parameters

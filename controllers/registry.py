@@ -133,6 +133,7 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
             raise ValueError(f"agent {path} was trained on {saved['env']}, not {env_id}")
         if saved.get("preview", 1) != preview:
             raise ValueError(f"agent {path} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
+    SB3Policy.load(path)  # a file that is not an SB3 model fails here, before any episode runs
 
 
 def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, agents: bool = True, root: str | Path = ".") -> list[str]:
@@ -164,7 +165,8 @@ def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, 
     ------
     ValueError
         For an unknown name, a controller the env cannot run, a missing model
-        or agent file, or an agent trained on another env or preview; the message says how to fix it.
+        or agent file, an agent file that does not load, or an agent trained
+        on another env or preview; the message says how to fix it.
     """
     nonlinear = has_nonlinear_model(gym.make(env_id))
     specs = list(requested)

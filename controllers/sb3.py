@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["ALGORITHMS", "SB3Policy"]
+__all__ = ["ALGORITHMS", "SB3Policy", "algorithm_class"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
 

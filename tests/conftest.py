@@ -6,7 +6,7 @@ import pam_envs  # noqa: F401  (registers the ids)
 ENV_IDS = ["DCMotor-v0", "PAM-v0"]
 ALL_ENV_IDS = [*ENV_IDS, "PAMNonlinear-v0"]
 """Every registered id; the generic env-contract tests run on each (ENV_IDS: the linear ones, which have presets)."""
-PRESETS = ["default", "seed"]
+PRESETS = ["default", "report"]
 
 
 @pytest.fixture(params=[(i, p) for i in ENV_IDS for p in PRESETS], ids=lambda v: f"{v[0]}-{v[1]}")

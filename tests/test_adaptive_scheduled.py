@@ -4,9 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers.adaptive import AdaptiveMPCPolicy
+from controllers.mpc import AdaptiveMPCPolicy
 from controllers.mpc import MPCPolicy
-from controllers.scheduled import ScheduledMPCPolicy
+from controllers.mpc import MPCSettings, ScheduledMPCPolicy
 from pam_envs import Step
 from pam_envs.evaluation import rollout
 
@@ -48,7 +48,7 @@ def test_adaptive_mpc_updates_osqp_matrices_in_place():
     rollout(env, policy, seed=0)
     solver = policy._solvers[0]
     workspace = solver._osqp
-    assert solver.source is policy._designs[0].observation_qp and solver.source is not policy._observation_qp, "the local model was loaded"
+    assert solver.source is policy._designs[0].observation_qp and solver.source is not policy.nominal.observation_qp, "the local model was loaded"
     assert solver.resetups == 0 and solver._osqp is workspace
 
 
@@ -59,12 +59,12 @@ def test_fast_recondensed_qp_equals_the_generic_build():
     checked = 0
     while checked < 10:
         state = [rng.uniform(0.005, 0.06), rng.uniform(-0.1, 0.1), rng.uniform(1.0, 6.0)]
-        plant = env.unwrapped.linearize(state, [rng.uniform(0, 10)])
+        plant = env.unwrapped.params.linearize(state, [rng.uniform(0, 10)])
         try:
-            generic = MPCPolicy._design(policy, plant).observation_qp
+            generic = MPCPolicy.design(policy, plant).observation_qp
         except ValueError:  # a slack muscle: no steady state to track
             continue
-        fast = policy._design(plant).observation_qp
+        fast = policy.design(plant).observation_qp
         np.testing.assert_allclose(fast.hessian.toarray(), generic.hessian.toarray(), rtol=1e-12, atol=1e-12 * abs(generic.hessian).max())
         np.testing.assert_array_equal(fast.constraint_matrix.toarray(), generic.constraint_matrix.toarray())
         for name in ("linear0", "linear_map", "lower0", "lower_map", "upper0", "upper_map"):
@@ -124,9 +124,9 @@ def test_scheduled_mpc_with_one_model_everywhere_is_plain_mpc():
     plant = env.unwrapped.plant
     shifted = relinearized(plant)(plant.x_op, plant.u_op + 1.0)  # the same model about the 6 V equilibrium
     assert shifted.x_op[0] > plant.x_op[0]
-    weights = env.unwrapped.params.mpc_weights
-    options = dict(horizon=10, control_horizon=3, q=weights.state, r=weights.input, solver="daqp")
-    scheduled = ScheduledMPCPolicy([plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, schedule="contraction", **options)
+    weights = env.unwrapped.params.tuning.mpc
+    settings = MPCSettings(horizon=10, control_horizon=3, q=weights.state, r=weights.input, solver="daqp")
+    scheduled = ScheduledMPCPolicy([plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, settings, schedule="contraction")
     plain = MPCPolicy.from_env(env, solver="daqp")
     np.testing.assert_allclose(actions_of(scheduled, gym.make("PAM-v0", reference="random")), actions_of(plain, env), atol=1e-7)
 

@@ -50,11 +50,11 @@ def test_rest_with_zero_voltage_stays_at_rest():
     np.testing.assert_array_equal(info["state"], [0.0, 0.0])
 
 
-def test_seed_preset_has_the_report_values():
-    p = DCMotorParams.seed()
+def test_report_preset_has_the_report_values():
+    p = DCMotorParams.report()
     assert (p.resistance, p.inductance, p.machine_constant, p.inertia, p.friction) == (0.705, 0.00905, 3.9, 2.0, 0.0963)
     assert (p.dt, p.voltage_limit, p.current_limit) == (0.004, 1e4, 1e4)
-    env = gym.make("DCMotor-v0", params="seed")
+    env = gym.make("DCMotor-v0", params="report")
     assert env.unwrapped.episode_steps == 50
 
 
@@ -71,7 +71,7 @@ def test_inverted_reference_range_raises():
 
 
 def test_unknown_preset_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown preset 'report' for DCMotorParams; valid presets are \['default', 'seed'\]"):
-        gym.make("DCMotor-v0", params="report")
+    with pytest.raises(ValueError, match=r"unknown preset 'seed' for DCMotorParams; valid presets are \['default', 'report'\]"):
+        gym.make("DCMotor-v0", params="seed")
     with pytest.raises(TypeError, match=r"`params` must be a DCMotorParams or a preset name"):
         gym.make("DCMotor-v0", params=3)

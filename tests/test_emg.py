@@ -5,7 +5,9 @@ import scipy.io
 from scipy import signal
 
 from pam_envs import EMGProcessing, EMGReference
-from pam_envs.emg import EMG_RATE, SAMPLE_RECORDING, load_recording, plot_emg_chain, process, simulate_activation, simulate_emg
+from pam_envs.emg import EMG_RATE, process, simulate_activation, simulate_emg
+from pam_envs.evaluation.plots import plot_emg_chain
+from pam_envs.recordings import SAMPLE_RECORDING, load_recording
 
 MEAN_ABS = np.sqrt(2 / np.pi)  # envelope of unit-variance EMG at full activation
 
@@ -162,9 +164,9 @@ def test_a_recording_shorter_than_an_episode_is_rejected(tmp_path):
         env.reset(seed=0)
 
 
-def test_seed_preset_is_three_sinc_bursts_in_range():
-    _, spec = spec_of("PAM-v0", params="seed")
-    chain = EMGReference(source="seed").chain(spec, np.random.default_rng(0))
+def test_report_source_is_three_sinc_bursts_in_range():
+    _, spec = spec_of("PAM-v0", params="report")
+    chain = EMGReference(source="report").chain(spec, np.random.default_rng(0))
     assert chain.reference.min() >= -1 and chain.reference.max() <= 1
     peaks, _ = signal.find_peaks(np.abs(chain.true_activation[:, 0]), height=0.5)
     assert len(peaks) == 3
@@ -190,5 +192,5 @@ def test_bad_processing_settings_raise(kwargs, message):
 
 
 def test_unknown_source_raises():
-    with pytest.raises(ValueError, match=r"EMGReference source must be 'simulated', 'seed' or an EMGRecording, got 'ninapro'"):
+    with pytest.raises(ValueError, match=r"EMGReference source must be 'simulated', 'report' or an EMGRecording, got 'ninapro'"):
         EMGReference(source="ninapro")

@@ -114,7 +114,7 @@ def test_controllers_track_from_the_outputs_alone(name):
     stiffer = dataclasses.replace(PAMParams(), stiffness=1.2 * PAMParams().stiffness)
     env = gym.make("PAM-v0", observe="output", reference=np.full(2000, 0.045), duration=5.0, simulated_params=stiffer)
     policy = cls.from_env(env)
-    assert policy.estimator is not None, "an outputs-only observation switches the state estimator on"
+    assert policy.observer is not None, "an outputs-only observation switches the state observer on"
     assert abs(final_error(env, policy)) < 0.005 * (0.045 - 0.0351)
 
 

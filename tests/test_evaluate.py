@@ -1,42 +1,58 @@
 import csv
 import json
 import os
+import re
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 import evaluate
+from controllers.registry import display_name, shipped_agents
+from pam_envs.evaluation import sweep
 
 TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2", "--no-agents"]
+
+
+def read_csv(path):
+    with open(path) as stream:
+        return list(csv.DictReader(stream))
 
 
 def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
     code = evaluate.main([*TINY, "--output", str(tmp_path), "--run", "tiny"])
     assert code == 0
     folder = tmp_path / "tiny"
-    with open(folder / "episodes.csv") as stream:
-        rows = list(csv.DictReader(stream))
+    rows = read_csv(folder / "episodes.csv")
     assert len(rows) == 1 * 2 * 2 * 2
     assert {r["controller"] for r in rows} == {"lqr", "mpc"} and {r["seed"] for r in rows} == {"0", "1"}
     step_rows = [r for r in rows if r["scenario"] == "step"]
     assert all(np.isfinite(float(r["rise_time"])) for r in step_rows)
-    with open(folder / "summary.csv") as stream:
-        summary = list(csv.DictReader(stream))
+    summary = read_csv(folder / "summary.csv")
     assert any(r["metric"] == "nrmse_pct" for r in summary)
     meta = json.loads((folder / "summary.json").read_text())
     assert meta["arguments"]["seeds"] == 2 and "numpy" in meta["versions"] and meta["summary"]
     for name in ("tracking_PAM-v0_step.png", "tracking_PAM-v0_emg.png", "violations.png", "predict_time.png", "emg_chain_PAM-v0.png"):
         assert (folder / name).stat().st_size > 1000, name
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [], "no temporary files left"
     assert not (folder / "episodes.partial.jsonl").exists()
     assert "NRMSE" in capsys.readouterr().out
+
+
+def test_the_sweep_subcommand_and_plain_options_are_the_same_program():
+    assert evaluate.parse_args(TINY) == evaluate.parse_args(["sweep", *TINY])
+    assert evaluate.parse_args([]) == evaluate.EvaluateArgs(), "plain `python evaluate.py` runs the default sweep"
+    assert isinstance(evaluate.parse_args(["mismatch", *TINY]), evaluate.MismatchArgs)
+    assert isinstance(evaluate.parse_args(["reproduce-report"]), evaluate.ReportArgs)
 
 
 def test_workers_give_the_same_rows(tmp_path):
     assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "one"]) == 0
     assert evaluate.main([*TINY, "--no-plots", "--workers", "2", "--output", str(tmp_path), "--run", "two"]) == 0
+
     def rows(run):
-        with open(tmp_path / run / "episodes.csv") as stream:
-            return [{k: v for k, v in r.items() if not k.startswith("predict")} for r in csv.DictReader(stream)]
+        return [{k: v for k, v in r.items() if not k.startswith("predict")} for r in read_csv(tmp_path / run / "episodes.csv")]
+
     assert rows("one") == rows("two")
 
 
@@ -48,12 +64,11 @@ def test_workers_give_the_same_rows(tmp_path):
         (["--envs", "PAM-v0", "--controllers", "adaptive-mpc"], r"adaptive-mpc re-linearizes a nonlinear model; PAM-v0 has none"),
         (["--envs", "DCMotor-v0", "--controllers", "koopman-mpc"], r"koopman-mpc needs a Koopman model of DCMotor-v0 at .*models/DCMotor-v0/koopman.npz; fit one with `python fit_koopman.py --env DCMotor-v0"),
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
-        (["--scenarios", "ramp"], r"unknown scenario 'ramp'"),
+        (["--scenarios", "ramp"], r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file'\]"),
+        (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
     ],
 )
 def test_bad_requests_exit_with_code_2_and_write_nothing(tmp_path, capsys, arguments, message):
-    import re
-
     assert evaluate.main([*arguments, "--output", str(tmp_path / "out")]) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "out").exists()
@@ -68,15 +83,15 @@ def test_an_unwritable_output_folder_exits_with_code_2(tmp_path, capsys):
 
 def test_a_failed_sweep_leaves_no_half_written_results(tmp_path, monkeypatch):
     calls = {"n": 0}
-    original = evaluate.run_episode
+    original = sweep.run_episode
 
-    def failing(task, options, keep_trace):
+    def failing(job, make_policy):
         calls["n"] += 1
         if calls["n"] == 3:
             raise RuntimeError("simulated crash")
-        return original(task, options, keep_trace)
+        return original(job, make_policy)
 
-    monkeypatch.setattr(evaluate, "run_episode", failing)
+    monkeypatch.setattr(sweep, "run_episode", failing)
     with pytest.raises(RuntimeError, match="simulated crash"):
         evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "crash"])
     files = sorted(os.listdir(tmp_path / "crash"))
@@ -85,14 +100,13 @@ def test_a_failed_sweep_leaves_no_half_written_results(tmp_path, monkeypatch):
     assert len(lines) == 2 and json.loads(lines[0])["controller"] == "lqr", "finished episodes are kept"
 
 
-def test_reproduce_seed_writes_claims_and_figures(tmp_path, capsys):
-    assert evaluate.main(["--reproduce-seed", "--output", str(tmp_path), "--run", "seed"]) == 0
-    with open(tmp_path / "seed" / "claims.csv") as stream:
-        claims = {(r["experiment"], r["claim"]): r for r in csv.DictReader(stream)}
+def test_reproduce_report_writes_claims_and_figures(tmp_path):
+    assert evaluate.main(["reproduce-report", "--output", str(tmp_path), "--run", "report"]) == 0
+    claims = {(r["experiment"], r["claim"]): r for r in read_csv(tmp_path / "report" / "claims.csv")}
     assert {e for e, _ in claims} == {"S1", "S2", "S3", "S4", "S5", "S6", "S5*", "S6*"}
     holding = {e for (e, _), r in claims.items() if r["holds"] == "holds"}
     assert {"S1", "S2", "S3", "S4", "S5*", "S6*"} <= holding, claims
-    assert len(list((tmp_path / "seed").glob("fig*.png"))) == 6
+    assert len(list((tmp_path / "report").glob("fig*.png"))) == 6
 
 
 def test_env_options_reach_every_controller(tmp_path):
@@ -100,13 +114,14 @@ def test_env_options_reach_every_controller(tmp_path):
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "options"]) == 0
     meta = json.loads((tmp_path / "options" / "summary.json").read_text())
     assert meta["arguments"]["preview"] == 3 and meta["arguments"]["disturbance"] == "random"
-    options = evaluate.env_options(evaluate.parse_args(arguments), "PAM-v0")
-    assert options["parameter_spread"] == 0.1 and options["reference_preview"] == 3
+    assert {r["preview"] for r in read_csv(tmp_path / "options" / "episodes.csv")} == {"3"}
+    options = sweep.env_options("PAM-v0", preview=3, mismatch=0.1, noise=0.001, disturbance="random")
+    assert options["parameter_spread"] == 0.1 and options["reference_preview"] == 3 and options["disturbance"] == "random"
     assert options["measurement_noise"] == pytest.approx({"contraction": 6e-5, "pressure": 6e-3})
+    assert sweep.env_options("DCMotor-v0", disturbance="50")["disturbance"] == 50.0, "a number is a constant load"
 
 
 def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
-    import gymnasium as gym
     from stable_baselines3 import PPO
 
     model = PPO("MlpPolicy", gym.make("PAM-v0"), n_steps=64, batch_size=32, seed=0, device="cpu")
@@ -114,55 +129,49 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
     model.save(path)
     arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", f"sb3:{path}", "--seeds", "1", "--no-plots", "--no-agents"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sb3"]) == 0
-    with open(tmp_path / "sb3" / "episodes.csv") as stream:
-        rows = list(csv.DictReader(stream))
+    rows = read_csv(tmp_path / "sb3" / "episodes.csv")
     assert [r["controller"] for r in rows] == ["lqr", f"sb3:{path}"]
     assert float(rows[1]["nrmse_pct"]) > float(rows[0]["nrmse_pct"]), "an untrained agent tracks worse than LQR"
 
 
 @pytest.mark.parametrize("env_id", ["PAM-v0", "DCMotor-v0", "PAMNonlinear-v0"])
 def test_the_default_run_adds_and_scores_the_shipped_agents(tmp_path, env_id):
-    shipped = {evaluate.display_name(s) for s in evaluate.shipped_agents(env_id)}
+    shipped = {display_name(s) for s in shipped_agents(env_id, evaluate.ROOT)}
     assert "sb3:sac" in shipped
     arguments = ["--envs", env_id, "--scenarios", "emg", "--controllers", "mpc", "--seeds", "1", "--no-plots"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "shipped"]) == 0
-    with open(tmp_path / "shipped" / "episodes.csv") as stream:
-        rows = {evaluate.display_name(r["controller"]): float(r["nrmse_pct"]) for r in csv.DictReader(stream)}
+    rows = {display_name(r["controller"]): float(r["nrmse_pct"]) for r in read_csv(tmp_path / "shipped" / "episodes.csv")}
     assert set(rows) == {"mpc"} | shipped
     # The shipped agents track: within 10x of MPC's error on this episode (SAC measured 1.2x on the PAM, 3.5x on the motor).
     assert all(rows[name] < 10 * rows["mpc"] for name in shipped), rows
 
 
 def test_mismatch_sweep_writes_a_grid_and_heat_maps(tmp_path):
-    arguments = ["--sweep", "mismatch", "--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "mpc", "mpc-of", "--seeds", "1", "--no-agents"]
+    arguments = ["mismatch", "--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "mpc", "mpc-of", "--seeds", "1", "--no-agents"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sweep"]) == 0
-    with open(tmp_path / "sweep" / "sweep.csv") as stream:
-        rows = list(csv.DictReader(stream))
+    rows = read_csv(tmp_path / "sweep" / "sweep.csv")
     assert len(rows) == 4 * 5 * 2
     assert {r["axis"] for r in rows} == {"mass", "stiffness", "time_constant", "load"}
     nominal = [r for r in rows if float(r["level"]) == 0.0 and r["controller"] == "mpc"]
     assert len({r["nrmse_pct"] for r in nominal}) == 1, "every zero-perturbation cell is the nominal plant"
     assert (tmp_path / "sweep" / "sweep_PAM-v0.png").stat().st_size > 1000
-    assert evaluate.main(["--sweep", "grid", "--output", str(tmp_path)]) == 2
+    assert not (tmp_path / "sweep" / "episodes.partial.jsonl").exists()
 
 
 def test_the_nonlinear_env_gets_adaptive_scheduled_and_koopman_mpc_by_default(tmp_path):
     arguments = ["--envs", "PAMNonlinear-v0", "--scenarios", "emg", "--seeds", "1", "--no-agents", "--no-plots"]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "nonlinear"]) == 0
-    with open(tmp_path / "nonlinear" / "episodes.csv") as stream:
-        rows = {r["controller"]: r for r in csv.DictReader(stream)}
+    rows = {r["controller"]: r for r in read_csv(tmp_path / "nonlinear" / "episodes.csv")}
     assert set(rows) == {"lqr", "mpc", "pid", "adaptive-mpc", "scheduled-mpc", "koopman-mpc"}
     for name in ("adaptive-mpc", "scheduled-mpc", "koopman-mpc"):
         assert float(rows[name]["nrmse_pct"]) < float(rows["mpc"]["nrmse_pct"]), name
 
 
 def test_every_mismatch_axis_is_a_physical_parameter_of_its_env():
-    import gymnasium as gym
-
-    for env_id, axes in evaluate.MISMATCH_AXES.items():
+    for env_id, axes in sweep.MISMATCH_AXES.items():
         params = gym.make(env_id).unwrapped.params
         for axis in axes:
             assert axis == "load" or axis in params.uncertain_fields, (env_id, axis)
-            options = evaluate.mismatch_options(env_id, axis, 0.15, {})
+            options = sweep.mismatch_options(env_id, axis, 0.15, {})
             if axis != "load":
                 assert getattr(options["simulated_params"], axis) == pytest.approx(1.15 * getattr(params, axis))

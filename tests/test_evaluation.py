@@ -77,16 +77,17 @@ def test_summarize_gives_the_mean_inside_its_bootstrap_interval():
 def test_mpc_holds_an_active_current_limit_where_lqr_violates_it():
     counts = {}
     for name, cls in (("lqr", LQRPolicy), ("mpc", MPCPolicy)):
-        env = gym.make("DCMotor-v0", params="seed", reference=Step(level=91.0, time=0.02), limits={"current": 1000})
+        env = gym.make("DCMotor-v0", params="report", reference=Step(level=91.0, time=0.02), limits={"current": 1000})
         counts[name] = score(rollout(env, cls.from_env(env), seed=0))["current.violating_steps"]
     assert counts["mpc"] == 0 and counts["lqr"] > 0, counts
 
 
 def test_same_seed_same_rows():
-    import evaluate
+    from controllers import make_policy
+    from pam_envs.evaluation.sweep import Job, run_episode
 
-    task = ("PAM-v0", "emg", "mpc", 3)
-    first, _ = evaluate.run_episode(task, {}, keep_trace=False)
-    second, _ = evaluate.run_episode(task, {}, keep_trace=False)
+    job = Job("PAM-v0", "emg", "mpc", 3)
+    first, _ = run_episode(job, make_policy)
+    second, _ = run_episode(job, make_policy)
     timing = [k for k in first if k.startswith("predict")]
     assert {k: v for k, v in first.items() if k not in timing} == {k: v for k, v in second.items() if k not in timing}

@@ -5,7 +5,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers.koopman import KoopmanModel, KoopmanMPCPolicy, delay_windows, edmdc, random_input_trajectories
+from controllers.identification import KoopmanModel, delay_windows, edmdc
+from controllers.mpc import KoopmanMPCPolicy
+from fit_koopman import random_input_trajectories
 from controllers.mpc import MPCPolicy
 from pam_envs import PAMParams
 from pam_envs.evaluation import rollout, score
@@ -99,7 +101,6 @@ def test_policy_delay_window_matches_delay_windows():
     env = gym.make("PAMNonlinear-v0", reference="step", duration=3.0)
     model = KoopmanModel.fit(random_input_trajectories(env, 2, seed=0), 0.01, n_centers=8, delays=2, ridge=1e-9)
     policy = KoopmanMPCPolicy.from_env(env, model)
-    policy._grow(1)
     rng = np.random.default_rng(0)
     states, inputs = rng.normal(size=(6, 3)), rng.normal(size=(6, 1))
     windows = [policy.window(0, states[k], inputs[k]) for k in range(6)]  # inputs[k] is the u_prev seen with states[k]

@@ -35,7 +35,7 @@ def test_dlqr_matches_python_control(env_id):
 
 
 def test_tracking_law_equals_the_reports_pregain():
-    env, plant = model("DCMotor-v0", "seed")
+    env, plant = model("DCMotor-v0", "report")
     policy = LQRPolicy.from_env(env)
     closed = plant.ad - plant.bd @ policy.gain
     dc_gain = plant.c @ np.linalg.solve(np.eye(2) - closed, plant.bd)
@@ -52,7 +52,7 @@ def test_lqr_reaches_a_constant_reference_without_offset():
 
 
 def test_seed_preset_weights_are_the_reports():
-    env = gym.make("PAM-v0", params="seed")
+    env = gym.make("PAM-v0", params="report")
     policy = LQRPolicy.from_env(env)
     np.testing.assert_array_equal(np.diag(policy.q), [1e4, 10, 100])
     np.testing.assert_array_equal(policy.r, [[1.0]])

@@ -31,7 +31,7 @@ def sample_observations(env, n, seed, scale=1.0):
 @pytest.mark.parametrize("horizon", [1, 5, 30])
 @pytest.mark.parametrize("solver, formulation", COMBINATIONS)
 def test_unconstrained_mpc_with_lqr_terminal_cost_equals_lqr(horizon, solver, formulation):
-    env = gym.make("DCMotor-v0", params="seed")  # |u| <= 1e4 V: inactive on these states
+    env = gym.make("DCMotor-v0", params="report")  # |u| <= 1e4 V: inactive on these states
     mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, terminal_cost="lqr", state_constraints="none", solver=solver, formulation=formulation)
     lqr = LQRPolicy.from_env(env)
     for obs in sample_observations(env, n=20, seed=0, scale=0.002):
@@ -158,7 +158,7 @@ def test_soft_constraints_on_osqp_warn():
 
 
 def step_episode(policy_factory, limits=None):
-    env = gym.make("DCMotor-v0", params="seed", reference=Step(level=91.0, time=0.02), limits=limits)
+    env = gym.make("DCMotor-v0", params="report", reference=Step(level=91.0, time=0.02), limits=limits)
     policy = policy_factory(env)
     obs, _ = env.reset(seed=0)
     currents, speeds, done = [], [], False

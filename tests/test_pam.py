@@ -39,11 +39,11 @@ def test_constant_input_reaches_the_dc_gain(voltage):
     assert info["state"][1] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_seed_preset_has_the_report_values():
-    p = PAMParams.seed()
+def test_report_preset_has_the_report_values():
+    p = PAMParams.report()
     assert (p.mass, p.damping, p.stiffness, p.regulator_gain, p.time_constant) == (0.03, 0.5, 0.04, 0.6, 0.05)
     assert p.force_gain == pytest.approx(2000 * 3.14e-4)
-    env = gym.make("PAM-v0", params="seed")
+    env = gym.make("PAM-v0", params="report")
     lim = env.unwrapped.limits
     np.testing.assert_array_equal(lim.state_upper, [1, 1000, 1000])
     np.testing.assert_array_equal([lim.input_lower[0], lim.input_upper[0]], [-6000, 6000])
@@ -64,5 +64,5 @@ def test_inverted_bounds_raise_naming_field(field):
 
 
 def test_unknown_preset_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"valid presets are \['default', 'seed'\]"):
+    with pytest.raises(ValueError, match=r"valid presets are \['default', 'report'\]"):
         gym.make("PAM-v0", params="festo")

@@ -120,7 +120,7 @@ def test_linearization_off_equilibrium_keeps_the_drift():
 )
 def test_linearization_outside_the_model_range_raises(state, u, message):
     with pytest.raises(ValueError, match=message):
-        gym.make("PAMNonlinear-v0").unwrapped.linearize(state, [u])
+        gym.make("PAMNonlinear-v0").unwrapped.params.linearize(state, [u])
 
 
 def test_end_stops_hold_the_contraction():

@@ -7,9 +7,9 @@ from pam_envs.plant import zoh
 
 PARAMS = {
     "dc-default": DCMotorParams(),
-    "dc-seed": DCMotorParams.seed(),
+    "dc-report": DCMotorParams.report(),
     "pam-default": PAMParams(),
-    "pam-seed": PAMParams.seed(),
+    "pam-report": PAMParams.report(),
 }
 
 

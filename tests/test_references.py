@@ -2,33 +2,18 @@ import numpy as np
 import pytest
 
 from pam_envs.references import (
-    REFERENCES,
     ArrayReference,
     RandomReference,
     ReferenceSpec,
     Sine,
     Step,
     Steps,
-    make_reference,
     rate_limit,
 )
 
 
 def spec(n=1001, dt=0.01, low=0.005, high=0.055, start=0.0351, max_rate=0.1):
     return ReferenceSpec(n, dt, np.array([low]), np.array([high]), np.array([start]), np.array([max_rate]))
-
-
-@pytest.mark.parametrize("name", sorted(REFERENCES))
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_named_references_stay_in_range_and_are_reproducible(name, seed):
-    generator = make_reference(name)
-    a = generator.generate(spec(), np.random.default_rng(seed))
-    b = generator.generate(spec(), np.random.default_rng(seed))
-    c = generator.generate(spec(), np.random.default_rng(seed + 100))
-    assert a.shape == (1001, 1)
-    assert a.min() >= 0.005 and a.max() <= 0.055, (a.min(), a.max())
-    np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, c)
 
 
 def test_random_reference_respects_its_rate_limit_and_starts_at_the_start_value():

@@ -81,7 +81,7 @@ def test_different_seeds_give_different_episodes(env_id):
     references_b = np.array([info["reference"] for _, _, info in b])
     assert not np.allclose(references_a, references_b)
     assert not np.allclose(a[-1][2]["disturbance"], b[-1][2]["disturbance"])
-    assert not np.allclose(env.unwrapped.simulated_plant.a, gym.make(env_id).unwrapped.plant.a)
+    assert not np.allclose(env.unwrapped.simulated_params.plant().a, gym.make(env_id).unwrapped.plant.a)
 
 
 @pytest.mark.parametrize("env_id", ALL_ENV_IDS)
@@ -142,7 +142,7 @@ def test_pam_lower_bound_violation_and_rate_violation():
 
 
 def test_limits_override_is_monitored_and_rendered_in_violations():
-    env = gym.make("DCMotor-v0", params="seed", limits={"current": 1000})
+    env = gym.make("DCMotor-v0", params="report", limits={"current": 1000})
     assert env.unwrapped.limits.state_upper[0] == 1000
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))  # 1e4 V on a motor at rest
@@ -150,7 +150,7 @@ def test_limits_override_is_monitored_and_rendered_in_violations():
 
 
 def test_terminate_on_violation_ends_the_episode():
-    env = gym.make("DCMotor-v0", params="seed", limits={"current": 10}, terminate_on_violation=True)
+    env = gym.make("DCMotor-v0", params="report", limits={"current": 10}, terminate_on_violation=True)
     env.reset(seed=0)
     _, _, terminated, truncated, _ = env.step(np.array([1.0], dtype=np.float32))
     assert terminated is True and truncated is False
@@ -202,7 +202,7 @@ def test_mismatch_changes_the_simulated_plant_but_not_the_nominal_one():
     env = gym.make("PAM-v0", parameter_spread=0.2)
     nominal = env.unwrapped.plant.a.copy()
     env.reset(seed=0)
-    simulated = env.unwrapped.simulated_plant
+    simulated = env.unwrapped.simulated_params.plant()
     np.testing.assert_array_equal(env.unwrapped.plant.a, nominal)
     ratio = simulated.a[1, 0] / nominal[1, 0]  # k/m with k and m each within 20 %
     assert ratio != 1.0 and 0.8 / 1.2 <= ratio <= 1.2 / 0.8
@@ -223,7 +223,7 @@ def test_measurement_noise_perturbs_the_observation_only():
 
 
 def test_given_steps_reference_is_followed_exactly():
-    env = gym.make("PAM-v0", params="seed", reference=Steps(levels=[1, 0.25, 0.7], interval=0.14, start_time=1.0))
+    env = gym.make("PAM-v0", params="report", reference=Steps(levels=[1, 0.25, 0.7], interval=0.14, start_time=1.0))
     env.reset(seed=0)
     refs = [env.step(np.zeros(1, dtype=np.float32))[4]["reference"][0] for _ in range(70)]
     times = np.arange(1, 71) * 0.02
@@ -240,7 +240,7 @@ def test_reset_reference_option_overrides_for_one_episode():
 
 
 def test_unknown_reference_name_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown reference 'emgg'; valid names are \['emg', 'random', 'sine', 'step', 'steps'\]"):
+    with pytest.raises(ValueError, match=r"unknown reference 'emgg'; valid names are \['emg', 'emg-file', 'random', 'sine', 'step', 'steps'\]"):
         gym.make("PAM-v0", reference="emgg")
 
 
@@ -335,7 +335,7 @@ def test_simulated_params_set_the_true_plant_and_must_match_the_plant_type():
 
     stiffer = PAMParams(stiffness=20000.0)
     env = gym.make("PAM-v0", simulated_params=stiffer)
-    assert env.unwrapped.simulated_plant.a[1, 0] == pytest.approx(-20000.0 / 40.0)
+    assert env.unwrapped.simulated_params.plant().a[1, 0] == pytest.approx(-20000.0 / 40.0)
     assert env.unwrapped.plant.a[1, 0] == pytest.approx(-16461.0 / 40.0), "controllers keep the nominal model"
     with pytest.raises(TypeError, match=r"`simulated_params` must be a PAMParams like `params`, got DCMotorParams"):
         gym.make("PAM-v0", simulated_params=DCMotorParams())

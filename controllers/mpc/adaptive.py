@@ -170,6 +170,9 @@ class AdaptiveMPCPolicy(MPCPolicy):
         model's range; measurement noise can leave it). None: no clipping.
     min_gain_ratio : float
         Smallest accepted local DC gain as a fraction of the nominal one.
+    recondense : bool
+        Re-condense the QP fast where the settings allow; False builds every
+        step's QP with the generic :func:`~controllers.mpc.qp.build_qp` (the same QP, slower: for checks and benchmarks).
 
     Attributes
     ----------
@@ -194,6 +197,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
         linearize: Linearize,
         state_range: tuple[ArrayLike, ArrayLike] | None = None,
         min_gain_ratio: float = 0.2,
+        recondense: bool = True,
     ) -> None:
         if "state" not in observation_layout:
             raise ValueError("AdaptiveMPCPolicy linearizes at the measured state: make the env with observe='state'")
@@ -209,14 +213,14 @@ class AdaptiveMPCPolicy(MPCPolicy):
         self._nominal_gain = _dc_gain(plant)
         self._designs: dict[int, MPCDesign] = {}
         s = self.settings
-        fast = s.formulation == "condensed" and s.terminal_cost == "none" and s.state_constraints in ("hard", "none")
+        fast = recondense and s.formulation == "condensed" and s.terminal_cost == "none" and s.state_constraints in ("hard", "none")
         self._recondenser = _Recondenser(self) if fast else None
         self.skipped = 0
 
     @classmethod
     def from_env(  # type: ignore[override]
         cls, env: EnvLike, settings: MPCSettings | None = None, *, linearize: Linearize | None = None, state_range: tuple[ArrayLike, ArrayLike] | None = None,
-        min_gain_ratio: float = 0.2, offset_free: bool = False, **overrides: Any,
+        min_gain_ratio: float = 0.2, recondense: bool = True, offset_free: bool = False, **overrides: Any,
     ) -> AdaptiveMPCPolicy:  # fmt: skip
         """Build from an env whose params can ``linearize`` (``PAMNonlinear-v0``).
 
@@ -230,7 +234,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
             The local linearization; the env params' ``linearize`` by default.
         state_range : (array_like, array_like), optional
             The box to clip the state into; the params' ``state_range`` (end stops and pressure range) by default.
-        min_gain_ratio : float
+        min_gain_ratio, recondense
             As the constructor.
         offset_free : bool
             Refused: the local models track without offset at equilibria.
@@ -259,7 +263,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
         if state_range is None and hasattr(params, "state_range"):
             state_range = params.state_range  # type: ignore[union-attr]
         plant, limits, layout, _ = env_model(env)
-        return cls(plant, limits, layout, settings_for(params, settings, overrides), linearize=linearize, state_range=state_range, min_gain_ratio=min_gain_ratio)
+        return cls(plant, limits, layout, settings_for(params, settings, overrides), linearize=linearize, state_range=state_range, min_gain_ratio=min_gain_ratio, recondense=recondense)
 
     def reset_memory(self, index: int) -> None:
         """Forget env ``index``'s plan and local model.

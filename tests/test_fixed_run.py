@@ -1,0 +1,66 @@
+"""A fixed run's numbers must not move: ``episodes.csv`` against the one stored before the redesign.
+
+``tests/data/fixed_run_episodes.csv`` was written by evaluate.py at commit
+34ea6d0 (before the evaluator became a package): DCMotor-v0, PAM-v0 and
+PAMNonlinear-v0, scenarios step and emg, every controller each env can run
+plus the shipped agents, seeds 0-2. Timing columns are not compared.
+"""
+
+import csv
+import math
+
+import pytest
+
+import evaluate
+from controllers.registry import display_name
+
+STORED = "tests/data/fixed_run_episodes.csv"
+RUNS = {
+    "linear": ["--envs", "DCMotor-v0", "PAM-v0", "--controllers", "lqr", "mpc", "pid", "mpc-of", "lqr-of"],
+    "nonlinear": ["--envs", "PAMNonlinear-v0", "--controllers", "lqr", "mpc", "pid", "mpc-of", "lqr-of", "adaptive-mpc", "scheduled-mpc", "koopman-mpc"],
+}
+COMMON = ["--scenarios", "step", "emg", "--seeds", "3", "--no-plots", "--workers", "2"]
+EXACT = {"lqr", "lqr-of", "pid"}
+"""Closed-form controllers: equal to 1e-9 relative. The rest solve QPs to 1e-6 (or run float32 networks): 1e-6."""
+KEYS = ("env", "scenario", "controller", "seed")
+
+
+def read(path):
+    with open(path) as stream:
+        return {tuple(display_name(r[k]) if k == "controller" else r[k] for k in KEYS): r for r in csv.DictReader(stream)}
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fixed")
+    rows = {}
+    for run, arguments in RUNS.items():
+        assert evaluate.main([*arguments, *COMMON, "--output", str(folder), "--run", run]) == 0
+        rows.update(read(folder / run / "episodes.csv"))
+    return rows
+
+
+def test_the_fixed_run_has_the_stored_episodes(fresh):
+    stored = read(STORED)
+    assert sorted(fresh) == sorted(stored), set(fresh) ^ set(stored)
+
+
+def test_every_metric_of_the_fixed_run_equals_the_stored_one(fresh):
+    stored = read(STORED)
+    worst = {}
+    for key, old in stored.items():
+        new = fresh[key]
+        tolerance = 1e-9 if key[2] in EXACT else 1e-6
+        for column, before in old.items():
+            if column in KEYS or column.startswith("predict_") or before == "":
+                continue
+            after = new.get(column, "")
+            assert after != "", f"{key}: column {column} is missing"
+            x, y = float(before), float(after)
+            if math.isnan(x) or math.isnan(y):
+                assert math.isnan(x) and math.isnan(y), f"{key} {column}: {x} before, {y} now"
+                continue
+            error = abs(x - y) / max(abs(x), abs(y), 1e-300) if x != y else 0.0
+            assert error <= tolerance, f"{key} {column}: {x!r} before, {y!r} now ({error:.2e} relative, {tolerance:g} allowed)"
+            worst[key[2]] = max(worst.get(key[2], 0.0), error)
+    assert set(worst) >= {"lqr", "mpc", "pid", "adaptive-mpc", "scheduled-mpc", "koopman-mpc", "sb3:sac"}
