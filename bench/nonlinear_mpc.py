@@ -13,27 +13,21 @@ second table times ``env.step`` of the nonlinear env (RK4, 10 sub-steps) beside
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers import MPCPolicy
-from controllers.adaptive import AdaptiveMPCPolicy
-from controllers.koopman import KoopmanMPCPolicy
-from controllers.scheduled import ScheduledMPCPolicy
+from controllers import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
+from pam_envs.evaluation.sweep import limit_blas_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def generic_adaptive(env: gym.Env) -> AdaptiveMPCPolicy:
-    policy = AdaptiveMPCPolicy.from_env(env, recondense=False)  # every step through build_qp
-    return policy
+    return AdaptiveMPCPolicy.from_env(env, recondense=False)  # every step through build_qp
 
 
 def agent(name: str):
@@ -93,6 +87,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length [s]")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    limit_blas_threads()
     print(f"predict time on PAMNonlinear-v0, EMG reference, {args.repeats} x {args.seconds:g} s episodes [us]")
     print(f"  {'controller':26s} {'median':>9s} {'p99':>9s}")
     for name, build in CONTROLLERS.items():

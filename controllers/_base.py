@@ -255,7 +255,7 @@ class LinearPolicy(ABC):
 
     def predict(
         self,
-        observation: ArrayLike,
+        observation: ArrayLike | dict[str, NDArray[Any]],
         state: Any = None,
         episode_start: ArrayLike | None = None,
         deterministic: bool = True,
@@ -285,7 +285,11 @@ class LinearPolicy(ABC):
         ValueError
             For an observation of the wrong size or with NaN or inf, or an
             ``episode_start`` whose length differs from the batch.
+        TypeError
+            For a dict observation (pam_envs observations are a Box).
         """
+        if isinstance(observation, dict):
+            raise TypeError(f"{type(self).__name__} takes a pam_envs Box observation, got a dict with keys {sorted(observation)}")
         obs = np.asarray(observation, dtype=np.float64)
         batch = obs if obs.ndim == 2 else obs.reshape(1, -1)
         if obs.ndim not in (1, 2) or batch.shape[1] != self.observation_size:
@@ -300,8 +304,8 @@ class LinearPolicy(ABC):
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.size not in (1, n):
                 raise ValueError(f"episode_start must have one entry per env ({n}), got {starts.size}")
-            for index in np.flatnonzero(np.broadcast_to(starts, (n,))):
-                self._start(int(index))
+            for start in np.flatnonzero(np.broadcast_to(starts, (n,))).tolist():
+                self._start(start)
         observer = self.observer
         if obs.ndim == 1:
             action, info = self.act(0, obs if observer is None else observer(0, obs))

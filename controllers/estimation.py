@@ -246,11 +246,13 @@ class StateObserver:
         estimate = self._estimates.get(index)
         if self.outputs_only:
             y = observation[self._measured]
-            start = self._plant.steady_state(y)[0] if estimate is None else None  # the equilibrium showing y
         else:
             y = estimator.measurement(observation[self._measured])
-            start = observation[self._measured]
-        estimate = estimator.initial(start) if estimate is None else estimator.update(estimate, u_prev, y)
+        if estimate is None:
+            # An outputs-only episode starts at the equilibrium that shows y.
+            estimate = estimator.initial(self._plant.steady_state(y)[0] if self.outputs_only else observation[self._measured])
+        else:
+            estimate = estimator.update(estimate, u_prev, y)
         self._estimates[index] = estimate
         shift = np.tile(estimator.disturbance(estimate)[self._output_disturbance], self._preview)
         return np.concatenate([estimator.state(estimate), u_prev, observation[self._reference] - shift])

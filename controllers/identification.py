@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -62,7 +63,7 @@ def edmdc(lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: f
                 f"rank-deficient EDMDc data: [lifted, inputs] has rank {rank} < {unknowns}; excite every input and state "
                 "(random inputs over the whole range), drop duplicate centers, or pass ridge > 0"
             )
-        solution = np.linalg.lstsq(regressors, z_next, rcond=None)[0]
+        solution: NDArray[Any] = np.linalg.lstsq(regressors, z_next, rcond=None)[0]
     else:
         damping = ridge * singular[0] ** 2
         solution = np.linalg.solve(regressors.T @ regressors + damping * np.eye(unknowns), regressors.T @ z_next)
@@ -85,7 +86,8 @@ def delay_windows(states: ArrayLike, inputs: ArrayLike, delays: int) -> NDArray[
     ndarray, shape (n - d, (d + 1) nx + d nu)
         Rows ``[x_k, x_{k-1}, ..., x_{k-d}, u_{k-1}, ..., u_{k-d}]`` for ``k = d .. n-1``.
     """
-    x, u = np.asarray(states, dtype=np.float64), np.asarray(inputs, dtype=np.float64).reshape(len(states), -1)
+    x = np.asarray(states, dtype=np.float64)
+    u = np.asarray(inputs, dtype=np.float64).reshape(x.shape[0], -1)
     n = x.shape[0]
     parts = [x[delays - i : n - i] for i in range(delays + 1)] + [u[delays - i : n - i] for i in range(1, delays + 1)]
     return np.hstack(parts)
@@ -225,7 +227,7 @@ class KoopmanModel:
             windows.append(w[:-1])
             next_windows.append(w[1:])
             moves.append(u[delays:])
-        if not windows:
+        if not windows or n_states is None:
             raise ValueError(f"too little data for EDMDc: no trajectory is longer than the {delays} delays")
         w, w_next, u = np.vstack(windows), np.vstack(next_windows), np.vstack(moves)
         shift = w.mean(axis=0)

@@ -123,17 +123,17 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
         return
     if not spec.startswith("sb3:"):
         raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
-    path = Path(spec.removeprefix("sb3:"))
-    if not path.is_file():
-        raise ValueError(f"agent file {path} does not exist; train one with train.py or give the path of a model.zip")
-    trained = path.parent / "args.json"
+    agent = Path(spec.removeprefix("sb3:"))
+    if not agent.is_file():
+        raise ValueError(f"agent file {agent} does not exist; train one with train.py or give the path of a model.zip")
+    trained = agent.parent / "args.json"
     if trained.is_file():
         saved = json.loads(trained.read_text())
         if saved.get("env", env_id) != env_id:
-            raise ValueError(f"agent {path} was trained on {saved['env']}, not {env_id}")
+            raise ValueError(f"agent {agent} was trained on {saved['env']}, not {env_id}")
         if saved.get("preview", 1) != preview:
-            raise ValueError(f"agent {path} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
-    SB3Policy.load(path)  # a file that is not an SB3 model fails here, before any episode runs
+            raise ValueError(f"agent {agent} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
+    SB3Policy.load(agent)  # a file that is not an SB3 model fails here, before any episode runs
 
 
 def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, agents: bool = True, root: str | Path = ".") -> list[str]:

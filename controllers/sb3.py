@@ -41,7 +41,7 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
     """
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
     if name not in classes:
         raise ValueError(f"unknown algorithm {name!r}; valid are {list(classes)}")
     return classes[name]
@@ -124,7 +124,9 @@ class SB3Policy:
             normalizer.training = False
         return cls(model, normalizer, info)
 
-    def predict(self, observation: ArrayLike, state: Any = None, episode_start: ArrayLike | None = None, deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+    def predict(
+        self, observation: ArrayLike | dict[str, NDArray[Any]], state: Any = None, episode_start: ArrayLike | None = None, deterministic: bool = True
+    ) -> tuple[NDArray[Any], Any]:
         """SB3's ``predict`` on raw observations.
 
         Parameters
@@ -142,12 +144,20 @@ class SB3Policy:
         -------
         action : ndarray
         state : object
+
+        Raises
+        ------
+        TypeError
+            For a dict observation (pam_envs observations are a Box).
         """
+        if isinstance(observation, dict):
+            raise TypeError(f"SB3Policy takes a pam_envs Box observation, got a dict with keys {sorted(observation)}")
         began = time.perf_counter()
         obs = np.asarray(observation, dtype=np.float32)
         if self.normalizer is not None:
-            obs = self.normalizer.normalize_obs(obs).astype(np.float32)
-        action, state = self.model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+            obs = np.asarray(self.normalizer.normalize_obs(obs), dtype=np.float32)
+        starts = None if episode_start is None else np.asarray(episode_start)
+        action, state = self.model.predict(obs, state=state, episode_start=starts, deterministic=deterministic)
         n = 1 if obs.ndim == 1 else obs.shape[0]
         self.diagnostics = [{"solve_time": (time.perf_counter() - began) / n, "status": "policy", "iterations": 0, "fallback": None}] * n
         return action, state

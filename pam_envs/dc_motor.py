@@ -118,11 +118,11 @@ class DCMotorParams:
         """
         r, ind, c, j, b = self.resistance, self.inductance, self.machine_constant, self.inertia, self.friction
         return LinearPlant(
-            a=[[-r / ind, -c / ind], [c / j, -b / j]],
-            b=[[1 / ind], [0.0]],
-            c=[[0.0, 1.0]],
-            d=[[0.0]],
-            e=[[0.0], [-1 / j]],
+            a=np.array([[-r / ind, -c / ind], [c / j, -b / j]]),
+            b=np.array([[1 / ind], [0.0]]),
+            c=np.array([[0.0, 1.0]]),
+            d=np.array([[0.0]]),
+            e=np.array([[0.0], [-1 / j]]),
             dt=self.dt,
             state_names=("current", "speed"),
             state_units=("A", "rad/s"),
@@ -145,12 +145,12 @@ class DCMotorParams:
         rate = np.inf if self.voltage_rate_limit is None else self.voltage_rate_limit
         return Limits(
             input_names=("voltage",),
-            input_lower=[-self.voltage_limit],
-            input_upper=[self.voltage_limit],
+            input_lower=np.array([-self.voltage_limit]),
+            input_upper=np.array([self.voltage_limit]),
             state_names=("current", "speed"),
-            state_lower=[-self.current_limit, -self.speed_limit],
-            state_upper=[self.current_limit, self.speed_limit],
-            input_rate=[rate],
+            state_lower=np.array([-self.current_limit, -self.speed_limit]),
+            state_upper=np.array([self.current_limit, self.speed_limit]),
+            input_rate=np.array([rate]),
         )
 
     def simulator(self) -> LinearSimulator:

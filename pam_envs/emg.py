@@ -312,7 +312,7 @@ class EMGReference(ReferenceGenerator):
         rate = 1000.0
         t = np.arange(round(spec.duration * rate) + 1) / rate
         centres, widths, heights = (0.25, 0.5, 0.75), (0.08, 0.05, 0.1), (1.0, -0.7, 0.8)
-        bursts = sum(h * np.sinc((t - c * spec.duration) / w) for c, w, h in zip(centres, widths, heights))
+        bursts = np.sum([h * np.sinc((t - c * spec.duration) / w) for c, w, h in zip(centres, widths, heights)], axis=0)
         raw = bursts + 0.3 * rng.standard_normal(t.size)
         filtered = signal.sosfiltfilt(butter_sos(4, 20.0, rate), raw)
         smooth = np.convolve(filtered, np.ones(150) / 150, mode="same")

@@ -203,14 +203,14 @@ def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: Ar
         Output contraction, disturbance the external force.
     """
     return LinearPlant(
-        a=a,
-        b=b,
-        c=[[1.0, 0.0, 0.0]],
-        d=[[0.0]],
-        e=[[0.0], [-1 / mass], [0.0]],
+        a=np.asarray(a, dtype=np.float64),
+        b=np.asarray(b, dtype=np.float64),
+        c=np.array([[1.0, 0.0, 0.0]]),
+        d=np.array([[0.0]]),
+        e=np.array([[0.0], [-1 / mass], [0.0]]),
         dt=dt,
-        x_op=x_op,
-        u_op=u_op,
+        x_op=np.asarray(x_op, dtype=np.float64),
+        u_op=np.asarray(u_op, dtype=np.float64),
         state_names=("contraction", "velocity", "pressure"),
         state_units=("m", "m/s", "bar"),
         input_names=("voltage",),
@@ -225,11 +225,25 @@ def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: Ar
 class MuscleBounds(Protocol):
     """The bound fields every muscle's params have (``PAMParams``, ``PAMNonlinearParams``)."""
 
-    contraction_bounds: tuple[float, float] | None
-    velocity_bounds: tuple[float, float] | None
-    pressure_bounds: tuple[float, float] | None
-    voltage_bounds: tuple[float, float]
-    voltage_rate_limit: float | None
+    @property
+    def contraction_bounds(self) -> tuple[float, float] | None:
+        """Contraction range [m]."""
+
+    @property
+    def velocity_bounds(self) -> tuple[float, float] | None:
+        """Velocity range [m/s]."""
+
+    @property
+    def pressure_bounds(self) -> tuple[float, float] | None:
+        """Pressure range [bar]."""
+
+    @property
+    def voltage_bounds(self) -> tuple[float, float]:
+        """Actuator range [V]."""
+
+    @property
+    def voltage_rate_limit(self) -> float | None:
+        """Rate bound [V/s]."""
 
 
 def muscle_limits(params: MuscleBounds) -> Limits:
@@ -249,12 +263,12 @@ def muscle_limits(params: MuscleBounds) -> Limits:
     rate = np.inf if params.voltage_rate_limit is None else params.voltage_rate_limit
     return Limits(
         input_names=("voltage",),
-        input_lower=[params.voltage_bounds[0]],
-        input_upper=[params.voltage_bounds[1]],
+        input_lower=np.array([params.voltage_bounds[0]]),
+        input_upper=np.array([params.voltage_bounds[1]]),
         state_names=("contraction", "velocity", "pressure"),
-        state_lower=[-np.inf if b is None else b[0] for b in bounds],
-        state_upper=[np.inf if b is None else b[1] for b in bounds],
-        input_rate=[rate],
+        state_lower=np.array([-np.inf if b is None else b[0] for b in bounds]),
+        state_upper=np.array([np.inf if b is None else b[1] for b in bounds]),
+        input_rate=np.array([rate]),
     )
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,6 +66,11 @@ def zoh(a: ArrayLike, b: ArrayLike, dt: float) -> tuple[NDArray[np.float64], NDA
     return exponential[:nx, :nx], exponential[:nx, nx:]
 
 
+def _unset(value: object) -> bool:
+    """An optional array field left at its default: None or empty."""
+    return value is None or np.size(value) == 0  # type: ignore[arg-type]
+
+
 def _names(value: Sequence[str], name: str, count: int) -> tuple[str, ...]:
     names = tuple(value)
     if len(names) != count:
@@ -110,22 +116,25 @@ class LinearPlant:
         Output at the operating point.
     """
 
-    a: ArrayLike
-    b: ArrayLike
-    c: ArrayLike
-    d: ArrayLike
+    # The annotations are what the attributes hold after __post_init__ (float64 arrays, tuples);
+    # the constructor also takes anything array_like, as documented above.
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    c: NDArray[np.float64]
+    d: NDArray[np.float64]
     dt: float
-    state_names: Sequence[str]
-    input_names: Sequence[str]
-    output_names: Sequence[str]
-    state_units: Sequence[str]
-    input_units: Sequence[str]
-    output_units: Sequence[str]
-    x_op: ArrayLike | None = None
-    u_op: ArrayLike | None = None
-    e: ArrayLike | None = None
-    disturbance_names: Sequence[str] = ()
-    disturbance_units: Sequence[str] = ()
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_units: tuple[str, ...]
+    output_units: tuple[str, ...]
+    # An empty array (the default; None works too) means zeros, or no disturbance input for `e`.
+    x_op: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    u_op: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    e: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    disturbance_names: tuple[str, ...] = ()
+    disturbance_units: tuple[str, ...] = ()
     ad: NDArray[np.float64] = field(init=False, repr=False)
     bd: NDArray[np.float64] = field(init=False, repr=False)
     ed: NDArray[np.float64] = field(init=False, repr=False)
@@ -144,20 +153,20 @@ class LinearPlant:
         if c.ndim != 2 or c.shape[1] != nx or c.shape[0] == 0:
             raise ValueError(f"`c` must have shape (ny, {nx}) with ny >= 1, got {c.shape}")
         ny = c.shape[0]
-        e = np.zeros((nx, 0)) if self.e is None else np.asarray(self.e, dtype=np.float64)
+        e = np.zeros((nx, 0)) if _unset(self.e) else np.asarray(self.e, dtype=np.float64)
         if e.ndim != 2 or e.shape[0] != nx:
             raise ValueError(f"`e` must have shape ({nx}, nw), got {e.shape}")
         nw = e.shape[1]
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"`dt` must be a positive finite sample time [s], got {self.dt}")
-        values = {
+        values: dict[str, Any] = {
             "a": _as_matrix(a, "a", (nx, nx)),
             "b": _as_matrix(b, "b", (nx, nu)),
             "c": _as_matrix(c, "c", (ny, nx)),
             "d": _as_matrix(self.d, "d", (ny, nu)),
             "e": _as_matrix(e, "e", (nx, nw)),
-            "x_op": _as_matrix(np.zeros(nx) if self.x_op is None else self.x_op, "x_op", (nx,)),
-            "u_op": _as_matrix(np.zeros(nu) if self.u_op is None else self.u_op, "u_op", (nu,)),
+            "x_op": _as_matrix(np.zeros(nx) if _unset(self.x_op) else self.x_op, "x_op", (nx,)),
+            "u_op": _as_matrix(np.zeros(nu) if _unset(self.u_op) else self.u_op, "u_op", (nu,)),
             "dt": float(self.dt),
             "state_names": _names(self.state_names, "state_names", nx),
             "state_units": _names(self.state_units, "state_units", nx),
@@ -183,25 +192,35 @@ class LinearPlant:
     @property
     def n_states(self) -> int:
         """Number of states nx."""
-        return self.ad.shape[0]
+        return int(self.ad.shape[0])
 
     @property
     def n_inputs(self) -> int:
         """Number of inputs nu."""
-        return self.bd.shape[1]
+        return int(self.bd.shape[1])
 
     @property
     def n_outputs(self) -> int:
         """Number of outputs ny."""
-        return self.c.shape[0]
+        return int(self.c.shape[0])
 
     @property
     def n_disturbances(self) -> int:
         """Number of disturbance inputs nw."""
-        return self.ed.shape[1]
+        return int(self.ed.shape[1])
 
     def with_dt(self, dt: float) -> LinearPlant:
-        """Return the same plant sampled at ``dt``."""
+        """The same plant sampled at another rate.
+
+        Parameters
+        ----------
+        dt : float
+            Sample time [s].
+
+        Returns
+        -------
+        LinearPlant
+        """
         return replace(self, dt=dt)
 
     def steady_state_gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -294,13 +313,14 @@ class Limits:
     :meth:`replace` call and the environments' ``info["violations"]`` use them.
     """
 
-    input_names: Sequence[str]
-    input_lower: ArrayLike
-    input_upper: ArrayLike
-    state_names: Sequence[str]
-    state_lower: ArrayLike
-    state_upper: ArrayLike
-    input_rate: ArrayLike | None = None
+    # What the attributes hold after __post_init__; the constructor takes any sequences and array_likes.
+    input_names: tuple[str, ...]
+    input_lower: NDArray[np.float64]
+    input_upper: NDArray[np.float64]
+    state_names: tuple[str, ...]
+    state_lower: NDArray[np.float64]
+    state_upper: NDArray[np.float64]
+    input_rate: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))  # empty (or None): no rate bounds
 
     def __post_init__(self) -> None:
         input_names = tuple(self.input_names)
@@ -318,7 +338,7 @@ class Limits:
         for name, low, high in zip(state_names, state_lower, state_upper):
             if np.isnan(low) or np.isnan(high) or not low < high:
                 raise ValueError(f"state bounds of `{name}` must satisfy low < high, got ({low}, {high})")
-        rate = np.full(nu, np.inf) if self.input_rate is None else np.asarray(self.input_rate, dtype=np.float64).reshape(-1)
+        rate = np.full(nu, np.inf) if _unset(self.input_rate) else np.asarray(self.input_rate, dtype=np.float64).reshape(-1)
         for name, value in zip(input_names, rate):
             if not value > 0:
                 raise ValueError(f"input-rate bound of `{name}` must be positive (inf for none), got {value}")

@@ -66,7 +66,7 @@ class ReferenceSpec:
     @property
     def times(self) -> NDArray[np.float64]:
         """Sample times [s]."""
-        return np.arange(self.n_samples) * self.dt
+        return np.arange(self.n_samples, dtype=np.float64) * self.dt
 
 
 class ReferenceGenerator(ABC):
@@ -160,7 +160,8 @@ class Steps(ReferenceGenerator):
                 raise ValueError(f"`n_levels` must be >= 1, got {self.n_levels}")
             levels = rng.uniform(spec.low, spec.high, size=(self.n_levels, spec.low.size))
         else:
-            levels = np.asarray(self.levels, dtype=np.float64).reshape(len(self.levels), -1)
+            levels = np.asarray(self.levels, dtype=np.float64)
+            levels = levels.reshape(levels.shape[0], -1)
             levels = np.broadcast_to(levels, (levels.shape[0], spec.low.size))
         count = levels.shape[0]
         interval = self.interval
@@ -204,7 +205,7 @@ class Sine(ReferenceGenerator):
         if self.amplitude is None:
             amplitude = np.minimum(0.4 * (spec.high - spec.low), spec.max_rate / (2 * np.pi * frequency))
         else:
-            amplitude = self.amplitude
+            amplitude = np.asarray(self.amplitude, dtype=np.float64)
         phase = rng.uniform(0, 2 * np.pi) if self.phase is None else self.phase
         wave = np.sin(2 * np.pi * frequency * spec.times + phase)[:, None]
         return np.broadcast_to(offset + amplitude * wave, (spec.n_samples, spec.low.size)).copy()
@@ -267,7 +268,7 @@ class ArrayReference(ReferenceGenerator):
     The env rejects, at reset, values outside its reference range.
     """
 
-    values: ArrayLike
+    values: NDArray[np.float64]  # any array_like is taken; stored as float64 of shape (n, channels)
     dt: float | None = None
 
     def __post_init__(self) -> None:

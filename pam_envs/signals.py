@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from pam_envs.emg import EMGReference
@@ -58,4 +59,4 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGene
         except KeyError:
             raise ValueError(f"unknown reference {value!r}; valid names are {sorted(REFERENCES)}") from None
         return factory()
-    return ArrayReference(value)
+    return ArrayReference(np.asarray(value, dtype=np.float64))

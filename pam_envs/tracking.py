@@ -47,6 +47,8 @@ class Simulator(Protocol):
 class PlantParams(Protocol):
     """What :class:`TrackingEnv` needs of a plant's parameter dataclass."""
 
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+    """Params are dataclasses: ``parameter_spread`` perturbs copies made with ``dataclasses.replace``."""
     uncertain_fields: ClassVar[tuple[str, ...]]
     """Physical fields that ``parameter_spread`` perturbs."""
     duration: float
@@ -137,6 +139,7 @@ class ObservationLayout(Mapping[str, slice]):
     """
 
     __slots__ = ("_parts",)
+    _parts: dict[str, slice]
 
     def __init__(self, parts: Mapping[str, slice]) -> None:
         object.__setattr__(self, "_parts", dict(parts))
@@ -343,7 +346,7 @@ class TrackingEnv(gym.Env):
     - ``terminate_on_violation``, ``rate_weight``, ``violation_weight``, ``render_mode``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
 
     def __init__(
         self,
@@ -397,7 +400,7 @@ class TrackingEnv(gym.Env):
         if disturbance is None or isinstance(disturbance, (str, ReferenceGenerator)):
             self.disturbance = None if disturbance is None else make_reference(disturbance)
         else:  # a constant or an array
-            self.disturbance = make_reference([float(disturbance)] if np.ndim(disturbance) == 0 else disturbance)
+            self.disturbance = make_reference(np.atleast_1d(np.asarray(disturbance, dtype=np.float64)))
         self._noise_std = self._noise(measurement_noise)
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
@@ -557,7 +560,7 @@ class TrackingEnv(gym.Env):
 
     def _observation(self) -> NDArray[np.float32]:
         x = self._x
-        if self._noise_std is not None:
+        if self._noise_std is not None and self._noise_rng is not None:
             x = (np.asarray(x) + self._noise_std * self._noise_rng.standard_normal(len(x))).tolist()
         if self.observe == "output":  # the sensors see y = C x + D u (noisy when the states are)
             x = self._simulator.output(x, self._u_prev).tolist()

@@ -70,6 +70,34 @@ def test_rk4_control_step_matches_an_adaptive_reference_integrator():
     assert worst < 1e-7, f"largest contraction error {worst} m"
 
 
+def test_the_hand_unrolled_integrator_is_rk4_on_the_pure_model():
+    """MuscleSimulator.step against RK4 written here on PAMNonlinearParams.derivative (the pressure exact at each stage, as the loop does)."""
+    params = PAMNonlinearParams()
+    simulator = params.simulator()
+    rng = np.random.default_rng(4)
+    h = params.substep
+    for _ in range(50):
+        x = np.array([rng.uniform(0.005, 0.06), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 5.5)])
+        u, force = rng.uniform(0.0, 10.0), rng.uniform(-50, 50)
+        stepped = simulator.step(np.array([*x, u, force, 1.0]))
+        s, v, p = x
+        target, decay = params.regulator_gain * u, np.exp(-0.5 * h / params.time_constant)
+        for _ in range(round(params.dt / h)):
+            p_mid = target + (p - target) * decay
+            p_end = target + (p_mid - target) * decay
+
+            def acceleration(s_, v_, p_):
+                return params.derivative([s_, v_, p_], [u], force)[1]
+
+            a1 = acceleration(s, v, p)
+            a2 = acceleration(s + h / 2 * v, v + h / 2 * a1, p_mid)
+            a3 = acceleration(s + h / 2 * (v + h / 2 * a1), v + h / 2 * a2, p_mid)
+            a4 = acceleration(s + h * (v + h / 2 * a2), v + h * a3, p_end)
+            s, v, p = s + h / 6 * (v + 2 * (v + h / 2 * a1) + 2 * (v + h / 2 * a2) + (v + h * a3)), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), p_end
+        np.testing.assert_allclose(stepped[:3], [s, v, p], rtol=1e-11, atol=1e-13)
+        assert stepped[3] == stepped[0], "the output is the contraction"
+
+
 def test_small_step_matches_the_linear_model_within_5_percent():
     nonlinear = run("PAMNonlinear-v0", [5.3], 2.0)[:, 0]
     linear = run("PAM-v0", [5.3], 2.0)[:, 0]

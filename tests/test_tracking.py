@@ -360,3 +360,21 @@ def test_nonlinear_env_with_hysteresis_passes_both_check_envs_without_warnings()
         warnings.simplefilter("error")
         gym_check_env(env.unwrapped)
         sb3_check_env(env)
+
+
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_an_env_pickles_and_deep_copies_mid_episode(env_id):
+    import copy
+    import pickle
+
+    env = gym.make(env_id, reference="random", disturbance="random", parameter_spread=0.1)
+    env.reset(seed=3)
+    action = np.array([0.2], dtype=np.float32)
+    env.step(action)
+    twins = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    expected = env.step(action)[0]
+    for twin in twins:
+        assert twin.unwrapped.observation_layout == env.unwrapped.observation_layout
+        np.testing.assert_array_equal(twin.step(action)[0], expected)
+    with pytest.raises(AttributeError, match="read-only"):
+        env.unwrapped.observation_layout.state = slice(0, 1)

@@ -6,9 +6,9 @@ Koopman MPC's lifted QP) takes its predictions from :func:`prediction_matrices`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,6 +62,9 @@ class QP:
     equality: NDArray[np.bool_]
     input_index: int
     n_moves: int
+    _base: NDArray[np.float64] = field(init=False, repr=False)
+    _stacked: NDArray[np.float64] = field(init=False, repr=False)
+    _split: tuple[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # One product per step instead of three: [q; lower; upper] = base + stacked theta.
@@ -122,7 +125,7 @@ class QP:
         return values[:first], values[first:second], values[second:]
 
 
-def _block_diag(block: NDArray[np.float64], count: int) -> NDArray[np.float64]:
+def _block_diag(block: NDArray[np.float64], count: int) -> NDArray[Any]:
     return np.kron(np.eye(count), block)
 
 
@@ -164,11 +167,11 @@ def move_differences(moves: int, n_inputs: int) -> tuple[NDArray[np.float64], ND
 
 
 @lru_cache(maxsize=32)
-def _structure(horizon: int, control_horizon: int, n_inputs: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+def _structure(horizon: int, control_horizon: int, n_inputs: int) -> tuple[NDArray[np.int_], NDArray[Any]]:
     """The block-Toeplitz index of ``Ad^(i-j) Bd`` (``horizon`` above the diagonal: a zero block) and the move hold."""
     rows = np.arange(horizon)[:, None] - np.arange(horizon)[None, :]
-    toeplitz = np.where(rows >= 0, rows, horizon)
-    hold = np.kron(hold_pattern(horizon, control_horizon), np.eye(n_inputs))
+    toeplitz: NDArray[np.int_] = np.where(rows >= 0, rows, horizon)
+    hold: NDArray[Any] = np.kron(hold_pattern(horizon, control_horizon), np.eye(n_inputs))
     toeplitz.setflags(write=False)
     hold.setflags(write=False)
     return toeplitz, hold
