@@ -88,7 +88,18 @@ class EMGProcessing:
             raise ValueError(f"EMGProcessing.delay must be >= 0 [s], got {self.delay}")
 
     def cutoff(self, causal: bool) -> float:
-        """Envelope cut-off [Hz]: the given one, else 4 Hz causal and 6 Hz offline."""
+        """The envelope's low-pass cut-off.
+
+        Parameters
+        ----------
+        causal : bool
+            Whether the envelope is filtered causally (inside an env) or zero-phase (offline).
+
+        Returns
+        -------
+        float
+            ``envelope_cutoff`` if given, else 4 Hz causal and 6 Hz offline [Hz].
+        """
         if self.envelope_cutoff is not None:
             return self.envelope_cutoff
         return 4.0 if causal else 6.0
@@ -99,6 +110,19 @@ def simulate_activation(duration: float, rate: float, rng: np.random.Generator) 
 
     The profile is a sequence of segments (0.5-2.5 s each) of four kinds drawn
     from ``rng``, joined by raised-cosine transitions and smoothed below 3 Hz.
+
+    Parameters
+    ----------
+    duration : float
+        Length [s].
+    rate : float
+        Sampling rate [Hz].
+    rng : numpy.random.Generator
+        Draws the segments.
+
+    Returns
+    -------
+    ndarray, shape (round(duration * rate),)
     """
     n = max(1, round(duration * rate))
     out = np.empty(0)
@@ -131,6 +155,23 @@ def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *
     deviation ``EMG_STD_AT_MVC`` at full activation), plus white baseline
     noise of standard deviation ``baseline`` and a 50 Hz mains line of
     amplitude ``mains``.
+
+    Parameters
+    ----------
+    activation : array_like, shape (n,) or (n, channels)
+        Muscle activation in [0, 1] per sample.
+    rate : float
+        Sampling rate [Hz].
+    rng : numpy.random.Generator
+        Draws the noise and the mains phase.
+    baseline : float
+        Standard deviation of the baseline noise [mV].
+    mains : float
+        Amplitude of the 50 Hz line [mV].
+
+    Returns
+    -------
+    ndarray, shaped like ``activation``
     """
     activation = np.asarray(activation, dtype=np.float64)
     shape = activation.shape
@@ -144,7 +185,24 @@ def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *
 
 
 def butter_sos(order: int, cutoff: float | tuple[float, float], rate: float, btype: str = "lowpass") -> NDArray[np.float64]:
-    """Butterworth SOS; the design is cached (it costs more than filtering an episode)."""
+    """A Butterworth filter as second-order sections; the design is cached (it costs more than filtering an episode).
+
+    Parameters
+    ----------
+    order : int
+        Filter order.
+    cutoff : float or (float, float)
+        Cut-off [Hz], or band edges for a band-pass.
+    rate : float
+        Sampling rate [Hz].
+    btype : str
+        ``"lowpass"``, ``"highpass"`` or ``"bandpass"`` (``scipy.signal.butter``).
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+        A writable copy (``sosfilt`` wants one).
+    """
     return _butter_sos(order, cutoff, rate, btype).copy()  # scipy's sosfilt wants a writable array
 
 
@@ -171,13 +229,22 @@ def process(emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessi
         Raw EMG (or envelopes, with ``enveloped``).
     rate : float
         Sampling rate [Hz].
+    processing : EMGProcessing
+        Band, notch and envelope settings.
     causal : bool
         ``sosfilt`` (as inside an env) or zero-phase ``sosfiltfilt`` (offline).
+    enveloped : bool
+        The data are already envelopes: skip band-pass, notch and rectification.
 
     Returns
     -------
     dict
         ``raw``, ``filtered`` (band-passed and notched), ``rectified`` and ``envelope``.
+
+    Raises
+    ------
+    ValueError
+        If the band-pass reaches the recording's Nyquist frequency (an enveloped recording not marked as such).
     """
     raw = np.asarray(emg, dtype=np.float64)
     if enveloped:
@@ -197,16 +264,30 @@ def process(emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessi
 
 @dataclass(frozen=True, eq=False)
 class EMGChain:
-    """Every stage of one episode's EMG reference, for plots and tests (EMG time base, then env time base)."""
+    """Every stage of one episode's EMG reference, for plots and tests.
+
+    Parameters
+    ----------
+    rate : float
+        EMG sampling rate [Hz] of the stages below ``reference``.
+    raw, filtered, envelope : ndarray, shape (n, channels)
+        The recording (or simulation), band-passed and notched, and its unnormalized envelope.
+    activation : ndarray, shape (n, channels)
+        The normalized envelope in [0, 1].
+    true_activation : ndarray or None
+        The simulated activation (None for recordings).
+    dt : float
+        The env's sample time [s].
+    reference : ndarray, shape (n_samples, 1)
+        The reference on the env's time base.
+    """
 
     rate: float
     raw: NDArray[np.float64]
     filtered: NDArray[np.float64]
     envelope: NDArray[np.float64]
     activation: NDArray[np.float64]
-    """Normalized envelope in [0, 1], delayed."""
     true_activation: NDArray[np.float64] | None
-    """The simulated activation (None for recordings)."""
     dt: float
     reference: NDArray[np.float64]
 
@@ -255,14 +336,62 @@ class EMGReference(ReferenceGenerator):
 
     @classmethod
     def from_file(cls, path: str | Path = SAMPLE_RECORDING, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, **options: Any) -> EMGReference:
-        """A reference from a recording on disk (see :func:`load_recording`); the shipped sample by default."""
+        """A reference from a recording on disk.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file (:func:`~pam_envs.recordings.load_recording`); the shipped sample by default.
+        channels : sequence of int, optional
+            Columns to keep.
+        rate : float, optional
+            Sampling rate [Hz] when the file does not say.
+        enveloped : bool, optional
+            Whether the data are already envelopes.
+        **options
+            The other fields of :class:`EMGReference` (``processing``, ``causal``, ``warmup``).
+
+        Returns
+        -------
+        EMGReference
+        """
         return cls(source=load_recording(path, channels=channels, rate=rate, enveloped=enveloped), **options)
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """One episode's reference: :meth:`chain`'s last stage.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+            Length, sample time, range and rate limit.
+        rng : numpy.random.Generator
+            Draws the simulated EMG, or the segment of a recording.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, 1)
+        """
         return self.chain(spec, rng).reference
 
     def chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
-        """Run the whole chain for one episode and keep every stage."""
+        """Run the whole chain for one episode and keep every stage.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+            What the env asks for (one output).
+        rng : numpy.random.Generator
+            Draws the simulated EMG, or the segment of a recording.
+
+        Returns
+        -------
+        EMGChain
+
+        Raises
+        ------
+        ValueError
+            For an env with several outputs, or a recording shorter than one episode (with warm-up and delay).
+        """
         if spec.low.size != 1:
             raise ValueError(f"EMG references drive one output, the env has {spec.low.size}")
         if self.source == "report":
@@ -323,7 +452,21 @@ class EMGReference(ReferenceGenerator):
 
 
 def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0, duration: float = 12.0) -> Path:
-    """Write the shipped sample: simulated agonist/antagonist EMG, NinaPro layout (``emg``, ``stimulus``, ``restimulus``, ``frequency``)."""
+    """Write the shipped sample: simulated agonist/antagonist EMG, NinaPro layout (``emg``, ``stimulus``, ``restimulus``, ``frequency``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mat`` to write (its folder is created).
+    seed : int
+        Seed of the simulation (0 made the shipped file).
+    duration : float
+        Length [s].
+
+    Returns
+    -------
+    Path
+    """
     rng = np.random.default_rng(seed)
     n = int(duration * EMG_RATE)
     activation = np.column_stack([simulate_activation(duration, EMG_RATE, rng) for _ in range(2)])

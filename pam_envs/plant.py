@@ -229,6 +229,11 @@ class LinearPlant:
         Solves ``[[Ad - I, Bd], [C, D]] [Nx; Nu] = [0; I]`` (unique when the
         plant is square and has no transmission zero at 1).
 
+        Returns
+        -------
+        nx_gain : ndarray, shape (nx, ny)
+        nu_gain : ndarray, shape (nu, ny)
+
         Raises
         ------
         ValueError
@@ -258,6 +263,11 @@ class LinearPlant:
         ----------
         y : array_like, shape (ny,)
             Output in absolute physical units.
+
+        Returns
+        -------
+        x_ss : ndarray, shape (nx,)
+        u_ss : ndarray, shape (nu,)
 
         Raises
         ------
@@ -373,6 +383,10 @@ class Limits:
             is a magnitude ``v`` (meaning ``[-v, v]``), a pair ``(low, high)``,
             or None to drop a state or rate bound. Rate bounds take a single
             positive number [input unit / s].
+
+        Returns
+        -------
+        Limits
 
         Raises
         ------

@@ -18,7 +18,20 @@ SAMPLE_RECORDING = Path(__file__).parent / "data" / "sample_emg.mat"
 
 @dataclass(frozen=True, eq=False)
 class EMGRecording:
-    """EMG samples ``(n, channels)`` at ``rate`` Hz; ``enveloped`` if already rectified and smoothed.
+    """EMG samples of one recording.
+
+    Parameters
+    ----------
+    emg : ndarray, shape (n, channels) or (n,)
+        The samples (signal units, e.g. mV).
+    rate : float
+        Sampling rate [Hz].
+    enveloped : bool
+        Already rectified and smoothed (NinaPro DB1): the chain skips band-pass, notch and rectification.
+    stimulus : ndarray of int, optional
+        Movement labels per sample (NinaPro ``stimulus``/``restimulus``).
+    source : str
+        Where the samples came from, for messages.
 
     Raises
     ------
@@ -67,6 +80,12 @@ def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, r
     enveloped : bool, optional
         Whether the data are already envelopes; by default, when the rate is
         below 1 kHz (NinaPro DB1's 100 Hz), which leaves no room for the 20-450 Hz band.
+    key : str
+        The samples' key in a ``.mat`` file.
+
+    Returns
+    -------
+    EMGRecording
 
     Raises
     ------

@@ -74,7 +74,20 @@ class ReferenceGenerator(ABC):
 
     @abstractmethod
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
-        """Return the reference for one episode, inside ``[spec.low, spec.high]``."""
+        """The reference of one episode.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+            Length, sample time, range, start value and rate limit.
+        rng : numpy.random.Generator
+            The env's generator for this episode (the same seed, the same reference).
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+            Inside ``[spec.low, spec.high]``.
+        """
 
 
 def _levels(value: float | ArrayLike | None, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -84,10 +97,22 @@ def _levels(value: float | ArrayLike | None, spec: ReferenceSpec, rng: np.random
 
 
 def rate_limit(values: ArrayLike, max_step: ArrayLike, start: ArrayLike) -> NDArray[np.float64]:
-    """Rate-limit ``values`` (shape ``(n, channels)``) to ``max_step`` per sample, starting at ``start``.
+    """Rate-limit a signal, starting at ``start``.
 
     The result stays inside the hull of ``start`` and ``values``, so a bounded
     signal stays bounded.
+
+    Parameters
+    ----------
+    values : array_like, shape (n, channels)
+    max_step : array_like, shape (channels,) or ()
+        Largest change per sample.
+    start : array_like, shape (channels,) or ()
+        The value before the first sample.
+
+    Returns
+    -------
+    ndarray, shape (n, channels)
     """
     values = np.asarray(values, dtype=np.float64)
     steps = np.broadcast_to(np.asarray(max_step, dtype=np.float64), values.shape[1:]).tolist()
@@ -123,6 +148,18 @@ class Step(ReferenceGenerator):
     initial: float | ArrayLike | None = None
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The step.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Draws the level when none is given.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+        """
         initial = spec.start if self.initial is None else _levels(self.initial, spec, rng)
         level = _levels(self.level, spec, rng)
         time = 0.1 * spec.duration if self.time is None else self.time
@@ -155,6 +192,23 @@ class Steps(ReferenceGenerator):
     n_levels: int = 5
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The held levels.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Draws the levels when none are given.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+
+        Raises
+        ------
+        ValueError
+            For ``n_levels < 1`` or a non-positive interval.
+        """
         if self.levels is None:
             if self.n_levels < 1:
                 raise ValueError(f"`n_levels` must be >= 1, got {self.n_levels}")
@@ -200,6 +254,18 @@ class Sine(ReferenceGenerator):
     phase: float | None = None
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The sinusoid.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Draws the phase when none is given.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+        """
         frequency = 2.0 / spec.duration if self.frequency is None else self.frequency
         offset = 0.5 * (spec.low + spec.high) if self.offset is None else self.offset
         if self.amplitude is None:
@@ -233,6 +299,23 @@ class RandomReference(ReferenceGenerator):
     fill: float = 0.9
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The band-limited random signal.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Draws the noise.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+
+        Raises
+        ------
+        ValueError
+            For ``fill`` outside (0, 1] or a bandwidth outside (0, Nyquist).
+        """
         if not 0 < self.fill <= 1:
             raise ValueError(f"`fill` must be in (0, 1], got {self.fill}")
         bandwidth = 5.0 / spec.duration if self.bandwidth is None else self.bandwidth
@@ -283,6 +366,23 @@ class ArrayReference(ReferenceGenerator):
         object.__setattr__(self, "values", values)
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The given samples on the env's time grid.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Unused.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+
+        Raises
+        ------
+        ValueError
+            If the array has another number of channels than the env's outputs.
+        """
         values = self.values
         if values.shape[1] != spec.low.size:
             raise ValueError(f"reference array must have {spec.low.size} channel(s), got {values.shape[1]}")

@@ -38,10 +38,33 @@ class Simulator(Protocol):
         """Forget internal state that is not part of ``x`` (e.g. a hysteresis state)."""
 
     def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Advance one control step: ``[x, u, w, 1]`` to ``[x+, y+]``."""
+        """Advance one control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (nx + nu + nw + 1,)
+            ``[x, u, w, 1]`` (absolute).
+
+        Returns
+        -------
+        ndarray, shape (nx + ny,)
+            ``[x+, y+]``.
+        """
 
     def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """The measured output ``y`` at state ``x`` and input ``u`` (absolute)."""
+        """The measured output.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Absolute state.
+        u : array_like, shape (nu,)
+            Absolute input.
+
+        Returns
+        -------
+        ndarray, shape (ny,)
+        """
 
 
 class PlantParams(Protocol):
@@ -58,13 +81,29 @@ class PlantParams(Protocol):
     tuning: Tuning
 
     def plant(self) -> LinearPlant:
-        """The nominal linear model (absolute operating point, ZOH at the params' dt)."""
+        """The nominal linear model.
+
+        Returns
+        -------
+        LinearPlant
+            Absolute operating point, ZOH at the params' dt.
+        """
 
     def limits(self) -> Limits:
-        """The default limits."""
+        """The default limits.
+
+        Returns
+        -------
+        Limits
+        """
 
     def simulator(self) -> Simulator:
-        """A simulator of the plant these params describe."""
+        """A simulator of the plant these params describe.
+
+        Returns
+        -------
+        Simulator
+        """
 
 
 class LinearSimulator:
@@ -344,6 +383,14 @@ class TrackingEnv(gym.Env):
       differ from the nominal ``params`` in a known way (e.g. 20 % stiffer);
       ``parameter_spread`` then perturbs these.
     - ``terminate_on_violation``, ``rate_weight``, ``violation_weight``, ``render_mode``.
+
+    Raises
+    ------
+    ValueError
+        For an argument out of its range (the message names it and its value),
+        an unknown name (reference, state, limit), or ``disturbance`` on a plant without a disturbance input.
+    TypeError
+        For ``simulated_params`` of another type than ``params``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
@@ -510,6 +557,27 @@ class TrackingEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start an episode: draw the reference, disturbance, simulated plant and noise from the seed.
+
+        Parameters
+        ----------
+        seed : int, optional
+            The episode seed (same seed, same episode, for every policy).
+        options : dict, optional
+            ``x0``: the initial state (absolute, inside the observation bounds);
+            ``reference``: this episode's reference (a name, generator or array).
+
+        Returns
+        -------
+        observation : ndarray of float32
+        info : dict
+            ``state``, ``output``, ``reference`` (``r_0``) and ``time``.
+
+        Raises
+        ------
+        ValueError
+            For an unknown option, or an ``x0`` of the wrong shape, not finite or outside the bounds.
+        """
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
         unknown = set(options) - {"x0", "reference"}
@@ -581,6 +649,29 @@ class TrackingEnv(gym.Env):
         return values
 
     def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Apply an action for one sample time and score the output against the next reference.
+
+        Parameters
+        ----------
+        action : array_like, shape (nu,)
+            Normalized in [-1, 1]; beyond it the actuator saturates (flagged in ``info["saturated"]``).
+
+        Returns
+        -------
+        observation : ndarray of float32
+        reward : float
+        terminated : bool
+            A violation with ``terminate_on_violation``.
+        truncated : bool
+            The episode's duration is over.
+        info : dict
+            See the class docstring.
+
+        Raises
+        ------
+        RuntimeError
+            When called after the episode ended.
+        """
         # Fast path for the usual well-shaped array; _action_values checks the rest.
         if type(action) is np.ndarray and action.shape == self._action_shape:
             values = action.tolist()
