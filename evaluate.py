@@ -22,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Union
+from typing import Annotated, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -30,12 +30,10 @@ import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.registry import DEFAULT_CONTROLLERS, controllers_for, display_name, make_policy
-from pam_envs.emg import EMGReference
-from pam_envs.evaluation import DEFAULT_SCENARIOS, Episode, scenario
-from pam_envs.evaluation import plots as figures
+from pam_envs.emg import EMGChain, EMGReference
+from pam_envs.evaluation import DEFAULT_SCENARIOS, plots, results, scenario, sweep
 from pam_envs.evaluation.report import reproduce
-from pam_envs.evaluation.results import PartialLog, csv_text, format_table, prepare_folder, run_metadata, summary_rows, write_atomic
-from pam_envs.evaluation.sweep import MISMATCH_AXES, MISMATCH_LEVELS, env_options, limit_blas_threads, mismatch_jobs, paired_jobs, run_episodes, sweep_cells
+from pam_envs.tracking import TrackingEnv
 
 ROOT = Path(__file__).resolve().parent
 POLICIES = functools.partial(make_policy, root=ROOT)
@@ -93,11 +91,11 @@ class ReportArgs:
     """draw the figures"""
 
 
-Command = Union[
-    Annotated[EvaluateArgs, tyro.conf.subcommand("sweep")],
-    Annotated[MismatchArgs, tyro.conf.subcommand("mismatch")],
-    Annotated[ReportArgs, tyro.conf.subcommand("reproduce-report")],
-]
+Command = (
+    Annotated[EvaluateArgs, tyro.conf.subcommand("sweep")]
+    | Annotated[MismatchArgs, tyro.conf.subcommand("mismatch")]
+    | Annotated[ReportArgs, tyro.conf.subcommand("reproduce-report")]
+)
 
 
 def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ReportArgs:
@@ -105,7 +103,7 @@ def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ReportArgs:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv.insert(0, "sweep")
-    return tyro.cli(Command, args=argv, default=EvaluateArgs(), prog="evaluate.py", description=__doc__)  # type: ignore[call-overload, no-any-return]
+    return tyro.cli(Command, args=argv, default=EvaluateArgs(), prog="evaluate.py", description=__doc__)
 
 
 def plan(args: EvaluateArgs) -> dict[str, list[str]]:
@@ -125,60 +123,40 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
 def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, mismatch: bool) -> list[dict[str, Any]]:
     """Run the jobs, log each row as it finishes, then write the result files and figures."""
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    options = {env_id: env_options(env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance) for env_id in args.envs}
-    jobs = mismatch_jobs(controllers, args.scenarios, seeds, options) if mismatch else paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+    options = {env_id: sweep.env_options(env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance) for env_id in args.envs}
+    jobs = sweep.mismatch_jobs(controllers, args.scenarios, seeds, options) if mismatch else sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+    order = {(j.env_id, j.scenario, j.controller, j.seed, *j.extra.values()): i for i, j in enumerate(jobs)}
     rows, traces = [], []
-    with PartialLog(folder / "episodes.partial.jsonl") as log:
-        for row, episode in run_episodes(jobs, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name):
+    with results.PartialLog(folder / "episodes.partial.jsonl") as log:
+        for row, episode in sweep.run_episodes(jobs, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name):
             log.write(row)
             rows.append(row)
-            traces += [episode] if episode is not None else []
-        order = {(j.env_id, j.scenario, j.controller, j.seed, tuple(j.extra.values())): i for i, j in enumerate(jobs)}
-        rows.sort(key=lambda r: order[(r["env"], r["scenario"], r["controller"], r["seed"], tuple(r[k] for k in ("axis", "level") if k in r))])
-        meta = run_metadata(dataclasses.asdict(args), ROOT)
+            traces += [] if episode is None else [episode]
+        rows.sort(key=lambda r: order[(r["env"], r["scenario"], r["controller"], r["seed"], *(r[k] for k in ("axis", "level") if k in r))])
+        meta = results.run_metadata(dataclasses.asdict(args), ROOT)
         if mismatch:
-            cells = sweep_cells(rows)
-            write_atomic(folder / "sweep.csv", csv_text(rows))
-            write_atomic(folder / "summary.json", json.dumps({**meta, "sweep": cells}, indent=1, default=float))
-            print(f"{'env':12s} {'controller':16s} {'mean NRMSE %':>13s} {'worst NRMSE %':>14s} {'violating steps %':>18s}")
-            for env_id in args.envs:
-                for spec in controllers[env_id]:
-                    mine = [c for c in cells if c["env"] == env_id and c["controller"] == spec]
-                    print(f"{env_id:12s} {display_name(spec):16s} {np.mean([c['nrmse_pct'] for c in mine]):13.2f} {max(c['nrmse_pct'] for c in mine):14.2f} {100 * np.mean([c['violation_fraction'] for c in mine]):18.2f}")
+            cells = sweep.sweep_cells(rows)
+            results.write_atomic(folder / "sweep.csv", results.csv_text(rows))
+            results.write_atomic(folder / "summary.json", json.dumps({**meta, "sweep": cells}, indent=1, default=float))
+            print(results.format_mismatch_table(cells, controllers, label=display_name))
         else:
-            summary = summary_rows(rows, settings=("preview",))
-            print(format_table(summary, label=display_name))
-            write_atomic(folder / "episodes.csv", csv_text(rows))
-            write_atomic(folder / "summary.csv", csv_text(summary))
-            write_atomic(folder / "summary.json", json.dumps({**meta, "summary": summary}, indent=1, default=float))
+            summary = results.summary_rows(rows)
+            print(results.format_table(summary, label=display_name))
+            results.write_atomic(folder / "episodes.csv", results.csv_text(rows))
+            results.write_atomic(folder / "summary.csv", results.csv_text(summary))
+            results.write_atomic(folder / "summary.json", json.dumps({**meta, "summary": summary}, indent=1, default=float))
         log.finish()
-    if args.plots:
-        draw(args, controllers, rows, traces, folder, mismatch)
+    if args.plots and mismatch:
+        plots.mismatch_figures(sweep.sweep_cells(rows), controllers, sweep.MISMATCH_AXES, sweep.MISMATCH_LEVELS, folder, label=display_name)
+    elif args.plots:
+        plots.sweep_figures(rows, traces, {env_id: emg_chain(env_id, args.first_seed) for env_id in args.envs}, folder, label=display_name)
     return rows
 
 
-def draw(args: EvaluateArgs, controllers: dict[str, list[str]], rows: list[dict[str, Any]], traces: list[Episode], folder: Path, mismatch: bool) -> None:
-    """The sweep's figures: heat maps of a mismatch sweep, else tracking, violations, predict times and the EMG chain."""
-    if mismatch:
-        cells = sweep_cells(rows)
-        for env_id in args.envs:
-            title = f"{env_id}: controllers on the nominal model vs perturbed plants"
-            mine = [c for c in cells if c["env"] == env_id]
-            figures.save_figure(figures.plot_heat_maps(mine, controllers[env_id], MISMATCH_AXES[env_id], MISMATCH_LEVELS, title, label=display_name), folder / f"sweep_{env_id}.png")
-        return
-    for env_id in args.envs:
-        for name in args.scenarios:
-            mine = [e for e in traces if (e.metadata["env"], e.metadata["scenario"]) == (env_id, name)]
-            if mine:
-                title = f"{env_id}, {name} reference, seed {args.first_seed}"
-                figures.save_figure(figures.plot_traces(mine, title, label=display_name), folder / f"tracking_{env_id}_{name}.png")
-    figures.save_figure(figures.plot_violations(rows, label=display_name), folder / "violations.png")
-    figures.save_figure(figures.plot_predict_times(traces, label=display_name), folder / "predict_time.png")
-    for env_id in args.envs:
-        core = gym.make(env_id).unwrapped
-        chain = EMGReference().chain(core.reference_spec(), np.random.default_rng(args.first_seed))  # type: ignore[attr-defined]
-        units = core.plant.output_units[0]  # type: ignore[attr-defined]
-        figures.save_figure(figures.plot_emg_chain(chain, units=units, title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png")
+def emg_chain(env_id: str, seed: int) -> tuple[EMGChain, str]:
+    """One EMG chain on an env's reference spec (for the figure), and the unit of its reference."""
+    core = cast(TrackingEnv, gym.make(env_id).unwrapped)
+    return EMGReference().chain(core.reference_spec(), np.random.default_rng(seed)), core.plant.output_units[0]
 
 
 def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
@@ -187,18 +165,18 @@ def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
     width = max(len(r["claim"]) for r in rows)
     for row in rows:
         print(f"{row['experiment']:3s} {row['claim']:{width}s}  {row['holds']:13s}  {row['measured']}")
-    write_atomic(folder / "claims.csv", csv_text(rows))
-    write_atomic(folder / "summary.json", json.dumps({**run_metadata(dataclasses.asdict(args), ROOT), "claims": rows}, indent=1))
+    results.write_atomic(folder / "claims.csv", results.csv_text(rows))
+    results.write_atomic(folder / "summary.json", json.dumps({**results.run_metadata(dataclasses.asdict(args), ROOT), "claims": rows}, indent=1))
     return rows
 
 
 def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
     """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr before anything runs)."""
     args = argv if isinstance(argv, (EvaluateArgs, ReportArgs)) else parse_args(argv)
-    limit_blas_threads()
+    sweep.limit_blas_threads()
     try:
         controllers = plan(args) if isinstance(args, EvaluateArgs) else {}
-        folder = prepare_folder(args.output, args.run)
+        folder = results.prepare_folder(args.output, args.run)
     except (ValueError, FileNotFoundError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)
         return 2

@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +27,8 @@ from tqdm import tqdm
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.identification import KoopmanModel, delay_windows
 from pam_envs.evaluation.plots import plot_prediction_errors, save_figure
+from pam_envs.pam_nonlinear import PAMNonlinearParams
+from pam_envs.tracking import TrackingEnv
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_MODEL = ROOT / "models" / "PAMNonlinear-v0" / "koopman.npz"
@@ -88,7 +90,7 @@ def random_input_trajectories(env: gym.Env, episodes: int, seed: int = 0, hold: 
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"`episodes` must be an integer >= 1, got {episodes!r}")
     rng = np.random.default_rng(seed)
-    core = env.unwrapped
+    core = cast(TrackingEnv, env.unwrapped)
     iterator: Any = range(episodes)
     if progress:
         iterator = tqdm(iterator, desc="collecting", unit="episode")
@@ -113,8 +115,8 @@ def random_input_trajectories(env: gym.Env, episodes: int, seed: int = 0, hold: 
 
 def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list[tuple[NDArray[np.float64], NDArray[np.float64]]], steps: int, stride: int = 7) -> dict[str, NDArray[np.float64]]:
     """RMSE of the predicted contraction [m] 1..``steps`` ahead for the Koopman model, the local linearization, the operating-point model."""
-    core = env.unwrapped
-    nominal = core.plant
+    core = cast(TrackingEnv, env.unwrapped)
+    nominal, params = core.plant, cast(PAMNonlinearParams, core.params)
     errors: dict[str, list[np.ndarray]] = {"Koopman (EDMDc)": [], "local linearization": [], "linear model at 3 bar": []}
     d = model.delays
     for states, inputs in trajectories:
@@ -123,7 +125,7 @@ def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list[tupl
             truth = states[k + 1 : k + 1 + steps, 0]
             moves = inputs[k : k + steps]
             errors["Koopman (EDMDc)"].append(model.predict(windows[k - d], moves)[:, 0] - truth)
-            local = core.params.linearize(np.clip(states[k], *core.params.state_range), inputs[max(k - 1, 0)])
+            local = params.linearize(np.clip(states[k], *params.state_range), inputs[max(k - 1, 0)])
             for name, plant in [("local linearization", local), ("linear model at 3 bar", nominal)]:
                 x = states[k] - plant.x_op
                 path = []
@@ -140,10 +142,11 @@ def main(argv: FitArgs | Sequence[str] | None = None) -> Path:
     env = gym.make(args.env, reference="step")
     train = random_input_trajectories(env, args.episodes, seed=args.seed, progress=True)
     test = random_input_trajectories(env, args.test_episodes, seed=args.seed + 1, progress=True)
-    model = KoopmanModel.fit(train, env.unwrapped.dt, n_centers=args.centers, delays=args.delays, ridge=args.ridge, seed=args.seed)
+    dt = cast(TrackingEnv, env.unwrapped).dt
+    model = KoopmanModel.fit(train, dt, n_centers=args.centers, delays=args.delays, ridge=args.ridge, seed=args.seed)
     path = model.save(args.output)
     print(f"fitted {model.a.shape[0]} lifted states ({args.centers} centers, {args.delays} delays) on {sum(len(u) for _, u in train)} steps -> {path} ({path.stat().st_size // 1024} KB)")
-    if hasattr(env.unwrapped.params, "linearize"):  # type: ignore[attr-defined]
+    if hasattr(cast(TrackingEnv, env.unwrapped).params, "linearize"):
         errors = prediction_errors(model, env, test, args.steps_ahead)
         for name, rmse in errors.items():
             picks = {steps: rmse[steps - 1] for steps in (1, 10, args.steps_ahead)}
@@ -151,7 +154,7 @@ def main(argv: FitArgs | Sequence[str] | None = None) -> Path:
         if args.plot:
             path_plot = Path(args.plot)
             path_plot.parent.mkdir(parents=True, exist_ok=True)
-            save_figure(plot_prediction_errors(errors, env.unwrapped.dt), path_plot, dpi=120)  # type: ignore[attr-defined]
+            save_figure(plot_prediction_errors(errors, dt), path_plot, dpi=120)
             print(f"  plot -> {args.plot}")
     return path
 

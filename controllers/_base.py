@@ -13,9 +13,11 @@ from numpy.typing import ArrayLike, NDArray
 from controllers.estimation import StateObserver
 
 if TYPE_CHECKING:
+    from typing import TypeAlias
+
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecEnv
-    from typing_extensions import NotRequired, TypeAlias
+    from typing_extensions import NotRequired
 
     from pam_envs.plant import Limits, LinearPlant
 

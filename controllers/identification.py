@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -169,7 +170,7 @@ class KoopmanModel:
     @classmethod
     def fit(
         cls,
-        trajectories: list[tuple[ArrayLike, ArrayLike]],
+        trajectories: Sequence[tuple[ArrayLike, ArrayLike]],
         dt: float,
         *,
         n_centers: int = 40,

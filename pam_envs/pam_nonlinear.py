@@ -499,7 +499,7 @@ class MuscleSimulator:
             ``[contraction, velocity, pressure, contraction]``: the state and the output after the step.
         """
         s, v, p, u, force = z[:5].tolist()
-        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, inv_xh = self._constants
+        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, _ = self._constants
         law = self.law
         u_low, u_high = self._voltage
         u = u_low if u < u_low else u_high if u > u_high else u

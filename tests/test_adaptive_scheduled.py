@@ -4,9 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers.mpc import AdaptiveMPCPolicy
-from controllers.mpc import MPCPolicy
-from controllers.mpc import MPCSettings, ScheduledMPCPolicy
+from controllers.mpc import AdaptiveMPCPolicy, MPCPolicy, MPCSettings, ScheduledMPCPolicy
 from pam_envs import Step
 from pam_envs.evaluation import rollout
 

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from controllers.identification import KoopmanModel, delay_windows, edmdc
-from controllers.mpc import KoopmanMPCPolicy
+from controllers.mpc import KoopmanMPCPolicy, MPCPolicy
 from fit_koopman import random_input_trajectories
-from controllers.mpc import MPCPolicy
 from pam_envs import PAMParams
 from pam_envs.evaluation import rollout, score
 

@@ -86,7 +86,7 @@ def test_the_hand_unrolled_integrator_is_rk4_on_the_pure_model():
             p_mid = target + (p - target) * decay
             p_end = target + (p_mid - target) * decay
 
-            def acceleration(s_, v_, p_):
+            def acceleration(s_, v_, p_, u=u, force=force):
                 return params.derivative([s_, v_, p_], [u], force)[1]
 
             a1 = acceleration(s, v, p)

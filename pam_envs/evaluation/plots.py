@@ -27,14 +27,16 @@ if TYPE_CHECKING:
 
 __all__ = [
     "draw_episode",
+    "mismatch_figures",
     "plot_emg_chain",
     "plot_heat_maps",
     "plot_pair",
-    "plot_prediction_errors",
     "plot_predict_times",
+    "plot_prediction_errors",
     "plot_traces",
     "plot_violations",
     "save_figure",
+    "sweep_figures",
 ]
 
 
@@ -372,3 +374,60 @@ def plot_prediction_errors(errors: Mapping[str, NDArray[np.float64]], dt: float,
     ax.grid(alpha=0.3)
     ax.legend()
     return figure
+
+
+def sweep_figures(rows: Sequence[Mapping[str, Any]], traces: Sequence[Episode], chains: Mapping[str, tuple[EMGChain, str]], folder: Path, label: Callable[[str], str] = str) -> None:
+    """Every figure of a paired sweep, saved into ``folder``.
+
+    ``tracking_<env>_<scenario>.png`` (one per traced episode group),
+    ``violations.png``, ``predict_time.png`` and ``emg_chain_<env>.png``.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        ``episodes.csv`` rows.
+    traces : sequence of Episode
+        The recorded episodes of one seed (``metadata`` names env, scenario, controller, seed).
+    chains : mapping of str to (EMGChain, str)
+        Env id -> an EMG chain and the unit of its reference.
+    folder : Path
+    label : callable
+        Display name of a controller spec.
+    """
+    groups: dict[tuple[str, str], list[Episode]] = {}
+    for episode in traces:
+        groups.setdefault((episode.metadata["env"], episode.metadata["scenario"]), []).append(episode)
+    for (env_id, scenario), episodes in groups.items():
+        title = f"{env_id}, {scenario} reference, seed {episodes[0].metadata['seed']}"
+        save_figure(plot_traces(episodes, title, label=label), folder / f"tracking_{env_id}_{scenario}.png")
+    save_figure(plot_violations(rows, label=label), folder / "violations.png")
+    if traces:
+        save_figure(plot_predict_times(traces, label=label), folder / "predict_time.png")
+    for env_id, (chain, units) in chains.items():
+        save_figure(plot_emg_chain(chain, units=units, title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png")
+
+
+def mismatch_figures(
+    cells: Sequence[Mapping[str, Any]], controllers: Mapping[str, Sequence[str]], axes: Mapping[str, Sequence[str]], levels: Sequence[float], folder: Path,
+    label: Callable[[str], str] = str,
+) -> None:  # fmt: skip
+    """The mismatch sweep's heat maps, ``sweep_<env>.png`` per env, saved into ``folder``.
+
+    Parameters
+    ----------
+    cells : sequence of mapping
+        ``sweep_cells`` output.
+    controllers : mapping of str to sequence of str
+        Env id -> controller specs (one column each).
+    axes : mapping of str to sequence of str
+        Env id -> the perturbed parameters.
+    levels : sequence of float
+        The relative perturbations.
+    folder : Path
+    label : callable
+        Display name of a controller spec.
+    """
+    for env_id, specs in controllers.items():
+        mine = [c for c in cells if c["env"] == env_id]
+        title = f"{env_id}: controllers on the nominal model vs perturbed plants"
+        save_figure(plot_heat_maps(mine, specs, axes[env_id], levels, title, label=label), folder / f"sweep_{env_id}.png")

@@ -17,10 +17,12 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
+
 from pam_envs.evaluation.metrics import summarize, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
-__all__ = ["KEY_COLUMNS", "PartialLog", "csv_text", "format_table", "prepare_folder", "run_metadata", "summary_rows", "write_atomic"]
+__all__ = ["KEY_COLUMNS", "PartialLog", "csv_text", "format_mismatch_table", "format_table", "prepare_folder", "run_metadata", "summary_rows", "write_atomic"]
 
 KEY_COLUMNS = ("env", "scenario", "controller", "seed")
 """The columns that name an episode; every other column of ``episodes.csv`` is a metric or a setting."""
@@ -113,7 +115,7 @@ class PartialLog:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._stream = open(path, "w")  # noqa: SIM115  (closed by __exit__ or finish)
+        self._stream = open(path, "w")
 
     def write(self, row: Mapping[str, Any]) -> None:
         """Append one row and flush it to disk.
@@ -194,6 +196,32 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
         ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
         lines.append(f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}")
+    return "\n".join(lines)
+
+
+def format_mismatch_table(cells: Sequence[Mapping[str, Any]], controllers: Mapping[str, Sequence[str]], label: Callable[[str], str] = str) -> str:
+    """The mismatch sweep's table: mean and worst NRMSE over the cells, and the violating steps, per env and controller.
+
+    Parameters
+    ----------
+    cells : sequence of mapping
+        ``sweep_cells`` output.
+    controllers : mapping of str to sequence of str
+        Env id -> controller specs, in table order.
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    str
+    """
+    lines = [f"{'env':12s} {'controller':16s} {'mean NRMSE %':>13s} {'worst NRMSE %':>14s} {'violating steps %':>18s}"]
+    for env_id, specs in controllers.items():
+        for spec in specs:
+            mine = [c for c in cells if c["env"] == env_id and c["controller"] == spec]
+            nrmse = [c["nrmse_pct"] for c in mine]
+            violating = 100 * float(np.mean([c["violation_fraction"] for c in mine]))
+            lines.append(f"{env_id:12s} {label(spec):16s} {np.mean(nrmse):13.2f} {max(nrmse):14.2f} {violating:18.2f}")
     return "\n".join(lines)
 
 
