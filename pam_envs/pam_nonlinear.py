@@ -51,7 +51,7 @@ class ForceLaw(NamedTuple):
     elastic: float
 
 
-def muscle_force(contraction: Value, pressure: Value, law: ForceLaw) -> Value:
+def muscle_force(contraction: Value, pressure: Value, law: tuple[float, float, float, float, float]) -> Value:
     """The muscle's force law, on floats or arrays (broadcast).
 
     ``F(x, P) = max(0, P (c_a (1 - k_r x)^2 - c_b) - F0 - k_x x)`` with the
@@ -63,8 +63,8 @@ def muscle_force(contraction: Value, pressure: Value, law: ForceLaw) -> Value:
         Contraction x [m].
     pressure : float or ndarray
         Muscle pressure P [bar].
-    law : ForceLaw
-        The muscle's coefficients.
+    law : ForceLaw or tuple of 5 floats
+        The muscle's coefficients (a plain tuple in the same order is accepted: it unpacks faster).
 
     Returns
     -------
@@ -453,6 +453,8 @@ class MuscleSimulator:
     def __init__(self, params: PAMNonlinearParams) -> None:
         self.params = params
         self.law = params.force_law
+        # A plain tuple: unpacking a NamedTuple 40 times a step cost 10 % of it.
+        self._law: tuple[float, float, float, float, float] = (*self.law,)
         b_mean, b_half = params.damping_terms
         self._constants = (
             b_mean, b_half, 1.0 / params.damping_blend, params.spring, params.spring_preload, 1.0 / params.mass,
@@ -500,7 +502,7 @@ class MuscleSimulator:
         """
         s, v, p, u, force = z[:5].tolist()
         b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, _ = self._constants
-        law = self.law
+        law = self._law
         u_low, u_high = self._voltage
         u = u_low if u < u_low else u_high if u > u_high else u
         target = gain * u
@@ -513,19 +515,20 @@ class MuscleSimulator:
         if fh > 0.0:
             return self._step_with_hysteresis(s, v, p, target, load, decay)
 
-        def acceleration(s: float, v: float, p: float) -> float:
-            return (muscle_force(s, p, law) - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-
+        # The stages are written out (one call each, to the force law): a helper per stage cost 8 % of the step.
         for _ in range(self._substeps):
             p_mid = target + (p - target) * decay
             p_end = target + (p_mid - target) * decay
-            a1 = acceleration(s, v, p)
+            a1 = (muscle_force(s, p, law) - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
             v2 = v + half * a1
-            a2 = acceleration(s + half * v, v2, p_mid)
+            s2 = s + half * v
+            a2 = (muscle_force(s2, p_mid, law) - (b_mean + b_half * tanh(v2 * inv_blend)) * v2 - ks * s2 - load) * inv_m
             v3 = v + half * a2
-            a3 = acceleration(s + half * v2, v3, p_mid)
+            s3 = s + half * v2
+            a3 = (muscle_force(s3, p_mid, law) - (b_mean + b_half * tanh(v3 * inv_blend)) * v3 - ks * s3 - load) * inv_m
             v4 = v + h * a3
-            a4 = acceleration(s + h * v3, v4, p_end)
+            s4 = s + h * v3
+            a4 = (muscle_force(s4, p_end, law) - (b_mean + b_half * tanh(v4 * inv_blend)) * v4 - ks * s4 - load) * inv_m
             s += sixth * (v + 2.0 * (v2 + v3) + v4)
             v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
             p = p_end
@@ -540,7 +543,7 @@ class MuscleSimulator:
     def _step_with_hysteresis(self, s: float, v: float, p: float, target: float, load: float, decay: float) -> NDArray[np.float64]:
         """:meth:`step` with the hysteresis state integrated beside (x, v): a loop of its own keeps the default one lean."""
         b_mean, b_half, inv_blend, ks, _, inv_m, _, _, fh, inv_xh = self._constants
-        law = self.law
+        law = self._law
         low, high = self._stroke
         h = self._h
         half, sixth = 0.5 * h, h / 6.0
