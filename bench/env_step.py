@@ -8,7 +8,7 @@ env: the raw env (``env.unwrapped``), the ``gym.make`` env (with Gymnasium's
 checker wrappers), and a minimal hand-written Gymnasium env that only does the
 matrix update. ``--baseline`` times another checkout of the project (say, the
 commit before a change) in the same run: each repeat runs one worker process
-per checkout, alternating, so both see the same machine load; the table puts
+per checkout, in alternating order, so both see the same machine load; the table puts
 their medians side by side. ``--gem`` adds gym-electric-motor's DC motor env
 when installed. Not a test: numbers depend on the machine.
 """
@@ -126,8 +126,9 @@ def main() -> None:
     here = Path(__file__).resolve().parents[1]
     trees = {"this checkout": here, **({"baseline": args.baseline.resolve()} if args.baseline else {})}
     samples: dict[str, dict[str, list[float]]] = {tree: {} for tree in trees}
-    for _ in range(args.repeats):
-        for tree, path in trees.items():
+    for repeat in range(args.repeats):
+        # Alternate which checkout goes first, so that neither gets a systematically quieter slot.
+        for tree, path in list(trees.items())[:: 1 if repeat % 2 == 0 else -1]:
             for name, seconds in in_worker(path, args.steps, args.gem).items():
                 samples[tree].setdefault(name, []).append(seconds)
     medians = {tree: {name: statistics.median(values) for name, values in by_case.items()} for tree, by_case in samples.items()}
