@@ -101,6 +101,7 @@ Command = (
 def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ReportArgs:
     """Command line -> arguments; options given without a subcommand are the sweep's."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    # `python evaluate.py --envs ...` (no subcommand) means the sweep, as before the subcommands existed.
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv.insert(0, "sweep")
     return tyro.cli(Command, args=argv, default=EvaluateArgs(), prog="evaluate.py", description=__doc__)
@@ -173,6 +174,7 @@ def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
 def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
     """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr before anything runs)."""
     args = argv if isinstance(argv, (EvaluateArgs, ReportArgs)) else parse_args(argv)
+    # Here, not at import: importing evaluate.py (tests, notebooks) must not change a process's BLAS.
     sweep.limit_blas_threads()
     try:
         controllers = plan(args) if isinstance(args, EvaluateArgs) else {}

@@ -299,6 +299,7 @@ class LinearPolicy(ABC):
                 f"observation must have shape ({self.observation_size},) or (n_envs, {self.observation_size}), got {obs.shape}; "
                 "pass the env's raw observation (not VecNormalize's)"
             )
+        # A NaN reaching a QP gives a garbage action or a solver error far from its cause: refuse it here.
         if not math.isfinite(np.add.reduce(batch, axis=None)):  # one reduction: NaN and inf both survive a sum
             raise ValueError(f"observation must be finite, got {obs.tolist()}")
         n = batch.shape[0]
@@ -312,6 +313,7 @@ class LinearPolicy(ABC):
         if obs.ndim == 1:
             action, info = self.act(0, obs if observer is None else observer(0, obs))
             self.diagnostics = [info]
+            # Clipped here, not in act(): a fallback's unclipped action stays visible to composite policies (blending).
             return np.minimum(np.maximum(action, -1.0), 1.0).astype(np.float32), state  # np.clip costs twice this
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []

@@ -70,16 +70,19 @@ class DisturbanceEstimator:
         self.a = np.block([[plant.ad, np.zeros((nx, nm))], [np.zeros((nm, nx)), np.eye(nm)]])
         self.b = np.vstack([plant.bd, np.zeros((nm, nu))])
         self.c = np.hstack([c, np.eye(nm)])
+        # An integrator the measurements cannot see would drift: refuse such a choice here rather than diverge in an episode.
         rank = np.linalg.matrix_rank(np.vstack([self.c @ np.linalg.matrix_power(self.a, k) for k in range(nx + nm)]))
         if rank < nx + nm:
             raise ValueError(
                 f"measuring {list(self.measured)} leaves the state + disturbance model unobservable (rank {rank} of {nx + nm}); "
                 "measure other states, or fewer disturbances than measurements cannot be told apart"
             )
+        # Trust the model, let the disturbance move: the estimate follows slow loads and mismatch within a few steps.
         default_process = np.concatenate([np.full(nx, 1e-4), np.ones(nm)])
         self.process_noise = weight_matrix(default_process if process_noise is None else process_noise, "process_noise", nx + nm, positive_definite=False)
         self.measurement_noise = weight_matrix(np.full(nm, 1e-2) if measurement_noise is None else measurement_noise, "measurement_noise", nm, positive_definite=True)
         # Prior (predicted) error covariance P and gain L = P C' (C P C' + R)^-1.
+        # The filter Riccati equation is the control one on the transposed system.
         self.prior_covariance = solve_discrete_are(self.a.T, self.c.T, self.process_noise, self.measurement_noise)
         innovation = self.c @ self.prior_covariance @ self.c.T + self.measurement_noise
         self.gain = np.linalg.solve(innovation, self.c @ self.prior_covariance).T
@@ -254,6 +257,7 @@ class StateObserver:
         else:
             estimate = estimator.update(estimate, u_prev, y)
         self._estimates[index] = estimate
+        # Shifting the references by the output disturbance moves every steady-state target by it: no offset at steady state.
         shift = np.tile(estimator.disturbance(estimate)[self._output_disturbance], self._preview)
         return np.concatenate([estimator.state(estimate), u_prev, observation[self._reference] - shift])
 

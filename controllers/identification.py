@@ -64,6 +64,7 @@ def edmdc(lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: f
                 f"rank-deficient EDMDc data: [lifted, inputs] has rank {rank} < {unknowns}; excite every input and state "
                 "(random inputs over the whole range), drop duplicate centers, or pass ridge > 0"
             )
+        # [A B] = Z+ [Z; U]^+ as one least-squares solve of all lifted coordinates at once.
         solution: NDArray[Any] = np.linalg.lstsq(regressors, z_next, rcond=None)[0]
     else:
         damping = ridge * singular[0] ** 2
@@ -134,6 +135,7 @@ class ThinPlateLifting:
         w = np.asarray(window, dtype=np.float64)
         batch = np.atleast_2d(w)
         normalized = (batch - self.shift) / self.scale
+        # r^2 floored: r^2 log r is 0 at the center, but log(0) is not.
         squared = np.maximum(((normalized[:, None, :] - self.centers[None, :, :]) ** 2).sum(axis=2), 1e-300)
         rbf = 0.5 * squared * np.log(squared)  # r^2 log r = r^2 log(r^2) / 2
         lifted = np.hstack([batch[:, : self.n_states], rbf, np.ones((batch.shape[0], 1))])
@@ -223,6 +225,7 @@ class KoopmanModel:
             if x.shape[0] <= delays + 1:
                 continue
             # Windows at k = d .. n: u padded with its last value so that window k+1 exists for the last move.
+            # The last input repeated, so that the window after the last move exists (its input never enters the fit).
             padded = np.vstack([u, u[-1:]])
             w = delay_windows(x, padded, delays)
             windows.append(w[:-1])

@@ -109,6 +109,7 @@ class LQRPolicy(LinearPolicy):
         self.r = weight_matrix(default_r if r is None else r, "r", plant.n_inputs, positive_definite=True)
         self.gain, self.riccati = dlqr(plant.ad, plant.bd, self.q, self.r)
         state_gain, input_gain = plant.steady_state_gains()
+        # u_ss(r) - K (x - x_ss(r)) = Kr r - K x with Kr = Nu + K Nx: the report's pregain.
         self.reference_gain = input_gain + self.gain @ state_gain
         # Affine in the observation: action = offset + gain @ obs, with
         # u = u_op + Kr (r_{k+1} - y_op) - K (x - x_op) normalized onto [-1, 1].
@@ -117,6 +118,7 @@ class LQRPolicy(LinearPolicy):
         law[:, :nx] = -self.gain
         law[:, nx + nu : nx + nu + ny] = self.reference_gain
         u_offset = plant.u_op + self.gain @ plant.x_op - self.reference_gain @ plant.y_op
+        # Folded into one affine map of the observation: predict costs one matrix-vector product.
         self._action_gain = (law / self.u_half[:, None]) @ self.selection()
         self._action_offset = self.to_action(u_offset)
 

@@ -58,10 +58,12 @@ def simc_gains(plant: LinearPlant) -> tuple[float, float, float]:
     gain = float((plant.d - plant.c @ np.linalg.solve(plant.a, plant.b))[0, 0])
     slow = constants[0]
     second = constants[1] if len(constants) > 1 else 0.0
+    # Half a sample: the zero-order hold's delay.
     delay = 0.5 * plant.dt
     if len(constants) > 2:
         second += 0.5 * constants[2]
         delay += 0.5 * constants[2] + sum(constants[3:])
+    # SIMC's tau_c = theta for fast control, not below the second time constant (it is not cancelled).
     closed_loop = max(delay, second)
     kp = slow / (gain * (closed_loop + delay))
     integral_time = min(slow, 4.0 * (closed_loop + delay))
@@ -129,6 +131,7 @@ class PIDPolicy(LinearPolicy):
         integral_time = kp / ki if ki else math.inf
         derivative_time = kd / kp if kp else 0.0
         self._filter = derivative_time / derivative_filter
+        # Astrom's rule of thumb for back-calculation: between Td and Ti.
         self._tracking_time = math.sqrt(integral_time * derivative_time) if derivative_time and ki else integral_time
         self._output_row = np.concatenate([plant.c[0], plant.d[0]])
         self._output_offset = float(plant.y_op[0] - plant.c[0] @ plant.x_op - plant.d[0] @ plant.u_op)
@@ -197,6 +200,7 @@ class PIDPolicy(LinearPolicy):
         requested = self._u_op + self.kp * error + memory["integral"] + memory["derivative"]
         u = min(max(requested, float(self._u_low[0])), float(self._u_high[0]))
         if math.isfinite(self._rate_step):
+            # The rate bound, as the actuator would impose it: the integrator then unwinds against the rate-limited input.
             u = min(max(u, previous - self._rate_step), previous + self._rate_step)
         if self.ki:
             memory["integral"] += self.ki * dt * error + (dt / self._tracking_time) * (u - requested)

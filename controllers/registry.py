@@ -133,6 +133,7 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
             raise ValueError(f"agent {agent} was trained on {saved['env']}, not {env_id}")
         if saved.get("preview", 1) != preview:
             raise ValueError(f"agent {agent} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
+    # Loading costs ~40 ms; a corrupt zip found mid-sweep would lose the run.
     SB3Policy.load(agent)  # a file that is not an SB3 model fails here, before any episode runs
 
 
@@ -170,6 +171,7 @@ def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, 
     """
     nonlinear = has_nonlinear_model(gym.make(env_id))
     specs = list(requested)
+    # Only the default request grows: an explicit list is run as given.
     if tuple(requested) == DEFAULT_CONTROLLERS and nonlinear:
         specs += list(NONLINEAR_CONTROLLERS)
     if agents:

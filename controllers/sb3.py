@@ -101,6 +101,7 @@ class SB3Policy:
         if (folder / "args.json").is_file():
             info = json.loads((folder / "args.json").read_text())
         stem = model_path.stem.removesuffix("model")
+        # train.py records the algorithm; a bare zip is tried with each (SB3's zips do not say).
         names = [info["algo"]] if info.get("algo") in ALGORITHMS else list(ALGORITHMS)
         errors = []
         model = None
@@ -121,6 +122,7 @@ class SB3Policy:
                     normalizer = pickle.load(stream)
             except Exception as err:
                 raise ValueError(f"cannot read the VecNormalize statistics {stats}: {err}") from err
+            # Frozen statistics: evaluation must not move the normalization the agent was trained with.
             normalizer.training = False
         return cls(model, normalizer, info)
 

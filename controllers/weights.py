@@ -51,6 +51,7 @@ def weight_matrix(value: ArrayLike, name: str, size: int, *, positive_definite: 
     if not np.allclose(array, array.T, rtol=1e-10, atol=0.0):
         raise ValueError(f"`{name}` must be symmetric, got {array.tolist()}")
     smallest = float(np.linalg.eigvalsh(array).min())
+    # Relative to the matrix's scale: Q entries range from 1e-4 (A^-2) to 1e6 (m^-2) across the presets.
     tolerance = 1e-12 * max(1.0, float(np.abs(array).max()))
     if positive_definite and smallest <= tolerance:
         raise ValueError(f"`{name}` must be positive definite, its smallest eigenvalue is {smallest:.3g}")

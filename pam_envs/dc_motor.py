@@ -61,6 +61,7 @@ class DCMotorParams:
         preset: the report's Q = diag(10, 1e4), R = 1.
     """
 
+    # The report's machine (eq. 1.9): a 400 V, 64 A, 22 kW industrial motor; 355 V back EMF at 91 rad/s.
     resistance: float = 0.705
     inductance: float = 9.05e-3
     machine_constant: float = 3.9
@@ -69,10 +70,12 @@ class DCMotorParams:
     dt: float = 1e-3
     duration: float = 2.0
     voltage_limit: float = 400.0
+    # 1.5 x rated current: what a converter's current limit would allow for short transients.
     current_limit: float = 96.0
     speed_limit: float = 100.0
     voltage_rate_limit: float | None = None
     reference_range: tuple[float, float] = (-91.0, 91.0)
+    # At rated speed the 400 V converter leaves about 64 A of headroom: ~125 rad/s^2, so 100 is reachable.
     reference_max_rate: float = 100.0
     disturbance_range: tuple[float, float] = (-200.0, 200.0)
     tuning: Tuning = Tuning(
@@ -97,6 +100,7 @@ class DCMotorParams:
         DCMotorParams
             The ``"report"`` preset, with the report's Q = diag(10, 1e4) and R = 1 for LQR and MPC.
         """
+        # The report's Q = diag(10, 1e4), R = 1, for both controllers.
         weights = Weights(state=(10.0, 1e4), input=(1.0,))
         return cls(
             dt=4e-3,

@@ -177,6 +177,7 @@ def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *
     shape = activation.shape
     activation = activation.reshape(shape[0], -1)
     carrier = signal.sosfilt(butter_sos(4, (20.0, 450.0), rate, "bandpass"), rng.standard_normal(activation.shape), axis=0)
+    # Unit variance after the band-pass, so that the activation alone sets the amplitude.
     carrier /= carrier.std(axis=0)
     t = np.arange(shape[0])[:, None] / rate
     phase = rng.uniform(0, 2 * np.pi, activation.shape[1])
@@ -425,12 +426,15 @@ class EMGReference(ReferenceGenerator):
         elif isinstance(self.source, EMGRecording):
             mvc = np.percentile(process(self.source.emg[:, : envelope.shape[1]], rate, processing, causal=self.causal, enveloped=enveloped)["envelope"], 99.5, axis=0)
         else:
+            # Simulated EMG: the envelope of full activation is known in closed form.
             mvc = np.full(envelope.shape[1], EMG_STD_AT_MVC * np.sqrt(2 / np.pi))  # mean of |N(0, s^2)|
         normalized = np.clip(envelope / mvc, 0.0, 1.0)
         # The episode starts after the warm-up; the delay shifts the activation later in time.
+        # The warm-up lets the causal filters settle before the episode's first sample.
         first = round(self.warmup * rate)
         emg_times = (np.arange(normalized.shape[0]) - first) / rate
         delayed = np.column_stack([np.interp(spec.times - processing.delay, emg_times, column) for column in normalized.T])
+        # The rate limit last: no EMG transient asks the plant for more than its params' reference_max_rate.
         reference = rate_limit(_map(delayed, spec.low, spec.high), spec.max_rate * spec.dt, spec.start)
         window = slice(first, first + round(spec.duration * rate) + 1)
         truth = None if true_activation is None else true_activation[window]

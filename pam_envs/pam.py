@@ -67,9 +67,12 @@ class PAMParams:
         R = 1e-9, p 35, m 6, and LQR Q = diag(1e4, 10, 100), R = 1.
     """
 
+    # A FESTO DMSP-20-300 on an elbow orthosis (0.10 kg m^2 on a 50 mm pulley), linearized at 3 bar.
     mass: float = 40.0
+    # Muscle stiffness 14461 N/m at 3 bar plus the 2000 N/m return spring.
     stiffness: float = 16461.0
     damping: float = 1150.0
+    # dF/dP of the muscle at the 35.1 mm equilibrium of 3 bar.
     force_gain: float = 184.8
     time_constant: float = 0.08
     regulator_gain: float = 0.6
@@ -77,6 +80,7 @@ class PAMParams:
     operating_voltage: float = 5.0
     dt: float = 0.01
     duration: float = 10.0
+    # 60 mm: 20 % of the 300 mm rest length, the bound DESIGN.md sets for this muscle.
     contraction_bounds: tuple[float, float] | None = (0.0, 0.060)
     velocity_bounds: tuple[float, float] | None = None
     pressure_bounds: tuple[float, float] | None = (0.0, 6.0)
@@ -115,6 +119,7 @@ class PAMParams:
             The ``"report"`` preset, with the report's weights and horizons (p 35, m 6).
         """
         return cls(
+            # The report's MATLAB code values, not a physical muscle: kept to reproduce its figures.
             mass=0.03,
             stiffness=0.04,
             damping=0.5,
@@ -207,6 +212,7 @@ def muscle_plant(a: ArrayLike, b: ArrayLike, *, mass: float, dt: float, x_op: Ar
         b=np.asarray(b, dtype=np.float64),
         c=np.array([[1.0, 0.0, 0.0]]),
         d=np.array([[0.0]]),
+        # An external force (positive opposes contraction) acts on the load's velocity.
         e=np.array([[0.0], [-1 / mass], [0.0]]),
         dt=dt,
         x_op=np.asarray(x_op, dtype=np.float64),
@@ -260,6 +266,7 @@ def muscle_limits(params: MuscleBounds) -> Limits:
     Limits
     """
     bounds = [params.contraction_bounds, params.velocity_bounds, params.pressure_bounds]
+    # Limits takes inf for no bound; the params say None.
     rate = np.inf if params.voltage_rate_limit is None else params.voltage_rate_limit
     return Limits(
         input_names=("voltage",),

@@ -71,6 +71,7 @@ def muscle_force(contraction: Value, pressure: Value, law: tuple[float, float, f
     float or ndarray
         Force F [N] (0 where the muscle is slack).
     """
+    # Unpacked once per call: the integrator calls this 40 times a control step.
     active_area, contraction_gain, passive_area, offset, elastic = law
     ratio = 1.0 - contraction_gain * contraction
     force = pressure * (active_area * ratio * ratio - passive_area) - offset - elastic * contraction
@@ -214,6 +215,7 @@ class PAMNonlinearParams:
         """The coefficients :func:`muscle_force` takes."""
         a, b = self.coefficients
         area = math.pi * self.radius**2 * _PASCAL_PER_BAR
+        # Coefficients per metre of contraction and per bar, so the law is a few multiplications on (x, P).
         return ForceLaw(area * a, self.contraction_factor / self.rest_length, area * b, self.force_offset, self.elastic_force / self.rest_length)
 
     @property
@@ -277,6 +279,7 @@ class PAMNonlinearParams:
         def net(x: float) -> float:
             return muscle_force(x, pressure, law) - self.spring * x - self.spring_preload
 
+        # A slack muscle rests on the lower stop; one that out-pulls the spring everywhere, on the upper one.
         if net(max(low, 0.0)) <= 0.0:
             contraction = max(low, 0.0)
         elif net(high) >= 0.0:
@@ -305,6 +308,7 @@ class PAMNonlinearParams:
         low, high = self.voltage_bounds
         voltage = float(np.clip(np.asarray(u, dtype=np.float64).reshape(-1)[0], low, high))
         b_mean, b_half = self.damping_terms
+        # Direction-dependent damping, blended over damping_blend so that the model stays differentiable at rest.
         damping = (b_mean + b_half * math.tanh(v / self.damping_blend)) * v
         acceleration = (float(muscle_force(float(s), float(pressure), self.force_law)) - damping - self.spring * s - self.spring_preload - force) / self.mass
         return np.array([v, acceleration, (self.regulator_gain * voltage - pressure) / self.time_constant])
@@ -344,6 +348,7 @@ class PAMNonlinearParams:
         law = self.force_law
         ratio = 1.0 - law.contraction_gain * s
         # The partial derivatives of muscle_force; zero where the muscle is slack.
+        # Where the muscle is slack the force is 0 whatever x and P: no gain, the adaptive MPC's cue to skip the model.
         active = muscle_force(s, pressure, law) > 0.0
         df_ds = -2.0 * pressure * law.active_area * law.contraction_gain * ratio - law.elastic if active else 0.0
         df_dp = law.active_area * ratio * ratio - law.passive_area if active else 0.0
@@ -401,6 +406,7 @@ class PAMNonlinearParams:
             raise ValueError(f"cannot linearize outside the model's range: {'; '.join(problems)}")
         a, b = self.jacobians(x0, u0, method)
         drift = self.derivative(x0, u0)
+        # The local model's own equilibrium: targets computed from it agree with the plant at every true equilibrium.
         equilibrium = x0 - np.linalg.solve(a, drift)
         return muscle_plant(a, b, mass=self.mass, dt=self.dt, x_op=equilibrium, u_op=u0)
 
@@ -460,6 +466,7 @@ class MuscleSimulator:
             b_mean, b_half, 1.0 / params.damping_blend, params.spring, params.spring_preload, 1.0 / params.mass,
             params.regulator_gain, 1.0 / params.time_constant, params.hysteresis_force, 1.0 / params.hysteresis_length,
         )  # fmt: skip
+        # dt is checked to be a whole number of substeps in PAMNonlinearParams.
         self._substeps = round(params.dt / params.substep)
         self._h = params.substep
         self._stroke = params.stroke
@@ -505,7 +512,9 @@ class MuscleSimulator:
         law = self._law
         u_low, u_high = self._voltage
         u = u_low if u < u_low else u_high if u > u_high else u
+        # The pressure the regulator drives to, with the setpoint held over the control step.
         target = gain * u
+        # Spring preload and external force enter the acceleration together.
         load = fs0 + force
         low, high = self._stroke
         h = self._h
@@ -532,6 +541,7 @@ class MuscleSimulator:
             s += sixth * (v + 2.0 * (v2 + v3) + v4)
             v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
             p = p_end
+            # After each substep: hitting a stop kills the velocity into it.
             if s < low:  # inelastic end stops
                 s = low
                 v = v if v > 0.0 else 0.0

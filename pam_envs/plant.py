@@ -177,6 +177,7 @@ class LinearPlant:
             "disturbance_names": _names(self.disturbance_names, "disturbance_names", nw),
             "disturbance_units": _names(self.disturbance_units, "disturbance_units", nw),
         }
+        # B and E through one exponential: the disturbance is held over the sample like the input.
         ad, bed = zoh(values["a"], np.hstack([values["b"], values["e"]]), values["dt"])
         values.update(
             ad=ad,
@@ -184,6 +185,7 @@ class LinearPlant:
             ed=bed[:, nu:],
             y_op=values["c"] @ values["x_op"] + values["d"] @ values["u_op"],
         )
+        # Frozen all the way down: a shared plant's arrays cannot be changed by one controller under another.
         for name, value in values.items():
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
@@ -242,12 +244,14 @@ class LinearPlant:
         nx, ny = self.n_states, self.n_outputs
         lhs = np.block([[self.ad - np.eye(nx), self.bd], [self.c, self.d]])
         rhs = np.vstack([np.zeros((nx, ny)), np.eye(ny)])
+        # A square plant has a unique equilibrium per output unless (Ad, Bd, C, D) has a zero at 1.
         if ny == self.n_inputs:  # square: one LU solve (adaptive MPC calls this every step)
             try:
                 solution = np.linalg.solve(lhs, rhs)
                 return solution[:nx], solution[nx:]
             except np.linalg.LinAlgError:
                 pass  # singular: least squares decides below whether an exact solution exists
+        # Non-square or singular: least squares, accepted only if it solves the equations exactly.
         solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
         if not np.allclose(lhs @ solution, rhs, rtol=0.0, atol=1e-9):
             raise ValueError(

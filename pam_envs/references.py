@@ -163,6 +163,7 @@ class Step(ReferenceGenerator):
         initial = spec.start if self.initial is None else _levels(self.initial, spec, rng)
         level = _levels(self.level, spec, rng)
         time = 0.1 * spec.duration if self.time is None else self.time
+        # A step at a sample time lands on that sample despite rounding in t = k dt.
         after = spec.times[:, None] >= time - 1e-9 * spec.dt
         return np.where(after, level, initial)
 
@@ -226,6 +227,7 @@ class Steps(ReferenceGenerator):
             start_time = interval
         if not interval > 0:
             raise ValueError(f"`interval` must be positive [s], got {interval}")
+        # The level index of each sample; the tolerance keeps a change on its nominal sample.
         index = np.floor((spec.times - start_time) / interval + 1e-9).astype(int)
         out = np.where((index < 0)[:, None], spec.start, levels[np.clip(index, 0, count - 1)])
         return out
@@ -269,6 +271,7 @@ class Sine(ReferenceGenerator):
         frequency = 2.0 / spec.duration if self.frequency is None else self.frequency
         offset = 0.5 * (spec.low + spec.high) if self.offset is None else self.offset
         if self.amplitude is None:
+            # 80 % of the half range, less if the sine's peak rate would exceed what the plant can follow.
             amplitude = np.minimum(0.4 * (spec.high - spec.low), spec.max_rate / (2 * np.pi * frequency))
         else:
             amplitude = np.asarray(self.amplitude, dtype=np.float64)
@@ -325,6 +328,7 @@ class RandomReference(ReferenceGenerator):
         noise = rng.standard_normal((spec.n_samples, spec.low.size))
         sos = signal.butter(2, bandwidth, fs=1.0 / spec.dt, output="sos")
         padlen = min(spec.n_samples - 1, 3 * (2 * sos.shape[0] + 1))
+        # Zero phase: the reference is generated whole at reset, nothing causal is needed here.
         smooth = signal.sosfiltfilt(sos, noise, axis=0, padlen=padlen)
         low, high = smooth.min(axis=0), smooth.max(axis=0)
         unit = (smooth - low) / np.where(high > low, high - low, 1.0)

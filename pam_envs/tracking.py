@@ -416,12 +416,14 @@ class TrackingEnv(gym.Env):
         self.params = params
         self.plant = params.plant()
         plant = self.plant
+        # Overrides go through Limits.replace, so an unknown bound name fails here with the valid names.
         self.limits = params.limits() if limits is None else params.limits().replace(limits)
         self.dt = plant.dt
         duration = params.duration if duration is None else duration
         if not (np.isfinite(duration) and duration >= plant.dt):
             raise ValueError(f"`duration` must be at least one sample time ({plant.dt} s), got {duration}")
         self.duration = float(duration)
+        # The env counts its own steps (no TimeLimit wrapper), so a `duration` given to gym.make is the only length.
         self.episode_steps = round(self.duration / plant.dt)
         if isinstance(reference_preview, bool) or not isinstance(reference_preview, (int, np.integer)) or reference_preview < 1:
             raise ValueError(f"`reference_preview` must be an integer >= 1, got {reference_preview!r}")
@@ -439,6 +441,7 @@ class TrackingEnv(gym.Env):
         self.terminate_on_violation = bool(terminate_on_violation)
         self.reference = make_reference(reference)
         self.reference_range = (
+            # One (low, high) per output: the NRMSE denominator and the observation bounds of the preview.
             np.broadcast_to(np.asarray(params.reference_range[0], dtype=np.float64), (plant.n_outputs,)).copy(),
             np.broadcast_to(np.asarray(params.reference_range[1], dtype=np.float64), (plant.n_outputs,)).copy(),
         )
@@ -452,9 +455,11 @@ class TrackingEnv(gym.Env):
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
         lim = self.limits
+        # Finite bounds a stable plant cannot leave (cartpole's habit: wider than the limits, so a violating state still fits).
         x_low, x_high = observation_bounds(plant, lim, params.disturbance_range if nw else None)
         y_low = plant.y_op + np.clip(plant.c, 0, None) @ (x_low - plant.x_op) + np.clip(plant.c, None, 0) @ (x_high - plant.x_op)
         y_high = plant.y_op + np.clip(plant.c, 0, None) @ (x_high - plant.x_op) + np.clip(plant.c, None, 0) @ (x_low - plant.x_op)
+        # The preview holds references, which may lie beyond what the plant reaches.
         y_low = np.minimum(y_low, self.reference_range[0])
         y_high = np.maximum(y_high, self.reference_range[1])
         preview = self.reference_preview
@@ -584,6 +589,7 @@ class TrackingEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options are ['reference', 'x0']")
         plant = self.plant
+        # One independent stream per random source: turning noise on does not change the reference of a seed.
         reference_seed, disturbance_seed, mismatch_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=4)
 
         if self.parameter_spread > 0:
@@ -604,10 +610,12 @@ class TrackingEnv(gym.Env):
             if np.any(x0 < x_low) or np.any(x0 > x_high):
                 raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {x_low.tolist()} .. {x_high.tolist()}")
         self._x = x0.tolist()
+        # At rest before the episode: the operating input, as applied (within the actuator range).
         self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
         self._k = 0
 
         y0 = self._simulator.output(self._x, self._u_prev)
+        # The reference starts where the output is, so a rate-limited reference begins without a jump.
         spec = self.reference_spec(y0)
         generator = make_reference(options["reference"]) if "reference" in options else self.reference
         self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
@@ -619,6 +627,7 @@ class TrackingEnv(gym.Env):
             d_low, d_high = (np.full(nw, v, dtype=np.float64) for v in self.params.disturbance_range)
             d_spec = ReferenceSpec(spec.n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
             disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
+            # Each row ends in the 1 of z = [x, u, w, 1]: the simulator's affine offset.
             self._disturbance_rows = [row + [1.0] for row in disturbance.tolist()]
         self._noise_rng = np.random.default_rng(noise_seed)
         info = {"state": np.array(self._x), "output": y0, "reference": self._reference[0], "time": 0.0}
@@ -632,6 +641,7 @@ class TrackingEnv(gym.Env):
             x = (np.asarray(x) + self._noise_std * self._noise_rng.standard_normal(len(x))).tolist()
         if self.observe == "output":  # the sensors see y = C x + D u (noisy when the states are)
             x = self._simulator.output(x, self._u_prev).tolist()
+        # Clip into the observation space (only a large spread or load gets there); info keeps the true state.
         x = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(x, self._x_obs_low, self._x_obs_high)]
         start = (self._k + 1) * self._ny
         return np.array(x + self._u_prev + self._reference_flat[start : start + self._preview_size], dtype=np.float32)
@@ -690,6 +700,7 @@ class TrackingEnv(gym.Env):
             u.append(low + (v + 1.0) * half)
         if saturated:
             values = self._action_values(values)
+            # An action beyond [-1, 1] saturates like the actuator; info reports what was asked and what was applied.
             requested = [low + (v + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
             u = [low + ((1.0 if v > 1.0 else -1.0 if v < -1.0 else v) + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
         u_prev, dt, ny = self._u_prev, self.dt, self._ny
@@ -701,6 +712,7 @@ class TrackingEnv(gym.Env):
         x_list, y_list = xy_list[:nx], xy_list[nx:]
         r = self._reference_flat[(k + 1) * ny : (k + 2) * ny]
 
+        # Reward terms on Python floats: with one or two outputs, numpy calls cost more than the arithmetic.
         tracking = input_rate = penalty = 0.0
         for yi, ri, scale in zip(y_list, r, self._ref_scale):
             e = (yi - ri) / scale
@@ -715,6 +727,7 @@ class TrackingEnv(gym.Env):
             violations[name] = v
             penalty += v / scale
         for name, j, bound in self._rate_checks:
+            # Rate violations in unit/s, from the applied (saturated) inputs.
             v = abs(u[j] - u_prev[j]) / dt - bound
             v = v if v > 0.0 else 0.0
             violations[name] = v

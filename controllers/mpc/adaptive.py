@@ -70,6 +70,7 @@ class _Recondenser:
         self.identity = np.eye(m * nu)
         self.n_observation = self.selection.shape[1]
         # Fixed sparsity: the structural nonzeros of the constraint matrix (from a model with no zero entries).
+        # A random model has no structural zero by accident: its nonzeros are the QP's pattern for every model.
         rng = np.random.default_rng(0)
         dense = self._matrices(rng.uniform(0.1, 1.0, (nx, nx)), rng.uniform(0.1, 1.0, (nx, nu)))
         self._hessian_pattern = self._pattern(np.ones_like(dense[0]))
@@ -302,6 +303,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
             plant = None
         if plant is not None:
             gain = _dc_gain(plant)
+            # A local model whose DC gain collapses or flips sign would ask for unbounded inputs: keep the last good one.
             ratio = gain / self._nominal_gain
             if not (np.all(np.isfinite(gain)) and np.all(ratio >= self.min_gain_ratio)):
                 plant = None

@@ -167,6 +167,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         centre = 0.5 * (limits.input_upper + limits.input_lower)
         # Predicted states X_i = Phi_i z0 + sum_j Gamma_ij u_j (moves held after m): the x rows of the lifted predictions.
         lifted_phi, lifted_gamma = prediction_matrices(a, b, p, m)
+        # Only the original state's rows of the lifted predictions enter the cost and the bounds.
         rows_x = (np.arange(p)[:, None] * nz + np.arange(nx)[None, :]).ravel()
         phi, gamma = lifted_phi[rows_x], lifted_gamma[rows_x]
         hb = np.kron(np.eye(m), np.diag(half))
@@ -181,6 +182,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         hessian = 0.5 * (hessian + hessian.T)
         n_theta = nz + nu + preview * ny
         linear_map = np.hstack([hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r])
+        # Moves are normalized about the range's centre: the constant part of the cost lands here.
         linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)
         rows = RowBuilder(m * nu)
         rows.add(np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta)))

@@ -136,6 +136,7 @@ class MPCPolicy(LinearPolicy):
         self.q, self.r, self.r_delta = settings.weights(plant, limits)
         self.soft_penalty = settings.penalty(self.q, self.r, limits)
         # Every design takes the resolved weights and penalty, so a variant's models share them.
+        # A variant's designs (other models) then share these exact matrices and penalty with the nominal one.
         self._qp_settings = replace(settings, q=self.q, r=self.r, r_delta=self.r_delta, soft_penalty=self.soft_penalty)
         self.lqr = LQRPolicy(plant, limits, self.inner_layout, q=self.q, r=self.r)  # acts on what act() sees
         self._has_state_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
@@ -143,6 +144,7 @@ class MPCPolicy(LinearPolicy):
         self.nominal = self.design(plant)
         self.qp, self.soft_qp = self.nominal.qp, self.soft(self.nominal)
         # Solvers are set up at the nominal operating point (any parameter would do).
+        # Any observation would do for the setup; the operating point keeps the first vectors well scaled.
         self._setup_observation = np.zeros(self._internal_size)
         self._setup_observation[self._selection.argmax(axis=1)] = -self.nominal.theta_offset
         self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
@@ -293,6 +295,7 @@ class MPCPolicy(LinearPolicy):
         solver = self._solvers.get(index)
         if solver is None:
             solver = self._solvers[index] = make_solver(self.settings.solver, design.observation_qp, self.settings.solver_settings, self._setup_observation)
+        # Another design (adaptive MPC's new model): same structure, so the workspace is updated, not rebuilt.
         elif solver.source is not design.observation_qp:
             solver.load(design.observation_qp)
         solution, status, iterations = solver.solve(observation)

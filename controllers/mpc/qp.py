@@ -204,6 +204,7 @@ def prediction_matrices(ad: NDArray[np.float64], bd: NDArray[np.float64], horizo
     """
     nx, nu = bd.shape
     p = horizon
+    # impulses[p] stays zero: the Toeplitz index points above-diagonal blocks at it.
     impulses = np.zeros((p + 1, nx, nu))
     powers = np.empty((p, nx, nx))
     impulse, power = bd, ad
@@ -320,6 +321,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     terminal = dlqr(ad, bd, q, r)[1] if settings.terminal_cost == "lqr" else q
     state_constraints, formulation = settings.state_constraints, settings.formulation
 
+    # Normalized variables: each input by half its range, each state by its bound span, so OSQP's tolerances mean the same on both plants.
     u_scale = 0.5 * (limits.input_upper - limits.input_lower)
     ds = np.diag(np.tile(u_scale, m))
     bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_constraints != "none" else np.array([], dtype=int)
@@ -335,6 +337,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     # Input sequence over p steps from the m moves, reference hold, targets.
     hold_u = np.kron(hold_pattern(p, m), np.eye(nu))
     hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
+    # Targets are linear in the previewed references: one map, computed once.
     target_x = _block_diag(state_gain, p) @ hold_r  # Xs = target_x dR
     target_u = _block_diag(input_gain, m) @ hold_r[: m * ny]  # Us = target_u dR
     q_bar = _block_diag(q, p)
@@ -347,6 +350,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     # Rate bounds per step, only for rate-bounded inputs.
     rated = np.flatnonzero(np.isfinite(limits.input_rate))
     rate_rows = np.concatenate([np.arange(j, m * nu, nu) for j in rated]) if rated.size else np.array([], dtype=int)
+    # Rate bounds become per-step bounds on the move differences, the first against u_prev.
     rate_step = np.tile(limits.input_rate * plant.dt, m)[rate_rows]
 
     def theta_map(dx0: NDArray | None = None, du: NDArray | None = None, dr: NDArray | None = None, rows: int = 0) -> NDArray:
@@ -362,6 +366,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     u_lower = np.tile((limits.input_lower - plant.u_op) / u_scale, m)
     u_upper = np.tile((limits.input_upper - plant.u_op) / u_scale, m)
     soft = state_constraints == "soft" and nb > 0
+    # One slack per bounded state, shared over the horizon (DESIGN.md): few variables, exact penalty.
     n_eps = nb if soft else 0
 
     if formulation == "condensed":

@@ -129,6 +129,7 @@ class ScheduledMPCPolicy(LinearPolicy):
             return [(0, 1.0)]
         if value >= points[-1]:
             return [(len(points) - 1, 1.0)]
+        # Linear interpolation between the two bracketing designs: continuous in the state, so no bump.
         upper = int(np.searchsorted(points, value))
         share = (value - points[upper - 1]) / (points[upper] - points[upper - 1])
         return [(upper - 1, 1.0 - share), (upper, share)]

@@ -101,6 +101,7 @@ class MPCSettings:
             raise ValueError(f"`soft_penalty` must be two positive numbers (rho1, rho2), got {penalty!r}")
         if not isinstance(self.solver_settings, Mapping):
             raise ValueError(f"`solver_settings` must be a mapping of solver option names to values, got {self.solver_settings!r}")
+        # A private copy: a caller's dict changed later does not change these settings.
         object.__setattr__(self, "solver_settings", dict(self.solver_settings))
         object.__setattr__(self, "strict", bool(self.strict))
 

@@ -119,10 +119,12 @@ def rollout(env: gym.Env, policy: PolicyPredictor, seed: int, options: Mapping[s
     fallbacks, start, done, state = 0, True, False, None
     while not done:
         began = time.perf_counter()
+        # Only predict is timed: the env's step is the same for every policy and is not the controller's cost.
         action, state = policy.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)
         rows["predict_time"].append(time.perf_counter() - began)
         start = False
         diagnostics = getattr(policy, "diagnostics", None)
+        # SB3 models have no diagnostics; the controllers here report which fallback answered, if any.
         if diagnostics and diagnostics[0].get("fallback") is not None:
             fallbacks += 1
         obs, reward, terminated, truncated, info = env.step(action)

@@ -123,10 +123,12 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None) -> d
             for key, value in step_response(episode.time, episode.output[:, j], initial, final, step_time).items():
                 out[f"{key}{suffix}"] = value
     u = episode.input
+    # The first step's rate counts from itself: the input before the episode is the operating input, not recorded.
     previous = np.vstack([u[:1], u[:-1]])
     out["input_effort"] = float(np.mean(np.abs(u - episode.input_operating_point)))
     out["mean_abs_input_rate"] = float(np.mean(np.abs(u - previous)) / dt)
     for name, values in episode.violations.items():
+        # Counted against a tolerance relative to the bound (solver accuracy, float32 actions); peaks and integrals are raw.
         violating = values > VIOLATION_TOLERANCE * episode.violation_scale.get(name, 1.0)
         out[f"{name}.violating_steps"] = float(np.count_nonzero(violating))
         out[f"{name}.violation_fraction"] = float(np.mean(violating))
@@ -182,5 +184,6 @@ def summarize(values: Iterable[float], confidence: float = 0.95, seed: int = 0) 
     mean = float(data.mean())
     if data.size < 2 or np.ptp(data) == 0:
         return (mean, mean, mean)
+    # Percentile bootstrap with a fixed seed: the interval of a stored run can be recomputed exactly.
     result = stats.bootstrap((data,), np.mean, confidence_level=confidence, n_resamples=2000, method="percentile", rng=np.random.default_rng(seed))
     return (mean, float(result.confidence_interval.low), float(result.confidence_interval.high))

@@ -51,6 +51,7 @@ def save_figure(figure: Figure, path: Path, dpi: int = 80) -> None:
     dpi : int
         Resolution.
     """
+    # A hidden temporary name: an interrupted save never leaves a file named like a result.
     temporary = path.with_name(f".{path.stem}.partial{path.suffix}")
     try:
         figure.savefig(temporary, dpi=dpi)
@@ -88,6 +89,7 @@ def draw_episode(history: Mapping[str, Sequence[Any]], plant: LinearPlant, limit
     -------
     ndarray of uint8, shape (height, width, 3)
     """
+    # Only the bounded states get a panel: an unbounded one has nothing to show against.
     # The output panel already shows an output's own bounds.
     bounded = [
         i

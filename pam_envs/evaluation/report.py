@@ -75,6 +75,7 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
     """
     rows: list[dict[str, Any]] = []
 
+    # S1: regulation from 50 rad/s to rest with the limits at 1e4 (off); MPC's horizon is short, so close, not equal.
     s1 = _pair(make_policy, "DCMotor-v0", [0.0], options={"x0": [0.0, 50.0]})
     speed_gap = float(np.abs(s1["LQR"].state[:, 1] - s1["MPC"].state[:, 1]).max())
     current_gap = float(np.abs(s1["LQR"].state[:, 0] - s1["MPC"].state[:, 0]).max())
@@ -83,6 +84,7 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
            f"max |speed difference| {speed_gap:.3f} rad/s (1 % of 50 allowed), max |current difference| {current_gap:.2f} A of a {peak:.0f} A peak",
            speed_gap <= 0.5 and current_gap <= 0.02 * peak)  # fmt: skip
 
+    # S2: the rated-speed step; LQR ignores the bound, MPC must hold it.
     s2 = _pair(make_policy, "DCMotor-v0", Step(level=91.0, time=0.02), limits={"current": 1000.0})
     lqr_peak, mpc_peak = float(s2["LQR"].state[:, 0].max()), float(s2["MPC"].state[:, 0].max())
     _claim(rows, "S2", "LQR's current peaks near 1960 A on the 0 -> 91 rad/s step", f"{lqr_peak:.1f} A", abs(lqr_peak - 1960.0) <= 0.01 * 1960.0)
@@ -94,6 +96,7 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
     peak_i, peak_w = float(s3["MPC"].state[:, 0].max()), float(s3["MPC"].state[:, 1].max())
     _claim(rows, "S3", "MPC holds |i| <= 1000 A and |omega| <= 50 rad/s", f"peaks {peak_i:.4f} A and {peak_w:.5f} rad/s", peak_i <= 1000.0 + 1e-3 and peak_w <= 50.0 + 1e-4)
 
+    # S4-S6: the report's arbitrary PAM; its reference is in the model's own units.
     s4 = _pair(make_policy, "PAM-v0", Step(level=1.0, time=1.0))
     errors = {name: e.output[:, 0] - e.reference[:, 0] for name, e in s4.items()}
     rmse = {name: float(np.sqrt(np.mean(e**2))) for name, e in errors.items()}

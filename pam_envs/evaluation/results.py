@@ -40,6 +40,7 @@ def write_atomic(path: Path, text: str) -> None:
     text : str
         Its content.
     """
+    # Same folder, so the rename is atomic; hidden name, so a half-written file is never taken for a result.
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(handle, "w", newline="") as stream:
@@ -93,6 +94,7 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
     folder = Path(output) / (run or time.strftime("%Y%m%d-%H%M%S"))
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        # Write once before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
         with tempfile.NamedTemporaryFile(dir=folder):
             pass
     except OSError as err:
@@ -126,6 +128,7 @@ class PartialLog:
             One episode's row.
         """
         self._stream.write(json.dumps(row, default=float) + "\n")
+        # Flushed per row: a killed run keeps every finished episode.
         self._stream.flush()
 
     def finish(self) -> None:

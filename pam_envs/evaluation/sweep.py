@@ -167,6 +167,7 @@ def mismatch_options(env_id: str, axis: str, level: float, base: Mapping[str, An
     params = gym.make(env_id).unwrapped.params  # type: ignore[attr-defined]
     if axis == "load":
         high = params.disturbance_range[1]
+        # The load steps in after a quarter of the episode, once every controller has settled on the reference.
         options["disturbance"] = Step(level=level * high, time=0.25 * params.duration, initial=0.0)
     else:
         options["simulated_params"] = replace(params, **{axis: getattr(params, axis) * (1 + level)})
@@ -218,6 +219,7 @@ def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], E
         The recording, if ``job.keep_trace``.
     """
     chosen = lookup_scenario(job.scenario)
+    # A fresh env and policy per episode: nothing carries over between jobs, so workers need no shared state.
     env = gym.make(job.env_id, reference=chosen.reference(), **job.options)
     policy = make_policy(job.controller, env)
     metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
@@ -271,6 +273,7 @@ def run_episodes(
                 _advance(bar, result[0], label)
                 yield result
             return
+        # Episodes are independent and seeded by their job: any order, any worker, the same rows.
         with ProcessPoolExecutor(max_workers=workers, initializer=limit_blas_threads) as pool:
             for future in as_completed([pool.submit(run_episode, job, make_policy) for job in jobs]):
                 result = future.result()
