@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping
 from dataclasses import replace
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -22,6 +22,8 @@ from numpy.typing import ArrayLike, NDArray
 from pam_envs.plant import Limits, LinearPlant, Tuning
 from pam_envs.references import ReferenceGenerator, ReferenceSpec
 from pam_envs.signals import make_reference
+
+ParamsT = TypeVar("ParamsT")
 
 __all__ = ["LinearSimulator", "ObservationLayout", "PlantParams", "Simulator", "TrackingEnv", "observation_bounds", "resolve_params"]
 
@@ -74,11 +76,27 @@ class PlantParams(Protocol):
     """Params are dataclasses: ``parameter_spread`` perturbs copies made with ``dataclasses.replace``."""
     uncertain_fields: ClassVar[tuple[str, ...]]
     """Physical fields that ``parameter_spread`` perturbs."""
-    duration: float
-    reference_range: tuple[float, float]
-    reference_max_rate: float
-    disturbance_range: tuple[float, float]
-    tuning: Tuning
+
+    # Read-only properties: the params are frozen dataclasses, whose fields a protocol may not ask to set.
+    @property
+    def duration(self) -> float:
+        """Default episode length [s]."""
+
+    @property
+    def reference_range(self) -> tuple[float, float]:
+        """Span of the references, the NRMSE denominator."""
+
+    @property
+    def reference_max_rate(self) -> float:
+        """Largest rate a smooth reference asks for [output unit / s]."""
+
+    @property
+    def disturbance_range(self) -> tuple[float, float]:
+        """Span of random disturbances [disturbance unit]."""
+
+    @property
+    def tuning(self) -> Tuning:
+        """The preset's controller defaults."""
 
     def plant(self) -> LinearPlant:
         """The nominal linear model.
@@ -202,12 +220,12 @@ class ObservationLayout(Mapping[str, slice]):
         return f"ObservationLayout({self._parts!r})"
 
 
-def resolve_params(value: Any, cls: type, presets: Mapping[str, Any]) -> Any:
+def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[str, ParamsT]) -> ParamsT:
     """Return ``value`` if it is a ``cls`` instance, else the preset it names.
 
     Parameters
     ----------
-    value : object
+    value : params or str
         A ``cls`` instance or a preset name.
     cls : type
         The params dataclass of the env.

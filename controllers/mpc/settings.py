@@ -181,7 +181,7 @@ class MPCSettings:
         return float(10.0 * scale), float(1e-3 * scale)
 
 
-def settings_for(params: Any, settings: MPCSettings | None = None, overrides: Mapping[str, Any] | None = None, *, weights: bool = True) -> MPCSettings:
+def settings_for(params: object, settings: MPCSettings | None = None, overrides: Mapping[str, Any] | None = None, *, weights: bool = True) -> MPCSettings:
     """The settings an MPC's ``from_env`` builds: the given ones, or the preset's, with some fields replaced.
 
     Parameters
