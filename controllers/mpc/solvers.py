@@ -18,7 +18,7 @@ from scipy import sparse
 
 from controllers.mpc.qp import QP
 
-__all__ = ["OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "QPSolver", "make_solver"]
+__all__ = ["OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "make_solver"]
 
 # No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
 # says (osqp/osqp#785); these tolerances give 1e-4 of the input range without it.
@@ -195,10 +195,6 @@ class DAQPSolver:
 
 # DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
 _DAQP_STATUS = {1: "solved", 2: "solved (soft constraints violated)", -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex", -6: "initial point infeasible"}
-
-
-QPSolver = OSQPSolver | DAQPSolver
-"""Either adapter."""
 
 
 def make_solver(name: str, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> OSQPSolver | DAQPSolver:
