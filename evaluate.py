@@ -118,22 +118,40 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     for name, value in [("seeds", args.seeds), ("workers", args.workers), ("preview", args.preview)]:
         if value < 1:
             raise ValueError(f"--{name} must be >= 1, got {value}")
-    return {env_id: controllers_for(env_id, args.controllers, preview=args.preview, agents=args.agents, root=ROOT) for env_id in args.envs}
+    return {
+        env_id: controllers_for(env_id, args.controllers, preview=args.preview, agents=args.agents, root=ROOT)
+        for env_id in args.envs
+    }
 
 
 def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, mismatch: bool) -> list[dict[str, Any]]:
     """Run the jobs, log each row as it finishes, then write the result files and figures."""
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    options = {env_id: sweep.env_options(env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance) for env_id in args.envs}
-    jobs = sweep.mismatch_jobs(controllers, args.scenarios, seeds, options) if mismatch else sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+    options = {
+        env_id: sweep.env_options(
+            env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance
+        )
+        for env_id in args.envs
+    }
+    jobs = (
+        sweep.mismatch_jobs(controllers, args.scenarios, seeds, options)
+        if mismatch
+        else sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+    )
     order = {(j.env_id, j.scenario, j.controller, j.seed, *j.extra.values()): i for i, j in enumerate(jobs)}
     rows, traces = [], []
     with results.PartialLog(folder / "episodes.partial.jsonl") as log:
-        for row, episode in sweep.run_episodes(jobs, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name):
+        for row, episode in sweep.run_episodes(
+            jobs, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name
+        ):
             log.write(row)
             rows.append(row)
             traces += [] if episode is None else [episode]
-        rows.sort(key=lambda r: order[(r["env"], r["scenario"], r["controller"], r["seed"], *(r[k] for k in ("axis", "level") if k in r))])
+        rows.sort(
+            key=lambda r: order[
+                (r["env"], r["scenario"], r["controller"], r["seed"], *(r[k] for k in ("axis", "level") if k in r))
+            ]
+        )
         meta = results.run_metadata(dataclasses.asdict(args), ROOT)
         if mismatch:
             cells = sweep.sweep_cells(rows)
@@ -148,9 +166,13 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
             results.write_atomic(folder / "summary.json", json.dumps({**meta, "summary": summary}, indent=1, default=float))
         log.finish()
     if args.plots and mismatch:
-        plots.mismatch_figures(sweep.sweep_cells(rows), controllers, sweep.MISMATCH_AXES, sweep.MISMATCH_LEVELS, folder, label=display_name)
+        plots.mismatch_figures(
+            sweep.sweep_cells(rows), controllers, sweep.MISMATCH_AXES, sweep.MISMATCH_LEVELS, folder, label=display_name
+        )
     elif args.plots:
-        plots.sweep_figures(rows, traces, {env_id: emg_chain(env_id, args.first_seed) for env_id in args.envs}, folder, label=display_name)
+        plots.sweep_figures(
+            rows, traces, {env_id: emg_chain(env_id, args.first_seed) for env_id in args.envs}, folder, label=display_name
+        )
     return rows
 
 
@@ -167,7 +189,9 @@ def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
     for row in rows:
         print(f"{row['experiment']:3s} {row['claim']:{width}s}  {row['holds']:13s}  {row['measured']}")
     results.write_atomic(folder / "claims.csv", results.csv_text(rows))
-    results.write_atomic(folder / "summary.json", json.dumps({**results.run_metadata(dataclasses.asdict(args), ROOT), "claims": rows}, indent=1))
+    results.write_atomic(
+        folder / "summary.json", json.dumps({**results.run_metadata(dataclasses.asdict(args), ROOT), "claims": rows}, indent=1)
+    )
     return rows
 
 

@@ -60,7 +60,9 @@ class FitArgs:
     """prediction-error figure (None: none)"""
 
 
-def random_input_trajectories(env: gym.Env, episodes: int, seed: int = 0, hold: tuple[float, float] = (0.05, 1.0), progress: bool = False) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+def random_input_trajectories(
+    env: gym.Env, episodes: int, seed: int = 0, hold: tuple[float, float] = (0.05, 1.0), progress: bool = False
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """Excite an env with random piecewise-constant actions over the whole range.
 
     Each level is drawn uniformly in [-1, 1] and held a uniform ``hold`` time [s].
@@ -113,7 +115,13 @@ def random_input_trajectories(env: gym.Env, episodes: int, seed: int = 0, hold: 
     return trajectories
 
 
-def prediction_errors(model: KoopmanModel, env: gym.Env, trajectories: list[tuple[NDArray[np.float64], NDArray[np.float64]]], steps: int, stride: int = 7) -> dict[str, NDArray[np.float64]]:
+def prediction_errors(
+    model: KoopmanModel,
+    env: gym.Env,
+    trajectories: list[tuple[NDArray[np.float64], NDArray[np.float64]]],
+    steps: int,
+    stride: int = 7,
+) -> dict[str, NDArray[np.float64]]:
     """RMSE of the predicted contraction [m] 1..``steps`` ahead for the Koopman model, the local linearization, the operating-point model."""
     core = cast(TrackingEnv, env.unwrapped)
     nominal, params = core.plant, cast(PAMNonlinearParams, core.params)
@@ -145,7 +153,9 @@ def main(argv: FitArgs | Sequence[str] | None = None) -> Path:
     dt = cast(TrackingEnv, env.unwrapped).dt
     model = KoopmanModel.fit(train, dt, n_centers=args.centers, delays=args.delays, ridge=args.ridge, seed=args.seed)
     path = model.save(args.output)
-    print(f"fitted {model.a.shape[0]} lifted states ({args.centers} centers, {args.delays} delays) on {sum(len(u) for _, u in train)} steps -> {path} ({path.stat().st_size // 1024} KB)")
+    print(
+        f"fitted {model.a.shape[0]} lifted states ({args.centers} centers, {args.delays} delays) on {sum(len(u) for _, u in train)} steps -> {path} ({path.stat().st_size // 1024} KB)"
+    )
     if hasattr(cast(TrackingEnv, env.unwrapped).params, "linearize"):
         errors = prediction_errors(model, env, test, args.steps_ahead)
         for name, rmse in errors.items():

@@ -35,9 +35,36 @@ from pam_envs.evaluation import rollout, score, worst_violation
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # One row per algorithm, shared by both envs; `timesteps` per env below.
-    "ppo": {"n_steps": 1024, "batch_size": 256, "gamma": 0.99, "gae_lambda": 0.95, "learning_rate": 3e-4, "ent_coef": 0.0, "policy_kwargs": {"net_arch": [64, 64]}},
-    "sac": {"buffer_size": 200_000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3, "learning_starts": 2000, "tau": 0.02, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
-    "td3": {"buffer_size": 200_000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3, "learning_starts": 2000, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [64, 64]}},
+    "ppo": {
+        "n_steps": 1024,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "learning_rate": 3e-4,
+        "ent_coef": 0.0,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "sac": {
+        "buffer_size": 200_000,
+        "batch_size": 256,
+        "gamma": 0.98,
+        "learning_rate": 1e-3,
+        "learning_starts": 2000,
+        "tau": 0.02,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "td3": {
+        "buffer_size": 200_000,
+        "batch_size": 256,
+        "gamma": 0.98,
+        "learning_rate": 1e-3,
+        "learning_starts": 2000,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
 }
 TIMESTEPS = {"PAM-v0": 100_000, "PAMNonlinear-v0": 100_000, "DCMotor-v0": 100_000}
 """Default training budget per env [env steps]."""
@@ -80,7 +107,11 @@ class TrainArgs:
 
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
-        return replace(self, timesteps=self.timesteps or TIMESTEPS.get(self.env, 100_000), output=self.output or f"runs/{self.env}-{self.algo}-{self.seed}")
+        return replace(
+            self,
+            timesteps=self.timesteps or TIMESTEPS.get(self.env, 100_000),
+            output=self.output or f"runs/{self.env}-{self.algo}-{self.seed}",
+        )
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
@@ -93,7 +124,10 @@ def make_vec_env(args: TrainArgs) -> Any:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     return sb3_make_vec_env(
-        args.env, n_envs=args.n_envs, seed=args.seed, env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},
+        args.env,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},
         vec_env_cls=SubprocVecEnv if args.subprocess else DummyVecEnv,
     )
 
@@ -104,7 +138,11 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
     env = gym.make(args.env, reference_preview=args.preview)
     scores = [score(rollout(env, policy, seed)) for seed in EVAL_SEEDS]
     violation = max((worst_violation(s) for s in scores), default=0.0)
-    return {"nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])), "violation_fraction": violation, "return": float(np.mean([s["return"] for s in scores]))}
+    return {
+        "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),
+        "violation_fraction": violation,
+        "return": float(np.mean([s["return"] for s in scores])),
+    }
 
 
 def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
@@ -139,15 +177,23 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
                 self.best = metrics["nrmse_pct"]
                 self.model.save(folder / "model.zip")
                 normalizer.save(folder / "vecnormalize.pkl")
-            print(f"[{self.num_timesteps} steps] eval NRMSE {metrics['nrmse_pct']:.2f} % (best {self.best:.2f} %), violating {100 * metrics['violation_fraction']:.2f} % of steps", file=sys.stderr)
+            print(
+                f"[{self.num_timesteps} steps] eval NRMSE {metrics['nrmse_pct']:.2f} % (best {self.best:.2f} %), violating {100 * metrics['violation_fraction']:.2f} % of steps",
+                file=sys.stderr,
+            )
 
     started = time.perf_counter()
     out: list[Any] = [ProjectEvaluation()]
     if args.checkpoint_freq:
-        out.append(CheckpointCallback(
-            save_freq=max(1, args.checkpoint_freq // args.n_envs), save_path=str(folder / "checkpoints"), name_prefix="model",
-            save_vecnormalize=True, save_replay_buffer=args.algo != "ppo",
-        ))
+        out.append(
+            CheckpointCallback(
+                save_freq=max(1, args.checkpoint_freq // args.n_envs),
+                save_path=str(folder / "checkpoints"),
+                name_prefix="model",
+                save_vecnormalize=True,
+                save_replay_buffer=args.algo != "ppo",
+            )
+        )
     return out
 
 
@@ -197,7 +243,12 @@ def main(argv: TrainArgs | Sequence[str] | None = None) -> Path:
             options["action_noise"] = NormalActionNoise(np.zeros(n), 0.1 * np.ones(n))
         model = algorithm("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, tensorboard_log=tensorboard, **options)
         remaining = args.timesteps
-    model.learn(total_timesteps=remaining, callback=callbacks(args, folder), progress_bar=args.progress, reset_num_timesteps=not args.resume)
+    model.learn(
+        total_timesteps=remaining,
+        callback=callbacks(args, folder),
+        progress_bar=args.progress,
+        reset_num_timesteps=not args.resume,
+    )
     model.save(folder / "last_model.zip")
     model.get_vec_normalize_env().save(folder / "last_vecnormalize.pkl")
     if not (folder / "model.zip").exists():  # never evaluated: the last model is the best known

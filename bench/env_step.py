@@ -105,7 +105,11 @@ def measure_once(steps: int, gem: bool) -> dict[str, float]:
 
 def in_worker(checkout: Path, steps: int, gem: bool) -> dict[str, float]:
     """:func:`measure_once` in a fresh process that imports ``pam_envs`` from ``checkout``."""
-    environment = {**os.environ, "PYTHONPATH": f"{checkout}{os.pathsep}{os.environ.get('PYTHONPATH', '')}", "OPENBLAS_NUM_THREADS": "1"}
+    environment = {
+        **os.environ,
+        "PYTHONPATH": f"{checkout}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+        "OPENBLAS_NUM_THREADS": "1",
+    }
     command = [sys.executable, __file__, "--worker", "--steps", str(steps), *(["--gem"] if gem else [])]
     result = subprocess.run(command, cwd=checkout, env=environment, capture_output=True, text=True, check=True)
     return json.loads(result.stdout.splitlines()[-1])
@@ -133,7 +137,10 @@ def main() -> None:
                 samples[tree].setdefault(name, []).append(seconds)
     medians = {tree: {name: statistics.median(values) for name, values in by_case.items()} for tree, by_case in samples.items()}
 
-    print(f"median of {args.repeats} runs x {args.steps} steps, us/step" + (f"; baseline {trees['baseline']}" if args.baseline else ""))
+    print(
+        f"median of {args.repeats} runs x {args.steps} steps, us/step"
+        + (f"; baseline {trees['baseline']}" if args.baseline else "")
+    )
     header = f"{'env':48s} {'this':>9s} {'vs minimal':>10s}" + (f" {'baseline':>9s} {'this/base':>9s}" if args.baseline else "")
     print(header)
     floor = None

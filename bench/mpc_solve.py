@@ -101,7 +101,10 @@ class CvxpyDPP(LinearPolicy):
             if np.isfinite(step).all():
                 constraints.append(cp.abs(self.u[j] - previous) <= step)
         for i in range(1, p + 1):
-            constraints += [x[i][bounded] <= (limits.state_upper - plant.x_op)[bounded], x[i][bounded] >= (limits.state_lower - plant.x_op)[bounded]]
+            constraints += [
+                x[i][bounded] <= (limits.state_upper - plant.x_op)[bounded],
+                x[i][bounded] >= (limits.state_lower - plant.x_op)[bounded],
+            ]
         self.problem = cp.Problem(cp.Minimize(cost), constraints)
         if not self.problem.is_dpp():
             raise RuntimeError("the cvxpy peer must be DPP, or it recompiles at every solve")

@@ -51,8 +51,6 @@ class SolveInfo(TypedDict):
     blend: NotRequired[dict[int, float]]
 
 
-
-
 def env_core(env: EnvLike) -> Any:
     """The pam_envs env behind Gymnasium wrappers or a vectorized env.
 
@@ -141,7 +139,9 @@ class LinearPolicy(ABC):
         If the layout does not match the plant, or the env observes only its outputs and no observer is given.
     """
 
-    def __init__(self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], observer: StateObserver | None = None) -> None:
+    def __init__(
+        self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], observer: StateObserver | None = None
+    ) -> None:
         self.plant, self.limits, self.observation_layout = plant, limits, observation_layout
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
         outputs_only = "state" not in observation_layout
@@ -227,7 +227,11 @@ class LinearPolicy(ABC):
         u_prev : ndarray, shape (nu,)
         reference : ndarray, shape (P, ny)
         """
-        return observation[self._state], observation[self._u_prev], observation[self._reference].reshape(self.reference_preview, -1)
+        return (
+            observation[self._state],
+            observation[self._u_prev],
+            observation[self._reference].reshape(self.reference_preview, -1),
+        )
 
     def to_action(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """Normalize an absolute input onto the action space (not clipped).

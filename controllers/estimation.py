@@ -56,7 +56,13 @@ class DisturbanceEstimator:
         measurements that leaves the augmented system unobservable.
     """
 
-    def __init__(self, plant: LinearPlant, measured: Sequence[str] | None = None, process_noise: ArrayLike | None = None, measurement_noise: ArrayLike | None = None) -> None:
+    def __init__(
+        self,
+        plant: LinearPlant,
+        measured: Sequence[str] | None = None,
+        process_noise: ArrayLike | None = None,
+        measurement_noise: ArrayLike | None = None,
+    ) -> None:
         nx, nu = plant.n_states, plant.n_inputs
         if measured is None:
             c, self.measured = plant.c, tuple(plant.output_names)
@@ -79,8 +85,12 @@ class DisturbanceEstimator:
             )
         # Trust the model, let the disturbance move: the estimate follows slow loads and mismatch within a few steps.
         default_process = np.concatenate([np.full(nx, 1e-4), np.ones(nm)])
-        self.process_noise = weight_matrix(default_process if process_noise is None else process_noise, "process_noise", nx + nm, positive_definite=False)
-        self.measurement_noise = weight_matrix(np.full(nm, 1e-2) if measurement_noise is None else measurement_noise, "measurement_noise", nm, positive_definite=True)
+        self.process_noise = weight_matrix(
+            default_process if process_noise is None else process_noise, "process_noise", nx + nm, positive_definite=False
+        )
+        self.measurement_noise = weight_matrix(
+            np.full(nm, 1e-2) if measurement_noise is None else measurement_noise, "measurement_noise", nm, positive_definite=True
+        )
         # Prior (predicted) error covariance P and gain L = P C' (C P C' + R)^-1.
         # The filter Riccati equation is the control one on the transposed system.
         self.prior_covariance = solve_discrete_are(self.a.T, self.c.T, self.process_noise, self.measurement_noise)
@@ -206,10 +216,14 @@ class StateObserver:
         self.outputs_only = "state" not in observation_layout
         outputs = tuple(plant.output_names)
         if self.outputs_only and tuple(estimator.measured) != outputs:
-            raise ValueError(f"the observation holds only the outputs {list(outputs)}; the estimator must measure exactly those, not {list(estimator.measured)}")
+            raise ValueError(
+                f"the observation holds only the outputs {list(outputs)}; the estimator must measure exactly those, not {list(estimator.measured)}"
+            )
         missing = [name for name in outputs if name not in estimator.measured]
         if missing and tuple(estimator.measured) != outputs:
-            raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
+            raise ValueError(
+                f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}"
+            )
         self._output_disturbance = [list(estimator.measured).index(name) for name in outputs]
         self._plant = plant
         self._measured = observation_layout["output" if self.outputs_only else "state"]
@@ -262,7 +276,9 @@ class StateObserver:
         return np.concatenate([estimator.state(estimate), u_prev, observation[self._reference] - shift])
 
 
-def make_observer(plant: LinearPlant, observation_layout: Mapping[str, slice], offset_free: bool | DisturbanceEstimator | None) -> StateObserver | None:
+def make_observer(
+    plant: LinearPlant, observation_layout: Mapping[str, slice], offset_free: bool | DisturbanceEstimator | None
+) -> StateObserver | None:
     """The observer a linear policy composes, if any.
 
     Parameters

@@ -13,7 +13,9 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["KoopmanModel", "ThinPlateLifting", "delay_windows", "edmdc"]
 
 
-def edmdc(lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: float = 0.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def edmdc(
+    lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: float = 0.0
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """EDMD with control: the least-squares ``(A, B)`` with ``z_{k+1} ~ A z_k + B u_k`` over samples in rows.
 
     One least-squares solve, ``[A B] = Z+ [Z; U]^+``, optionally Tikhonov-regularized
@@ -46,7 +48,9 @@ def edmdc(lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: f
     if u.shape[0] == 1 and z.shape[0] != 1:
         u = u.T
     if not (z.shape[0] == u.shape[0] == z_next.shape[0]) or z.shape[1] != z_next.shape[1]:
-        raise ValueError(f"lifted {z.shape}, inputs {u.shape} and lifted_next {z_next.shape} must be (samples, n) with one row per sample")
+        raise ValueError(
+            f"lifted {z.shape}, inputs {u.shape} and lifted_next {z_next.shape} must be (samples, n) with one row per sample"
+        )
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(u)) and np.all(np.isfinite(z_next))):
         raise ValueError("EDMDc data must be finite")
     if not (np.isfinite(ridge) and ridge >= 0):
@@ -55,7 +59,9 @@ def edmdc(lifted: ArrayLike, inputs: ArrayLike, lifted_next: ArrayLike, ridge: f
     regressors = np.hstack([z, u])
     unknowns = regressors.shape[1]
     if n_samples < unknowns:
-        raise ValueError(f"too little data for EDMDc: {n_samples} samples for {unknowns} unknowns per row ({n_lifted} lifted + {u.shape[1]} inputs); collect more steps or use fewer centers")
+        raise ValueError(
+            f"too little data for EDMDc: {n_samples} samples for {unknowns} unknowns per row ({n_lifted} lifted + {u.shape[1]} inputs); collect more steps or use fewer centers"
+        )
     singular = np.linalg.svd(regressors, compute_uv=False)
     if ridge == 0.0:
         rank = int(np.sum(singular > singular[0] * max(regressors.shape) * np.finfo(float).eps))
@@ -220,7 +226,9 @@ class KoopmanModel:
             x, u = np.asarray(states, dtype=np.float64), np.asarray(inputs, dtype=np.float64)
             u = u.reshape(u.shape[0], -1) if u.ndim else u.reshape(1, 1)
             if x.ndim != 2 or x.shape[0] != u.shape[0] + 1:
-                raise ValueError(f"a trajectory needs one more state than inputs, got {x.shape[0]} states and {u.shape[0]} inputs")
+                raise ValueError(
+                    f"a trajectory needs one more state than inputs, got {x.shape[0]} states and {u.shape[0]} inputs"
+                )
             n_states = x.shape[1]
             if x.shape[0] <= delays + 1:
                 continue
@@ -296,7 +304,17 @@ class KoopmanModel:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         lifting = self.lifting
-        np.savez(path, a=self.a, b=self.b, centers=lifting.centers, shift=lifting.shift, scale=lifting.scale, n_states=lifting.n_states, delays=self.delays, dt=self.dt)
+        np.savez(
+            path,
+            a=self.a,
+            b=self.b,
+            centers=lifting.centers,
+            shift=lifting.shift,
+            scale=lifting.scale,
+            n_states=lifting.n_states,
+            delays=self.delays,
+            dt=self.dt,
+        )
         return path
 
     @classmethod

@@ -123,7 +123,14 @@ class LQRPolicy(LinearPolicy):
         self._action_offset = self.to_action(u_offset)
 
     @classmethod
-    def from_env(cls, env: EnvLike, *, q: ArrayLike | None = None, r: ArrayLike | None = None, offset_free: bool | DisturbanceEstimator = False) -> LQRPolicy:
+    def from_env(
+        cls,
+        env: EnvLike,
+        *,
+        q: ArrayLike | None = None,
+        r: ArrayLike | None = None,
+        offset_free: bool | DisturbanceEstimator = False,
+    ) -> LQRPolicy:
         """Build from an env's nominal model.
 
         Parameters

@@ -50,7 +50,9 @@ def simc_gains(plant: LinearPlant) -> tuple[float, float, float]:
         If the plant is not SISO or has a pole at the origin or in the right half plane.
     """
     if plant.n_inputs != 1 or plant.n_outputs != 1:
-        raise ValueError(f"PID needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs")
+        raise ValueError(
+            f"PID needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs"
+        )
     poles = np.linalg.eigvals(plant.a)
     if np.any(poles.real >= 0):
         raise ValueError(f"SIMC default gains need a stable plant; its poles are {poles.tolist()}; give kp, ki, kd")
@@ -114,7 +116,9 @@ class PIDPolicy(LinearPolicy):
         # A state observer only when the observation holds the outputs alone: PID needs just y.
         super().__init__(plant, limits, observation_layout, make_observer(plant, observation_layout, False))
         if plant.n_inputs != 1 or plant.n_outputs != 1:
-            raise ValueError(f"PIDPolicy needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs")
+            raise ValueError(
+                f"PIDPolicy needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs"
+            )
         if kp is None and ki is None and kd is None:
             kp, ki, kd = simc_gains(plant)
         kp, ki, kd = (0.0 if v is None else v for v in (kp, ki, kd))
@@ -141,7 +145,15 @@ class PIDPolicy(LinearPolicy):
         self._memory: dict[int, dict[str, float]] = {}
 
     @classmethod
-    def from_env(cls, env: EnvLike, *, kp: float | None = None, ki: float | None = None, kd: float | None = None, derivative_filter: float = DERIVATIVE_FILTER) -> PIDPolicy:
+    def from_env(
+        cls,
+        env: EnvLike,
+        *,
+        kp: float | None = None,
+        ki: float | None = None,
+        kd: float | None = None,
+        derivative_filter: float = DERIVATIVE_FILTER,
+    ) -> PIDPolicy:
         """Build from an env's nominal model.
 
         Parameters
@@ -195,7 +207,9 @@ class PIDPolicy(LinearPolicy):
         dt = self._dt
         if self.kd:
             # Backward Euler of D(s) = -kd s / (Tf s + 1) on the measurement.
-            memory["derivative"] = (self._filter * memory["derivative"] - self.kd * (y - memory["measurement"])) / (self._filter + dt)
+            memory["derivative"] = (self._filter * memory["derivative"] - self.kd * (y - memory["measurement"])) / (
+                self._filter + dt
+            )
         memory["measurement"] = y
         requested = self._u_op + self.kp * error + memory["integral"] + memory["derivative"]
         u = min(max(requested, float(self._u_low[0])), float(self._u_high[0]))

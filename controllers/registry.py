@@ -118,7 +118,9 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
         raise ValueError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
     if spec == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
         path = os.path.relpath(koopman_model_path(env_id, root))
-        raise ValueError(f"koopman-mpc needs a Koopman model of {env_id} at {path}; fit one with `python fit_koopman.py --env {env_id} --output {path}`")
+        raise ValueError(
+            f"koopman-mpc needs a Koopman model of {env_id} at {path}; fit one with `python fit_koopman.py --env {env_id} --output {path}`"
+        )
     if spec in CONTROLLERS:
         return
     if not spec.startswith("sb3:"):
@@ -132,12 +134,16 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
         if saved.get("env", env_id) != env_id:
             raise ValueError(f"agent {agent} was trained on {saved['env']}, not {env_id}")
         if saved.get("preview", 1) != preview:
-            raise ValueError(f"agent {agent} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation")
+            raise ValueError(
+                f"agent {agent} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation"
+            )
     # Loading costs ~40 ms; a corrupt zip found mid-sweep would lose the run.
     SB3Policy.load(agent)  # a file that is not an SB3 model fails here, before any episode runs
 
 
-def controllers_for(env_id: str, requested: Sequence[str], *, preview: int = 1, agents: bool = True, root: str | Path = ".") -> list[str]:
+def controllers_for(
+    env_id: str, requested: Sequence[str], *, preview: int = 1, agents: bool = True, root: str | Path = "."
+) -> list[str]:
     """The checked controller specs to run on an env.
 
     The default request (:data:`DEFAULT_CONTROLLERS`) gains

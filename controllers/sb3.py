@@ -95,7 +95,9 @@ class SB3Policy:
         path = Path(path)
         model_path = path / "model.zip" if path.is_dir() else path
         if not model_path.is_file():
-            raise FileNotFoundError(f"no SB3 model at {model_path}; train one with `python train.py --env PAM-v0 --algo sac --output {path}`")
+            raise FileNotFoundError(
+                f"no SB3 model at {model_path}; train one with `python train.py --env PAM-v0 --algo sac --output {path}`"
+            )
         folder = model_path.parent
         info: dict[str, Any] = {}
         if (folder / "args.json").is_file():
@@ -127,7 +129,11 @@ class SB3Policy:
         return cls(model, normalizer, info)
 
     def predict(
-        self, observation: ArrayLike | dict[str, NDArray[Any]], state: Any = None, episode_start: ArrayLike | None = None, deterministic: bool = True
+        self,
+        observation: ArrayLike | dict[str, NDArray[Any]],
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
     ) -> tuple[NDArray[Any], Any]:
         """SB3's ``predict`` on raw observations.
 
@@ -161,5 +167,7 @@ class SB3Policy:
         starts = None if episode_start is None else np.asarray(episode_start)
         action, state = self.model.predict(obs, state=state, episode_start=starts, deterministic=deterministic)
         n = 1 if obs.ndim == 1 else obs.shape[0]
-        self.diagnostics = [{"solve_time": (time.perf_counter() - began) / n, "status": "policy", "iterations": 0, "fallback": None}] * n
+        self.diagnostics = [
+            {"solve_time": (time.perf_counter() - began) / n, "status": "policy", "iterations": 0, "fallback": None}
+        ] * n
         return action, state

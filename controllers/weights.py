@@ -42,10 +42,14 @@ def weight_matrix(value: ArrayLike, name: str, size: int, *, positive_definite: 
         array = np.full(size, float(array))
     if array.ndim == 1:
         if array.shape != (size,):
-            raise ValueError(f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}")
+            raise ValueError(
+                f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}"
+            )
         array = np.diag(array)
     if array.shape != (size, size):
-        raise ValueError(f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}")
+        raise ValueError(
+            f"`{name}` must be a scalar, a diagonal of length {size} or a ({size}, {size}) matrix, got shape {array.shape}"
+        )
     if not np.all(np.isfinite(array)):
         raise ValueError(f"`{name}` must be finite, got {array.tolist()}")
     if not np.allclose(array, array.T, rtol=1e-10, atol=0.0):

@@ -86,7 +86,9 @@ class DCMotorParams:
     uncertain_fields: ClassVar[tuple[str, ...]] = ("resistance", "inductance", "machine_constant", "inertia", "friction")
 
     def __post_init__(self) -> None:
-        check_positive(self, *self.uncertain_fields, "dt", "duration", "voltage_limit", "current_limit", "speed_limit", "reference_max_rate")
+        check_positive(
+            self, *self.uncertain_fields, "dt", "duration", "voltage_limit", "current_limit", "speed_limit", "reference_max_rate"
+        )
         if self.voltage_rate_limit is not None:
             check_positive(self, "voltage_rate_limit")
         check_interval(self, "reference_range", "disturbance_range")

@@ -148,7 +148,9 @@ def simulate_activation(duration: float, rate: float, rng: np.random.Generator) 
     return np.clip(signal.sosfiltfilt(butter_sos(2, 3.0, rate), out[:n]), 0.0, 1.0)
 
 
-def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *, baseline: float = 0.01, mains: float = 0.05) -> NDArray[np.float64]:
+def simulate_emg(
+    activation: ArrayLike, rate: float, rng: np.random.Generator, *, baseline: float = 0.01, mains: float = 0.05
+) -> NDArray[np.float64]:
     """Surface EMG [mV] for activation profiles ``(n,)`` or ``(n, channels)``.
 
     Activation-modulated Gaussian noise band-limited to 20-450 Hz (standard
@@ -181,7 +183,11 @@ def simulate_emg(activation: ArrayLike, rate: float, rng: np.random.Generator, *
     carrier /= carrier.std(axis=0)
     t = np.arange(shape[0])[:, None] / rate
     phase = rng.uniform(0, 2 * np.pi, activation.shape[1])
-    emg = EMG_STD_AT_MVC * activation * carrier + baseline * rng.standard_normal(activation.shape) + mains * np.sin(2 * np.pi * 50.0 * t + phase)
+    emg = (
+        EMG_STD_AT_MVC * activation * carrier
+        + baseline * rng.standard_normal(activation.shape)
+        + mains * np.sin(2 * np.pi * 50.0 * t + phase)
+    )
     return emg.reshape(shape)
 
 
@@ -221,7 +227,9 @@ def _filter(sos: NDArray[np.float64], x: NDArray[np.float64], causal: bool) -> N
     return signal.sosfilt(sos, x, axis=0) if causal else signal.sosfiltfilt(sos, x, axis=0)
 
 
-def process(emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessing(), *, causal: bool = True, enveloped: bool = False) -> dict[str, NDArray[np.float64]]:
+def process(
+    emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessing(), *, causal: bool = True, enveloped: bool = False
+) -> dict[str, NDArray[np.float64]]:
     """Run the chain up to the unnormalized envelope; return every stage.
 
     Parameters
@@ -253,7 +261,9 @@ def process(emg: ArrayLike, rate: float, processing: EMGProcessing = EMGProcessi
     else:
         low, high = processing.band
         if high >= rate / 2:
-            raise ValueError(f"a {rate:g} Hz recording cannot be band-passed up to {high:g} Hz; mark it `enveloped` or lower EMGProcessing.band")
+            raise ValueError(
+                f"a {rate:g} Hz recording cannot be band-passed up to {high:g} Hz; mark it `enveloped` or lower EMGProcessing.band"
+            )
         filtered = _filter(butter_sos(processing.band_order, (low, high), rate, "bandpass"), raw, causal)
         if processing.notch is not None:
             filtered = _filter(_notch_sos(processing.notch, processing.notch_quality, rate).copy(), filtered, causal)
@@ -336,7 +346,15 @@ class EMGReference(ReferenceGenerator):
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
 
     @classmethod
-    def from_file(cls, path: str | Path = SAMPLE_RECORDING, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, **options: Any) -> EMGReference:
+    def from_file(
+        cls,
+        path: str | Path = SAMPLE_RECORDING,
+        *,
+        channels: Sequence[int] | None = None,
+        rate: float | None = None,
+        enveloped: bool | None = None,
+        **options: Any,
+    ) -> EMGReference:
         """A reference from a recording on disk.
 
         Parameters
@@ -424,7 +442,13 @@ class EMGReference(ReferenceGenerator):
         if processing.mvc is not None:
             mvc = np.broadcast_to(np.asarray(processing.mvc, dtype=np.float64), (envelope.shape[1],))
         elif isinstance(self.source, EMGRecording):
-            mvc = np.percentile(process(self.source.emg[:, : envelope.shape[1]], rate, processing, causal=self.causal, enveloped=enveloped)["envelope"], 99.5, axis=0)
+            mvc = np.percentile(
+                process(self.source.emg[:, : envelope.shape[1]], rate, processing, causal=self.causal, enveloped=enveloped)[
+                    "envelope"
+                ],
+                99.5,
+                axis=0,
+            )
         else:
             # Simulated EMG: the envelope of full activation is known in closed form.
             mvc = np.full(envelope.shape[1], EMG_STD_AT_MVC * np.sqrt(2 / np.pi))  # mean of |N(0, s^2)|
@@ -438,7 +462,16 @@ class EMGReference(ReferenceGenerator):
         reference = rate_limit(_map(delayed, spec.low, spec.high), spec.max_rate * spec.dt, spec.start)
         window = slice(first, first + round(spec.duration * rate) + 1)
         truth = None if true_activation is None else true_activation[window]
-        return EMGChain(rate, raw[window], stages["filtered"][window], envelope[window], normalized[window], truth, spec.dt, np.clip(reference, spec.low, spec.high))
+        return EMGChain(
+            rate,
+            raw[window],
+            stages["filtered"][window],
+            envelope[window],
+            normalized[window],
+            truth,
+            spec.dt,
+            np.clip(reference, spec.low, spec.high),
+        )
 
     def _report_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
         """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (150 ms moving average)."""
@@ -452,7 +485,16 @@ class EMGReference(ReferenceGenerator):
         centre, half = 0.5 * (spec.low + spec.high), 0.45 * (spec.high - spec.low)
         scaled = centre + half * smooth / np.abs(smooth).max()
         reference = np.interp(spec.times, t, scaled)[:, None]
-        return EMGChain(rate, raw[:, None], filtered[:, None], smooth[:, None], (smooth / np.abs(smooth).max())[:, None], bursts[:, None], spec.dt, np.clip(reference, spec.low, spec.high))
+        return EMGChain(
+            rate,
+            raw[:, None],
+            filtered[:, None],
+            smooth[:, None],
+            (smooth / np.abs(smooth).max())[:, None],
+            bursts[:, None],
+            spec.dt,
+            np.clip(reference, spec.low, spec.high),
+        )
 
 
 def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0, duration: float = 12.0) -> Path:
@@ -478,5 +520,9 @@ def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0
     moving = (activation.max(axis=1) > 0.1).astype(np.int8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    scipy.io.savemat(path, {"emg": emg.astype(np.float32), "stimulus": moving[:n, None], "restimulus": moving[:n, None], "frequency": EMG_RATE}, do_compression=True)
+    scipy.io.savemat(
+        path,
+        {"emg": emg.astype(np.float32), "stimulus": moving[:n, None], "restimulus": moving[:n, None], "frequency": EMG_RATE},
+        do_compression=True,
+    )
     return path

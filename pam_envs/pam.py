@@ -94,7 +94,14 @@ class PAMParams:
         mpc=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
     )
 
-    uncertain_fields: ClassVar[tuple[str, ...]] = ("mass", "stiffness", "damping", "force_gain", "time_constant", "regulator_gain")
+    uncertain_fields: ClassVar[tuple[str, ...]] = (
+        "mass",
+        "stiffness",
+        "damping",
+        "force_gain",
+        "time_constant",
+        "regulator_gain",
+    )
 
     def __post_init__(self) -> None:
         check_positive(self, *self.uncertain_fields, "dt", "duration", "reference_max_rate")

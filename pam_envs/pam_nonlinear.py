@@ -199,9 +199,13 @@ class PAMNonlinearParams:
             check_positive(self, "voltage_rate_limit")
         substeps = self.dt / self.substep
         if abs(substeps - round(substeps)) > 1e-9 * substeps:
-            raise ValueError(f"PAMNonlinearParams.dt ({self.dt}) must be a whole number of substeps ({self.substep}); change `substep`")
+            raise ValueError(
+                f"PAMNonlinearParams.dt ({self.dt}) must be a whole number of substeps ({self.substep}); change `substep`"
+            )
         if not 0 < self.operating_pressure <= self.max_pressure:
-            raise ValueError(f"PAMNonlinearParams.operating_pressure must be in (0, {self.max_pressure}] bar, got {self.operating_pressure}")
+            raise ValueError(
+                f"PAMNonlinearParams.operating_pressure must be in (0, {self.max_pressure}] bar, got {self.operating_pressure}"
+            )
 
     # ----------------------------------------------------------------- the model
     @property
@@ -216,7 +220,13 @@ class PAMNonlinearParams:
         a, b = self.coefficients
         area = math.pi * self.radius**2 * _PASCAL_PER_BAR
         # Coefficients per metre of contraction and per bar, so the law is a few multiplications on (x, P).
-        return ForceLaw(area * a, self.contraction_factor / self.rest_length, area * b, self.force_offset, self.elastic_force / self.rest_length)
+        return ForceLaw(
+            area * a,
+            self.contraction_factor / self.rest_length,
+            area * b,
+            self.force_offset,
+            self.elastic_force / self.rest_length,
+        )
 
     @property
     def damping_terms(self) -> tuple[float, float]:
@@ -310,10 +320,18 @@ class PAMNonlinearParams:
         b_mean, b_half = self.damping_terms
         # Direction-dependent damping, blended over damping_blend so that the model stays differentiable at rest.
         damping = (b_mean + b_half * math.tanh(v / self.damping_blend)) * v
-        acceleration = (float(muscle_force(float(s), float(pressure), self.force_law)) - damping - self.spring * s - self.spring_preload - force) / self.mass
+        acceleration = (
+            float(muscle_force(float(s), float(pressure), self.force_law))
+            - damping
+            - self.spring * s
+            - self.spring_preload
+            - force
+        ) / self.mass
         return np.array([v, acceleration, (self.regulator_gain * voltage - pressure) / self.time_constant])
 
-    def jacobians(self, state: ArrayLike, u: ArrayLike, method: str = "analytic") -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def jacobians(
+        self, state: ArrayLike, u: ArrayLike, method: str = "analytic"
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(df/dx, df/du)`` of :meth:`derivative`, analytic or by central differences.
 
         Parameters
@@ -339,7 +357,12 @@ class PAMNonlinearParams:
         u = np.asarray(u, dtype=np.float64).reshape(1)
         if method == "fd":
             steps = np.array([1e-7, 1e-6, 1e-6])
-            a = np.column_stack([(self.derivative(state + h * e, u) - self.derivative(state - h * e, u)) / (2 * h) for h, e in zip(steps, np.eye(3))])
+            a = np.column_stack(
+                [
+                    (self.derivative(state + h * e, u) - self.derivative(state - h * e, u)) / (2 * h)
+                    for h, e in zip(steps, np.eye(3))
+                ]
+            )
             b = ((self.derivative(state, u + 1e-5) - self.derivative(state, u - 1e-5)) / 2e-5)[:, None]
             return a, b
         if method != "analytic":
@@ -392,7 +415,9 @@ class PAMNonlinearParams:
         x0 = np.asarray(x_op, dtype=np.float64).reshape(-1)
         u0 = np.asarray(u_op, dtype=np.float64).reshape(-1)
         if x0.shape != (3,) or u0.shape != (1,) or not (np.all(np.isfinite(x0)) and np.all(np.isfinite(u0))):
-            raise ValueError(f"linearize needs a finite state (contraction, velocity, pressure) and one input, got x_op={x0.tolist()}, u_op={u0.tolist()}")
+            raise ValueError(
+                f"linearize needs a finite state (contraction, velocity, pressure) and one input, got x_op={x0.tolist()}, u_op={u0.tolist()}"
+            )
         tolerance = 1e-9
         low, high = self.stroke
         problems = []
@@ -550,7 +575,9 @@ class MuscleSimulator:
                 v = v if v < 0.0 else 0.0
         return np.array([s, v, p, s])
 
-    def _step_with_hysteresis(self, s: float, v: float, p: float, target: float, load: float, decay: float) -> NDArray[np.float64]:
+    def _step_with_hysteresis(
+        self, s: float, v: float, p: float, target: float, load: float, decay: float
+    ) -> NDArray[np.float64]:
         """:meth:`step` with the hysteresis state integrated beside (x, v): a loop of its own keeps the default one lean."""
         b_mean, b_half, inv_blend, ks, _, inv_m, _, _, fh, inv_xh = self._constants
         law = self._law

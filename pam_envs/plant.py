@@ -344,9 +344,7 @@ class Limits:
         input_upper = np.asarray(self.input_upper, dtype=np.float64).reshape(-1)
         for name, low, high in zip(input_names, input_lower, input_upper):
             if not (np.isfinite(low) and np.isfinite(high) and low < high):
-                raise ValueError(
-                    f"input bounds of `{name}` must be finite with low < high, got ({low}, {high})"
-                )
+                raise ValueError(f"input bounds of `{name}` must be finite with low < high, got ({low}, {high})")
         state_lower = np.asarray(self.state_lower, dtype=np.float64).reshape(-1)
         state_upper = np.asarray(self.state_upper, dtype=np.float64).reshape(-1)
         for name, low, high in zip(state_names, state_lower, state_upper):
@@ -373,7 +371,9 @@ class Limits:
     @property
     def constraint_names(self) -> tuple[str, ...]:
         """Names of the monitored constraints: bounded states, then rate-bounded inputs."""
-        states = tuple(n for n, lo, hi in zip(self.state_names, self.state_lower, self.state_upper) if np.isfinite(lo) or np.isfinite(hi))
+        states = tuple(
+            n for n, lo, hi in zip(self.state_names, self.state_lower, self.state_upper) if np.isfinite(lo) or np.isfinite(hi)
+        )
         rates = tuple(f"{n}_rate" for n, r in zip(self.input_names, self.input_rate) if np.isfinite(r))
         return states + rates
 
@@ -419,9 +419,7 @@ class Limits:
             else:
                 valid = list(self.state_names) + list(self.input_names) + rate_names
                 raise ValueError(f"unknown limit name {key!r}; valid names are {valid}")
-        return Limits(
-            self.input_names, input_lower, input_upper, self.state_names, state_lower, state_upper, rate
-        )
+        return Limits(self.input_names, input_lower, input_upper, self.state_names, state_lower, state_upper, rate)
 
 
 def check_positive(owner: object, *names: str) -> None:

@@ -52,7 +52,9 @@ class EMGRecording:
             raise ValueError(f"EMG in {self.source} is empty or not (samples, channels): shape {np.shape(self.emg)}")
         bad = np.argwhere(~np.isfinite(emg))
         if bad.size:
-            raise ValueError(f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0].tolist())}; clean or interpolate it first")
+            raise ValueError(
+                f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0].tolist())}; clean or interpolate it first"
+            )
         if not self.rate > 0:
             raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
         object.__setattr__(self, "emg", emg)
@@ -63,7 +65,14 @@ class EMGRecording:
         return self.emg.shape[0] / self.rate
 
 
-def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, rate: float | None = None, enveloped: bool | None = None, key: str = "emg") -> EMGRecording:
+def load_recording(
+    path: str | Path,
+    *,
+    channels: Sequence[int] | None = None,
+    rate: float | None = None,
+    enveloped: bool | None = None,
+    key: str = "emg",
+) -> EMGRecording:
     """Load EMG from ``.mat`` (NinaPro layout), ``.csv`` or ``.npy``.
 
     Parameters
@@ -100,7 +109,9 @@ def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, r
         data = scipy.io.loadmat(path)
         if key not in data:
             found = sorted(k for k in data if not k.startswith("__"))
-            raise ValueError(f"{path.name} has no key {key!r}: a NinaPro-style .mat needs '{key}' (samples x channels), optionally 'frequency' and 'stimulus'/'restimulus'; found {found}")
+            raise ValueError(
+                f"{path.name} has no key {key!r}: a NinaPro-style .mat needs '{key}' (samples x channels), optionally 'frequency' and 'stimulus'/'restimulus'; found {found}"
+            )
         emg = data[key]
         if rate is None and "frequency" in data:
             rate = float(np.squeeze(data["frequency"]))
@@ -116,7 +127,9 @@ def load_recording(path: str | Path, *, channels: Sequence[int] | None = None, r
     elif suffix == ".npy":
         emg = np.load(path)
     else:
-        raise ValueError(f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy")
+        raise ValueError(
+            f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy"
+        )
     if rate is None:
         raise ValueError(f"the sampling rate of {path.name} is unknown: pass `rate` [Hz] (or store 'frequency' in the .mat)")
     emg = np.asarray(emg, dtype=np.float64)

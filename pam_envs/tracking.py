@@ -25,7 +25,15 @@ from pam_envs.signals import make_reference
 
 ParamsT = TypeVar("ParamsT")
 
-__all__ = ["LinearSimulator", "ObservationLayout", "PlantParams", "Simulator", "TrackingEnv", "observation_bounds", "resolve_params"]
+__all__ = [
+    "LinearSimulator",
+    "ObservationLayout",
+    "PlantParams",
+    "Simulator",
+    "TrackingEnv",
+    "observation_bounds",
+    "resolve_params",
+]
 
 
 class Simulator(Protocol):
@@ -254,7 +262,9 @@ def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[st
     raise TypeError(f"`params` must be a {cls.__name__} or a preset name {sorted(presets)}, got {type(value).__name__}")
 
 
-def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tuple[float, float] | None = None, margin: float = 2.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def observation_bounds(
+    plant: LinearPlant, limits: Limits, disturbance_range: tuple[float, float] | None = None, margin: float = 2.0
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Finite bounds on the state that a stable plant driven within its limits cannot leave.
 
     From rest at the equilibrium of the mid-range input, the peak-to-peak gain
@@ -286,8 +296,18 @@ def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tu
     """
     ad = plant.ad
     drive = np.hstack([plant.bd, plant.ed])
-    low_in = np.concatenate([limits.input_lower, [disturbance_range[0]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances)])
-    high_in = np.concatenate([limits.input_upper, [disturbance_range[1]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances)])
+    low_in = np.concatenate(
+        [
+            limits.input_lower,
+            [disturbance_range[0]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances),
+        ]
+    )
+    high_in = np.concatenate(
+        [
+            limits.input_upper,
+            [disturbance_range[1]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances),
+        ]
+    )
     centre_in, half_in = 0.5 * (low_in + high_in), 0.5 * (high_in - low_in)
     offset = np.concatenate([plant.u_op, np.zeros(plant.n_disturbances)])
     lows = [limits.state_lower, plant.x_op]
@@ -310,7 +330,9 @@ def observation_bounds(plant: LinearPlant, limits: Limits, disturbance_range: tu
     unbounded = ~(np.isfinite(low) & np.isfinite(high) & (high > low))
     if unbounded.any():
         names = [n for n, u in zip(plant.state_names, unbounded) if u]
-        raise ValueError(f"cannot bound the observation of states {names}: the plant is not stable; give them finite state bounds")
+        raise ValueError(
+            f"cannot bound the observation of states {names}: the plant is not stable; give them finite state bounds"
+        )
     centre, half = 0.5 * (low + high), 0.5 * (high - low)
     return centre - margin * half, centre + margin * half
 
@@ -489,7 +511,10 @@ class TrackingEnv(gym.Env):
         low = np.concatenate([measured_low, lim.input_lower, np.tile(y_low, preview)])
         high = np.concatenate([measured_high, lim.input_upper, np.tile(y_high, preview)])
         self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-        self._obs_low, self._obs_high = self.observation_space.low.astype(np.float64), self.observation_space.high.astype(np.float64)
+        self._obs_low, self._obs_high = (
+            self.observation_space.low.astype(np.float64),
+            self.observation_space.high.astype(np.float64),
+        )
         self._x_bounds = (x_low, x_high)
         self.action_space = spaces.Box(-1.0, 1.0, (nu,), dtype=np.float32)
         self.observation_layout = ObservationLayout(
@@ -513,7 +538,9 @@ class TrackingEnv(gym.Env):
         self._u_low, self._u_half = lim.input_lower.tolist(), (0.5 * (lim.input_upper - lim.input_lower)).tolist()
         self._x_obs_low, self._x_obs_high = self._obs_low[:nm].tolist(), self._obs_high[:nm].tolist()
         if simulated_params is not None and type(simulated_params) is not type(params):
-            raise TypeError(f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}")
+            raise TypeError(
+                f"`simulated_params` must be a {type(params).__name__} like `params`, got {type(simulated_params).__name__}"
+            )
         self._simulated_base = params if simulated_params is None else simulated_params
         self.simulated_params = self._simulated_base
         """The params of the plant being simulated this episode (perturbed at reset by ``parameter_spread``)."""
@@ -557,12 +584,18 @@ class TrackingEnv(gym.Env):
         low, high = self.reference_range
         start = self.plant.y_op if start is None else np.asarray(start, dtype=np.float64)
         n_samples = self.episode_steps + self.reference_preview + 1
-        return ReferenceSpec(n_samples, self.dt, low, high, np.clip(start, low, high), np.full(low.shape, self.params.reference_max_rate))
+        return ReferenceSpec(
+            n_samples, self.dt, low, high, np.clip(start, low, high), np.full(low.shape, self.params.reference_max_rate)
+        )
 
-    def _draw(self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool) -> NDArray[np.float64]:
+    def _draw(
+        self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool
+    ) -> NDArray[np.float64]:
         values = np.asarray(generator.generate(spec, rng), dtype=np.float64)
         if values.shape != (spec.n_samples, spec.low.size):
-            raise ValueError(f"{what} generator {generator!r} returned shape {values.shape}, expected {(spec.n_samples, spec.low.size)}")
+            raise ValueError(
+                f"{what} generator {generator!r} returned shape {values.shape}, expected {(spec.n_samples, spec.low.size)}"
+            )
         if not np.all(np.isfinite(values)):
             raise ValueError(f"{what} generator {generator!r} returned NaN or inf")
         if check_range:
@@ -579,7 +612,9 @@ class TrackingEnv(gym.Env):
         return values
 
     # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Start an episode: draw the reference, disturbance, simulated plant and noise from the seed.
 
         Parameters
@@ -614,7 +649,9 @@ class TrackingEnv(gym.Env):
             rng = np.random.default_rng(mismatch_seed)
             spread = self.parameter_spread
             base = self._simulated_base
-            self.simulated_params = replace(base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields})
+            self.simulated_params = replace(
+                base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields}
+            )
             self._simulator = self.simulated_params.simulator()
         self._simulator.reset()
         x0 = options.get("x0")
@@ -623,10 +660,14 @@ class TrackingEnv(gym.Env):
         else:
             x0 = np.asarray(x0, dtype=np.float64)
             if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
-                raise ValueError(f"option `x0` must be a finite array of shape ({plant.n_states},) ({', '.join(plant.state_names)}), got {x0.tolist()}")
+                raise ValueError(
+                    f"option `x0` must be a finite array of shape ({plant.n_states},) ({', '.join(plant.state_names)}), got {x0.tolist()}"
+                )
             x_low, x_high = self._x_bounds
             if np.any(x0 < x_low) or np.any(x0 > x_high):
-                raise ValueError(f"option `x0` = {x0.tolist()} lies outside the observation bounds {x_low.tolist()} .. {x_high.tolist()}")
+                raise ValueError(
+                    f"option `x0` = {x0.tolist()} lies outside the observation bounds {x_low.tolist()} .. {x_high.tolist()}"
+                )
         self._x = x0.tolist()
         # At rest before the episode: the operating input, as applied (within the actuator range).
         self._u_prev = np.clip(plant.u_op, self.limits.input_lower, self.limits.input_upper).tolist()
@@ -644,13 +685,21 @@ class TrackingEnv(gym.Env):
         else:
             d_low, d_high = (np.full(nw, v, dtype=np.float64) for v in self.params.disturbance_range)
             d_spec = ReferenceSpec(spec.n_samples, self.dt, d_low, d_high, np.zeros(nw), np.full(nw, np.inf))
-            disturbance = self._draw(self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False)
+            disturbance = self._draw(
+                self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False
+            )
             # Each row ends in the 1 of z = [x, u, w, 1]: the simulator's affine offset.
             self._disturbance_rows = [row + [1.0] for row in disturbance.tolist()]
         self._noise_rng = np.random.default_rng(noise_seed)
         info = {"state": np.array(self._x), "output": y0, "reference": self._reference[0], "time": 0.0}
         if self.render_mode is not None:
-            self._history = {"time": [0.0], "output": [y0], "reference": [self._reference[0]], "input": [], "state": [info["state"]]}
+            self._history = {
+                "time": [0.0],
+                "output": [y0],
+                "reference": [self._reference[0]],
+                "input": [],
+                "state": [info["state"]],
+            }
         return self._observation(), info
 
     def _observation(self) -> NDArray[np.float32]:
@@ -720,7 +769,9 @@ class TrackingEnv(gym.Env):
             values = self._action_values(values)
             # An action beyond [-1, 1] saturates like the actuator; info reports what was asked and what was applied.
             requested = [low + (v + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
-            u = [low + ((1.0 if v > 1.0 else -1.0 if v < -1.0 else v) + 1.0) * half for v, low, half in zip(values, u_low, u_half)]
+            u = [
+                low + ((1.0 if v > 1.0 else -1.0 if v < -1.0 else v) + 1.0) * half for v, low, half in zip(values, u_low, u_half)
+            ]
         u_prev, dt, ny = self._u_prev, self.dt, self._ny
         w1 = self._no_disturbance if self._disturbance_rows is None else self._disturbance_rows[k]  # [w, 1]
         z = np.array(self._x + u + w1)
@@ -792,5 +843,9 @@ class TrackingEnv(gym.Env):
         from pam_envs.evaluation.plots import draw_episode
 
         return draw_episode(
-            self._history, self.plant, self.limits, duration=self.duration, title=f"{type(self).__name__}  t = {self._history['time'][-1]:.3f} s"
+            self._history,
+            self.plant,
+            self.limits,
+            duration=self.duration,
+            title=f"{type(self).__name__}  t = {self._history['time'][-1]:.3f} s",
         )

@@ -46,7 +46,9 @@ def test_adaptive_mpc_updates_osqp_matrices_in_place():
     rollout(env, policy, seed=0)
     solver = policy._solvers[0]
     workspace = solver._osqp
-    assert solver.source is policy._designs[0].observation_qp and solver.source is not policy.nominal.observation_qp, "the local model was loaded"
+    assert solver.source is policy._designs[0].observation_qp and solver.source is not policy.nominal.observation_qp, (
+        "the local model was loaded"
+    )
     assert solver.resetups == 0 and solver._osqp is workspace
 
 
@@ -63,7 +65,9 @@ def test_fast_recondensed_qp_equals_the_generic_build():
         except ValueError:  # a slack muscle: no steady state to track
             continue
         fast = policy.design(plant).observation_qp
-        np.testing.assert_allclose(fast.hessian.toarray(), generic.hessian.toarray(), rtol=1e-12, atol=1e-12 * abs(generic.hessian).max())
+        np.testing.assert_allclose(
+            fast.hessian.toarray(), generic.hessian.toarray(), rtol=1e-12, atol=1e-12 * abs(generic.hessian).max()
+        )
         np.testing.assert_array_equal(fast.constraint_matrix.toarray(), generic.constraint_matrix.toarray())
         for name in ("linear0", "linear_map", "lower0", "lower_map", "upper0", "upper_map"):
             np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=1e-10, atol=1e-10, err_msg=name)
@@ -124,7 +128,9 @@ def test_scheduled_mpc_with_one_model_everywhere_is_plain_mpc():
     assert shifted.x_op[0] > plant.x_op[0]
     weights = env.unwrapped.params.tuning.mpc
     settings = MPCSettings(horizon=10, control_horizon=3, q=weights.state, r=weights.input, solver="daqp")
-    scheduled = ScheduledMPCPolicy([plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, settings, schedule="contraction")
+    scheduled = ScheduledMPCPolicy(
+        [plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, settings, schedule="contraction"
+    )
     plain = MPCPolicy.from_env(env, solver="daqp")
     np.testing.assert_allclose(actions_of(scheduled, gym.make("PAM-v0", reference="random")), actions_of(plain, env), atol=1e-7)
 
@@ -134,7 +140,9 @@ def test_bad_scheduling_input_raises():
     plant, limits, layout = env.unwrapped.plant, env.unwrapped.limits, env.unwrapped.observation_layout
     with pytest.raises(ValueError, match="at least two plants, got 1"):
         ScheduledMPCPolicy([plant], limits, layout, schedule="contraction")
-    with pytest.raises(ValueError, match=r"unknown scheduling state 'angle'; valid names are \['contraction', 'velocity', 'pressure'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown scheduling state 'angle'; valid names are \['contraction', 'velocity', 'pressure'\]"
+    ):
         ScheduledMPCPolicy([plant, plant], limits, layout, schedule="angle")
     with pytest.raises(ValueError, match="must differ in 'contraction'"):
         ScheduledMPCPolicy([plant, plant], limits, layout, schedule="contraction")

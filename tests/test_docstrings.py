@@ -113,11 +113,19 @@ def check_class(node, where):
         fields = [(i, s) for i, s in enumerate(node.body) if isinstance(s, ast.AnnAssign) and isinstance(s.target, ast.Name)]
         for i, statement in fields:
             name, annotation = statement.target.id, ast.unparse(statement.annotation)
-            if name.startswith("_") or "ClassVar" in annotation or "init=False" in ast.unparse(statement.value or ast.Constant(None)):
+            if (
+                name.startswith("_")
+                or "ClassVar" in annotation
+                or "init=False" in ast.unparse(statement.value or ast.Constant(None))
+            ):
                 continue
             following = node.body[i + 1] if i + 1 < len(node.body) else None
             # A docstring under the field (the CLIs' tyro dataclasses) documents it too.
-            if not (isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant) and isinstance(following.value.value, str)):
+            if not (
+                isinstance(following, ast.Expr)
+                and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)
+            ):
                 names.append(name)
     arguments = gymnasium_arguments(doc)
     if arguments is not None:

@@ -136,14 +136,27 @@ def test_the_shipped_sample_is_a_ninapro_file():
 @pytest.mark.parametrize(
     "build, message",
     [
-        (lambda p: load_recording(ninapro(p / "a.mat", np.zeros((10, 1))) and _rename(p / "a.mat", "data"), rate=2000.0),
-         r"a.mat has no key 'emg': a NinaPro-style .mat needs 'emg' \(samples x channels\).*found \['data'\]"),
+        (
+            lambda p: load_recording(ninapro(p / "a.mat", np.zeros((10, 1))) and _rename(p / "a.mat", "data"), rate=2000.0),
+            r"a.mat has no key 'emg': a NinaPro-style .mat needs 'emg' \(samples x channels\).*found \['data'\]",
+        ),
         (lambda p: load_recording(ninapro(p / "b.mat", np.zeros((0, 2))), rate=2000.0), r"EMG in b.mat is empty"),
-        (lambda p: load_recording(ninapro(p / "c.mat", np.array([[0.1], [np.nan], [0.2]])), rate=2000.0),
-         r"EMG in c.mat has a NaN or infinite sample at \(sample, channel\) = \(1, 0\)"),
-        (lambda p: load_recording(p / "d.txt", rate=2000.0), r"unknown EMG file extension '.txt' of d.txt; expected .mat \(NinaPro layout\), .csv or .npy"),
-        (lambda p: load_recording(ninapro(p / "e.mat", np.zeros((10, 1)))), r"the sampling rate of e.mat is unknown: pass `rate`"),
-        (lambda p: load_recording(ninapro(p / "f.mat", np.zeros((10, 2))), rate=2000.0, channels=[5]), r"f.mat has 2 channel\(s\); channels \[5\] do not exist"),
+        (
+            lambda p: load_recording(ninapro(p / "c.mat", np.array([[0.1], [np.nan], [0.2]])), rate=2000.0),
+            r"EMG in c.mat has a NaN or infinite sample at \(sample, channel\) = \(1, 0\)",
+        ),
+        (
+            lambda p: load_recording(p / "d.txt", rate=2000.0),
+            r"unknown EMG file extension '.txt' of d.txt; expected .mat \(NinaPro layout\), .csv or .npy",
+        ),
+        (
+            lambda p: load_recording(ninapro(p / "e.mat", np.zeros((10, 1)))),
+            r"the sampling rate of e.mat is unknown: pass `rate`",
+        ),
+        (
+            lambda p: load_recording(ninapro(p / "f.mat", np.zeros((10, 2))), rate=2000.0, channels=[5]),
+            r"f.mat has 2 channel\(s\); channels \[5\] do not exist",
+        ),
     ],
 )
 def test_bad_recordings_raise_saying_what_is_expected(tmp_path, build, message):

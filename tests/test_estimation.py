@@ -80,11 +80,15 @@ def test_bad_estimator_settings_raise_saying_so():
         DisturbanceEstimator(plant, process_noise=[1.0, -1.0, 1.0, 1.0])
     with pytest.raises(ValueError, match=r"`measurement_noise` must be positive definite"):
         DisturbanceEstimator(plant, measurement_noise=0.0)
-    with pytest.raises(ValueError, match=r"measuring \['pressure'\] leaves the state \+ disturbance model unobservable \(rank 2 of 4\)"):
+    with pytest.raises(
+        ValueError, match=r"measuring \['pressure'\] leaves the state \+ disturbance model unobservable \(rank 2 of 4\)"
+    ):
         DisturbanceEstimator(plant, measured=["pressure"])
     with pytest.raises(ValueError, match=r"unknown measured state\(s\) \['angle'\]"):
         DisturbanceEstimator(plant, measured=["angle"])
-    with pytest.raises(ValueError, match=r"offset-free tracking needs the outputs \['contraction'\] among the measured quantities \['velocity'\]"):
+    with pytest.raises(
+        ValueError, match=r"offset-free tracking needs the outputs \['contraction'\] among the measured quantities \['velocity'\]"
+    ):
         MPCPolicy.from_env(gym.make("PAM-v0"), offset_free=DisturbanceEstimator(plant, measured=["velocity"]))
 
 
@@ -121,7 +125,9 @@ def test_controllers_track_from_the_outputs_alone(name):
 def test_an_estimator_on_other_quantities_is_refused_for_an_outputs_only_observation():
     env = gym.make("PAM-v0", observe="output")
     estimator = DisturbanceEstimator(env.unwrapped.plant, measured=["contraction", "velocity"])
-    with pytest.raises(ValueError, match=r"the observation holds only the outputs \['contraction'\]; the estimator must measure exactly those"):
+    with pytest.raises(
+        ValueError, match=r"the observation holds only the outputs \['contraction'\]; the estimator must measure exactly those"
+    ):
         MPCPolicy.from_env(env, offset_free=estimator)
     with pytest.raises(ValueError, match=r"`observe` must be 'state' or 'output', got 'both'"):
         gym.make("PAM-v0", observe="both")

@@ -32,7 +32,13 @@ def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
     assert any(r["metric"] == "nrmse_pct" for r in summary)
     meta = json.loads((folder / "summary.json").read_text())
     assert meta["arguments"]["seeds"] == 2 and "numpy" in meta["versions"] and meta["summary"]
-    for name in ("tracking_PAM-v0_step.png", "tracking_PAM-v0_emg.png", "violations.png", "predict_time.png", "emg_chain_PAM-v0.png"):
+    for name in (
+        "tracking_PAM-v0_step.png",
+        "tracking_PAM-v0_emg.png",
+        "violations.png",
+        "predict_time.png",
+        "emg_chain_PAM-v0.png",
+    ):
         assert (folder / name).stat().st_size > 1000, name
     assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [], "no temporary files left"
     assert not (folder / "episodes.partial.jsonl").exists()
@@ -59,12 +65,21 @@ def test_workers_give_the_same_rows(tmp_path):
 @pytest.mark.parametrize(
     "arguments, message",
     [
-        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of', 'adaptive-mpc', 'scheduled-mpc', 'koopman-mpc'\] or sb3:PATH"),
+        (
+            ["--controllers", "lqr", "nmpc"],
+            r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of', 'adaptive-mpc', 'scheduled-mpc', 'koopman-mpc'\] or sb3:PATH",
+        ),
         (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
         (["--envs", "PAM-v0", "--controllers", "adaptive-mpc"], r"adaptive-mpc re-linearizes a nonlinear model; PAM-v0 has none"),
-        (["--envs", "DCMotor-v0", "--controllers", "koopman-mpc"], r"koopman-mpc needs a Koopman model of DCMotor-v0 at .*models/DCMotor-v0/koopman.npz; fit one with `python fit_koopman.py --env DCMotor-v0"),
+        (
+            ["--envs", "DCMotor-v0", "--controllers", "koopman-mpc"],
+            r"koopman-mpc needs a Koopman model of DCMotor-v0 at .*models/DCMotor-v0/koopman.npz; fit one with `python fit_koopman.py --env DCMotor-v0",
+        ),
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
-        (["--scenarios", "ramp"], r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file'\]"),
+        (
+            ["--scenarios", "ramp"],
+            r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file'\]",
+        ),
         (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
     ],
 )
@@ -127,7 +142,19 @@ def test_an_sb3_model_is_scored_like_any_controller(tmp_path):
     model = PPO("MlpPolicy", gym.make("PAM-v0"), n_steps=64, batch_size=32, seed=0, device="cpu")
     path = tmp_path / "ppo.zip"
     model.save(path)
-    arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", f"sb3:{path}", "--seeds", "1", "--no-plots", "--no-agents"]
+    arguments = [
+        "--envs",
+        "PAM-v0",
+        "--scenarios",
+        "emg",
+        "--controllers",
+        "lqr",
+        f"sb3:{path}",
+        "--seeds",
+        "1",
+        "--no-plots",
+        "--no-agents",
+    ]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sb3"]) == 0
     rows = read_csv(tmp_path / "sb3" / "episodes.csv")
     assert [r["controller"] for r in rows] == ["lqr", f"sb3:{path}"]
@@ -147,7 +174,19 @@ def test_the_default_run_adds_and_scores_the_shipped_agents(tmp_path, env_id):
 
 
 def test_mismatch_sweep_writes_a_grid_and_heat_maps(tmp_path):
-    arguments = ["mismatch", "--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "mpc", "mpc-of", "--seeds", "1", "--no-agents"]
+    arguments = [
+        "mismatch",
+        "--envs",
+        "PAM-v0",
+        "--scenarios",
+        "emg",
+        "--controllers",
+        "mpc",
+        "mpc-of",
+        "--seeds",
+        "1",
+        "--no-agents",
+    ]
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "sweep"]) == 0
     rows = read_csv(tmp_path / "sweep" / "sweep.csv")
     assert len(rows) == 4 * 5 * 2

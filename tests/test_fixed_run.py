@@ -17,7 +17,19 @@ from controllers.registry import display_name
 STORED = "tests/data/fixed_run_episodes.csv"
 RUNS = {
     "linear": ["--envs", "DCMotor-v0", "PAM-v0", "--controllers", "lqr", "mpc", "pid", "mpc-of", "lqr-of"],
-    "nonlinear": ["--envs", "PAMNonlinear-v0", "--controllers", "lqr", "mpc", "pid", "mpc-of", "lqr-of", "adaptive-mpc", "scheduled-mpc", "koopman-mpc"],
+    "nonlinear": [
+        "--envs",
+        "PAMNonlinear-v0",
+        "--controllers",
+        "lqr",
+        "mpc",
+        "pid",
+        "mpc-of",
+        "lqr-of",
+        "adaptive-mpc",
+        "scheduled-mpc",
+        "koopman-mpc",
+    ],
 }
 COMMON = ["--scenarios", "step", "emg", "--seeds", "3", "--no-plots", "--workers", "2"]
 EXACT = {"lqr", "lqr-of", "pid"}

@@ -36,7 +36,10 @@ def test_edmdc_recovers_a_system_with_a_finite_koopman_invariant_subspace():
     lam, mu, c = 0.9, 0.5, 0.7
     rng = np.random.default_rng(1)
     inputs = rng.uniform(-1, 1, size=(300, 1))
-    trajectories = [simulate(lambda x, u: np.array([lam * x[0], mu * x[1] + c * x[0] ** 2 + u[0]]), rng.uniform(-2, 2, 2), inputs[k::3]) for k in range(3)]
+    trajectories = [
+        simulate(lambda x, u: np.array([lam * x[0], mu * x[1] + c * x[0] ** 2 + u[0]]), rng.uniform(-2, 2, 2), inputs[k::3])
+        for k in range(3)
+    ]
 
     def lift(x):
         return np.column_stack([x[:, 0], x[:, 1], x[:, 0] ** 2])

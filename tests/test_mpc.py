@@ -23,7 +23,9 @@ def sample_observations(env, n, seed, scale=1.0):
         obs = rng.uniform(low, high)
         obs[layout["state"]] = centre[layout["state"]] + scale * (obs[layout["state"]] - centre[layout["state"]])
         ref_low, ref_high = core.reference_range
-        obs[layout["reference"]] = rng.uniform(np.tile(ref_low, core.reference_preview), np.tile(ref_high, core.reference_preview))
+        obs[layout["reference"]] = rng.uniform(
+            np.tile(ref_low, core.reference_preview), np.tile(ref_high, core.reference_preview)
+        )
         out.append(obs.astype(np.float32))
     return out
 
@@ -32,7 +34,15 @@ def sample_observations(env, n, seed, scale=1.0):
 @pytest.mark.parametrize("solver, formulation", COMBINATIONS)
 def test_unconstrained_mpc_with_lqr_terminal_cost_equals_lqr(horizon, solver, formulation):
     env = gym.make("DCMotor-v0", params="report")  # |u| <= 1e4 V: inactive on these states
-    mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, terminal_cost="lqr", state_constraints="none", solver=solver, formulation=formulation)
+    mpc = MPCPolicy.from_env(
+        env,
+        horizon=horizon,
+        control_horizon=horizon,
+        terminal_cost="lqr",
+        state_constraints="none",
+        solver=solver,
+        formulation=formulation,
+    )
     lqr = LQRPolicy.from_env(env)
     for obs in sample_observations(env, n=20, seed=0, scale=0.002):
         lqr_action = lqr.predict(obs)[0]
@@ -98,10 +108,12 @@ def cvxpy_first_move(env, mpc, obs, soft=False):
     if problem.status != cp.OPTIMAL:
         return None, problem.status
     u0 = u.value[0] + plant.u_op
-    active = bool(np.any(np.abs(u.value[:m] + plant.u_op - limits.input_lower) < 1e-6 * (limits.input_upper - limits.input_lower))
-                  or np.any(np.abs(u.value[:m] + plant.u_op - limits.input_upper) < 1e-6 * (limits.input_upper - limits.input_lower))
-                  or np.any(np.abs(x.value[1:, bounded] - high) < 1e-6 * span_of(low, high))
-                  or np.any(np.abs(x.value[1:, bounded] - low) < 1e-6 * span_of(low, high)))
+    active = bool(
+        np.any(np.abs(u.value[:m] + plant.u_op - limits.input_lower) < 1e-6 * (limits.input_upper - limits.input_lower))
+        or np.any(np.abs(u.value[:m] + plant.u_op - limits.input_upper) < 1e-6 * (limits.input_upper - limits.input_lower))
+        or np.any(np.abs(x.value[1:, bounded] - high) < 1e-6 * span_of(low, high))
+        or np.any(np.abs(x.value[1:, bounded] - low) < 1e-6 * span_of(low, high))
+    )
     return u0, active
 
 

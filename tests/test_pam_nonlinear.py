@@ -65,7 +65,14 @@ def test_rk4_control_step_matches_an_adaptive_reference_integrator():
         action = rng.uniform(-0.6, 0.6, 1).astype(np.float32)
         _, _, _, _, info = env.step(action)
         force = info["disturbance"][0]
-        exact = solve_ivp(lambda t, s, v=info["input"], f=force: params.derivative(s, v, f), (0, u.dt), x, method="DOP853", rtol=1e-10, atol=1e-13).y[:, -1]
+        exact = solve_ivp(
+            lambda t, s, v=info["input"], f=force: params.derivative(s, v, f),
+            (0, u.dt),
+            x,
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-13,
+        ).y[:, -1]
         worst = max(worst, abs(exact[0] - info["state"][0]))
     assert worst < 1e-7, f"largest contraction error {worst} m"
 
@@ -93,7 +100,11 @@ def test_the_hand_unrolled_integrator_is_rk4_on_the_pure_model():
             a2 = acceleration(s + h / 2 * v, v + h / 2 * a1, p_mid)
             a3 = acceleration(s + h / 2 * (v + h / 2 * a1), v + h / 2 * a2, p_mid)
             a4 = acceleration(s + h * (v + h / 2 * a2), v + h * a3, p_end)
-            s, v, p = s + h / 6 * (v + 2 * (v + h / 2 * a1) + 2 * (v + h / 2 * a2) + (v + h * a3)), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), p_end
+            s, v, p = (
+                s + h / 6 * (v + 2 * (v + h / 2 * a1) + 2 * (v + h / 2 * a2) + (v + h * a3)),
+                v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4),
+                p_end,
+            )
         np.testing.assert_allclose(stepped[:3], [s, v, p], rtol=1e-11, atol=1e-13)
         assert stepped[3] == stepped[0], "the output is the contraction"
 
@@ -113,7 +124,10 @@ def test_small_step_matches_the_linear_model_within_5_percent():
 
 def test_plus_minus_2_volt_steps_are_asymmetric_on_the_muscle_and_not_on_the_linear_model():
     ratios = {}
-    for env_id, x_op in [("PAMNonlinear-v0", PAMNonlinearParams().equilibrium(3.0)[0][0]), ("PAM-v0", PAMParams().operating_contraction)]:
+    for env_id, x_op in [
+        ("PAMNonlinear-v0", PAMNonlinearParams().equilibrium(3.0)[0][0]),
+        ("PAM-v0", PAMParams().operating_contraction),
+    ]:
         up = run(env_id, [7.0], 3.0)[-1, 0] - x_op
         down = run(env_id, [3.0], 3.0)[-1, 0] - x_op
         ratios[env_id] = -down / up
@@ -134,7 +148,9 @@ def test_linearization_off_equilibrium_keeps_the_drift():
     params = PAMNonlinearParams()
     state, u = np.array([0.02, 0.04, 2.2]), np.array([6.0])
     plant = params.linearize(state, u)
-    np.testing.assert_allclose(plant.a @ (state - plant.x_op) + plant.b @ (u - plant.u_op), params.derivative(state, u), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        plant.a @ (state - plant.x_op) + plant.b @ (u - plant.u_op), params.derivative(state, u), rtol=1e-10, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize(
@@ -154,7 +170,9 @@ def test_linearization_outside_the_model_range_raises(state, u, message):
 def test_end_stops_hold_the_contraction():
     at_rest = run("PAMNonlinear-v0", [0.0], 3.0)
     assert at_rest[:, 0].min() == 0.0 and at_rest[-1, 1] == 0.0, "no pressure: resting on the lower stop"
-    short = dataclasses.replace(PAMNonlinearParams(), stroke=(0.0, 0.05), contraction_bounds=(0.0, 0.05), reference_range=(0.005, 0.045))
+    short = dataclasses.replace(
+        PAMNonlinearParams(), stroke=(0.0, 0.05), contraction_bounds=(0.0, 0.05), reference_range=(0.005, 0.045)
+    )
     full = run("PAMNonlinear-v0", [10.0], 3.0, params=short)
     assert full[:, 0].max() == 0.05 and full[-1, 1] == 0.0
 

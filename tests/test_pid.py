@@ -23,7 +23,9 @@ def test_simc_gains_follow_the_rules_on_the_dc_motor():
 def test_integral_action_removes_the_offset_of_a_constant_disturbance(env_id):
     level = 40.0 if env_id == "DCMotor-v0" else 0.045
     disturbance = 100.0 if env_id == "DCMotor-v0" else 30.0
-    env = gym.make(env_id, reference=np.full(20000, level), disturbance=disturbance, duration=3.0 if env_id == "DCMotor-v0" else 8.0)
+    env = gym.make(
+        env_id, reference=np.full(20000, level), disturbance=disturbance, duration=3.0 if env_id == "DCMotor-v0" else 8.0
+    )
     pid = PIDPolicy.from_env(env)
     obs, _ = env.reset(seed=0)
     done = False

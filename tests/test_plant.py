@@ -57,8 +57,19 @@ def test_pam_steady_state_and_dc_gain():
 
 
 def test_linear_plant_rejects_bad_shapes_and_dt():
-    good = dict(a=[[-1.0]], b=[[1.0]], c=[[1.0]], d=[[0.0]], dt=0.1, state_names=["x"], input_names=["u"],
-                output_names=["y"], state_units=["m"], input_units=["V"], output_units=["m"])
+    good = dict(
+        a=[[-1.0]],
+        b=[[1.0]],
+        c=[[1.0]],
+        d=[[0.0]],
+        dt=0.1,
+        state_names=["x"],
+        input_names=["u"],
+        output_names=["y"],
+        state_units=["m"],
+        input_units=["V"],
+        output_units=["m"],
+    )
     LinearPlant(**good)
     with pytest.raises(ValueError, match=r"`a` must be a non-empty square matrix, got shape \(1, 2\)"):
         LinearPlant(**{**good, "a": [[1.0, 2.0]]})
@@ -76,9 +87,19 @@ def test_linear_plant_rejects_bad_shapes_and_dt():
 
 def test_steady_state_rejects_unreachable_output():
     # Output is a state the input cannot move at equilibrium (a zero at 1).
-    plant = LinearPlant(a=[[-1.0, 0.0], [0.0, -1.0]], b=[[1.0], [0.0]], c=[[0.0, 1.0]], d=[[0.0]], dt=0.1,
-                        state_names=["x", "z"], input_names=["u"], output_names=["z"],
-                        state_units=["-", "-"], input_units=["-"], output_units=["-"])
+    plant = LinearPlant(
+        a=[[-1.0, 0.0], [0.0, -1.0]],
+        b=[[1.0], [0.0]],
+        c=[[0.0, 1.0]],
+        d=[[0.0]],
+        dt=0.1,
+        state_names=["x", "z"],
+        input_names=["u"],
+        output_names=["z"],
+        state_units=["-", "-"],
+        input_units=["-"],
+        output_units=["-"],
+    )
     with pytest.raises(ValueError, match=r"no equilibrium for every output \['z'\]"):
         plant.steady_state([1.0])
 

@@ -35,5 +35,7 @@ def test_generators_and_arrays_pass_through_and_unknown_names_list_the_valid_one
     step = Step(level=0.02)
     assert make_reference(step) is step
     assert isinstance(make_reference([0.01, 0.02]), ArrayReference)
-    with pytest.raises(ValueError, match=r"unknown reference 'ramp'; valid names are \['emg', 'emg-file', 'random', 'sine', 'step', 'steps'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown reference 'ramp'; valid names are \['emg', 'emg-file', 'random', 'sine', 'step', 'steps'\]"
+    ):
         make_reference("ramp")

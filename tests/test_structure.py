@@ -103,7 +103,13 @@ def strongly_connected(graph):
 
 
 def test_the_walk_sees_the_modules_and_their_imports():
-    assert {"pam_envs.tracking", "pam_envs.evaluation.sweep", "controllers.mpc.linear", "controllers.registry", "evaluate"} <= set(MODULES)
+    assert {
+        "pam_envs.tracking",
+        "pam_envs.evaluation.sweep",
+        "controllers.mpc.linear",
+        "controllers.registry",
+        "evaluate",
+    } <= set(MODULES)
     assert "controllers.mpc.qp" in GRAPH["controllers.mpc.linear"] and "pam_envs.evaluation.plots" in GRAPH["pam_envs.tracking"]
 
 
@@ -116,12 +122,21 @@ def test_the_circle_finder_finds_a_circle():
 
 
 def test_pam_envs_never_imports_controllers():
-    offenders = {name: targets for name, targets in GRAPH.items() if name.startswith("pam_envs") and any(t.startswith("controllers") for t in targets)}
+    offenders = {
+        name: targets
+        for name, targets in GRAPH.items()
+        if name.startswith("pam_envs") and any(t.startswith("controllers") for t in targets)
+    }
     assert offenders == {}
 
 
 def test_no_module_imports_a_private_name_of_another():
-    offenders = [(name, target, imported) for name in MODULES for target, imported in imports(name) if imported and imported.startswith("_") and not imported.startswith("__")]
+    offenders = [
+        (name, target, imported)
+        for name in MODULES
+        for target, imported in imports(name)
+        if imported and imported.startswith("_") and not imported.startswith("__")
+    ]
     assert offenders == []
 
 

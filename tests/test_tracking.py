@@ -240,7 +240,9 @@ def test_reset_reference_option_overrides_for_one_episode():
 
 
 def test_unknown_reference_name_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown reference 'emgg'; valid names are \['emg', 'emg-file', 'random', 'sine', 'step', 'steps'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown reference 'emgg'; valid names are \['emg', 'emg-file', 'random', 'sine', 'step', 'steps'\]"
+    ):
         gym.make("PAM-v0", reference="emgg")
 
 
@@ -257,8 +259,14 @@ def test_reference_outside_the_range_raises_with_the_value():
         (dict(reference_preview=2.5), r"`reference_preview` must be an integer >= 1, got 2.5"),
         (dict(duration=0.0), r"`duration` must be at least one sample time \(0.01 s\), got 0.0"),
         (dict(parameter_spread=1.5), r"`parameter_spread` must be in \[0, 1\), got 1.5"),
-        (dict(measurement_noise={"angle": 0.1}), r"unknown state 'angle' in `measurement_noise`; valid names are \['contraction', 'velocity', 'pressure'\]"),
-        (dict(measurement_noise={"pressure": -0.1}), r"`measurement_noise\['pressure'\]` must be a standard deviation >= 0, got -0.1"),
+        (
+            dict(measurement_noise={"angle": 0.1}),
+            r"unknown state 'angle' in `measurement_noise`; valid names are \['contraction', 'velocity', 'pressure'\]",
+        ),
+        (
+            dict(measurement_noise={"pressure": -0.1}),
+            r"`measurement_noise\['pressure'\]` must be a standard deviation >= 0, got -0.1",
+        ),
         (dict(limits={"current": 10}), r"unknown limit name 'current'"),
         (dict(rate_weight=-1.0), r"`rate_weight` must be a finite number >= 0, got -1.0"),
     ],
@@ -355,7 +363,9 @@ def test_nonlinear_env_with_hysteresis_passes_both_check_envs_without_warnings()
 
     from pam_envs import PAMNonlinearParams
 
-    env = gym.make("PAMNonlinear-v0", params=dataclasses.replace(PAMNonlinearParams(), hysteresis_force=30.0), parameter_spread=0.2)
+    env = gym.make(
+        "PAMNonlinear-v0", params=dataclasses.replace(PAMNonlinearParams(), hysteresis_force=30.0), parameter_spread=0.2
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check_env(env.unwrapped)

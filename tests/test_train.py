@@ -13,7 +13,9 @@ pytestmark = pytest.mark.slow
 
 
 def tiny(tmp_path, algo, **changes):
-    options = dict(env="PAM-v0", algo=algo, timesteps=300, eval_freq=0, checkpoint_freq=0, progress=False, output=str(tmp_path / algo))
+    options = dict(
+        env="PAM-v0", algo=algo, timesteps=300, eval_freq=0, checkpoint_freq=0, progress=False, output=str(tmp_path / algo)
+    )
     options.update(changes)
     return train.TrainArgs(**options)
 
@@ -29,7 +31,24 @@ def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, 
     obs, _ = gym.make("PAM-v0").reset(seed=0)
     action, _ = policy.predict(obs)
     assert action.shape == (1,) and np.all(np.abs(action) <= 1)
-    code = evaluate.main(["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", f"sb3:{folder / 'model.zip'}", "--seeds", "1", "--no-plots", "--no-agents", "--output", str(tmp_path), "--run", "scored"])
+    code = evaluate.main(
+        [
+            "--envs",
+            "PAM-v0",
+            "--scenarios",
+            "emg",
+            "--controllers",
+            f"sb3:{folder / 'model.zip'}",
+            "--seeds",
+            "1",
+            "--no-plots",
+            "--no-agents",
+            "--output",
+            str(tmp_path),
+            "--run",
+            "scored",
+        ]
+    )
     assert code == 0
     with open(tmp_path / "scored" / "episodes.csv") as stream:
         (row,) = list(csv.DictReader(stream))
@@ -61,10 +80,27 @@ def test_a_missing_or_corrupt_model_gives_a_clear_error(tmp_path):
     (broken / "model.zip").write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match=r"cannot load .*model.zip as an SB3 ppo/sac/td3 model"):
         SB3Policy.load(broken)
-    assert evaluate.main(["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", f"sb3:{broken / 'model.zip'}", "--no-agents", "--output", str(tmp_path / "out")]) == 2
+    assert (
+        evaluate.main(
+            [
+                "--envs",
+                "PAM-v0",
+                "--scenarios",
+                "emg",
+                "--controllers",
+                f"sb3:{broken / 'model.zip'}",
+                "--no-agents",
+                "--output",
+                str(tmp_path / "out"),
+            ]
+        )
+        == 2
+    )
 
 
 def test_an_agent_is_refused_on_another_preview(tmp_path, capsys):
     folder = train.main(tiny(tmp_path, "sac", timesteps=100))
-    code = evaluate.main(["--envs", "PAM-v0", "--controllers", f"sb3:{folder / 'model.zip'}", "--preview", "5", "--output", str(tmp_path / "out")])
+    code = evaluate.main(
+        ["--envs", "PAM-v0", "--controllers", f"sb3:{folder / 'model.zip'}", "--preview", "5", "--output", str(tmp_path / "out")]
+    )
     assert code == 2 and "trained with reference preview 1; evaluate with --preview 1" in capsys.readouterr().err

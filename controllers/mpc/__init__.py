@@ -11,4 +11,12 @@ from controllers.mpc.linear import MPCDesign, MPCPolicy, MPCSolveError
 from controllers.mpc.scheduled import ScheduledMPCPolicy
 from controllers.mpc.settings import MPCSettings
 
-__all__ = ["AdaptiveMPCPolicy", "KoopmanMPCPolicy", "MPCDesign", "MPCPolicy", "MPCSettings", "MPCSolveError", "ScheduledMPCPolicy"]
+__all__ = [
+    "AdaptiveMPCPolicy",
+    "KoopmanMPCPolicy",
+    "MPCDesign",
+    "MPCPolicy",
+    "MPCSettings",
+    "MPCSolveError",
+    "ScheduledMPCPolicy",
+]

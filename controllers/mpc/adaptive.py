@@ -57,7 +57,11 @@ class _Recondenser:
         self.ds, self.ds_r_bar = ds, ds @ r_bar
         self.hessian_inputs = ds @ (r_bar + difference.T @ rd @ difference) @ ds
         self.f_u = -ds @ difference.T @ rd @ first
-        self.bounded = np.flatnonzero(np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)) if policy.state_constraints == "hard" else np.array([], dtype=int)
+        self.bounded = (
+            np.flatnonzero(np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper))
+            if policy.state_constraints == "hard"
+            else np.array([], dtype=int)
+        )
         self.select = np.concatenate([i * nx + self.bounded for i in range(p)]) if self.bounded.size else np.array([], dtype=int)
         self.state_lower, self.state_upper = np.tile(lim.state_lower[self.bounded], p), np.tile(lim.state_upper[self.bounded], p)
         rated = np.flatnonzero(np.isfinite(lim.input_rate))
@@ -115,8 +119,16 @@ class _Recondenser:
         rate_shift = self.rate_first @ plant.u_op
         bound_map = -phi[self.select] @ self.state_part
         bound_shift = phi[self.select] @ plant.x_op - np.tile(plant.x_op[self.bounded], p)
-        lower = [np.tile((self.u_lower - plant.u_op) / self.u_scale, m), -self.rate_step - rate_shift, self.state_lower + bound_shift]
-        upper = [np.tile((self.u_upper - plant.u_op) / self.u_scale, m), self.rate_step - rate_shift, self.state_upper + bound_shift]
+        lower = [
+            np.tile((self.u_lower - plant.u_op) / self.u_scale, m),
+            -self.rate_step - rate_shift,
+            self.state_lower + bound_shift,
+        ]
+        upper = [
+            np.tile((self.u_upper - plant.u_op) / self.u_scale, m),
+            self.rate_step - rate_shift,
+            self.state_upper + bound_shift,
+        ]
         maps = np.vstack([zeros, rate_map, bound_map])
         return QP(
             hessian=self._sparse(hessian, self._hessian_pattern),
@@ -209,12 +221,18 @@ class AdaptiveMPCPolicy(MPCPolicy):
         self._recondenser: _Recondenser | None = None  # MPCPolicy's init builds the nominal design the generic way
         super().__init__(plant, limits, observation_layout, settings)
         self._linearize = linearize
-        self.state_range = None if state_range is None else (np.asarray(state_range[0], dtype=np.float64), np.asarray(state_range[1], dtype=np.float64))
+        self.state_range = (
+            None
+            if state_range is None
+            else (np.asarray(state_range[0], dtype=np.float64), np.asarray(state_range[1], dtype=np.float64))
+        )
         self.min_gain_ratio = float(min_gain_ratio)
         self._nominal_gain = _dc_gain(plant)
         self._designs: dict[int, MPCDesign] = {}
         s = self.settings
-        fast = recondense and s.formulation == "condensed" and s.terminal_cost == "none" and s.state_constraints in ("hard", "none")
+        fast = (
+            recondense and s.formulation == "condensed" and s.terminal_cost == "none" and s.state_constraints in ("hard", "none")
+        )
         self._recondenser = _Recondenser(self) if fast else None
         self.skipped = 0
 
@@ -254,17 +272,30 @@ class AdaptiveMPCPolicy(MPCPolicy):
             For ``offset_free``.
         """
         if offset_free:
-            raise ValueError("AdaptiveMPCPolicy does not take `offset_free`: its local models already track without offset at equilibria")
+            raise ValueError(
+                "AdaptiveMPCPolicy does not take `offset_free`: its local models already track without offset at equilibria"
+            )
         core = env_core(env)
         params = getattr(core, "params", None)
         if linearize is None:
             if not hasattr(params, "linearize"):
-                raise TypeError(f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__}'s params have no `linearize`")
+                raise TypeError(
+                    f"adaptive MPC needs an env with a nonlinear model to linearize (PAMNonlinear-v0); {type(core).__name__}'s params have no `linearize`"
+                )
             linearize = params.linearize  # type: ignore[union-attr]
         if state_range is None and hasattr(params, "state_range"):
             state_range = params.state_range  # type: ignore[union-attr]
         plant, limits, layout, _ = env_model(env)
-        return cls(plant, limits, layout, settings_for(params, settings, overrides), linearize=linearize, state_range=state_range, min_gain_ratio=min_gain_ratio, recondense=recondense)
+        return cls(
+            plant,
+            limits,
+            layout,
+            settings_for(params, settings, overrides),
+            linearize=linearize,
+            state_range=state_range,
+            min_gain_ratio=min_gain_ratio,
+            recondense=recondense,
+        )
 
     def reset_memory(self, index: int) -> None:
         """Forget env ``index``'s plan and local model.

@@ -88,7 +88,9 @@ class KoopmanMPCPolicy(LinearPolicy):
             raise ValueError("KoopmanMPCPolicy lifts the measured state: make the env with observe='state'")
         super().__init__(plant, limits, observation_layout)
         if model.n_states != plant.n_states or model.b.shape[1] != plant.n_inputs:
-            raise ValueError(f"the Koopman model has {model.n_states} states and {model.b.shape[1]} inputs, the env's plant {plant.n_states} and {plant.n_inputs}")
+            raise ValueError(
+                f"the Koopman model has {model.n_states} states and {model.b.shape[1]} inputs, the env's plant {plant.n_states} and {plant.n_inputs}"
+            )
         if not np.isclose(model.dt, plant.dt):
             raise ValueError(f"the Koopman model was fitted at dt = {model.dt} s, the env steps at {plant.dt} s")
         settings = MPCSettings(r_delta=MOVE_WEIGHT) if settings is None else settings
@@ -125,7 +127,15 @@ class KoopmanMPCPolicy(LinearPolicy):
         return self.settings.control_horizon
 
     @classmethod
-    def from_env(cls, env: EnvLike, model: KoopmanModel | str | Path, settings: MPCSettings | None = None, *, output_weight: ArrayLike = OUTPUT_WEIGHT, **overrides: Any) -> KoopmanMPCPolicy:
+    def from_env(
+        cls,
+        env: EnvLike,
+        model: KoopmanModel | str | Path,
+        settings: MPCSettings | None = None,
+        *,
+        output_weight: ArrayLike = OUTPUT_WEIGHT,
+        **overrides: Any,
+    ) -> KoopmanMPCPolicy:
         """Build from an env and a model.
 
         Parameters
@@ -185,7 +195,9 @@ class KoopmanMPCPolicy(LinearPolicy):
         # Moves are normalized about the range's centre: the constant part of the cost lands here.
         linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)
         rows = RowBuilder(m * nu)
-        rows.add(np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta)))
+        rows.add(
+            np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta))
+        )
         rated = np.flatnonzero(np.isfinite(limits.input_rate))
         if rated.size:
             picks = np.concatenate([np.arange(j, m * nu, nu) for j in rated])
@@ -194,13 +206,23 @@ class KoopmanMPCPolicy(LinearPolicy):
             rate_map[:, nz : nz + nu] = first[picks]
             offset = (first @ centre)[picks]
             rows.add((difference @ hb)[picks], -step - offset, rate_map, step - offset, rate_map)
-        bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_bounds else np.array([], dtype=int)
+        bounded = (
+            np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
+            if state_bounds
+            else np.array([], dtype=int)
+        )
         if bounded.size:
             picks = np.concatenate([i * nx + bounded for i in range(p)])
             state_map = np.zeros((picks.size, n_theta))
             state_map[:, :nz] = -phi[picks]
             base = (gamma @ c1)[picks]
-            rows.add((gamma @ hb)[picks], np.tile(limits.state_lower[bounded], p) - base, state_map, np.tile(limits.state_upper[bounded], p) - base, state_map)
+            rows.add(
+                (gamma @ hb)[picks],
+                np.tile(limits.state_lower[bounded], p) - base,
+                state_map,
+                np.tile(limits.state_upper[bounded], p) - base,
+                state_map,
+            )
         return rows.qp(hessian, linear0, linear_map, input_index=0, n_moves=m)
 
     def reset_memory(self, index: int) -> None:
@@ -267,7 +289,9 @@ class KoopmanMPCPolicy(LinearPolicy):
         settings = self.settings
         solver = self._solvers.get(index)
         if solver is None:
-            solver = self._solvers[index] = make_solver(settings.solver, self.qp, settings.solver_settings, self._setup_parameters)
+            solver = self._solvers[index] = make_solver(
+                settings.solver, self.qp, settings.solver_settings, self._setup_parameters
+            )
         solution, status, iterations = solver.solve(theta)
         fallback = None
         if solution is None and settings.strict:
@@ -275,7 +299,9 @@ class KoopmanMPCPolicy(LinearPolicy):
         if solution is None:
             relaxed = self._relaxed_solvers.get(index)
             if relaxed is None:
-                relaxed = self._relaxed_solvers[index] = make_solver(settings.solver, self.relaxed_qp, settings.solver_settings, self._setup_parameters)
+                relaxed = self._relaxed_solvers[index] = make_solver(
+                    settings.solver, self.relaxed_qp, settings.solver_settings, self._setup_parameters
+                )
             solution, status, more = relaxed.solve(theta)
             iterations += more
             fallback = "relaxed"
@@ -286,4 +312,9 @@ class KoopmanMPCPolicy(LinearPolicy):
             action = solution[: self.plant.n_inputs]
         if fallback is not None:
             self.fallback_counts[fallback] += 1
-        return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}
+        return action, {
+            "solve_time": time.perf_counter() - start,
+            "status": status,
+            "iterations": iterations,
+            "fallback": fallback,
+        }

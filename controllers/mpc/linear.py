@@ -123,7 +123,15 @@ class MPCPolicy(LinearPolicy):
         For weights that fail their checks (the message names them).
     """
 
-    def __init__(self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], settings: MPCSettings | None = None, *, observer: StateObserver | None = None) -> None:
+    def __init__(
+        self,
+        plant: LinearPlant,
+        limits: Limits,
+        observation_layout: Mapping[str, slice],
+        settings: MPCSettings | None = None,
+        *,
+        observer: StateObserver | None = None,
+    ) -> None:
         super().__init__(plant, limits, observation_layout, observer)
         settings = MPCSettings() if settings is None else settings
         if settings.state_constraints == "soft" and settings.solver == "osqp":
@@ -175,7 +183,14 @@ class MPCPolicy(LinearPolicy):
         return self.settings.state_constraints
 
     @classmethod
-    def from_env(cls, env: EnvLike, settings: MPCSettings | None = None, *, offset_free: bool | DisturbanceEstimator = False, **overrides: Any) -> MPCPolicy:
+    def from_env(
+        cls,
+        env: EnvLike,
+        settings: MPCSettings | None = None,
+        *,
+        offset_free: bool | DisturbanceEstimator = False,
+        **overrides: Any,
+    ) -> MPCPolicy:
         """Build from an env's nominal model.
 
         Parameters
@@ -202,7 +217,9 @@ class MPCPolicy(LinearPolicy):
             For a keyword that is not an :class:`MPCSettings` field.
         """
         plant, limits, layout, params = env_model(env)
-        return cls(plant, limits, layout, settings_for(params, settings, overrides), observer=make_observer(plant, layout, offset_free))
+        return cls(
+            plant, limits, layout, settings_for(params, settings, overrides), observer=make_observer(plant, layout, offset_free)
+        )
 
     def design(self, plant: LinearPlant) -> MPCDesign:
         """The hook that builds the MPC of one linear model (its soft retry is built when first needed).
@@ -237,7 +254,9 @@ class MPCPolicy(LinearPolicy):
         if self.settings.state_constraints != "hard" or not self._has_state_bounds:
             return None
         if design.soft_qp is None:
-            design.soft_qp = build_qp(design.plant, self.limits, replace(self._qp_settings, state_constraints="soft"), self.reference_preview)
+            design.soft_qp = build_qp(
+                design.plant, self.limits, replace(self._qp_settings, state_constraints="soft"), self.reference_preview
+            )
             design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
         return design.soft_qp
 
@@ -294,7 +313,9 @@ class MPCPolicy(LinearPolicy):
         nu, m, fallback = self.plant.n_inputs, self.settings.control_horizon, None
         solver = self._solvers.get(index)
         if solver is None:
-            solver = self._solvers[index] = make_solver(self.settings.solver, design.observation_qp, self.settings.solver_settings, self._setup_observation)
+            solver = self._solvers[index] = make_solver(
+                self.settings.solver, design.observation_qp, self.settings.solver_settings, self._setup_observation
+            )
         # Another design (adaptive MPC's new model): same structure, so the workspace is updated, not rebuilt.
         elif solver.source is not design.observation_qp:
             solver.load(design.observation_qp)
@@ -333,4 +354,9 @@ class MPCPolicy(LinearPolicy):
         else:
             self.fallback_counts[fallback] += 1
             action = self.lqr.action(observation) if fallback == "lqr" else design.action_op + plan[:nu]  # type: ignore[index]
-        return action, {"solve_time": time.perf_counter() - start, "status": status, "iterations": iterations, "fallback": fallback}
+        return action, {
+            "solve_time": time.perf_counter() - start,
+            "status": status,
+            "iterations": iterations,
+            "fallback": fallback,
+        }

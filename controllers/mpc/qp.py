@@ -177,7 +177,9 @@ def _structure(horizon: int, control_horizon: int, n_inputs: int) -> tuple[NDArr
     return toeplitz, hold
 
 
-def prediction_matrices(ad: NDArray[np.float64], bd: NDArray[np.float64], horizon: int, control_horizon: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def prediction_matrices(
+    ad: NDArray[np.float64], bd: NDArray[np.float64], horizon: int, control_horizon: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The condensed predictions ``X = Phi x_0 + Gamma U`` over ``p`` steps with ``m`` moves held after the last.
 
     ``X = [x_1; ...; x_p]``, ``U = [u_0; ...; u_{m-1}]`` and ``u_j = u_{m-1}`` for ``j >= m``::
@@ -229,7 +231,15 @@ class RowBuilder:
         self.n_variables = n_variables
         self._blocks: list[tuple[NDArray[np.float64], ...]] = []
 
-    def add(self, matrix: NDArray[np.float64], low0: NDArray[np.float64], low_map: NDArray[np.float64], high0: NDArray[np.float64], high_map: NDArray[np.float64], is_equal: bool = False) -> None:
+    def add(
+        self,
+        matrix: NDArray[np.float64],
+        low0: NDArray[np.float64],
+        low_map: NDArray[np.float64],
+        high0: NDArray[np.float64],
+        high_map: NDArray[np.float64],
+        is_equal: bool = False,
+    ) -> None:
         """Add rows ``low0 + low_map theta <= matrix z <= high0 + high_map theta``.
 
         Parameters
@@ -244,7 +254,14 @@ class RowBuilder:
             matrix = np.hstack([matrix, np.zeros((matrix.shape[0], self.n_variables - matrix.shape[1]))])
         self._blocks.append((matrix, low0, low_map, high0, high_map, np.full(matrix.shape[0], is_equal)))
 
-    def qp(self, hessian: NDArray[np.float64], linear0: NDArray[np.float64], linear_map: NDArray[np.float64], input_index: int, n_moves: int) -> QP:
+    def qp(
+        self,
+        hessian: NDArray[np.float64],
+        linear0: NDArray[np.float64],
+        linear_map: NDArray[np.float64],
+        input_index: int,
+        n_moves: int,
+    ) -> QP:
         """The QP of these rows and a cost.
 
         Parameters
@@ -324,14 +341,22 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     # Normalized variables: each input by half its range, each state by its bound span, so OSQP's tolerances mean the same on both plants.
     u_scale = 0.5 * (limits.input_upper - limits.input_lower)
     ds = np.diag(np.tile(u_scale, m))
-    bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)) if state_constraints != "none" else np.array([], dtype=int)
+    bounded = (
+        np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
+        if state_constraints != "none"
+        else np.array([], dtype=int)
+    )
     nb = bounded.size
     lower_x = (limits.state_lower - plant.x_op)[bounded]
     upper_x = (limits.state_upper - plant.x_op)[bounded]
     x_scale = np.ones(nx)
     for i in bounded:
         low, high = limits.state_lower[i] - plant.x_op[i], limits.state_upper[i] - plant.x_op[i]
-        x_scale[i] = (high - low) if np.isfinite(low) and np.isfinite(high) else max(abs(low) if np.isfinite(low) else 0.0, abs(high) if np.isfinite(high) else 0.0, 1e-12)
+        x_scale[i] = (
+            (high - low)
+            if np.isfinite(low) and np.isfinite(high)
+            else max(abs(low) if np.isfinite(low) else 0.0, abs(high) if np.isfinite(high) else 0.0, 1e-12)
+        )
     span = x_scale[bounded]
 
     # Input sequence over p steps from the m moves, reference hold, targets.
@@ -433,7 +458,13 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
 
     rows = RowBuilder(n)
     zero_map = np.zeros((n, n_theta))
-    rows.add(np.eye(n), np.concatenate([var_lower, np.zeros(n_eps)]), zero_map, np.concatenate([var_upper, np.full(n_eps, np.inf)]), zero_map)
+    rows.add(
+        np.eye(n),
+        np.concatenate([var_lower, np.zeros(n_eps)]),
+        zero_map,
+        np.concatenate([var_upper, np.full(n_eps, np.inf)]),
+        zero_map,
+    )
     for matrix, low_map, high_map in equality_rows:
         rows.add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
     if rate_rows.size:

@@ -60,7 +60,15 @@ class ScheduledMPCPolicy(LinearPolicy):
         For fewer than two plants, an unknown scheduling state, operating points that coincide, or an outputs-only observation.
     """
 
-    def __init__(self, plants: Sequence[LinearPlant], limits: Limits, observation_layout: Mapping[str, slice], settings: MPCSettings | None = None, *, schedule: str) -> None:
+    def __init__(
+        self,
+        plants: Sequence[LinearPlant],
+        limits: Limits,
+        observation_layout: Mapping[str, slice],
+        settings: MPCSettings | None = None,
+        *,
+        schedule: str,
+    ) -> None:
         plants = list(plants)
         if len(plants) < 2:
             raise ValueError(f"gain scheduling needs at least two plants, got {len(plants)}")
@@ -80,7 +88,15 @@ class ScheduledMPCPolicy(LinearPolicy):
         self.designs = [MPCPolicy(plants[i], limits, observation_layout, settings) for i in order]
 
     @classmethod
-    def from_env(cls, env: EnvLike, settings: MPCSettings | None = None, *, pressures: ArrayLike = DEFAULT_PRESSURES, schedule: str = "contraction", **overrides: Any) -> ScheduledMPCPolicy:
+    def from_env(
+        cls,
+        env: EnvLike,
+        settings: MPCSettings | None = None,
+        *,
+        pressures: ArrayLike = DEFAULT_PRESSURES,
+        schedule: str = "contraction",
+        **overrides: Any,
+    ) -> ScheduledMPCPolicy:
         """Designs at the static equilibria of ``pressures`` [bar] of an env with a nonlinear muscle (``PAMNonlinear-v0``).
 
         Parameters
@@ -107,7 +123,9 @@ class ScheduledMPCPolicy(LinearPolicy):
         """
         _, limits, layout, params = env_model(env)
         if not (hasattr(params, "linearize") and hasattr(params, "equilibrium")):
-            raise TypeError(f"gain-scheduled MPC needs an env with a nonlinear model (PAMNonlinear-v0); {type(env_core(env)).__name__}'s params have no `linearize`")
+            raise TypeError(
+                f"gain-scheduled MPC needs an env with a nonlinear model (PAMNonlinear-v0); {type(env_core(env)).__name__}'s params have no `linearize`"
+            )
         plants = [params.linearize(*params.equilibrium(p)) for p in np.atleast_1d(np.asarray(pressures, dtype=np.float64))]
         return cls(plants, limits, layout, settings_for(params, settings, overrides), schedule=schedule)
 

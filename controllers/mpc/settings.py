@@ -92,7 +92,12 @@ class MPCSettings:
 
     def __post_init__(self) -> None:
         _check_horizons(self.horizon, self.control_horizon)
-        for name, kind in [("terminal_cost", TerminalCost), ("state_constraints", StateConstraints), ("formulation", Formulation), ("solver", Solver)]:
+        for name, kind in [
+            ("terminal_cost", TerminalCost),
+            ("state_constraints", StateConstraints),
+            ("formulation", Formulation),
+            ("solver", Solver),
+        ]:
             options = list(get_args(kind))
             if getattr(self, name) not in options:
                 raise ValueError(f"`{name}` must be one of {options}, got {getattr(self, name)!r}")
@@ -100,7 +105,9 @@ class MPCSettings:
         if penalty is not None and not (len(penalty) == 2 and all(np.isfinite(v) and v > 0 for v in penalty)):
             raise ValueError(f"`soft_penalty` must be two positive numbers (rho1, rho2), got {penalty!r}")
         if not isinstance(self.solver_settings, Mapping):
-            raise ValueError(f"`solver_settings` must be a mapping of solver option names to values, got {self.solver_settings!r}")
+            raise ValueError(
+                f"`solver_settings` must be a mapping of solver option names to values, got {self.solver_settings!r}"
+            )
         # A private copy: a caller's dict changed later does not change these settings.
         object.__setattr__(self, "solver_settings", dict(self.solver_settings))
         object.__setattr__(self, "strict", bool(self.strict))
@@ -181,7 +188,9 @@ class MPCSettings:
         return float(10.0 * scale), float(1e-3 * scale)
 
 
-def settings_for(params: object, settings: MPCSettings | None = None, overrides: Mapping[str, Any] | None = None, *, weights: bool = True) -> MPCSettings:
+def settings_for(
+    params: object, settings: MPCSettings | None = None, overrides: Mapping[str, Any] | None = None, *, weights: bool = True
+) -> MPCSettings:
     """The settings an MPC's ``from_env`` builds: the given ones, or the preset's, with some fields replaced.
 
     Parameters

@@ -63,7 +63,9 @@ class OSQPSolver:
         q, low, high = qp.vectors(self._parameters)
         hessian, matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
         # Where the upper triangle's entries sit in the full Hessian's data (numbered from 1: triu drops zeros).
-        numbered = sparse.csc_matrix((np.arange(1, hessian.nnz + 1, dtype=np.float64), hessian.indices, hessian.indptr), shape=hessian.shape)
+        numbered = sparse.csc_matrix(
+            (np.arange(1, hessian.nnz + 1, dtype=np.float64), hessian.indices, hessian.indptr), shape=hessian.shape
+        )
         self._upper = sparse.triu(numbered, format="csc").data.astype(np.int64) - 1
         self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
         self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
@@ -88,7 +90,10 @@ class OSQPSolver:
         qp : QP
         """
         hessian, matrix = qp.hessian, qp.constraint_matrix
-        same = all(new is old or np.array_equal(new, old) for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns))
+        same = all(
+            new is old or np.array_equal(new, old)
+            for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns)
+        )
         if same:
             self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
             self._clamp(qp)
@@ -194,7 +199,16 @@ class DAQPSolver:
 
 
 # DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
-_DAQP_STATUS = {1: "solved", 2: "solved (soft constraints violated)", -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex", -6: "initial point infeasible"}
+_DAQP_STATUS = {
+    1: "solved",
+    2: "solved (soft constraints violated)",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "initial point infeasible",
+}
 
 
 def make_solver(name: str, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> OSQPSolver | DAQPSolver:

@@ -87,7 +87,13 @@ def _violation_scale(limits: Limits) -> dict[str, float]:
     return scale
 
 
-def rollout(env: gym.Env, policy: PolicyPredictor, seed: int, options: Mapping[str, Any] | None = None, metadata: Mapping[str, Any] | None = None) -> Episode:
+def rollout(
+    env: gym.Env,
+    policy: PolicyPredictor,
+    seed: int,
+    options: Mapping[str, Any] | None = None,
+    metadata: Mapping[str, Any] | None = None,
+) -> Episode:
     """Run one episode of ``policy`` on ``env`` from ``reset(seed=seed, options=options)`` and record every step.
 
     ``predict`` gets ``episode_start=True`` on the first step, so policies
@@ -114,7 +120,9 @@ def rollout(env: gym.Env, policy: PolicyPredictor, seed: int, options: Mapping[s
     core = env.unwrapped
     obs, info = env.reset(seed=seed, options=dict(options) if options is not None else None)
     initial_output, initial_reference = np.asarray(info["output"], dtype=float), np.asarray(info["reference"], dtype=float)
-    rows: dict[str, list[Any]] = {k: [] for k in ("time", "state", "output", "reference", "input", "input_requested", "reward", "predict_time")}
+    rows: dict[str, list[Any]] = {
+        k: [] for k in ("time", "state", "output", "reference", "input", "input_requested", "reward", "predict_time")
+    }
     violations: dict[str, list[float]] = {}
     fallbacks, start, done, state = 0, True, False, None
     while not done:

@@ -21,7 +21,9 @@ Peaks and integrals are reported without this tolerance.
 """
 
 
-def step_response(time: NDArray[np.float64], output: NDArray[np.float64], initial: float, final: float, step_time: float) -> dict[str, float]:
+def step_response(
+    time: NDArray[np.float64], output: NDArray[np.float64], initial: float, final: float, step_time: float
+) -> dict[str, float]:
     """Step-response metrics of a step ``initial -> final`` at ``step_time``.
 
     Times are measured from the step; a quantity the response never reaches is NaN.
@@ -60,7 +62,12 @@ def step_response(time: NDArray[np.float64], output: NDArray[np.float64], initia
     else:
         settling = float(t[outside[-1] + 1])
     tail = max(1, y.size // 10)
-    return {"rise_time": rise, "overshoot_pct": overshoot, "settling_time": settling, "steady_state_error": float(np.mean(final - y[-tail:]))}
+    return {
+        "rise_time": rise,
+        "overshoot_pct": overshoot,
+        "settling_time": settling,
+        "steady_state_error": float(np.mean(final - y[-tail:])),
+    }
 
 
 def step_of(episode: Episode) -> tuple[float, float, float] | None:
@@ -185,5 +192,7 @@ def summarize(values: Iterable[float], confidence: float = 0.95, seed: int = 0) 
     if data.size < 2 or np.ptp(data) == 0:
         return (mean, mean, mean)
     # Percentile bootstrap with a fixed seed: the interval of a stored run can be recomputed exactly.
-    result = stats.bootstrap((data,), np.mean, confidence_level=confidence, n_resamples=2000, method="percentile", rng=np.random.default_rng(seed))
+    result = stats.bootstrap(
+        (data,), np.mean, confidence_level=confidence, n_resamples=2000, method="percentile", rng=np.random.default_rng(seed)
+    )
     return (mean, float(result.confidence_interval.low), float(result.confidence_interval.high))

@@ -67,7 +67,15 @@ def _bounds(ax: Axes, low: float, high: float) -> None:
             ax.axhline(value, color="tab:red", linestyle=":", linewidth=1)
 
 
-def draw_episode(history: Mapping[str, Sequence[Any]], plant: LinearPlant, limits: Limits, *, duration: float, title: str = "", width: float = 8.0) -> NDArray[np.uint8]:
+def draw_episode(
+    history: Mapping[str, Sequence[Any]],
+    plant: LinearPlant,
+    limits: Limits,
+    *,
+    duration: float,
+    title: str = "",
+    width: float = 8.0,
+) -> NDArray[np.uint8]:
     """An RGB picture of an episode: output vs reference, input with its range, bounded states with their bounds.
 
     Parameters
@@ -256,7 +264,14 @@ def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processin
         axes[1].plot(t, chain.filtered[:, j], linewidth=0.4, color=color, alpha=0.7)
         axes[2].plot(t, chain.activation[:, j], linewidth=1.2, color=color, label=f"normalized envelope, channel {j}")
         if chain.true_activation is not None:
-            axes[2].plot(t[: chain.true_activation.shape[0]], chain.true_activation[:, j], "--", linewidth=1, color=color, label=f"true activation, channel {j}")
+            axes[2].plot(
+                t[: chain.true_activation.shape[0]],
+                chain.true_activation[:, j],
+                "--",
+                linewidth=1,
+                color=color,
+                label=f"true activation, channel {j}",
+            )
     axes[0].set_ylabel("raw EMG")
     axes[1].set_ylabel("band-passed")
     axes[2].set_ylabel("activation")
@@ -269,7 +284,14 @@ def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processin
     return figure
 
 
-def plot_heat_maps(cells: Sequence[Mapping[str, Any]], controllers: Sequence[str], axes_names: Sequence[str], levels: Sequence[float], title: str, label: Callable[[str], str] = str) -> Figure:
+def plot_heat_maps(
+    cells: Sequence[Mapping[str, Any]],
+    controllers: Sequence[str],
+    axes_names: Sequence[str],
+    levels: Sequence[float],
+    title: str,
+    label: Callable[[str], str] = str,
+) -> Figure:
     """Mismatch-sweep heat maps: NRMSE (top row) and violating-step percentage (bottom row), one column per controller.
 
     Parameters
@@ -302,7 +324,15 @@ def plot_heat_maps(cells: Sequence[Mapping[str, Any]], controllers: Sequence[str
             ax = grid[row, column]
             image = ax.imshow(values, cmap="viridis" if row == 0 else "magma", aspect="auto")
             for (i, j), value in np.ndenumerate(values):
-                ax.text(j, i, f"{value:.1f}", ha="center", va="center", fontsize=7, color="white" if value < np.nanmax(values) * 0.6 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{value:.1f}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if value < np.nanmax(values) * 0.6 else "black",
+                )
             ax.set_xticks(range(len(levels)), [f"{100 * v:+.0f}%" for v in levels], fontsize=7)
             ax.set_yticks(range(len(axes_names)), axes_names if column == 0 else [""] * len(axes_names), fontsize=8)
             ax.set_title(f"{label(controller)}: {name}", fontsize=9)
@@ -312,7 +342,9 @@ def plot_heat_maps(cells: Sequence[Mapping[str, Any]], controllers: Sequence[str
     return figure
 
 
-def plot_pair(episodes: Mapping[str, Episode], states: Sequence[tuple[int, str]], title: str, bounds: Mapping[int, float] | None = None) -> Figure:
+def plot_pair(
+    episodes: Mapping[str, Episode], states: Sequence[tuple[int, str]], title: str, bounds: Mapping[int, float] | None = None
+) -> Figure:
     """One panel per state (and the input), the controllers overlaid; symmetric bounds dotted (the report's figures).
 
     Parameters
@@ -351,7 +383,9 @@ def plot_pair(episodes: Mapping[str, Episode], states: Sequence[tuple[int, str]]
     return figure
 
 
-def plot_prediction_errors(errors: Mapping[str, NDArray[np.float64]], dt: float, title: str = "Held-out multi-step prediction error, random inputs") -> Figure:
+def plot_prediction_errors(
+    errors: Mapping[str, NDArray[np.float64]], dt: float, title: str = "Held-out multi-step prediction error, random inputs"
+) -> Figure:
     """RMSE of predicted contraction against the prediction horizon, one line per model (the Koopman fit's figure).
 
     Parameters
@@ -378,7 +412,13 @@ def plot_prediction_errors(errors: Mapping[str, NDArray[np.float64]], dt: float,
     return figure
 
 
-def sweep_figures(rows: Sequence[Mapping[str, Any]], traces: Sequence[Episode], chains: Mapping[str, tuple[EMGChain, str]], folder: Path, label: Callable[[str], str] = str) -> None:
+def sweep_figures(
+    rows: Sequence[Mapping[str, Any]],
+    traces: Sequence[Episode],
+    chains: Mapping[str, tuple[EMGChain, str]],
+    folder: Path,
+    label: Callable[[str], str] = str,
+) -> None:
     """Every figure of a paired sweep, saved into ``folder``.
 
     ``tracking_<env>_<scenario>.png`` (one per traced episode group),
@@ -406,7 +446,9 @@ def sweep_figures(rows: Sequence[Mapping[str, Any]], traces: Sequence[Episode], 
     if traces:
         save_figure(plot_predict_times(traces, label=label), folder / "predict_time.png")
     for env_id, (chain, units) in chains.items():
-        save_figure(plot_emg_chain(chain, units=units, title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png")
+        save_figure(
+            plot_emg_chain(chain, units=units, title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png"
+        )
 
 
 def mismatch_figures(

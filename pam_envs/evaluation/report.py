@@ -49,7 +49,9 @@ def _tracking_claim(rows: list[dict[str, Any]], experiment: str, text: str, epis
     """Holds when MPC's RMSE is at most 10 % of the reference's span."""
     span = float(np.ptp(episodes["MPC"].reference[:, 0]))
     rmse = {name: float(np.sqrt(np.mean((e.output[:, 0] - e.reference[:, 0]) ** 2))) for name, e in episodes.items()}
-    measured = f"RMSE {rmse['MPC']:.4f} = {100 * rmse['MPC'] / span:.1f} % of the reference's span (10 % allowed); LQR {rmse['LQR']:.4f}"
+    measured = (
+        f"RMSE {rmse['MPC']:.4f} = {100 * rmse['MPC'] / span:.1f} % of the reference's span (10 % allowed); LQR {rmse['LQR']:.4f}"
+    )
     _claim(rows, experiment, text, measured, rmse["MPC"] <= 0.1 * span)
 
 
@@ -87,14 +89,28 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
     # S2: the rated-speed step; LQR ignores the bound, MPC must hold it.
     s2 = _pair(make_policy, "DCMotor-v0", Step(level=91.0, time=0.02), limits={"current": 1000.0})
     lqr_peak, mpc_peak = float(s2["LQR"].state[:, 0].max()), float(s2["MPC"].state[:, 0].max())
-    _claim(rows, "S2", "LQR's current peaks near 1960 A on the 0 -> 91 rad/s step", f"{lqr_peak:.1f} A", abs(lqr_peak - 1960.0) <= 0.01 * 1960.0)
-    _claim(rows, "S2", "MPC keeps |i| <= 1000 A", f"peak {mpc_peak:.5f} A (solver tolerance 1 mA allowed)", mpc_peak <= 1000.0 + 1e-3)
+    _claim(
+        rows,
+        "S2",
+        "LQR's current peaks near 1960 A on the 0 -> 91 rad/s step",
+        f"{lqr_peak:.1f} A",
+        abs(lqr_peak - 1960.0) <= 0.01 * 1960.0,
+    )
+    _claim(
+        rows, "S2", "MPC keeps |i| <= 1000 A", f"peak {mpc_peak:.5f} A (solver tolerance 1 mA allowed)", mpc_peak <= 1000.0 + 1e-3
+    )
     final = float(s2["MPC"].state[-1, 1])
     _claim(rows, "S2", "MPC still reaches 91 rad/s", f"{final:.3f} rad/s at 0.2 s", abs(final - 91.0) <= 0.1)
 
     s3 = _pair(make_policy, "DCMotor-v0", Step(level=91.0, time=0.02), limits={"current": 1000.0, "speed": 50.0})
     peak_i, peak_w = float(s3["MPC"].state[:, 0].max()), float(s3["MPC"].state[:, 1].max())
-    _claim(rows, "S3", "MPC holds |i| <= 1000 A and |omega| <= 50 rad/s", f"peaks {peak_i:.4f} A and {peak_w:.5f} rad/s", peak_i <= 1000.0 + 1e-3 and peak_w <= 50.0 + 1e-4)
+    _claim(
+        rows,
+        "S3",
+        "MPC holds |i| <= 1000 A and |omega| <= 50 rad/s",
+        f"peaks {peak_i:.4f} A and {peak_w:.5f} rad/s",
+        peak_i <= 1000.0 + 1e-3 and peak_w <= 50.0 + 1e-4,
+    )
 
     # S4-S6: the report's arbitrary PAM; its reference is in the model's own units.
     s4 = _pair(make_policy, "PAM-v0", Step(level=1.0, time=1.0))
@@ -114,16 +130,38 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
     mpc = report.tuning.mpc
     assert mpc is not None  # the report preset states its MPC weights
     without = replace(report, tuning=replace(report.tuning, mpc=Weights(state=(8000.0, 0.0, 0.0), input=mpc.input)))
-    _tracking_claim(rows, "S5*", "as S5, MPC with the report's Q less its x2 and x3 weights: diag(8000, 0, 0)", _pair(make_policy, "PAM-v0", s5_reference, params=without))
-    _tracking_claim(rows, "S6*", "as S6, MPC with Q = diag(8000, 0, 0)", _pair(make_policy, "PAM-v0", EMGReference(source="report"), params=without))
+    _tracking_claim(
+        rows,
+        "S5*",
+        "as S5, MPC with the report's Q less its x2 and x3 weights: diag(8000, 0, 0)",
+        _pair(make_policy, "PAM-v0", s5_reference, params=without),
+    )
+    _tracking_claim(
+        rows,
+        "S6*",
+        "as S6, MPC with Q = diag(8000, 0, 0)",
+        _pair(make_policy, "PAM-v0", EMGReference(source="report"), params=without),
+    )
 
     if folder is not None:
         dc_states = [(0, "current [A]"), (1, "speed [rad/s]")]
         pam_states = [(0, "x1 contraction"), (1, "x2 velocity"), (2, "x3")]
         figures = [
             (s1, dc_states, "fig3_1_3_2_S1_lqr_vs_mpc.png", "S1 (figures 3.1/3.2): from 50 rad/s to rest, constraints off", None),
-            (s2, dc_states, "fig3_3_3_4_S2_current_limit.png", "S2 (figures 3.3/3.4): step to 91 rad/s, |i| <= 1000 A for MPC", {0: 1000.0}),
-            (s3, dc_states, "fig3_5_S3_current_and_speed_limits.png", "S3 (figure 3.5): |i| <= 1000 A and |omega| <= 50 rad/s for MPC", {0: 1000.0, 1: 50.0}),
+            (
+                s2,
+                dc_states,
+                "fig3_3_3_4_S2_current_limit.png",
+                "S2 (figures 3.3/3.4): step to 91 rad/s, |i| <= 1000 A for MPC",
+                {0: 1000.0},
+            ),
+            (
+                s3,
+                dc_states,
+                "fig3_5_S3_current_and_speed_limits.png",
+                "S3 (figure 3.5): |i| <= 1000 A and |omega| <= 50 rad/s for MPC",
+                {0: 1000.0, 1: 50.0},
+            ),
             (s4, pam_states, "fig4_2_S4_pam_step.png", "S4 (figure 4.2): PAM, step to 1 at 1 s", None),
             (s5, pam_states, "fig4_3_S5_pam_steps.png", "S5 (figure 4.3): PAM, steps every 0.14 s", None),
             (s6, pam_states, "fig4_5_S6_pam_emg.png", "S6 (figure 4.5): PAM, report-style EMG reference", None),

@@ -22,7 +22,17 @@ import numpy as np
 from pam_envs.evaluation.metrics import summarize, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
-__all__ = ["KEY_COLUMNS", "PartialLog", "csv_text", "format_mismatch_table", "format_table", "prepare_folder", "run_metadata", "summary_rows", "write_atomic"]
+__all__ = [
+    "KEY_COLUMNS",
+    "PartialLog",
+    "csv_text",
+    "format_mismatch_table",
+    "format_table",
+    "prepare_folder",
+    "run_metadata",
+    "summary_rows",
+    "write_atomic",
+]
 
 KEY_COLUMNS = ("env", "scenario", "controller", "seed")
 """The columns that name an episode; every other column of ``episodes.csv`` is a metric or a setting."""
@@ -167,7 +177,18 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
         metrics = [k for k in members[0] if k not in skip]
         for metric in metrics:
             mean, low, high = summarize([m[metric] for m in members if metric in m])
-            out.append({"env": env_id, "scenario": scenario, "controller": controller, "metric": metric, "n": len(members), "mean": mean, "ci_low": low, "ci_high": high})
+            out.append(
+                {
+                    "env": env_id,
+                    "scenario": scenario,
+                    "controller": controller,
+                    "metric": metric,
+                    "n": len(members),
+                    "mean": mean,
+                    "ci_low": low,
+                    "ci_high": high,
+                }
+            )
     return out
 
 
@@ -198,11 +219,15 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         predict = index[(env_id, scenario, controller, "predict_mean")]["mean"] * 1e6
         fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
         ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
-        lines.append(f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}")
+        lines.append(
+            f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}"
+        )
     return "\n".join(lines)
 
 
-def format_mismatch_table(cells: Sequence[Mapping[str, Any]], controllers: Mapping[str, Sequence[str]], label: Callable[[str], str] = str) -> str:
+def format_mismatch_table(
+    cells: Sequence[Mapping[str, Any]], controllers: Mapping[str, Sequence[str]], label: Callable[[str], str] = str
+) -> str:
     """The mismatch sweep's table: mean and worst NRMSE over the cells, and the violating steps, per env and controller.
 
     Parameters
@@ -240,7 +265,9 @@ def _versions() -> dict[str, str]:
 
 def _commit(repository: Path) -> str | None:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=repository, capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=repository, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
 

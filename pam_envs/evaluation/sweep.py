@@ -87,7 +87,9 @@ class Job:
     extra: Mapping[str, Any] = field(default_factory=dict)
 
 
-def env_options(env_id: str, *, preview: int = 1, mismatch: float = 0.0, noise: float = 0.0, disturbance: str | float | None = None) -> dict[str, Any]:
+def env_options(
+    env_id: str, *, preview: int = 1, mismatch: float = 0.0, noise: float = 0.0, disturbance: str | float | None = None
+) -> dict[str, Any]:
     """Keyword arguments of ``gym.make`` that every controller of a sweep shares.
 
     Parameters
@@ -119,7 +121,13 @@ def env_options(env_id: str, *, preview: int = 1, mismatch: float = 0.0, noise: 
     return options
 
 
-def paired_jobs(plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]], trace_seed: int | None = None) -> list[Job]:
+def paired_jobs(
+    plan: Mapping[str, Sequence[str]],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    options: Mapping[str, Mapping[str, Any]],
+    trace_seed: int | None = None,
+) -> list[Job]:
     """Every env x scenario x controller x seed, in that order.
 
     Parameters
@@ -174,7 +182,9 @@ def mismatch_options(env_id: str, axis: str, level: float, base: Mapping[str, An
     return options
 
 
-def mismatch_jobs(plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]]) -> list[Job]:
+def mismatch_jobs(
+    plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]]
+) -> list[Job]:
     """Every env x axis x level x scenario x controller x seed of the mismatch grid.
 
     Parameters
@@ -244,7 +254,11 @@ def limit_blas_threads() -> None:
 
 
 def run_episodes(
-    jobs: Sequence[Job], make_policy: PolicyFactory, workers: int = 1, progress: str | None = None, label: Callable[[str], str] = str
+    jobs: Sequence[Job],
+    make_policy: PolicyFactory,
+    workers: int = 1,
+    progress: str | None = None,
+    label: Callable[[str], str] = str,
 ) -> Iterator[tuple[dict[str, Any], Episode | None]]:
     """:func:`run_episode` for every job, here or in ``workers`` processes; yields each result as it finishes.
 
@@ -265,7 +279,11 @@ def run_episodes(
     row : dict
     episode : Episode or None
     """
-    bar = None if progress is None else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    bar = (
+        None
+        if progress is None
+        else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    )
     try:
         if workers == 1:
             for job in jobs:
@@ -314,5 +332,3 @@ def sweep_cells(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "violation_fraction": float(np.mean([worst_violation(m) for m in members])),
         })  # fmt: skip
     return cells
-
-
