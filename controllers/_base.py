@@ -131,13 +131,20 @@ class LinearPolicy(ABC):
     observation_size : int
         Length of one env's observation.
     inner_layout : mapping of str to slice
-        The layout of the observation :meth:`act` sees (``"state"``, ``"u_prev"``, ``"reference"``).
+        The layout of the observation :meth:`act` sees: ``"state"``, ``"u_prev"``, ``"reference"``, and
+        ``"disturbance"`` with an observer.
+    disturbance : (ndarray, ndarray) or None
+        ``(G, H)`` of the observer's disturbance estimate: where it enters the
+        state, and how it shifts the controlled outputs; None without an observer.
 
     Raises
     ------
     ValueError
         If the layout does not match the plant, or the env observes only its outputs and no observer is given.
     """
+
+    needs_state: bool = True
+    """Whether :meth:`act` needs the state: an outputs-only observation then needs an observer (PID does not)."""
 
     def __init__(
         self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], observer: StateObserver | None = None
@@ -157,16 +164,18 @@ class LinearPolicy(ABC):
         width = reference.stop - reference.start
         if width < ny or width % ny:
             raise ValueError(f"observation_layout['reference'] must span a multiple of {ny} outputs, got {width} entries")
-        if outputs_only and observer is None:
+        if outputs_only and observer is None and self.needs_state:
             raise ValueError("the env observes only its outputs: give the policy a StateObserver (offset_free=True does)")
         self.observer = observer
         self.reference_preview = width // ny
         self.observation_size = max(measured.stop, u_prev.stop, reference.stop)
-        # What act() sees: the raw observation, or the observer's [x_hat, u_prev, r - d_hat].
+        # What act() sees: the raw observation, or the observer's [x_hat, u_prev, r, d_hat].
         inner = observation_layout if observer is None else observer.layout
-        self.inner_layout: Mapping[str, slice] = {key: inner[key] for key in ("state", "u_prev", "reference")}
-        self._state, self._u_prev, self._reference = inner["state"], inner["u_prev"], inner["reference"]
-        self._internal_size = self.observation_size if observer is None else nx + nu + width
+        self.inner_layout: Mapping[str, slice] = dict(inner)
+        self.disturbance = None if observer is None else (observer.g, observer.h)
+        self._state = inner.get("state", inner.get("output", slice(0, 0)))  # PID on outputs alone reads y there
+        self._u_prev, self._reference = inner["u_prev"], inner["reference"]
+        self._internal_size = self.observation_size if observer is None else observer.layout["disturbance"].stop
         self._u_low, self._u_high = limits.input_lower, limits.input_upper
         self.u_half = 0.5 * (limits.input_upper - limits.input_lower)
         """Half the actuator range per input: one unit of normalized action."""
@@ -249,14 +258,15 @@ class LinearPolicy(ABC):
         return (u - self._u_low) / self.u_half - 1.0
 
     def selection(self) -> NDArray[np.float64]:
-        """The matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}]`` for the observation :meth:`act` sees.
+        """The matrix ``S`` with ``S obs = [x, u_prev, r_{k+1..k+P}, d]`` for the observation :meth:`act` sees.
 
         Returns
         -------
-        ndarray, shape (nx + nu + P ny, observation size)
-            For controllers affine in the observation (LQR, MPC's QP vectors).
+        ndarray, shape (nx + nu + P ny + nd, observation size)
+            For controllers affine in the observation (LQR, MPC's QP vectors); ``d`` only with an observer.
         """
-        picks = np.concatenate([np.arange(self._internal_size)[part] for part in (self._state, self._u_prev, self._reference)])
+        parts = [self._state, self._u_prev, self._reference] + ([self.inner_layout["disturbance"]] if self.observer is not None else [])
+        picks = np.concatenate([np.arange(self._internal_size)[part] for part in parts])
         return np.eye(self._internal_size)[picks]
 
     def predict(

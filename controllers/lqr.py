@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
 from controllers._base import LinearPolicy, SolveInfo, env_model
-from controllers.estimation import DisturbanceEstimator, StateObserver, make_observer
+from controllers.estimation import DisturbanceEstimator, StateObserver, disturbance_targets, make_observer, preset_disturbance_model
 from controllers.weights import bryson_weights, weight_matrix
 
 if TYPE_CHECKING:
@@ -114,9 +114,14 @@ class LQRPolicy(LinearPolicy):
         # Affine in the observation: action = offset + gain @ obs, with
         # u = u_op + Kr (r_{k+1} - y_op) - K (x - x_op) normalized onto [-1, 1].
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
-        law = np.zeros((nu, nx + nu + self.reference_preview * ny))
+        nd = 0 if self.disturbance is None else self.disturbance[0].shape[1]
+        law = np.zeros((nu, nx + nu + self.reference_preview * ny + nd))
         law[:, :nx] = -self.gain
         law[:, nx + nu : nx + nu + ny] = self.reference_gain
+        if self.disturbance is not None:
+            # The targets move with the estimated disturbance: u = us(r, d) - K (x - xs(r, d)).
+            state_d, input_d = disturbance_targets(plant, *self.disturbance)
+            law[:, law.shape[1] - nd :] = input_d + self.gain @ state_d
         u_offset = plant.u_op + self.gain @ plant.x_op - self.reference_gain @ plant.y_op
         # Folded into one affine map of the observation: predict costs one matrix-vector product.
         self._action_gain = (law / self.u_half[:, None]) @ self.selection()
@@ -129,7 +134,7 @@ class LQRPolicy(LinearPolicy):
         *,
         q: ArrayLike | None = None,
         r: ArrayLike | None = None,
-        offset_free: bool | DisturbanceEstimator = False,
+        offset_free: bool | str | DisturbanceEstimator = False,
     ) -> LQRPolicy:
         """Build from an env's nominal model.
 
@@ -139,8 +144,9 @@ class LQRPolicy(LinearPolicy):
             A pam_envs env (wrapped or vectorized).
         q, r : array_like, optional
             Weights; by default the preset's ``tuning.lqr`` (Bryson's rule if it has none).
-        offset_free : bool or DisturbanceEstimator
-            Compose an offset-free observer (:func:`~controllers.estimation.make_observer`).
+        offset_free : bool, str or DisturbanceEstimator
+            Compose an offset-free observer (:func:`~controllers.estimation.make_observer`): True on the
+            preset's disturbance model (``tuning.disturbance_model``), or a model name, or an estimator.
 
         Returns
         -------
@@ -151,7 +157,8 @@ class LQRPolicy(LinearPolicy):
         if weights is not None:
             q = weights.state if q is None else q
             r = weights.input if r is None else r
-        return cls(plant, limits, layout, q=q, r=r, observer=make_observer(plant, layout, offset_free))
+        observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
+        return cls(plant, limits, layout, q=q, r=r, observer=observer)
 
     def action(self, observation: NDArray[np.float64]) -> NDArray[np.float64]:
         """The law's normalized action for one observation.

@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controllers._base import LinearPolicy, SolveInfo, env_model
-from controllers.estimation import make_observer
 
 if TYPE_CHECKING:
     from controllers._base import EnvLike
@@ -102,6 +101,9 @@ class PIDPolicy(LinearPolicy):
         For a plant that is not SISO, non-finite gains, ``kp = 0`` with another gain set, or a non-positive filter.
     """
 
+    needs_state = False
+    """PID reads the output: an outputs-only observation needs no state estimate."""
+
     def __init__(
         self,
         plant: LinearPlant,
@@ -113,8 +115,9 @@ class PIDPolicy(LinearPolicy):
         kd: float | None = None,
         derivative_filter: float = DERIVATIVE_FILTER,
     ) -> None:
-        # A state observer only when the observation holds the outputs alone: PID needs just y.
-        super().__init__(plant, limits, observation_layout, make_observer(plant, observation_layout, False))
+        # PID needs just y: from the state it is C x + D u, an outputs-only observation holds it.
+        super().__init__(plant, limits, observation_layout)
+        self._outputs_only = "state" not in observation_layout
         if plant.n_inputs != 1 or plant.n_outputs != 1:
             raise ValueError(
                 f"PIDPolicy needs a single-input single-output plant, got {plant.n_inputs} inputs and {plant.n_outputs} outputs"
@@ -199,7 +202,7 @@ class PIDPolicy(LinearPolicy):
         start = time.perf_counter()
         x, u_prev, reference = self.split(observation)
         previous = float(u_prev[0])
-        y = float(self._output_row @ np.concatenate([x, u_prev])) + self._output_offset
+        y = float(x[0]) if self._outputs_only else float(self._output_row @ np.concatenate([x, u_prev])) + self._output_offset
         error = float(reference[0, 0]) - y
         memory = self._memory.get(index)
         if memory is None:

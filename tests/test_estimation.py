@@ -81,7 +81,7 @@ def test_bad_estimator_settings_raise_saying_so():
     with pytest.raises(ValueError, match=r"`measurement_noise` must be positive definite"):
         DisturbanceEstimator(plant, measurement_noise=0.0)
     with pytest.raises(
-        ValueError, match=r"measuring \['pressure'\] leaves the state \+ disturbance model unobservable \(rank 2 of 4\)"
+        ValueError, match=r"measuring \['pressure'\] cannot see part of the state \(the state \+ disturbance model has rank 2 of 4\)"
     ):
         DisturbanceEstimator(plant, measured=["pressure"])
     with pytest.raises(ValueError, match=r"unknown measured state\(s\) \['angle'\]"):
@@ -118,7 +118,8 @@ def test_controllers_track_from_the_outputs_alone(name):
     stiffer = dataclasses.replace(PAMParams(), stiffness=1.2 * PAMParams().stiffness)
     env = gym.make("PAM-v0", observe="output", reference=np.full(2000, 0.045), duration=5.0, simulated_params=stiffer)
     policy = cls.from_env(env)
-    assert policy.observer is not None, "an outputs-only observation switches the state observer on"
+    # PID reads the measured output itself; the state-feedback controllers need an estimate of the state.
+    assert (policy.observer is None) == (name == "pid"), "an outputs-only observation switches the state observer on"
     assert abs(final_error(env, policy)) < 0.005 * (0.045 - 0.0351)
 
 

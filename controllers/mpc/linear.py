@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controllers._base import LinearPolicy, SolveInfo, env_model
-from controllers.estimation import DisturbanceEstimator, StateObserver, make_observer
+from controllers.estimation import DisturbanceEstimator, StateObserver, disturbance_entry, make_observer, preset_disturbance_model
 from controllers.lqr import LQRPolicy
 from controllers.mpc.qp import QP, build_qp
 from controllers.mpc.settings import MPCSettings, settings_for
@@ -188,7 +188,7 @@ class MPCPolicy(LinearPolicy):
         env: EnvLike,
         settings: MPCSettings | None = None,
         *,
-        offset_free: bool | DisturbanceEstimator = False,
+        offset_free: bool | str | DisturbanceEstimator = False,
         **overrides: Any,
     ) -> MPCPolicy:
         """Build from an env's nominal model.
@@ -200,8 +200,9 @@ class MPCPolicy(LinearPolicy):
         settings : MPCSettings, optional
             The settings to start from; by default the preset's
             (:meth:`MPCSettings.from_tuning` of ``params.tuning``).
-        offset_free : bool or DisturbanceEstimator
-            Compose an offset-free observer.
+        offset_free : bool, str or DisturbanceEstimator
+            Compose an offset-free observer: True on the preset's disturbance model
+            (``tuning.disturbance_model``), or a model name, or an estimator.
         **overrides
             :class:`MPCSettings` fields to replace (``horizon=30``, ``solver="daqp"``, ...).
 
@@ -217,9 +218,8 @@ class MPCPolicy(LinearPolicy):
             For a keyword that is not an :class:`MPCSettings` field.
         """
         plant, limits, layout, params = env_model(env)
-        return cls(
-            plant, limits, layout, settings_for(params, settings, overrides), observer=make_observer(plant, layout, offset_free)
-        )
+        observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
+        return cls(plant, limits, layout, settings_for(params, settings, overrides), observer=observer)
 
     def design(self, plant: LinearPlant) -> MPCDesign:
         """The hook that builds the MPC of one linear model (its soft retry is built when first needed).
@@ -233,11 +233,42 @@ class MPCPolicy(LinearPolicy):
         -------
         MPCDesign
         """
-        qp = build_qp(plant, self.limits, self._qp_settings, self.reference_preview)
-        # The solvers take the observation: theta = S obs - [x_op, u_op, y_op ...].
-        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
+        qp = build_qp(plant, self.limits, self._qp_settings, self.reference_preview, self.disturbance_of(plant))
+        # The solvers take the observation: theta = S obs - [x_op, u_op, y_op ..., 0 (d is a deviation already)].
+        theta_op = self.theta_op(plant)
         # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
         return MPCDesign(plant, qp, qp.reparametrized(self._selection, -theta_op), -theta_op, self.to_action(plant.u_op))
+
+    def disturbance_of(self, plant: LinearPlant) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """``(G, H)`` of the observer's disturbance for one model, or None without an observer.
+
+        Parameters
+        ----------
+        plant : LinearPlant
+            The model (a local linearization enters the disturbance through its own ``Bd`` or ``Ed``).
+
+        Returns
+        -------
+        (ndarray, ndarray) or None
+        """
+        if self.observer is None:
+            return None
+        h = self.observer.h
+        return disturbance_entry(self.observer.estimator.model, plant, h.shape[1]), h
+
+    def theta_op(self, plant: LinearPlant) -> NDArray[np.float64]:
+        """The QP parameter at a model's operating point, ``[x_op, u_op, y_op (P times), 0 (nd)]``.
+
+        Parameters
+        ----------
+        plant : LinearPlant
+
+        Returns
+        -------
+        ndarray
+        """
+        nd = 0 if self.observer is None else self.observer.h.shape[1]
+        return np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview), np.zeros(nd)])
 
     def soft(self, design: MPCDesign) -> QP | None:
         """The soft-constrained retry of a hard-constrained design, built once.
@@ -254,9 +285,8 @@ class MPCPolicy(LinearPolicy):
         if self.settings.state_constraints != "hard" or not self._has_state_bounds:
             return None
         if design.soft_qp is None:
-            design.soft_qp = build_qp(
-                design.plant, self.limits, replace(self._qp_settings, state_constraints="soft"), self.reference_preview
-            )
+            soft = replace(self._qp_settings, state_constraints="soft")
+            design.soft_qp = build_qp(design.plant, self.limits, soft, self.reference_preview, self.disturbance_of(design.plant))
             design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
         return design.soft_qp
 

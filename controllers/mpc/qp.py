@@ -14,13 +14,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
+from controllers.estimation import disturbance_targets
 from controllers.lqr import dlqr
 from controllers.mpc.settings import MPCSettings
 
 if TYPE_CHECKING:
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["QP", "RowBuilder", "build_qp", "hold_pattern", "move_differences", "prediction_matrices"]
+__all__ = ["QP", "RowBuilder", "build_qp", "disturbance_predictions", "hold_pattern", "move_differences", "prediction_matrices"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,6 +219,30 @@ def prediction_matrices(
     return powers.reshape(p * nx, nx), gamma @ hold
 
 
+def disturbance_predictions(phi: NDArray[np.float64], g: NDArray[np.float64], horizon: int) -> NDArray[np.float64]:
+    """How a constant disturbance moves the predicted states: ``X += Psi d``.
+
+    ``Psi_i = sum_{j<i} Ad^j G``: block ``i`` is ``G + Ad Psi_{i-1}``, written
+    with the powers ``Ad^j`` that :func:`prediction_matrices` already has.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (p nx, nx)
+        ``[Ad; Ad^2; ...; Ad^p]``.
+    g : ndarray, shape (nx, nd)
+        Where the disturbance enters the state.
+    horizon : int
+        p.
+
+    Returns
+    -------
+    ndarray, shape (p nx, nd)
+    """
+    nx, nd = g.shape
+    effects = np.concatenate([g[None], phi.reshape(horizon, nx, nx)[:-1] @ g], axis=0)  # Ad^j G for j = 0 .. p-1
+    return np.cumsum(effects, axis=0).reshape(horizon * nx, nd)
+
+
 class RowBuilder:
     """The constraint rows of a QP being built: blocks of ``A`` with bounds affine in the parameter.
 
@@ -294,7 +319,9 @@ class RowBuilder:
         )
 
 
-def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview: int) -> QP:
+def build_qp(
+    plant: LinearPlant, limits: Limits, settings: MPCSettings, preview: int, disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+) -> QP:
     """DESIGN.md's MPC QP of one linear model, in normalized variables (inputs by half their range, states by their scale).
 
     Cost, in deviations from the operating point::
@@ -319,11 +346,15 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
         Horizons, weights, terminal cost, constraint handling, formulation.
     preview : int
         Previewed reference samples P in the parameter.
+    disturbance : (ndarray, ndarray), optional
+        ``(G, H)`` of an estimated constant disturbance ``d``
+        (:class:`~controllers.estimation.StateObserver`): it enters the
+        predictions (``x+ = Ad x + Bd u + G d``) and the targets (``C xs + D us + H d = r``).
 
     Returns
     -------
     QP
-        Affine in ``theta = [dx0 (nx), du_prev (nu), dR (P ny)]``.
+        Affine in ``theta = [dx0 (nx), du_prev (nu), dR (P ny)]``, followed by ``d (nd)`` with a disturbance.
 
     Raises
     ------
@@ -370,7 +401,9 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     r_bar = _block_diag(r, m)
     difference, first = move_differences(m, nu)
     rd_bar = difference.T @ _block_diag(r_delta, m) @ difference
-    n_theta = nx + nu + preview * ny
+    g, h = disturbance if disturbance is not None else (np.zeros((nx, 0)), np.zeros((ny, 0)))
+    nd = g.shape[1]
+    n_theta = nx + nu + preview * ny + nd
 
     # Rate bounds per step, only for rate-bounded inputs.
     rated = np.flatnonzero(np.isfinite(limits.input_rate))
@@ -378,15 +411,24 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
     # Rate bounds become per-step bounds on the move differences, the first against u_prev.
     rate_step = np.tile(limits.input_rate * plant.dt, m)[rate_rows]
 
-    def theta_map(dx0: NDArray | None = None, du: NDArray | None = None, dr: NDArray | None = None, rows: int = 0) -> NDArray:
+    def theta_map(
+        dx0: NDArray | None = None, du: NDArray | None = None, dr: NDArray | None = None, dd: NDArray | None = None, rows: int = 0
+    ) -> NDArray:
         out = np.zeros((rows, n_theta))
         if dx0 is not None:
             out[:, :nx] = dx0
         if du is not None:
             out[:, nx : nx + nu] = du
         if dr is not None:
-            out[:, nx + nu :] = dr
+            out[:, nx + nu : n_theta - nd] = dr
+        if dd is not None and nd:
+            out[:, n_theta - nd :] = dd
         return out
+
+    # A disturbance shifts the targets (Xd, Ud per unit d) and, through G, the predictions (Psi).
+    state_d, input_d = disturbance_targets(plant, g, h) if nd else (np.zeros((nx, 0)), np.zeros((nu, 0)))
+    target_xd = np.tile(state_d, (p, 1))
+    target_ud = np.tile(input_d, (m, 1))
 
     u_lower = np.tile((limits.input_lower - plant.u_op) / u_scale, m)
     u_upper = np.tile((limits.input_upper - plant.u_op) / u_scale, m)
@@ -396,11 +438,13 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
 
     if formulation == "condensed":
         phi, s = prediction_matrices(ad, bd, p, m)
+        psi = disturbance_predictions(phi, g, p) if nd else np.zeros((p * nx, 0))
         hessian_u = ds @ (s.T @ q_bar @ s + r_bar + rd_bar) @ ds
         f_map = theta_map(
             dx0=ds @ s.T @ q_bar @ phi,
             du=-ds @ difference.T @ _block_diag(r_delta, m) @ first,
             dr=-ds @ (s.T @ q_bar @ target_x + r_bar @ target_u),
+            dd=ds @ (s.T @ q_bar @ (psi - target_xd) - r_bar @ target_ud),
             rows=m * nu,
         )
         n_decision = m * nu
@@ -414,19 +458,22 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
         select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
         bound_rows = state_rows[select]  # rows of the constrained predictions, on z_u
         bound_offset = state_offset_map[select]  # their dependence on dx0
+        bound_disturbance = psi[select]  # and on d
     else:
         dxs = np.diag(np.tile(x_scale, p))
         hessian_x = dxs @ q_bar @ dxs
         hessian_u = ds @ (r_bar + rd_bar) @ ds
-        f_x = theta_map(dr=-dxs @ q_bar @ target_x, rows=p * nx)
-        f_u = theta_map(du=-ds @ difference.T @ _block_diag(r_delta, m) @ first, dr=-ds @ r_bar @ target_u, rows=m * nu)
+        f_x = theta_map(dr=-dxs @ q_bar @ target_x, dd=-dxs @ q_bar @ target_xd, rows=p * nx)
+        f_u = theta_map(du=-ds @ difference.T @ _block_diag(r_delta, m) @ first, dr=-ds @ r_bar @ target_u, dd=-ds @ r_bar @ target_ud, rows=m * nu)
         n_decision = p * nx + m * nu
         input_index = p * nx
-        # x_i - Ad x_{i-1} - Bd u_{i-1} = 0 (i >= 2);  x_1 - Bd u_0 = Ad dx0.
+        # x_i - Ad x_{i-1} - Bd u_{i-1} = G d (i >= 2);  x_1 - Bd u_0 = Ad dx0 + G d.
         dynamics_x = (np.eye(p * nx) - np.kron(np.eye(p, k=-1), ad)) @ dxs
         dynamics_u = -_block_diag(bd, p) @ hold_u @ ds
         rhs = np.zeros((p * nx, n_theta))
         rhs[:nx, :nx] = ad
+        if nd:
+            rhs[:, n_theta - nd :] = np.tile(g, (p, 1))
         equality_rows = [(np.hstack([dynamics_x, dynamics_u]), rhs, rhs)]
         x_lower, x_upper = np.full(p * nx, -np.inf), np.full(p * nx, np.inf)
         if nb and not soft:
@@ -439,6 +486,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
         select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
         bound_rows = np.hstack([dxs[select], np.zeros((select.size, m * nu))])
         bound_offset = np.zeros((select.size, nx))
+        bound_disturbance = np.zeros((select.size, nd))
 
     # The QP's objective 0.5 z'Hz + q'z is half the cost: H and q carry the cost's quadratic form and half its linear part.
     n = n_decision + n_eps
@@ -477,7 +525,7 @@ def build_qp(plant: LinearPlant, limits: Limits, settings: MPCSettings, preview:
         block[:, : bound_rows.shape[1]] = bound_rows
         low = np.tile(lower_x, p)
         high = np.tile(upper_x, p)
-        offset_map = theta_map(dx0=-bound_offset, rows=select.size)
+        offset_map = theta_map(dx0=-bound_offset, dd=-bound_disturbance, rows=select.size)
         if soft:
             slack = np.kron(np.ones((p, 1)), np.diag(span))
             upper_block, lower_block = block.copy(), block.copy()
