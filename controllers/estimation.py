@@ -31,6 +31,7 @@ __all__ = [
     "StateObserver",
     "disturbance_entry",
     "disturbance_targets",
+    "linear_predictor",
     "make_observer",
     "preset_disturbance_model",
 ]
@@ -540,6 +541,27 @@ def disturbance_entry(model: str, plant: LinearPlant, n_disturbances: int) -> ND
     if model == "load":
         return plant.ed
     return np.zeros((plant.n_states, n_disturbances))
+
+
+def linear_predictor(plant: LinearPlant, g: NDArray[np.float64]) -> Predictor:
+    """A linear model as a :data:`Predictor`: ``x+ = x_op + Ad (x - x_op) + Bd (u - u_op) + G d``.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The (local) model, about its own operating point.
+    g : ndarray, shape (nx, nd)
+        Where the disturbance enters.
+
+    Returns
+    -------
+    Predictor
+    """
+
+    def predict(x: NDArray[np.float64], u: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+        return plant.x_op + plant.ad @ (x - plant.x_op) + plant.bd @ (u - plant.u_op) + g @ d
+
+    return predict
 
 
 def preset_disturbance_model(params: object) -> DisturbanceModel:

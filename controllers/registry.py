@@ -2,7 +2,9 @@
 
 A spec is a name of :data:`CONTROLLERS` or ``"sb3:PATH"`` (a ``model.zip``
 written by ``train.py``, or any SB3 zip). ``-of`` means offset-free (a
-Kalman estimate of the state and an output disturbance). Agents and
+Kalman estimate of the state and of a constant disturbance, on the preset's
+disturbance model; ``"mpc-of:output"`` names another of
+``controllers.estimation.DISTURBANCE_MODELS``). Agents and
 fitted models live beside the code, under a root folder: ``agents/<env>/*/``
 and ``models/<env>/koopman.npz``.
 """
@@ -17,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import gymnasium as gym
 
+from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
 from controllers.pid import PIDPolicy
@@ -37,13 +40,33 @@ __all__ = [
     "shipped_agents",
 ]
 
-CONTROLLERS = ("lqr", "mpc", "pid", "mpc-of", "lqr-of", "adaptive-mpc", "scheduled-mpc", "koopman-mpc")
+CONTROLLERS = (
+    "lqr",
+    "mpc",
+    "pid",
+    "mpc-of",
+    "lqr-of",
+    "adaptive-mpc",
+    "scheduled-mpc",
+    "koopman-mpc",
+    "adaptive-mpc-of",
+    "scheduled-mpc-of",
+    "koopman-mpc-of",
+)
 """Controller names. ``adaptive-mpc`` and ``scheduled-mpc`` need an env with a nonlinear model
 (``PAMNonlinear-v0``); ``koopman-mpc`` the env's model from fit_koopman.py in ``models/<env>/koopman.npz``."""
 DEFAULT_CONTROLLERS = ("lqr", "mpc", "pid")
 """What ``evaluate.py`` runs by default, with the shipped agents and, on an env with a nonlinear model, :data:`NONLINEAR_CONTROLLERS`."""
 NONLINEAR_CONTROLLERS = ("adaptive-mpc", "scheduled-mpc", "koopman-mpc")
-"""The MPCs built for a nonlinear model."""
+"""The MPCs built for a nonlinear model (each also as ``-of``, offset-free)."""
+
+
+def _split(spec: str) -> tuple[str, str | None]:
+    """``"mpc-of:output"`` -> ``("mpc-of", "output")``; a spec without a model -> ``(spec, None)``."""
+    if spec.startswith("sb3:"):
+        return spec, None
+    name, _, model = spec.partition(":")
+    return name, model or None
 
 
 def koopman_model_path(env_id: str, root: str | Path = ".") -> Path:
@@ -114,9 +137,12 @@ def has_nonlinear_model(env: gym.Env) -> bool:
 
 
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
-    if spec in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
+    spec, model = _split(spec)
+    if model is not None and (not spec.endswith("-of") or model not in DISTURBANCE_MODELS or spec.startswith("koopman")):
+        raise ValueError(f"unknown controller {spec}:{model}; a disturbance model follows an offset-free name (mpc-of:output), one of {list(DISTURBANCE_MODELS)}")
+    if spec.removesuffix("-of") in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
         raise ValueError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
-    if spec == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
+    if spec.removesuffix("-of") == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
         path = os.path.relpath(koopman_model_path(env_id, root))
         raise ValueError(
             f"koopman-mpc needs a Koopman model of {env_id} at {path}; fit one with `python fit_koopman.py --env {env_id} --output {path}`"
@@ -193,7 +219,8 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     Parameters
     ----------
     spec : str
-        A name of :data:`CONTROLLERS` or ``"sb3:PATH"``.
+        A name of :data:`CONTROLLERS` (an offset-free one optionally with a
+        disturbance model: ``"mpc-of:output"``) or ``"sb3:PATH"``.
     env : gymnasium.Env
         The env it will control.
     root : str or Path
@@ -210,18 +237,24 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     FileNotFoundError
         For a missing agent or model file.
     """
-    if spec in ("lqr", "lqr-of"):
-        return LQRPolicy.from_env(env, offset_free=spec.endswith("-of"))
-    if spec in ("mpc", "mpc-of"):
-        return MPCPolicy.from_env(env, offset_free=spec.endswith("-of"))
-    if spec == "pid":
+    name, model = _split(spec)
+    base, offset_free = name.removesuffix("-of"), (model or True) if name.endswith("-of") else False
+    if name not in CONTROLLERS and not spec.startswith("sb3:"):
+        raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
+    if base == "lqr":
+        return LQRPolicy.from_env(env, offset_free=offset_free)
+    if base == "mpc":
+        return MPCPolicy.from_env(env, offset_free=offset_free)
+    if base == "pid":
         return PIDPolicy.from_env(env)
-    if spec == "adaptive-mpc":
-        return AdaptiveMPCPolicy.from_env(env)
-    if spec == "scheduled-mpc":
-        return ScheduledMPCPolicy.from_env(env)
-    if spec == "koopman-mpc":
-        return KoopmanMPCPolicy.from_env(env, koopman_model_path(env.spec.id if env.spec else "", root))
+    if base == "adaptive-mpc":
+        return AdaptiveMPCPolicy.from_env(env, offset_free=offset_free)
+    if base == "scheduled-mpc":
+        return ScheduledMPCPolicy.from_env(env, offset_free=offset_free)
+    if base == "koopman-mpc":
+        if model is not None:
+            raise ValueError(f"{spec}: Koopman MPC estimates a lifted disturbance and takes no disturbance model; use koopman-mpc-of")
+        return KoopmanMPCPolicy.from_env(env, koopman_model_path(env.spec.id if env.spec else "", root), offset_free=bool(offset_free))
     if spec.startswith("sb3:"):
         return SB3Policy.load(spec.removeprefix("sb3:"))
     raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")

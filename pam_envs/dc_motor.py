@@ -57,8 +57,13 @@ class DCMotorParams:
         preset: a 1 rad/s speed error costs as much as 96 A of current or
         126 V of voltage (Bryson's rule with a 1 rad/s speed tolerance and R
         raised tenfold), tuned so that MPC (p 10, m 3) tracks random and sine
-        references to about 0.5 % of the range while holding 96 A. Report
-        preset: the report's Q = diag(10, 1e4), R = 1.
+        references to about 0.5 % of the range while holding 96 A. Offset-free
+        controllers assume a load torque (``disturbance_model="load"``): it is
+        what a drive meets, and it enters the speed equation through E, so the
+        estimated current stays the measured one and the current bound holds
+        (an output-disturbance model misreads a load as a speed offset and
+        plans against a wrong current). Report preset: the report's
+        Q = diag(10, 1e4), R = 1.
     """
 
     # The report's machine (eq. 1.9): a 400 V, 64 A, 22 kW industrial motor; 355 V back EMF at 91 rad/s.
@@ -81,6 +86,7 @@ class DCMotorParams:
     tuning: Tuning = Tuning(
         lqr=Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,)),
         mpc=Weights(state=(1 / 96**2, 1.0), input=(1 / 126.5**2,)),
+        disturbance_model="load",
     )
 
     uncertain_fields: ClassVar[tuple[str, ...]] = ("resistance", "inductance", "machine_constant", "inertia", "friction")

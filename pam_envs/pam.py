@@ -63,7 +63,10 @@ class PAMParams:
         Default preset: a 1 mm contraction error costs as much as 3 bar of
         pressure or 5 V of input (velocity free), tuned so that MPC (p 10,
         m 3, its own defaults) tracks random references to about 1.2 % of the
-        range. Report preset: the report's MPC Q = diag(8000, 10, 100),
+        range. Offset-free controllers assume an external force on the load
+        (``disturbance_model="load"``): a patient's limb pushing back, and the
+        error of a stiffness or force law, act on the load as a force.
+        Report preset: the report's MPC Q = diag(8000, 10, 100),
         R = 1e-9, p 35, m 6, and LQR Q = diag(1e4, 10, 100), R = 1.
     """
 
@@ -92,6 +95,7 @@ class PAMParams:
     tuning: Tuning = Tuning(
         lqr=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
         mpc=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
+        disturbance_model="load",
     )
 
     uncertain_fields: ClassVar[tuple[str, ...]] = (

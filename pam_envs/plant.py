@@ -517,6 +517,12 @@ class Tuning:
         MPC prediction horizon p.
     control_horizon : int, optional
         MPC control horizon m (``1 <= m <= p``).
+    disturbance_model : {"output", "input", "load"}, optional
+        Where offset-free controllers assume the unmeasured constant
+        disturbance enters (``controllers.estimation``): an offset on the
+        measured outputs, on the inputs, or the plant's own disturbance input
+        (a load torque, an external force); the controllers' default
+        (``"output"``) if None.
 
     Raises
     ------
@@ -528,11 +534,14 @@ class Tuning:
     mpc: Weights | None = None
     horizon: int | None = None
     control_horizon: int | None = None
+    disturbance_model: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("horizon", "control_horizon"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
                 raise ValueError(f"Tuning.{name} must be an integer >= 1 or None, got {value!r}")
+        if self.disturbance_model is not None and not isinstance(self.disturbance_model, str):
+            raise ValueError(f"Tuning.disturbance_model must be a model name or None, got {self.disturbance_model!r}")
         if self.horizon is not None and self.control_horizon is not None and self.control_horizon > self.horizon:
             raise ValueError(f"Tuning.control_horizon must be <= horizon ({self.horizon}), got {self.control_horizon}")

@@ -11,7 +11,15 @@ from scipy import sparse
 
 from controllers._base import SolveInfo, env_core, env_model
 from controllers.mpc.linear import MPCDesign, MPCPolicy
-from controllers.mpc.qp import QP, hold_pattern, move_differences, prediction_matrices
+from controllers.estimation import (
+    DisturbanceEstimator,
+    StateObserver,
+    disturbance_targets,
+    linear_predictor,
+    make_observer,
+    preset_disturbance_model,
+)
+from controllers.mpc.qp import QP, disturbance_predictions, hold_pattern, move_differences, prediction_matrices
 from controllers.mpc.settings import MPCSettings, settings_for
 
 if TYPE_CHECKING:
@@ -71,6 +79,8 @@ class _Recondenser:
         self.rate_first = first[rate_rows]  # the rows' dependence on u_prev
         self.selection = policy.selection()
         self.state_part, self.input_part = self.selection[:nx], self.selection[nx : nx + nu]
+        self.n_reference = preview * ny
+        self.disturbance_part = self.selection[nx + nu + preview * ny :]  # the estimated disturbance, if any
         self.identity = np.eye(m * nu)
         self.n_observation = self.selection.shape[1]
         # Fixed sparsity: the structural nonzeros of the constraint matrix (from a model with no zero entries).
@@ -104,8 +114,11 @@ class _Recondenser:
         rows, columns, indices, indptr, shape = pattern
         return sparse.csc_matrix((dense[rows, columns], indices, indptr), shape=shape)
 
-    def qp(self, plant: LinearPlant, theta_op: NDArray[np.float64]) -> QP:
-        """The QP of ``plant`` on the raw observation; ``theta_op = [x_op, u_op, y_op ...]`` is its operating point."""
+    def qp(self, plant: LinearPlant, theta_op: NDArray[np.float64], disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> QP:
+        """The QP of ``plant`` on the raw observation; ``theta_op = [x_op, u_op, y_op ..., 0 ...]`` is its operating point.
+
+        ``disturbance`` is ``(G, H)`` of an estimated disturbance in the observation, as :func:`~controllers.mpc.qp.build_qp` takes it.
+        """
         p, m, preview, nx, nu, ny = self.sizes
         state_gain, input_gain = plant.steady_state_gains()
         hessian, matrix, phi, weighted = self._matrices(plant.ad, plant.bd)
@@ -113,11 +126,19 @@ class _Recondenser:
         # The targets of the held reference samples: kron(hold_r, gain), written as one broadcast product.
         target_x = (self.hold_r[:, None, :, None] * state_gain[None, :, None, :]).reshape(p * nx, preview * ny)
         target_u = (self.hold_r[:m, None, :, None] * input_gain[None, :, None, :]).reshape(m * nu, preview * ny)
-        linear = np.hstack([f_x, self.f_u, -(weighted @ target_x + self.ds_r_bar @ target_u)])
+        columns = [f_x, self.f_u, -(weighted @ target_x + self.ds_r_bar @ target_u)]
+        bound_map = -phi[self.select] @ self.state_part
+        if disturbance is not None:
+            # As build_qp: the disturbance moves the predictions (Psi) and the targets (Xd, Ud).
+            g, h = disturbance
+            psi = disturbance_predictions(phi, g, p)
+            state_d, input_d = disturbance_targets(plant, g, h)
+            columns.append(weighted @ (psi - np.tile(state_d, (p, 1))) - self.ds_r_bar @ np.tile(input_d, (m, 1)))
+            bound_map = bound_map - psi[self.select] @ self.disturbance_part
+        linear = np.hstack(columns)
         zeros = np.zeros((m * nu, self.n_observation))
         rate_map = self.rate_first @ self.input_part
         rate_shift = self.rate_first @ plant.u_op
-        bound_map = -phi[self.select] @ self.state_part
         bound_shift = phi[self.select] @ plant.x_op - np.tile(plant.x_op[self.bounded], p)
         lower = [
             np.tile((self.u_lower - plant.u_op) / self.u_scale, m),
@@ -186,6 +207,11 @@ class AdaptiveMPCPolicy(MPCPolicy):
     recondense : bool
         Re-condense the QP fast where the settings allow; False builds every
         step's QP with the generic :func:`~controllers.mpc.qp.build_qp` (the same QP, slower: for checks and benchmarks).
+    observer : StateObserver, optional
+        Offset-free: the disturbance estimate enters each local model's
+        predictions and targets, and the estimator predicts with the local
+        model the MPC planned with (its gain stays the nominal model's), so
+        the local models' equilibria and integral action combine.
 
     Attributes
     ----------
@@ -211,6 +237,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
         state_range: tuple[ArrayLike, ArrayLike] | None = None,
         min_gain_ratio: float = 0.2,
         recondense: bool = True,
+        observer: StateObserver | None = None,
     ) -> None:
         if "state" not in observation_layout:
             raise ValueError("AdaptiveMPCPolicy linearizes at the measured state: make the env with observe='state'")
@@ -219,7 +246,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
         if not (np.isfinite(min_gain_ratio) and 0 <= min_gain_ratio < 1):
             raise ValueError(f"`min_gain_ratio` must be in [0, 1), got {min_gain_ratio}")
         self._recondenser: _Recondenser | None = None  # MPCPolicy's init builds the nominal design the generic way
-        super().__init__(plant, limits, observation_layout, settings)
+        super().__init__(plant, limits, observation_layout, settings, observer=observer)
         self._linearize = linearize
         self.state_range = (
             None
@@ -237,9 +264,10 @@ class AdaptiveMPCPolicy(MPCPolicy):
         self.skipped = 0
 
     @classmethod
-    def from_env(  # type: ignore[override]
+    def from_env(
         cls, env: EnvLike, settings: MPCSettings | None = None, *, linearize: Linearize | None = None, state_range: tuple[ArrayLike, ArrayLike] | None = None,
-        min_gain_ratio: float = 0.2, recondense: bool = True, offset_free: bool = False, **overrides: Any,
+        min_gain_ratio: float = 0.2, recondense: bool = True, offset_free: bool | str | DisturbanceEstimator = False,
+        **overrides: Any,
     ) -> AdaptiveMPCPolicy:  # fmt: skip
         """Build from an env whose params can ``linearize`` (``PAMNonlinear-v0``).
 
@@ -255,8 +283,8 @@ class AdaptiveMPCPolicy(MPCPolicy):
             The box to clip the state into; the params' ``state_range`` (end stops and pressure range) by default.
         min_gain_ratio, recondense
             As the constructor.
-        offset_free : bool
-            Refused: the local models track without offset at equilibria.
+        offset_free : bool, str or DisturbanceEstimator
+            Offset-free on the preset's disturbance model (True), a named one, or an estimator.
         **overrides
             :class:`MPCSettings` fields to replace.
 
@@ -268,13 +296,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
         ------
         TypeError
             If the env has no nonlinear model and no ``linearize`` is given.
-        ValueError
-            For ``offset_free``.
         """
-        if offset_free:
-            raise ValueError(
-                "AdaptiveMPCPolicy does not take `offset_free`: its local models already track without offset at equilibria"
-            )
         core = env_core(env)
         params = getattr(core, "params", None)
         if linearize is None:
@@ -295,6 +317,7 @@ class AdaptiveMPCPolicy(MPCPolicy):
             state_range=state_range,
             min_gain_ratio=min_gain_ratio,
             recondense=recondense,
+            observer=make_observer(plant, layout, offset_free, preset_disturbance_model(params)),
         )
 
     def reset_memory(self, index: int) -> None:
@@ -322,7 +345,12 @@ class AdaptiveMPCPolicy(MPCPolicy):
         action : ndarray, shape (nu,)
         info : SolveInfo
         """
-        return self.solve(index, observation, self._local_design(index, observation))
+        design = self._local_design(index, observation)
+        effect = self.disturbance_of(design.plant)
+        if self.observer is not None and effect is not None:
+            # The next estimate predicts with the model this step plans with.
+            self.observer.use_model(index, linear_predictor(design.plant, effect[0]))
+        return self.solve(index, observation, design)
 
     def _local_design(self, index: int, observation: NDArray[np.float64]) -> MPCDesign:
         x, u_prev, _ = self.split(observation)
@@ -362,6 +390,6 @@ class AdaptiveMPCPolicy(MPCPolicy):
         """
         if self._recondenser is None:  # the nominal design, or a variant the fast path does not cover
             return super().design(plant)
-        theta_op = np.concatenate([plant.x_op, plant.u_op, np.tile(plant.y_op, self.reference_preview)])
-        qp = self._recondenser.qp(plant, theta_op)  # already on the raw observation
+        theta_op = self.theta_op(plant)
+        qp = self._recondenser.qp(plant, theta_op, self.disturbance_of(plant))  # already on the raw observation
         return MPCDesign(plant, qp, qp, -theta_op, self.to_action(plant.u_op))

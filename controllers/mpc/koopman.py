@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from controllers._base import LinearPolicy, SolveInfo, env_model
 from controllers.identification import KoopmanModel
 from controllers.mpc.linear import MPCSolveError
-from controllers.mpc.qp import QP, RowBuilder, hold_pattern, move_differences, prediction_matrices
+from controllers.mpc.qp import QP, RowBuilder, disturbance_predictions, hold_pattern, move_differences, prediction_matrices
 from controllers.mpc.settings import MPCSettings, settings_for
 from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
 from controllers.weights import weight_matrix
@@ -22,7 +22,10 @@ if TYPE_CHECKING:
     from controllers._base import EnvLike
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["MOVE_WEIGHT", "OUTPUT_WEIGHT", "KoopmanMPCPolicy"]
+__all__ = ["DISTURBANCE_GAIN", "MOVE_WEIGHT", "OUTPUT_WEIGHT", "KoopmanMPCPolicy"]
+
+DISTURBANCE_GAIN = 0.5
+"""Default gain of offset-free Koopman MPC's lifted-disturbance filter: half of each step's residual innovation."""
 
 OUTPUT_WEIGHT = 1e6
 """Default output-error weight: 1e6 per m^2 (1 per mm), as the PAM presets' contraction weight."""
@@ -51,7 +54,21 @@ class KoopmanMPCPolicy(LinearPolicy):
     is set up once, and each step updates its vectors (as :class:`MPCPolicy`).
     There is no input-level weight: the move weight and the lifted model's
     own steady state decide the input, so tracking is offset-free as far as
-    the model is right. A failed solve never crashes an episode: the QP
+    the model is right.
+
+    Offset-free (``offset_free=True``) estimates a constant lifted
+    disturbance ``w`` in ``z_{i+1} = A z_i + B u_i + w``: every lifted
+    coordinate is a known function of the measured window, so the one-step
+    residual ``psi(window_k) - A psi(window_{k-1}) - B u_{k-1}`` is measured,
+    and ``w`` follows it through a first-order filter (``disturbance_gain``).
+    At a steady state ``w`` makes the measured point a fixed point of the
+    lifted model, so the MPC's predictions agree with the plant there and
+    the output settles on its reference whatever the model's error (a force,
+    a stiffer spring). A disturbance entering the original state alone
+    would not propagate through the lifted coordinates consistently; this
+    is the Koopman counterpart of the linear MPCs' disturbance estimator.
+
+    A failed solve never crashes an episode: the QP
     without state bounds, then the previous input held (``strict=True`` raises
     :class:`~controllers.mpc.MPCSolveError` instead).
 
@@ -72,21 +89,29 @@ class KoopmanMPCPolicy(LinearPolicy):
         the output and the moves), its formulation condensed and its terminal cost "none".
     output_weight : array_like
         Output-error weight Q per output (:data:`OUTPUT_WEIGHT`).
+    offset_free : bool
+        Estimate and predict with the lifted disturbance ``w`` (see above).
+    disturbance_gain : float
+        The filter's gain in (0, 1]: the fraction of each step's residual innovation taken into ``w``.
 
     Raises
     ------
     ValueError
         For an outputs-only observation, a model of other sizes or sample
-        time than the env's, or settings this MPC cannot honour.
+        time than the env's, settings this MPC cannot honour, or a ``disturbance_gain`` outside (0, 1].
     """
 
     def __init__(
         self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], model: KoopmanModel,
-        settings: MPCSettings | None = None, *, output_weight: ArrayLike = OUTPUT_WEIGHT,
+        settings: MPCSettings | None = None, *, output_weight: ArrayLike = OUTPUT_WEIGHT, offset_free: bool = False,
+        disturbance_gain: float = DISTURBANCE_GAIN,
     ) -> None:  # fmt: skip
         if "state" not in observation_layout:
             raise ValueError("KoopmanMPCPolicy lifts the measured state: make the env with observe='state'")
+        if not (np.isfinite(disturbance_gain) and 0 < disturbance_gain <= 1):
+            raise ValueError(f"`disturbance_gain` must be in (0, 1], got {disturbance_gain}")
         super().__init__(plant, limits, observation_layout)
+        self.offset_free, self.disturbance_gain = bool(offset_free), float(disturbance_gain)
         if model.n_states != plant.n_states or model.b.shape[1] != plant.n_inputs:
             raise ValueError(
                 f"the Koopman model has {model.n_states} states and {model.b.shape[1]} inputs, the env's plant {plant.n_states} and {plant.n_inputs}"
@@ -114,6 +139,8 @@ class KoopmanMPCPolicy(LinearPolicy):
         self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
         self._relaxed_solvers: dict[int, OSQPSolver | DAQPSolver] = {}
         self._windows: dict[int, list[NDArray[np.float64]]] = {}
+        self._previous_lifted: dict[int, NDArray[np.float64]] = {}
+        self._disturbances: dict[int, NDArray[np.float64]] = {}
         self.fallback_counts: dict[str, int] = {"relaxed": 0, "hold": 0}
 
     @property
@@ -134,6 +161,7 @@ class KoopmanMPCPolicy(LinearPolicy):
         settings: MPCSettings | None = None,
         *,
         output_weight: ArrayLike = OUTPUT_WEIGHT,
+        offset_free: bool = False,
         **overrides: Any,
     ) -> KoopmanMPCPolicy:
         """Build from an env and a model.
@@ -148,6 +176,8 @@ class KoopmanMPCPolicy(LinearPolicy):
             By default the preset's horizons with :data:`MOVE_WEIGHT` as ``r_delta``.
         output_weight : array_like
             Output-error weight.
+        offset_free : bool
+            Estimate and predict with a lifted disturbance (see the class docstring).
         **overrides
             :class:`MPCSettings` fields to replace.
 
@@ -159,17 +189,25 @@ class KoopmanMPCPolicy(LinearPolicy):
         ------
         FileNotFoundError
             If the model file does not exist (the message gives the fitting command).
+        TypeError
+            For an ``offset_free`` that is not a bool.
         """
         plant, limits, layout, params = env_model(env)
         if not isinstance(model, KoopmanModel):
             model = KoopmanModel.load(model)
         if settings is None:
             settings = settings_for(params, None, {"r_delta": MOVE_WEIGHT}, weights=False)
-        return cls(plant, limits, layout, model, settings_for(params, settings, overrides), output_weight=output_weight)
+        if not isinstance(offset_free, bool):
+            raise TypeError(f"Koopman MPC's `offset_free` is a bool (it estimates a lifted disturbance, with no model to name), got {offset_free!r}")
+        settings = settings_for(params, settings, overrides)
+        return cls(plant, limits, layout, model, settings, output_weight=output_weight, offset_free=offset_free)
 
     def _build(self, state_bounds: bool) -> QP:
-        """The QP in the moves normalized to [-1, 1], affine in ``theta = [z_0, u_prev, r_{k+1..k+P}]``."""
+        """The QP in the moves normalized to [-1, 1], affine in ``theta = [z_0, u_prev, r_{k+1..k+P}, d]``."""
         model, plant, limits = self.model, self.plant, self.limits
+        # The lifted disturbance w (nz entries) enters every lifted coordinate: G = I.
+        nd = model.a.shape[0] if self.offset_free else 0
+        lifted_g = np.eye(nd)
         a, b = model.a, model.b
         nz, nu, ny, nx = a.shape[0], b.shape[1], plant.n_outputs, plant.n_states
         p, m, preview = self.horizon, self.control_horizon, self.reference_preview
@@ -180,6 +218,8 @@ class KoopmanMPCPolicy(LinearPolicy):
         # Only the original state's rows of the lifted predictions enter the cost and the bounds.
         rows_x = (np.arange(p)[:, None] * nz + np.arange(nx)[None, :]).ravel()
         phi, gamma = lifted_phi[rows_x], lifted_gamma[rows_x]
+        # An estimated disturbance moves the lifted predictions (through the lifted G) and the outputs (H).
+        psi = disturbance_predictions(lifted_phi, lifted_g, p)[rows_x] if nd else np.zeros((p * nx, 0))
         hb = np.kron(np.eye(m), np.diag(half))
         c1 = np.tile(centre, m)
         out = np.kron(np.eye(p), plant.c)  # Y = out X (D u ignored: the plants here have D = 0)
@@ -190,8 +230,11 @@ class KoopmanMPCPolicy(LinearPolicy):
         g = out @ gamma  # Y = out phi z0 + g U
         hessian = hb @ (g.T @ q_bar @ g + difference.T @ rd_bar @ difference) @ hb
         hessian = 0.5 * (hessian + hessian.T)
-        n_theta = nz + nu + preview * ny
-        linear_map = np.hstack([hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r])
+        n_theta = nz + nu + preview * ny + nd
+        output_d = out @ psi  # Y += output_d w
+        linear_map = np.hstack(
+            [hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r, hb @ g.T @ q_bar @ output_d]
+        )
         # Moves are normalized about the range's centre: the constant part of the cost lands here.
         linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)
         rows = RowBuilder(m * nu)
@@ -215,6 +258,7 @@ class KoopmanMPCPolicy(LinearPolicy):
             picks = np.concatenate([i * nx + bounded for i in range(p)])
             state_map = np.zeros((picks.size, n_theta))
             state_map[:, :nz] = -phi[picks]
+            state_map[:, n_theta - nd :] = -psi[picks]
             base = (gamma @ c1)[picks]
             rows.add(
                 (gamma @ hb)[picks],
@@ -225,8 +269,18 @@ class KoopmanMPCPolicy(LinearPolicy):
             )
         return rows.qp(hessian, linear0, linear_map, input_index=0, n_moves=m)
 
+    def _lifted_disturbance(self, index: int, lifted: NDArray[np.float64], u_prev: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Update env ``index``'s lifted disturbance with this step's residual and return it."""
+        previous = self._previous_lifted.get(index)
+        w = self._disturbances.get(index, np.zeros(lifted.size))
+        if previous is not None:
+            innovation = lifted - (self.model.a @ previous + self.model.b @ u_prev + w)
+            w = w + self.disturbance_gain * innovation
+        self._previous_lifted[index], self._disturbances[index] = lifted, w
+        return w
+
     def reset_memory(self, index: int) -> None:
-        """Forget env ``index``'s delay window.
+        """Forget env ``index``'s delay window and lifted disturbance.
 
         Parameters
         ----------
@@ -234,6 +288,8 @@ class KoopmanMPCPolicy(LinearPolicy):
             The env's position in the batch.
         """
         self._windows.pop(index, None)
+        self._previous_lifted.pop(index, None)
+        self._disturbances.pop(index, None)
 
     def window(self, index: int, x: NDArray[np.float64], u_prev: NDArray[np.float64]) -> NDArray[np.float64]:
         """The delay window of env ``index`` after observing a state.
@@ -285,7 +341,11 @@ class KoopmanMPCPolicy(LinearPolicy):
         """
         start = time.perf_counter()
         x, u_prev, reference = self.split(observation)
-        theta = np.concatenate([self.model.lift(self.window(index, x, u_prev)), u_prev, reference.ravel()])
+        lifted = self.model.lift(self.window(index, x, u_prev))
+        if self.offset_free:
+            theta = np.concatenate([lifted, u_prev, reference.ravel(), self._lifted_disturbance(index, lifted, u_prev)])
+        else:
+            theta = np.concatenate([lifted, u_prev, reference.ravel()])
         settings = self.settings
         solver = self._solvers.get(index)
         if solver is None:

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controllers._base import LinearPolicy, SolveInfo, env_core, env_model
+from controllers.estimation import make_observer, preset_disturbance_model
 from controllers.mpc.linear import MPCPolicy
 from controllers.mpc.settings import MPCSettings, settings_for
 
@@ -46,6 +47,8 @@ class ScheduledMPCPolicy(LinearPolicy):
         Every design's settings.
     schedule : str
         Name of the state the blend follows (its operating values must differ between plants).
+    disturbance_model : str, optional
+        Offset-free designs on this disturbance model (``controllers.estimation``); None: plain MPCs.
 
     Attributes
     ----------
@@ -68,6 +71,7 @@ class ScheduledMPCPolicy(LinearPolicy):
         settings: MPCSettings | None = None,
         *,
         schedule: str,
+        disturbance_model: str | None = None,
     ) -> None:
         plants = list(plants)
         if len(plants) < 2:
@@ -85,7 +89,13 @@ class ScheduledMPCPolicy(LinearPolicy):
         super().__init__(plants[order[0]], limits, observation_layout)
         self.schedule, self._schedule_index = schedule, index
         self.points = points[order]
-        self.designs = [MPCPolicy(plants[i], limits, observation_layout, settings) for i in order]
+        # Offset-free: each design estimates the disturbance against its own model (every step, acting or
+        # not), so at a steady state between two designs each one's target is consistent with what it sees.
+        self.designs = [
+            MPCPolicy(plants[i], limits, observation_layout, settings, observer=make_observer(plants[i], observation_layout, disturbance_model))
+            for i in order
+        ]
+        self.disturbance_model = disturbance_model
 
     @classmethod
     def from_env(
@@ -95,6 +105,7 @@ class ScheduledMPCPolicy(LinearPolicy):
         *,
         pressures: ArrayLike = DEFAULT_PRESSURES,
         schedule: str = "contraction",
+        offset_free: bool | str = False,
         **overrides: Any,
     ) -> ScheduledMPCPolicy:
         """Designs at the static equilibria of ``pressures`` [bar] of an env with a nonlinear muscle (``PAMNonlinear-v0``).
@@ -109,6 +120,8 @@ class ScheduledMPCPolicy(LinearPolicy):
             Operating pressures of the designs [bar].
         schedule : str
             The state the blend follows.
+        offset_free : bool or str
+            Offset-free designs: True on the preset's disturbance model, or a model name.
         **overrides
             :class:`MPCSettings` fields to replace.
 
@@ -127,7 +140,8 @@ class ScheduledMPCPolicy(LinearPolicy):
                 f"gain-scheduled MPC needs an env with a nonlinear model (PAMNonlinear-v0); {type(env_core(env)).__name__}'s params have no `linearize`"
             )
         plants = [params.linearize(*params.equilibrium(p)) for p in np.atleast_1d(np.asarray(pressures, dtype=np.float64))]
-        return cls(plants, limits, layout, settings_for(params, settings, overrides), schedule=schedule)
+        model = (preset_disturbance_model(params) if offset_free is True else offset_free) or None
+        return cls(plants, limits, layout, settings_for(params, settings, overrides), schedule=schedule, disturbance_model=model)
 
     def weights(self, value: float) -> list[tuple[int, float]]:
         """The blend at a scheduling value.
@@ -153,7 +167,7 @@ class ScheduledMPCPolicy(LinearPolicy):
         return [(upper - 1, 1.0 - share), (upper, share)]
 
     def reset_memory(self, index: int) -> None:
-        """Forget env ``index``'s plans in every design.
+        """Forget env ``index``'s plans (and disturbance estimates) in every design.
 
         Parameters
         ----------
@@ -162,6 +176,8 @@ class ScheduledMPCPolicy(LinearPolicy):
         """
         for design in self.designs:
             design.reset_memory(index)
+            if design.observer is not None:
+                design.observer.reset(index)
 
     @property
     def fallback_counts(self) -> dict[str, int]:
@@ -188,10 +204,12 @@ class ScheduledMPCPolicy(LinearPolicy):
             With ``blend``: the weight of each design that acted.
         """
         value = float(observation[self._state][self._schedule_index])
+        # Every design's estimate follows the plant, whether it acts this step or not.
+        seen = [observation if design.observer is None else design.observer(index, observation) for design in self.designs]
         action = np.zeros(self.plant.n_inputs)
         info: SolveInfo = {"solve_time": 0.0, "status": "", "iterations": 0, "fallback": None, "blend": {}}
         for design_index, weight in self.weights(value):
-            part, part_info = self.designs[design_index].act(index, observation)
+            part, part_info = self.designs[design_index].act(index, seen[design_index])
             action += weight * part
             info["solve_time"] += part_info["solve_time"]
             info["iterations"] += part_info["iterations"]
