@@ -62,6 +62,8 @@ class EvaluateArgs:
     """load disturbance: a signal name (step, random, ...) or a constant"""
     mismatch: float = 0.0
     """relative parameter spread of the simulated plant (parameter_spread)"""
+    duration: float | None = None
+    """episode length [s] (default: each env's own)"""
     output: str = "results"
     """folder for the results"""
     run: str | None = None
@@ -129,7 +131,7 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     options = {
         env_id: sweep.env_options(
-            env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance
+            env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance, duration=args.duration
         )
         for env_id in args.envs
     }

@@ -185,12 +185,20 @@ class Steps(ReferenceGenerator):
         the reference holds the start value.
     n_levels : int
         Number of random levels when ``levels`` is None.
+    relative : bool
+        ``levels`` are fractions of the range (0: its low end, 1: its high
+        end), so one sequence serves every env and the disturbance's range too.
+    phase : float
+        Delay of every change, as a fraction of the interval (0.5 puts a
+        change half-way through another sequence's holds).
     """
 
     levels: Sequence[float] | ArrayLike | None = None
     interval: float | None = None
     start_time: float | None = None
     n_levels: int = 5
+    relative: bool = False
+    phase: float = 0.0
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The held levels.
@@ -218,6 +226,8 @@ class Steps(ReferenceGenerator):
             levels = np.asarray(self.levels, dtype=np.float64)
             levels = levels.reshape(levels.shape[0], -1)
             levels = np.broadcast_to(levels, (levels.shape[0], spec.low.size))
+            if self.relative:
+                levels = spec.low + levels * (spec.high - spec.low)
         count = levels.shape[0]
         interval = self.interval
         start_time = self.start_time
@@ -225,6 +235,7 @@ class Steps(ReferenceGenerator):
             interval = spec.duration / (count + 1) if start_time is None else (spec.duration - start_time) / count
         if start_time is None:
             start_time = interval
+        start_time += self.phase * interval
         if not interval > 0:
             raise ValueError(f"`interval` must be positive [s], got {interval}")
         # The level index of each sample; the tolerance keeps a change on its nominal sample.

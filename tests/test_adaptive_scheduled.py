@@ -149,8 +149,8 @@ def test_bad_scheduling_input_raises():
     for cls in (ScheduledMPCPolicy, AdaptiveMPCPolicy):
         with pytest.raises(TypeError, match="PAMNonlinear-v0"):
             cls.from_env(gym.make("PAM-v0"))
-    with pytest.raises(ValueError, match="does not take `offset_free`"):
-        AdaptiveMPCPolicy.from_env(env, offset_free=True)
+    with pytest.raises(ValueError, match=r"unknown disturbance model 'wind'; valid models are \['output', 'input', 'load'\]"):
+        AdaptiveMPCPolicy.from_env(env, offset_free="wind")
 
 
 def test_adaptive_mpc_falls_back_to_its_soft_retry_when_the_bounds_cannot_hold():

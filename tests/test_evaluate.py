@@ -65,9 +65,10 @@ def test_workers_give_the_same_rows(tmp_path):
 @pytest.mark.parametrize(
     "arguments, message",
     [
+        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', .*'koopman-mpc-of'\] or sb3:PATH"),
         (
-            ["--controllers", "lqr", "nmpc"],
-            r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', 'lqr-of', 'adaptive-mpc', 'scheduled-mpc', 'koopman-mpc'\] or sb3:PATH",
+            ["--controllers", "mpc-of:wind"],
+            r"unknown controller mpc-of:wind; a disturbance model follows an offset-free name \(mpc-of:output\), one of \['output', 'input', 'load'\]",
         ),
         (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
         (["--envs", "PAM-v0", "--controllers", "adaptive-mpc"], r"adaptive-mpc re-linearizes a nonlinear model; PAM-v0 has none"),
@@ -78,7 +79,7 @@ def test_workers_give_the_same_rows(tmp_path):
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
         (
             ["--scenarios", "ramp"],
-            r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file'\]",
+            r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file', 'stress'\]",
         ),
         (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
     ],

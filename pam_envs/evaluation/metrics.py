@@ -10,7 +10,7 @@ from scipy import stats
 
 from pam_envs.evaluation.episode import Episode
 
-__all__ = ["VIOLATION_TOLERANCE", "score", "step_of", "step_response", "summarize", "worst_violation"]
+__all__ = ["HOLD_MIN_STEP", "VIOLATION_TOLERANCE", "hold_errors", "score", "step_of", "step_response", "summarize", "worst_violation"]
 
 VIOLATION_TOLERANCE = 1e-6
 """A step counts as violating a constraint when the violation exceeds this fraction of the bound's magnitude.
@@ -70,6 +70,45 @@ def step_response(
     }
 
 
+HOLD_MIN_STEP = 0.01
+"""Holds whose level changed by less than this fraction of the reference range are not scored by :func:`hold_errors`."""
+
+
+def hold_errors(episode: Episode) -> dict[str, float]:
+    """How far the output ends each held level of a piecewise-constant reference from it.
+
+    A hold is a run of samples at one reference level; its error is
+    ``|y - r|`` at its last sample, relative to the level change that began
+    it (holds that changed by less than :data:`HOLD_MIN_STEP` of the range are skipped).
+
+    Parameters
+    ----------
+    episode : Episode
+        An episode of a step-sequence reference (one output is scored: the first).
+
+    Returns
+    -------
+    dict of str to float
+        ``hold_error_pct``: the largest end-of-hold error as % of its step;
+        ``hold_error``: the largest absolute one [output unit]; ``holds``: how many were scored.
+    """
+    reference, output = episode.reference[:, 0], episode.output[:, 0]
+    span = float(episode.reference_range[1][0] - episode.reference_range[0][0])
+    changes = np.flatnonzero(np.abs(np.diff(reference)) > 1e-12 * span)
+    starts, ends = np.concatenate([[0], changes + 1]), np.concatenate([changes, [reference.size - 1]])
+    previous = float(episode.initial_reference[0])
+    relative, absolute = [], []
+    for start, end in zip(starts.tolist(), ends.tolist()):
+        level = float(reference[start])
+        step, previous = abs(level - previous), level
+        if step < HOLD_MIN_STEP * span:
+            continue
+        error = abs(float(output[end]) - level)
+        relative.append(100.0 * error / step)
+        absolute.append(error)
+    return {"hold_error_pct": max(relative, default=np.nan), "hold_error": max(absolute, default=np.nan), "holds": float(len(relative))}
+
+
 def step_of(episode: Episode) -> tuple[float, float, float] | None:
     """Read a single-step reference off an episode.
 
@@ -89,7 +128,7 @@ def step_of(episode: Episode) -> tuple[float, float, float] | None:
     return float(episode.initial_output[0]), float(reference[-1]), float(episode.time[changed[0]] - episode.dt)
 
 
-def score(episode: Episode, step: tuple[float, float, float] | None = None) -> dict[str, float]:
+def score(episode: Episode, step: tuple[float, float, float] | None = None, holds: bool = False) -> dict[str, float]:
     """DESIGN.md's metrics of one episode, as a flat dict.
 
     Tracking per output (suffixed ``[name]`` when there are several): ``rmse``,
@@ -107,6 +146,8 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None) -> d
     episode : Episode
     step : (float, float, float), optional
         ``(initial, final, step_time)`` of a step reference (:func:`step_of`).
+    holds : bool
+        Also score a step sequence's end-of-hold errors (:func:`hold_errors`).
 
     Returns
     -------
@@ -129,6 +170,8 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None) -> d
             initial, final, step_time = step
             for key, value in step_response(episode.time, episode.output[:, j], initial, final, step_time).items():
                 out[f"{key}{suffix}"] = value
+    if holds:
+        out.update(hold_errors(episode))
     u = episode.input
     # The first step's rate counts from itself: the input before the episode is the operating input, not recorded.
     previous = np.vstack([u[:1], u[:-1]])

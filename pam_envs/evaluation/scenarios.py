@@ -2,43 +2,84 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
-from pam_envs.references import ReferenceGenerator
+from pam_envs.references import ReferenceGenerator, Steps
 from pam_envs.signals import REFERENCES, make_reference
 
-__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "Scenario", "scenario"]
+__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "scenario"]
+
+_MUSCLE_STRESS = (
+    (1.0, 0.0, 1.0, 0.0, 1.0, 0.5),
+    (0.5, -0.5, 1.5, -0.5, 1.5, 0.5),
+    {"contraction": (0.003, 0.057)},
+)
+STRESS: dict[str, tuple[tuple[float, ...], tuple[float, ...], dict[str, tuple[float, float]]]] = {
+    # Full swings to the speed range's ends, load steps of +-160 N m: the 96 A current bound binds on every swing.
+    "DCMotor-v0": ((1.0, 0.0, 0.95, 0.05, 1.0, 0.5), (0.5, 0.1, 0.9, 0.1, 0.9, 0.5), {}),
+    # Holds at the ends of the 5-55 mm range inside a 3-57 mm range of motion (a therapist's limit), while
+    # +-100 N (twice the random range: a limb pushing or pulling) push toward those limits, and resist
+    # where the 6 bar pressure limit is near.
+    "PAM-v0": _MUSCLE_STRESS,
+    "PAMNonlinear-v0": _MUSCLE_STRESS,
+}
+"""The ``"stress"`` scenario per env: reference levels as fractions of the reference range, each held a sixth of
+the episode; disturbance levels as fractions of the disturbance range (0.5 is none; beyond [0, 1] is beyond
+the random range), changing half-way through each hold; and limit overrides. Another env gets the motor's."""
+
+
+def _stress(env_id: str, part: int) -> ReferenceGenerator:
+    levels = STRESS.get(env_id, STRESS["DCMotor-v0"])[part]
+    return Steps(levels=levels, relative=True, phase=0.5 * part)  # type: ignore[arg-type]
+
+
+def _stress_limits(env_id: str) -> dict[str, tuple[float, float]]:
+    return STRESS.get(env_id, STRESS["DCMotor-v0"])[2]
+
+
+def _signal(name: str, env_id: str) -> ReferenceGenerator:
+    return make_reference(name)
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named reference the evaluator runs every controller on.
+    """A named reference (and disturbance) the evaluator runs every controller on.
 
     Parameters
     ----------
     name : str
-        A signal name of :data:`pam_envs.signals.REFERENCES`.
+        The scenario's name.
+    reference : callable
+        ``reference(env_id)`` makes a fresh generator of the reference.
+    disturbance : callable, optional
+        ``disturbance(env_id)`` makes a fresh generator of the disturbance the scenario brings
+        (in the env's disturbance input); a job's own disturbance (``--disturbance``, a mismatch cell) takes precedence.
     step_metrics : bool
         Whether the episode is a single step, scored with rise time, overshoot and settling time too.
+    hold_metrics : bool
+        Whether the reference is a sequence of held levels, scored with end-of-hold errors too.
+    limits : callable, optional
+        ``limits(env_id)``: limit overrides the scenario imposes (as ``gym.make(limits=...)`` takes them).
     """
 
     name: str
+    reference: Callable[[str], ReferenceGenerator]
+    disturbance: Callable[[str], ReferenceGenerator] | None = None
     step_metrics: bool = False
-
-    def reference(self) -> ReferenceGenerator:
-        """A fresh generator of this scenario's reference.
-
-        Returns
-        -------
-        ReferenceGenerator
-        """
-        return make_reference(self.name)
+    hold_metrics: bool = False
+    limits: Callable[[str], dict[str, tuple[float, float]]] | None = None
 
 
-SCENARIOS: dict[str, Scenario] = {name: Scenario(name, step_metrics=name == "step") for name in REFERENCES}
-"""Every scenario, by name: exactly the signal names the envs accept."""
+SCENARIOS: dict[str, Scenario] = {
+    **{name: Scenario(name, partial(_signal, name), step_metrics=name == "step", hold_metrics=name == "steps") for name in REFERENCES},
+    # Bounds bind on every env (STRESS): full swings with load steps that push either way.
+    "stress": Scenario("stress", partial(_stress, part=0), partial(_stress, part=1), hold_metrics=True, limits=_stress_limits),
+}
+"""Every scenario, by name: the signal names the envs accept, and ``"stress"`` (a reference with a disturbance)."""
 
-DEFAULT_SCENARIOS: tuple[str, ...] = ("step", "steps", "sine", "emg", "emg-file")
+DEFAULT_SCENARIOS: tuple[str, ...] = ("step", "steps", "sine", "emg", "emg-file", "stress")
 """The scenarios of ``python evaluate.py``, in the order tables list them."""
 
 

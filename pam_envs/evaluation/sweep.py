@@ -88,7 +88,13 @@ class Job:
 
 
 def env_options(
-    env_id: str, *, preview: int = 1, mismatch: float = 0.0, noise: float = 0.0, disturbance: str | float | None = None
+    env_id: str,
+    *,
+    preview: int = 1,
+    mismatch: float = 0.0,
+    noise: float = 0.0,
+    disturbance: str | float | None = None,
+    duration: float | None = None,
 ) -> dict[str, Any]:
     """Keyword arguments of ``gym.make`` that every controller of a sweep shares.
 
@@ -103,12 +109,16 @@ def env_options(
         Measurement noise std as a fraction of each bounded state's bound span.
     disturbance : str or float, optional
         A signal name (``"step"``, ``"random"``, ...), a number string, or a constant load.
+    duration : float, optional
+        Episode length [s]; the env's default if None.
 
     Returns
     -------
     dict
     """
     options: dict[str, Any] = {"reference_preview": preview, "parameter_spread": mismatch}
+    if duration is not None:
+        options["duration"] = duration
     if disturbance is not None:
         try:
             options["disturbance"] = float(disturbance)
@@ -229,12 +239,17 @@ def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], E
         The recording, if ``job.keep_trace``.
     """
     chosen = lookup_scenario(job.scenario)
+    options = dict(job.options)
+    if chosen.disturbance is not None and options.get("disturbance") is None:
+        options["disturbance"] = chosen.disturbance(job.env_id)
+    if chosen.limits is not None:
+        options["limits"] = {**chosen.limits(job.env_id), **options.get("limits", {})}
     # A fresh env and policy per episode: nothing carries over between jobs, so workers need no shared state.
-    env = gym.make(job.env_id, reference=chosen.reference(), **job.options)
+    env = gym.make(job.env_id, reference=chosen.reference(job.env_id), **options)
     policy = make_policy(job.controller, env)
     metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
     episode = rollout(env, policy, job.seed, metadata=metadata)
-    metrics = score(episode, step=step_of(episode) if chosen.step_metrics else None)
+    metrics = score(episode, step=step_of(episode) if chosen.step_metrics else None, holds=chosen.hold_metrics)
     settings = {"preview": env.unwrapped.reference_preview, **job.extra}  # type: ignore[attr-defined]
     return {**metadata, **settings, **metrics}, (episode if job.keep_trace else None)
 
