@@ -50,7 +50,7 @@ class _Recondenser:
     """
 
     def __init__(self, policy: MPCPolicy) -> None:
-        plant, lim = policy.plant, policy.limits
+        plant, lim = policy.plant, policy.constraint_limits
         p, m, preview = policy.horizon, policy.control_horizon, policy.reference_preview
         nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
         self.sizes = (p, m, preview, nx, nu, ny)
@@ -114,7 +114,12 @@ class _Recondenser:
         rows, columns, indices, indptr, shape = pattern
         return sparse.csc_matrix((dense[rows, columns], indices, indptr), shape=shape)
 
-    def qp(self, plant: LinearPlant, theta_op: NDArray[np.float64], disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> QP:
+    def qp(
+        self,
+        plant: LinearPlant,
+        theta_op: NDArray[np.float64],
+        disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    ) -> QP:
         """The QP of ``plant`` on the raw observation; ``theta_op = [x_op, u_op, y_op ..., 0 ...]`` is its operating point.
 
         ``disturbance`` is ``(G, H)`` of an estimated disturbance in the observation, as :func:`~controllers.mpc.qp.build_qp` takes it.

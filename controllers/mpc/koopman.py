@@ -122,12 +122,13 @@ class KoopmanMPCPolicy(LinearPolicy):
         unsupported = {
             "q": settings.q is not None, "r": settings.r is not None, "terminal_cost": settings.terminal_cost != "none",
             "formulation": settings.formulation != "condensed", "state_constraints": settings.state_constraints == "soft",
+            "backoff": settings.backoff != 0,
         }  # fmt: skip
         refused = [name for name, bad in unsupported.items() if bad]
         if refused:
             raise ValueError(
                 f"KoopmanMPCPolicy cannot honour the settings {refused}: it weighs the output error (`output_weight`) and the moves "
-                "(`r_delta`), is condensed, has no terminal cost, and takes hard or no state bounds"
+                "(`r_delta`), is condensed, has no terminal cost, takes hard or no state bounds, and no back-off (its lifted filter has no error covariance)"
             )
         self.model, self.settings = model, settings
         self.q = weight_matrix(output_weight, "output_weight", plant.n_outputs, positive_definite=False)
@@ -198,7 +199,9 @@ class KoopmanMPCPolicy(LinearPolicy):
         if settings is None:
             settings = settings_for(params, None, {"r_delta": MOVE_WEIGHT}, weights=False)
         if not isinstance(offset_free, bool):
-            raise TypeError(f"Koopman MPC's `offset_free` is a bool (it estimates a lifted disturbance, with no model to name), got {offset_free!r}")
+            raise TypeError(
+                f"Koopman MPC's `offset_free` is a bool (it estimates a lifted disturbance, with no model to name), got {offset_free!r}"
+            )
         settings = settings_for(params, settings, overrides)
         return cls(plant, limits, layout, model, settings, output_weight=output_weight, offset_free=offset_free)
 
@@ -233,7 +236,12 @@ class KoopmanMPCPolicy(LinearPolicy):
         n_theta = nz + nu + preview * ny + nd
         output_d = out @ psi  # Y += output_d w
         linear_map = np.hstack(
-            [hb @ g.T @ q_bar @ out @ phi, -hb @ difference.T @ rd_bar @ first, -hb @ g.T @ q_bar @ hold_r, hb @ g.T @ q_bar @ output_d]
+            [
+                hb @ g.T @ q_bar @ out @ phi,
+                -hb @ difference.T @ rd_bar @ first,
+                -hb @ g.T @ q_bar @ hold_r,
+                hb @ g.T @ q_bar @ output_d,
+            ]
         )
         # Moves are normalized about the range's centre: the constant part of the cost lands here.
         linear0 = hb @ (g.T @ q_bar @ g @ c1 + difference.T @ rd_bar @ first @ centre)

@@ -25,6 +25,48 @@ if TYPE_CHECKING:
 __all__ = ["MPCDesign", "MPCPolicy", "MPCSolveError"]
 
 
+def backed_off(limits: Limits, observer: StateObserver | None, backoff: float) -> Limits:
+    """The limits with every finite state bound moved inwards by ``backoff`` standard deviations of the estimate's error.
+
+    The standard deviations are the square roots of the diagonal of the
+    estimator's steady-state posterior error covariance (the Kalman filter's,
+    for its own disturbance model and noise covariances).
+
+    Parameters
+    ----------
+    limits : Limits
+    observer : StateObserver or None
+    backoff : float
+        Standard deviations (``MPCSettings.backoff``).
+
+    Returns
+    -------
+    Limits
+        ``limits`` itself when ``backoff`` is 0.
+
+    Raises
+    ------
+    ValueError
+        For a back-off without an observer, or one that leaves a state no room between its bounds.
+    """
+    if backoff == 0:
+        return limits
+    if observer is None:
+        raise ValueError(
+            f"`backoff` ({backoff}) tightens the state bounds by the estimate's error: it needs an offset-free observer (offset_free=True)"
+        )
+    nx = len(limits.state_names)
+    sigma = np.sqrt(np.clip(np.diag(observer.estimator.posterior_covariance)[:nx], 0.0, None))
+    lower = np.where(np.isfinite(limits.state_lower), limits.state_lower + backoff * sigma, limits.state_lower)
+    upper = np.where(np.isfinite(limits.state_upper), limits.state_upper - backoff * sigma, limits.state_upper)
+    squeezed = [name for name, low, high in zip(limits.state_names, lower, upper) if low >= high]
+    if squeezed:
+        raise ValueError(
+            f"`backoff` ({backoff}) closes the bounds of {squeezed} (standard deviations {sigma.tolist()}): use a smaller one"
+        )
+    return replace(limits, state_lower=lower, state_upper=upper)
+
+
 class MPCSolveError(RuntimeError):
     """The MPC's QP failed (infeasible, or the solver gave up) and ``strict=True`` forbids a fallback."""
 
@@ -112,6 +154,9 @@ class MPCPolicy(LinearPolicy):
         The design of ``plant``.
     qp, soft_qp : QP
         The nominal design's QP and its soft retry (None when there is none).
+    constraint_limits : Limits
+        The limits the QP imposes: ``limits`` with the state bounds backed off
+        by ``settings.backoff`` standard deviations of the estimate's error.
     lqr : LQRPolicy
         The last fallback, on the same model and weights.
     fallback_counts : dict of str to int
@@ -141,6 +186,7 @@ class MPCPolicy(LinearPolicy):
                 stacklevel=3,
             )
         self.settings = settings
+        self.constraint_limits = backed_off(limits, observer, settings.backoff)
         self.q, self.r, self.r_delta = settings.weights(plant, limits)
         self.soft_penalty = settings.penalty(self.q, self.r, limits)
         # Every design takes the resolved weights and penalty, so a variant's models share them.
@@ -233,7 +279,7 @@ class MPCPolicy(LinearPolicy):
         -------
         MPCDesign
         """
-        qp = build_qp(plant, self.limits, self._qp_settings, self.reference_preview, self.disturbance_of(plant))
+        qp = build_qp(plant, self.constraint_limits, self._qp_settings, self.reference_preview, self.disturbance_of(plant))
         # The solvers take the observation: theta = S obs - [x_op, u_op, y_op ..., 0 (d is a deviation already)].
         theta_op = self.theta_op(plant)
         # action = (u - u_low) / half - 1 = z_u0 + (u_op - u_low) / half - 1, since z_u = (u - u_op) / half.
@@ -286,7 +332,9 @@ class MPCPolicy(LinearPolicy):
             return None
         if design.soft_qp is None:
             soft = replace(self._qp_settings, state_constraints="soft")
-            design.soft_qp = build_qp(design.plant, self.limits, soft, self.reference_preview, self.disturbance_of(design.plant))
+            design.soft_qp = build_qp(
+                design.plant, self.constraint_limits, soft, self.reference_preview, self.disturbance_of(design.plant)
+            )
             design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
         return design.soft_qp
 

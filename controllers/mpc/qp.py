@@ -320,7 +320,11 @@ class RowBuilder:
 
 
 def build_qp(
-    plant: LinearPlant, limits: Limits, settings: MPCSettings, preview: int, disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    plant: LinearPlant,
+    limits: Limits,
+    settings: MPCSettings,
+    preview: int,
+    disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> QP:
     """DESIGN.md's MPC QP of one linear model, in normalized variables (inputs by half their range, states by their scale).
 
@@ -464,7 +468,12 @@ def build_qp(
         hessian_x = dxs @ q_bar @ dxs
         hessian_u = ds @ (r_bar + rd_bar) @ ds
         f_x = theta_map(dr=-dxs @ q_bar @ target_x, dd=-dxs @ q_bar @ target_xd, rows=p * nx)
-        f_u = theta_map(du=-ds @ difference.T @ _block_diag(r_delta, m) @ first, dr=-ds @ r_bar @ target_u, dd=-ds @ r_bar @ target_ud, rows=m * nu)
+        f_u = theta_map(
+            du=-ds @ difference.T @ _block_diag(r_delta, m) @ first,
+            dr=-ds @ r_bar @ target_u,
+            dd=-ds @ r_bar @ target_ud,
+            rows=m * nu,
+        )
         n_decision = p * nx + m * nu
         input_index = p * nx
         # x_i - Ad x_{i-1} - Bd u_{i-1} = G d (i >= 2);  x_1 - Bd u_0 = Ad dx0 + G d.

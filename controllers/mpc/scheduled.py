@@ -92,7 +92,13 @@ class ScheduledMPCPolicy(LinearPolicy):
         # Offset-free: each design estimates the disturbance against its own model (every step, acting or
         # not), so at a steady state between two designs each one's target is consistent with what it sees.
         self.designs = [
-            MPCPolicy(plants[i], limits, observation_layout, settings, observer=make_observer(plants[i], observation_layout, disturbance_model))
+            MPCPolicy(
+                plants[i],
+                limits,
+                observation_layout,
+                settings,
+                observer=make_observer(plants[i], observation_layout, disturbance_model),
+            )
             for i in order
         ]
         self.disturbance_model = disturbance_model

@@ -62,13 +62,17 @@ class MPCSettings:
         Passed to the solver (OSQP: ``eps_abs``, ``max_iter``, ...), over this project's defaults.
     strict : bool
         Raise ``MPCSolveError`` on a failed solve instead of falling back.
+    backoff : float
+        Tighten every finite state bound by ``backoff`` standard deviations of
+        the offset-free estimator's steady-state error in that state (0, the
+        default: the bounds as given). Needs an offset-free observer.
 
     Raises
     ------
     ValueError
         For horizons that are not integers with ``1 <= m <= p``, a mode that is
-        not one of its choices, or a soft penalty that is not two positive numbers;
-        each message names the field and the value.
+        not one of its choices, a soft penalty that is not two positive numbers,
+        or a negative or non-finite backoff; each message names the field and the value.
 
     Notes
     -----
@@ -89,6 +93,7 @@ class MPCSettings:
     solver: Solver = "osqp"
     solver_settings: Mapping[str, Any] = field(default_factory=dict)
     strict: bool = False
+    backoff: float = 0.0
 
     def __post_init__(self) -> None:
         _check_horizons(self.horizon, self.control_horizon)
@@ -111,6 +116,13 @@ class MPCSettings:
         # A private copy: a caller's dict changed later does not change these settings.
         object.__setattr__(self, "solver_settings", dict(self.solver_settings))
         object.__setattr__(self, "strict", bool(self.strict))
+        if (
+            isinstance(self.backoff, bool)
+            or not isinstance(self.backoff, (int, float, np.floating, np.integer))
+            or not (np.isfinite(self.backoff) and self.backoff >= 0)
+        ):
+            raise ValueError(f"`backoff` must be a finite number of standard deviations >= 0, got {self.backoff!r}")
+        object.__setattr__(self, "backoff", float(self.backoff))
 
     @classmethod
     def from_tuning(cls, tuning: Tuning | None, *, weights: bool = True) -> MPCSettings:
