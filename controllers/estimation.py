@@ -72,7 +72,7 @@ def disturbance_targets(plant: LinearPlant, g: NDArray[np.float64], h: NDArray[n
         If no input holds the outputs against the disturbance at steady state
         (the equations have no exact solution: more disturbances than inputs can cancel).
     """
-    nx, nd = g.shape
+    nx = g.shape[0]
     lhs = np.block([[plant.ad - np.eye(nx), plant.bd], [plant.c, plant.d]])
     rhs = -np.vstack([g, h])
     solution, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)

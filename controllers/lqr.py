@@ -11,7 +11,13 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
 from controllers._base import LinearPolicy, SolveInfo, env_model
-from controllers.estimation import DisturbanceEstimator, StateObserver, disturbance_targets, make_observer, preset_disturbance_model
+from controllers.estimation import (
+    DisturbanceEstimator,
+    StateObserver,
+    disturbance_targets,
+    make_observer,
+    preset_disturbance_model,
+)
 from controllers.weights import bryson_weights, weight_matrix
 
 if TYPE_CHECKING:

@@ -10,7 +10,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 
 from controllers._base import SolveInfo, env_core, env_model
-from controllers.mpc.linear import MPCDesign, MPCPolicy
 from controllers.estimation import (
     DisturbanceEstimator,
     StateObserver,
@@ -19,6 +18,7 @@ from controllers.estimation import (
     make_observer,
     preset_disturbance_model,
 )
+from controllers.mpc.linear import MPCDesign, MPCPolicy
 from controllers.mpc.qp import QP, disturbance_predictions, hold_pattern, move_differences, prediction_matrices
 from controllers.mpc.settings import MPCSettings, settings_for
 

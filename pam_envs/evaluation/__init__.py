@@ -8,7 +8,15 @@ controllers: sweeps and the report take a policy factory ``make_policy(spec, env
 """
 
 from pam_envs.evaluation.episode import Episode, rollout
-from pam_envs.evaluation.metrics import VIOLATION_TOLERANCE, hold_errors, score, step_of, step_response, summarize, worst_violation
+from pam_envs.evaluation.metrics import (
+    VIOLATION_TOLERANCE,
+    hold_errors,
+    score,
+    step_of,
+    step_response,
+    summarize,
+    worst_violation,
+)
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, scenario
 
 __all__ = [
