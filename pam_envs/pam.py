@@ -63,7 +63,13 @@ class PAMParams:
         Default preset: a 1 mm contraction error costs as much as 3 bar of
         pressure or 5 V of input (velocity free), tuned so that MPC (p 10,
         m 3, its own defaults) tracks random references to about 1.2 % of the
-        range. Offset-free controllers assume an external force on the load
+        range. MPC also weighs the valve's moves, R_delta = 0.1 / V^2: a
+        proportional regulator should not be slammed across its range from
+        one 10 ms sample to the next. The weight is the largest that keeps
+        MPC's EMG tracking within 20 % of the unweighted NRMSE on seeds
+        100-104, which no evaluation uses (``docs/tune_input_rate.py``): it
+        cuts the mean |du/dt| there from 56 to 42 V/s, NRMSE 3.4 -> 4.0 %.
+        Offset-free controllers assume an external force on the load
         (``disturbance_model="load"``): a patient's limb pushing back, and the
         error of a stiffness or force law, act on the load as a force.
         Report preset: the report's MPC Q = diag(8000, 10, 100),
@@ -94,7 +100,7 @@ class PAMParams:
     disturbance_range: tuple[float, float] = (-50.0, 50.0)
     tuning: Tuning = Tuning(
         lqr=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
-        mpc=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,)),
+        mpc=Weights(state=(1e6, 0.0, 1 / 3**2), input=(1 / 5**2,), input_rate=(0.1,)),
         disturbance_model="load",
     )
 

@@ -482,21 +482,29 @@ class Weights:
         Diagonal of Q (>= 0), per state in the plant's units (cost per unit^2).
     input : tuple of float, shape (nu,)
         Diagonal of R (> 0), per input.
+    input_rate : tuple of float, shape (nu,), optional
+        Diagonal of R_delta (>= 0) on the moves ``u_k - u_{k-1}``, per input
+        (MPC only; LQR has no moves). None: the controller's default (none).
 
     Raises
     ------
     ValueError
-        If a state weight is negative or not finite, or an input weight is not positive.
+        If a state or rate weight is negative or not finite, or an input weight is not positive.
     """
 
     state: tuple[float, ...]
     input: tuple[float, ...]
+    input_rate: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not all(np.isfinite(v) and v >= 0 for v in self.state):
             raise ValueError(f"Weights.state must be finite and >= 0, got {self.state}")
         if not all(np.isfinite(v) and v > 0 for v in self.input):
             raise ValueError(f"Weights.input must be finite and > 0, got {self.input}")
+        if self.input_rate is not None and not (
+            len(self.input_rate) == len(self.input) and all(np.isfinite(v) and v >= 0 for v in self.input_rate)
+        ):
+            raise ValueError(f"Weights.input_rate must be one finite weight >= 0 per input ({len(self.input)}), got {self.input_rate}")
 
 
 @dataclass(frozen=True)

@@ -126,8 +126,7 @@ def test_scheduled_mpc_with_one_model_everywhere_is_plain_mpc():
     plant = env.unwrapped.plant
     shifted = relinearized(plant)(plant.x_op, plant.u_op + 1.0)  # the same model about the 6 V equilibrium
     assert shifted.x_op[0] > plant.x_op[0]
-    weights = env.unwrapped.params.tuning.mpc
-    settings = MPCSettings(horizon=10, control_horizon=3, q=weights.state, r=weights.input, solver="daqp")
+    settings = dataclasses.replace(MPCSettings.from_tuning(env.unwrapped.params.tuning), solver="daqp")
     scheduled = ScheduledMPCPolicy(
         [plant, shifted], env.unwrapped.limits, env.unwrapped.observation_layout, settings, schedule="contraction"
     )

@@ -1,9 +1,19 @@
-"""A fixed run's numbers must not move: ``episodes.csv`` against the one stored before the redesign.
+"""A fixed run's numbers must not move: ``episodes.csv`` against a stored one.
 
-``tests/data/fixed_run_episodes.csv`` was written by evaluate.py at commit
-34ea6d0 (before the evaluator became a package): DCMotor-v0, PAM-v0 and
+``tests/data/fixed_run_episodes.csv`` holds DCMotor-v0, PAM-v0 and
 PAMNonlinear-v0, scenarios step and emg, every controller each env can run
 plus the shipped agents, seeds 0-2. Timing columns are not compared.
+
+It is regenerated only when a change means to move these numbers
+(``python tests/test_fixed_run.py``), and each time the reason is written here:
+
+- 34ea6d0: written by evaluate.py before the redesign (the redesign reproduced it).
+- Issue 13: ``mpc-of`` and ``lqr-of`` estimate the presets' load disturbance
+  (``Tuning.disturbance_model="load"``) instead of output offsets, and the
+  muscle presets' MPCs weigh valve moves (``Weights.input_rate = (0.1,)``):
+  every mpc-of / lqr-of row and the muscles' MPC, adaptive and scheduled
+  MPC rows moved; LQR, PID and the agents stayed exact and Koopman MPC
+  within 6.5e-8 relative (checked against the previous file before it was replaced).
 """
 
 import csv
@@ -76,3 +86,27 @@ def test_every_metric_of_the_fixed_run_equals_the_stored_one(fresh):
             assert error <= tolerance, f"{key} {column}: {x!r} before, {y!r} now ({error:.2e} relative, {tolerance:g} allowed)"
             worst[key[2]] = max(worst.get(key[2], 0.0), error)
     assert set(worst) >= {"lqr", "mpc", "pid", "adaptive-mpc", "scheduled-mpc", "koopman-mpc", "sb3:sac"}
+
+
+def regenerate(path=STORED):
+    """Write the stored file from this checkout (after a change meant to move the numbers)."""
+    import tempfile
+    from pathlib import Path
+
+    rows, columns = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for run, arguments in RUNS.items():
+            assert evaluate.main([*arguments, *COMMON, "--output", folder, "--run", run]) == 0
+            with open(Path(folder) / run / "episodes.csv") as stream:
+                reader = csv.DictReader(stream)
+                columns += [c for c in reader.fieldnames or [] if c not in columns]
+                rows += list(reader)
+    with open(path, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"wrote {len(rows)} episodes to {path}")
+
+
+if __name__ == "__main__":
+    regenerate()

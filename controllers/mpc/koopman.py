@@ -32,10 +32,11 @@ OUTPUT_WEIGHT = 1e6
 MOVE_WEIGHT = 0.04
 """Default move weight R_delta [per V^2]: a 5 V move costs as much as a 1 mm error.
 
-Lower tracks closer and moves the valve more: on PAMNonlinear-v0's EMG
-episodes (seeds 100-102) 0.1 / 0.04 / 0.01 / 0.004 gave 3.8 / 3.5 / 3.2 /
-3.0 % NRMSE at a mean |du/dt| of 73 / 85 / 98 / 109 V/s, against 60 V/s for
-the linear MPCs.
+Lower tracks closer and moves the valve more. It is the largest weight that
+keeps the EMG tracking within 20 % of the NRMSE at 0.001, on PAMNonlinear-v0's
+seeds 100-104 (which no evaluation uses), the rule the muscle presets'
+``input_rate`` follows (``docs/tune_input_rate.py``): 0.001 / 0.01 / 0.04 /
+0.1 gave 2.8 / 3.1 / 3.4 / 3.7 % NRMSE at a mean |du/dt| of 123 / 93 / 80 / 68 V/s.
 """
 
 

@@ -144,6 +144,8 @@ class MPCSettings:
         values: dict[str, Any] = {"horizon": tuning.horizon, "control_horizon": tuning.control_horizon}
         if weights and tuning.mpc is not None:
             values.update(q=tuning.mpc.state, r=tuning.mpc.input)
+            if tuning.mpc.input_rate is not None:
+                values["r_delta"] = tuning.mpc.input_rate
         return cls(**{name: value for name, value in values.items() if value is not None})
 
     def weights(self, plant: LinearPlant, limits: Limits) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
