@@ -1,6 +1,6 @@
 """Score every controller on the same episodes of every env and scenario; write files and plots.
 
-    python evaluate.py                       # the default sweep: both linear envs, five scenarios, LQR / MPC / PID + shipped agents
+    python evaluate.py                       # the default sweep: both linear envs, six scenarios, LQR / MPC / PID + shipped agents
     python evaluate.py --envs PAM-v0 --scenarios emg --controllers mpc pid --seeds 10   # options without a subcommand are the sweep's
     python evaluate.py mismatch --envs PAM-v0 --scenarios emg --controllers mpc mpc-of --seeds 2
     python evaluate.py reproduce-report      # the report's experiments S1-S6 and its claims
@@ -8,7 +8,8 @@
 All controllers see the same seeds, hence the same references, noise and
 disturbances (paired). Results go to ``results/<run>/``: ``episodes.csv``
 (one row per env x scenario x controller x seed), ``summary.csv`` (mean and
-95 % bootstrap interval per metric), ``summary.json`` (also arguments,
+95 % bootstrap interval per metric), ``constraints.md`` (per constraint:
+violating steps with intervals, peak excess), ``summary.json`` (also arguments,
 versions, commit) and ``*.png``. Files appear only when complete; finished
 episodes are kept in ``episodes.partial.jsonl`` while a sweep runs.
 """
@@ -131,7 +132,12 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     options = {
         env_id: sweep.env_options(
-            env_id, preview=args.preview, mismatch=args.mismatch, noise=args.noise, disturbance=args.disturbance, duration=args.duration
+            env_id,
+            preview=args.preview,
+            mismatch=args.mismatch,
+            noise=args.noise,
+            disturbance=args.disturbance,
+            duration=args.duration,
         )
         for env_id in args.envs
     }
@@ -165,6 +171,7 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
             print(results.format_table(summary, label=display_name))
             results.write_atomic(folder / "episodes.csv", results.csv_text(rows))
             results.write_atomic(folder / "summary.csv", results.csv_text(summary))
+            results.write_atomic(folder / "constraints.md", results.format_constraint_table(summary, label=display_name))
             results.write_atomic(folder / "summary.json", json.dumps({**meta, "summary": summary}, indent=1, default=float))
         log.finish()
     if args.plots and mismatch:

@@ -191,6 +191,10 @@ class Steps(ReferenceGenerator):
     phase : float
         Delay of every change, as a fraction of the interval (0.5 puts a
         change half-way through another sequence's holds).
+    jitter : float
+        Each given level moves by a uniform draw in ``[-jitter, jitter]`` (in
+        the levels' units: fractions of the range if ``relative``), so every
+        episode seed holds its own levels near the given ones.
     """
 
     levels: Sequence[float] | ArrayLike | None = None
@@ -199,6 +203,7 @@ class Steps(ReferenceGenerator):
     n_levels: int = 5
     relative: bool = False
     phase: float = 0.0
+    jitter: float = 0.0
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The held levels.
@@ -207,7 +212,7 @@ class Steps(ReferenceGenerator):
         ----------
         spec : ReferenceSpec
         rng : numpy.random.Generator
-            Draws the levels when none are given.
+            Draws the levels when none are given, or their jitter.
 
         Returns
         -------
@@ -216,7 +221,7 @@ class Steps(ReferenceGenerator):
         Raises
         ------
         ValueError
-            For ``n_levels < 1`` or a non-positive interval.
+            For ``n_levels < 1``, a negative jitter or a non-positive interval.
         """
         if self.levels is None:
             if self.n_levels < 1:
@@ -226,6 +231,10 @@ class Steps(ReferenceGenerator):
             levels = np.asarray(self.levels, dtype=np.float64)
             levels = levels.reshape(levels.shape[0], -1)
             levels = np.broadcast_to(levels, (levels.shape[0], spec.low.size))
+            if not (np.isfinite(self.jitter) and self.jitter >= 0):
+                raise ValueError(f"`jitter` must be finite and >= 0, got {self.jitter}")
+            if self.jitter > 0:
+                levels = levels + rng.uniform(-self.jitter, self.jitter, size=levels.shape)
             if self.relative:
                 levels = spec.low + levels * (spec.high - spec.low)
         count = levels.shape[0]

@@ -91,3 +91,55 @@ def test_same_seed_same_rows():
     second, _ = run_episode(job, make_policy)
     timing = [k for k in first if k.startswith("predict")]
     assert {k: v for k, v in first.items() if k not in timing} == {k: v for k, v in second.items() if k not in timing}
+
+
+def test_hold_errors_by_hand():
+    from pam_envs.evaluation import hold_errors
+
+    episode = handmade([0.0] * 6)
+    episode.reference[:, 0] = [1.0, 1.0, 1.0, 0.5, 0.5, 0.5]  # a step of 1 from the initial 0, then one of -0.5
+    episode.output[:, 0] = [0.3, 0.9, 0.98, 0.9, 0.6, 0.51]
+    holds = hold_errors(episode)
+    assert holds["holds"] == 2
+    assert holds["hold_error"] == pytest.approx(0.02)  # 0.02 after the first step, 0.01 after the second
+    assert holds["hold_error_pct"] == pytest.approx(2.0)  # 0.02 of 1 against 0.01 of 0.5: both 2 %
+
+
+def test_the_constraint_table_gives_each_constraint_its_interval_and_peak():
+    from pam_envs.evaluation.results import format_constraint_table, summary_rows
+
+    rows = [
+        {
+            "env": "E",
+            "scenario": "stress",
+            "controller": c,
+            "seed": s,
+            "nrmse_pct": 1.0 + s,
+            "x.violation_fraction": f,
+            "x.peak": p,
+        }
+        for c, f, p in [("a", 0.1, 2.0), ("b", 0.0, 0.0)]
+        for s in range(3)
+    ]
+    table = format_constraint_table(summary_rows(rows)).splitlines()
+    assert (
+        table[0]
+        == "| env | scenario | controller | n | NRMSE % [95 % CI] | x: violating steps % [95 % CI] | x: mean peak excess |"
+    )
+    assert table[2] == "| E | stress | a | 3 | 2.00 [1.00, 3.00] | 10.00 [10.00, 10.00] | 2 |"
+    assert table[3] == "| E | stress | b | 3 | 2.00 [1.00, 3.00] | 0.00 [0.00, 0.00] | 0 |"
+
+
+def test_the_tracking_figure_draws_the_scenario_bounds():
+    from pam_envs.evaluation import SCENARIOS
+    from pam_envs.evaluation.plots import plot_traces
+
+    stress = SCENARIOS["stress"]
+    env = gym.make("PAM-v0", reference=stress.reference("PAM-v0"), limits=stress.limits("PAM-v0"), duration=1.0)
+    episode = rollout(env, LQRPolicy.from_env(env), seed=0, metadata={"controller": "lqr"})
+    figure = plot_traces([episode], "stress")
+    lines = {
+        ax.get_ylabel(): sorted({round(float(line.get_ydata()[0]), 6) for line in ax.get_lines() if line.get_linestyle() == ":"})
+        for ax in figure.axes
+    }
+    assert lines == {"contraction": [0.003, 0.057], "input": [0.0, 10.0], "pressure": [0.0, 5.0]}

@@ -50,6 +50,8 @@ class Episode:
         Each constraint's bound magnitude, the yardstick of the counting tolerance.
     fallbacks : int
         Steps whose ``predict`` answered with a fallback (``diagnostics[0]["fallback"]``).
+    limits : Limits, optional
+        The env's limits during the episode (a scenario may have changed them): the plots draw them.
     metadata : dict
         What the caller attached (env, scenario, controller, seed).
     """
@@ -71,6 +73,7 @@ class Episode:
     input_operating_point: NDArray[np.float64]
     violation_scale: dict[str, float]
     fallbacks: int = 0
+    limits: Limits | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
 
 
@@ -154,6 +157,7 @@ def rollout(
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
         violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
         fallbacks=fallbacks,
+        limits=core.limits,  # type: ignore[attr-defined]
         metadata=dict(metadata or {}),
         **arrays,
     )

@@ -10,7 +10,16 @@ from scipy import stats
 
 from pam_envs.evaluation.episode import Episode
 
-__all__ = ["HOLD_MIN_STEP", "VIOLATION_TOLERANCE", "hold_errors", "score", "step_of", "step_response", "summarize", "worst_violation"]
+__all__ = [
+    "HOLD_MIN_STEP",
+    "VIOLATION_TOLERANCE",
+    "hold_errors",
+    "score",
+    "step_of",
+    "step_response",
+    "summarize",
+    "worst_violation",
+]
 
 VIOLATION_TOLERANCE = 1e-6
 """A step counts as violating a constraint when the violation exceeds this fraction of the bound's magnitude.
@@ -106,7 +115,11 @@ def hold_errors(episode: Episode) -> dict[str, float]:
         error = abs(float(output[end]) - level)
         relative.append(100.0 * error / step)
         absolute.append(error)
-    return {"hold_error_pct": max(relative, default=np.nan), "hold_error": max(absolute, default=np.nan), "holds": float(len(relative))}
+    return {
+        "hold_error_pct": max(relative, default=np.nan),
+        "hold_error": max(absolute, default=np.nan),
+        "holds": float(len(relative)),
+    }
 
 
 def step_of(episode: Episode) -> tuple[float, float, float] | None:

@@ -140,7 +140,10 @@ def draw_episode(
 
 
 def plot_traces(episodes: Sequence[Episode], title: str, label: Callable[[str], str] = str) -> Figure:
-    """Output vs reference and input of every controller on the same episode.
+    """Output vs reference, input, and every other bounded state of every controller on the same episode.
+
+    The episode's bounds (its ``limits``: a scenario's own when it set them)
+    are drawn dotted red on the output, the input and each bounded state.
 
     Parameters
     ----------
@@ -154,17 +157,36 @@ def plot_traces(episodes: Sequence[Episode], title: str, label: Callable[[str], 
     -------
     Figure
     """
-    figure = Figure(figsize=(9, 6))
-    top, bottom = figure.subplots(2, 1, sharex=True)
     first = episodes[0]
+    limits = first.limits
+    bounded: list[int] = []
+    if limits is not None:
+        bounded = [
+            i
+            for i, name in enumerate(limits.state_names)
+            if (np.isfinite(limits.state_lower[i]) or np.isfinite(limits.state_upper[i])) and name not in first.output_names
+        ]
+    figure = Figure(figsize=(9, 3 + 1.8 * (1 + len(bounded))))
+    axes = np.atleast_1d(figure.subplots(2 + len(bounded), 1, sharex=True))
+    top, bottom = axes[0], axes[1]
     top.plot(first.time, first.reference[:, 0], "k--", linewidth=1, label="reference")
     for episode in episodes:
         name = label(episode.metadata["controller"])
         top.plot(episode.time, episode.output[:, 0], linewidth=1.2, label=name)
         bottom.step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=name)
+        for ax, i in zip(axes[2:], bounded):
+            ax.plot(episode.time, episode.state[:, i], linewidth=1)
+    if limits is not None:
+        if first.output_names[0] in limits.state_names:
+            i = limits.state_names.index(first.output_names[0])
+            _bounds(top, limits.state_lower[i], limits.state_upper[i])
+        _bounds(bottom, limits.input_lower[0], limits.input_upper[0])
+        for ax, i in zip(axes[2:], bounded):
+            _bounds(ax, limits.state_lower[i], limits.state_upper[i])
+            ax.set_ylabel(limits.state_names[i])
     top.set_ylabel(first.output_names[0])
     bottom.set_ylabel("input")
-    bottom.set_xlabel("time [s]")
+    axes[-1].set_xlabel("time [s]")
     top.legend(fontsize="small")
     figure.suptitle(title)
     figure.tight_layout()

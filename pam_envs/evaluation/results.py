@@ -27,6 +27,7 @@ __all__ = [
     "PartialLog",
     "csv_text",
     "format_mismatch_table",
+    "format_constraint_table",
     "format_table",
     "prepare_folder",
     "run_metadata",
@@ -223,6 +224,51 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
             f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}"
         )
     return "\n".join(lines)
+
+
+def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
+    """Per constraint, the violating-step % and peak excess of every cell, as a Markdown table (``constraints.md``).
+
+    Parameters
+    ----------
+    summary : sequence of mapping
+        :func:`summary_rows` output.
+    label : callable
+        Display name of a controller spec.
+
+    Returns
+    -------
+    str
+        One row per env, scenario and controller; per constraint its mean violating-step % with the 95 %
+        bootstrap interval and its largest mean peak excess; an env without a constraint shows "-".
+    """
+    index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
+    order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
+    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    constraints = sorted({r["metric"].rsplit(".", 1)[0] for r in summary if r["metric"].endswith(".violation_fraction")})
+    header = ["env", "scenario", "controller", "n", "NRMSE % [95 % CI]"]
+    for name in constraints:
+        header += [f"{name}: violating steps % [95 % CI]", f"{name}: mean peak excess"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for env_id, scenario, controller in keys:
+        nrmse = index[(env_id, scenario, controller, "nrmse_pct")]
+        cells = [
+            env_id,
+            scenario,
+            label(controller),
+            str(nrmse["n"]),
+            f"{nrmse['mean']:.2f} [{nrmse['ci_low']:.2f}, {nrmse['ci_high']:.2f}]",
+        ]
+        for name in constraints:
+            fraction = index.get((env_id, scenario, controller, f"{name}.violation_fraction"))
+            peak = index.get((env_id, scenario, controller, f"{name}.peak"))
+            if fraction is None or peak is None:
+                cells += ["-", "-"]
+                continue
+            cells.append(f"{100 * fraction['mean']:.2f} [{100 * fraction['ci_low']:.2f}, {100 * fraction['ci_high']:.2f}]")
+            cells.append(f"{peak['mean']:.3g}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def format_mismatch_table(

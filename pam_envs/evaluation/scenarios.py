@@ -12,27 +12,30 @@ from pam_envs.signals import REFERENCES, make_reference
 __all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "scenario"]
 
 _MUSCLE_STRESS = (
-    (1.0, 0.0, 1.0, 0.0, 1.0, 0.5),
+    (0.985, 0.015, 0.985, 0.015, 0.985, 0.5),
     (0.5, -0.5, 1.5, -0.5, 1.5, 0.5),
-    {"contraction": (0.003, 0.057)},
+    {"contraction": (0.003, 0.057), "pressure": (0.0, 5.0)},
+    (0.015, 0.25),
 )
-STRESS: dict[str, tuple[tuple[float, ...], tuple[float, ...], dict[str, tuple[float, float]]]] = {
-    # Full swings to the speed range's ends, load steps of +-160 N m: the 96 A current bound binds on every swing.
-    "DCMotor-v0": ((1.0, 0.0, 0.95, 0.05, 1.0, 0.5), (0.5, 0.1, 0.9, 0.1, 0.9, 0.5), {}),
-    # Holds at the ends of the 5-55 mm range inside a 3-57 mm range of motion (a therapist's limit), while
-    # +-100 N (twice the random range: a limb pushing or pulling) push toward those limits, and resist
-    # where the 6 bar pressure limit is near.
+STRESS: dict[str, tuple[tuple[float, ...], tuple[float, ...], dict[str, tuple[float, float]], tuple[float, float]]] = {
+    # Swings across the speed range, load steps of 120-200 N m either way: the 96 A current bound binds on every swing.
+    "DCMotor-v0": ((0.95, 0.05, 0.95, 0.05, 0.95, 0.5), (0.5, 0.1, 0.9, 0.1, 0.9, 0.5), {}, (0.05, 0.1)),
+    # Holds within 1.5 mm of the ends of the 5-55 mm range inside a 3-57 mm range of motion (a therapist's limit), while
+    # 75-125 N (beyond the random range: a limb pushing or pulling) push toward those limits, and resist where
+    # the pressure is highest, under a 5 bar limit (a patient-safe force, below the regulator's 6 bar): holding
+    # 55 mm against 100 N takes about 5.5 bar, so the pressure bound binds and tracking must give way.
     "PAM-v0": _MUSCLE_STRESS,
     "PAMNonlinear-v0": _MUSCLE_STRESS,
 }
 """The ``"stress"`` scenario per env: reference levels as fractions of the reference range, each held a sixth of
 the episode; disturbance levels as fractions of the disturbance range (0.5 is none; beyond [0, 1] is beyond
-the random range), changing half-way through each hold; and limit overrides. Another env gets the motor's."""
+the random range), changing half-way through each hold; limit overrides; and the jitter of the reference's
+and the disturbance's levels (each seed draws its own levels within it). Another env gets the motor's."""
 
 
 def _stress(env_id: str, part: int) -> ReferenceGenerator:
-    levels = STRESS.get(env_id, STRESS["DCMotor-v0"])[part]
-    return Steps(levels=levels, relative=True, phase=0.5 * part)  # type: ignore[arg-type]
+    stress = STRESS.get(env_id, STRESS["DCMotor-v0"])
+    return Steps(levels=stress[part], relative=True, phase=0.5 * part, jitter=stress[3][part])
 
 
 def _stress_limits(env_id: str) -> dict[str, tuple[float, float]]:
@@ -73,7 +76,10 @@ class Scenario:
 
 
 SCENARIOS: dict[str, Scenario] = {
-    **{name: Scenario(name, partial(_signal, name), step_metrics=name == "step", hold_metrics=name == "steps") for name in REFERENCES},
+    **{
+        name: Scenario(name, partial(_signal, name), step_metrics=name == "step", hold_metrics=name == "steps")
+        for name in REFERENCES
+    },
     # Bounds bind on every env (STRESS): full swings with load steps that push either way.
     "stress": Scenario("stress", partial(_stress, part=0), partial(_stress, part=1), hold_metrics=True, limits=_stress_limits),
 }
