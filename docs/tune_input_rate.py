@@ -12,19 +12,17 @@ least weighted one (no weight for MPC, 0.001 for Koopman MPC, which needs one). 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # run from anywhere in a checkout
-
 import pam_envs  # noqa: F401  (registers the envs)
 from controllers import KoopmanMPCPolicy, MPCPolicy
 from controllers.registry import koopman_model_path
 from pam_envs.evaluation import rollout, score
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SEEDS = range(100, 105)
 TOLERANCE = 1.20  # NRMSE may grow by 20 %

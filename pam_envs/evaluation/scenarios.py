@@ -9,17 +9,40 @@ from functools import partial
 from pam_envs.references import ReferenceGenerator, Steps
 from pam_envs.signals import REFERENCES, make_reference
 
-__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "scenario"]
+__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "StressCase", "scenario"]
 
-_MUSCLE_STRESS = (
-    (0.985, 0.015, 0.985, 0.015, 0.985, 0.5),
-    (0.5, -0.5, 1.5, -0.5, 1.5, 0.5),
-    {"contraction": (0.003, 0.057), "pressure": (0.0, 5.0)},
-    (0.015, 0.25),
+@dataclass(frozen=True)
+class StressCase:
+    """One env's ``"stress"`` scenario (:data:`STRESS`).
+
+    Parameters
+    ----------
+    reference : tuple of float
+        Reference levels as fractions of the reference range, each held a sixth of the episode.
+    disturbance : tuple of float
+        Disturbance levels as fractions of the disturbance range (0.5 is none; beyond [0, 1] is
+        beyond the random range), changing half-way through each hold.
+    limits : dict
+        Limit overrides (as ``gym.make(limits=...)`` takes them).
+    jitter : (float, float)
+        How far each seed moves the reference's and the disturbance's levels (fractions of their ranges).
+    """
+
+    reference: tuple[float, ...]
+    disturbance: tuple[float, ...]
+    limits: dict[str, tuple[float, float]]
+    jitter: tuple[float, float]
+
+
+_MUSCLE_STRESS = StressCase(
+    reference=(0.985, 0.015, 0.985, 0.015, 0.985, 0.5),
+    disturbance=(0.5, -0.5, 1.5, -0.5, 1.5, 0.5),
+    limits={"contraction": (0.003, 0.057), "pressure": (0.0, 5.0)},
+    jitter=(0.015, 0.25),
 )
-STRESS: dict[str, tuple[tuple[float, ...], tuple[float, ...], dict[str, tuple[float, float]], tuple[float, float]]] = {
+STRESS: dict[str, StressCase] = {
     # Swings across the speed range, load steps of 120-200 N m either way: the 96 A current bound binds on every swing.
-    "DCMotor-v0": ((0.95, 0.05, 0.95, 0.05, 0.95, 0.5), (0.5, 0.1, 0.9, 0.1, 0.9, 0.5), {}, (0.05, 0.1)),
+    "DCMotor-v0": StressCase((0.95, 0.05, 0.95, 0.05, 0.95, 0.5), (0.5, 0.1, 0.9, 0.1, 0.9, 0.5), {}, (0.05, 0.1)),
     # Holds within 1.5 mm of the ends of the 5-55 mm range inside a 3-57 mm range of motion (a therapist's limit), while
     # 75-125 N (beyond the random range: a limb pushing or pulling) push toward those limits, and resist where
     # the pressure is highest, under a 5 bar limit (a patient-safe force, below the regulator's 6 bar): holding
@@ -27,19 +50,17 @@ STRESS: dict[str, tuple[tuple[float, ...], tuple[float, ...], dict[str, tuple[fl
     "PAM-v0": _MUSCLE_STRESS,
     "PAMNonlinear-v0": _MUSCLE_STRESS,
 }
-"""The ``"stress"`` scenario per env: reference levels as fractions of the reference range, each held a sixth of
-the episode; disturbance levels as fractions of the disturbance range (0.5 is none; beyond [0, 1] is beyond
-the random range), changing half-way through each hold; limit overrides; and the jitter of the reference's
-and the disturbance's levels (each seed draws its own levels within it). Another env gets the motor's."""
+"""The ``"stress"`` scenario per env; another env gets the motor's."""
 
 
 def _stress(env_id: str, part: int) -> ReferenceGenerator:
     stress = STRESS.get(env_id, STRESS["DCMotor-v0"])
-    return Steps(levels=stress[part], relative=True, phase=0.5 * part, jitter=stress[3][part])
+    levels = stress.disturbance if part else stress.reference
+    return Steps(levels=levels, relative=True, phase=0.5 * part, jitter=stress.jitter[part])
 
 
 def _stress_limits(env_id: str) -> dict[str, tuple[float, float]]:
-    return STRESS.get(env_id, STRESS["DCMotor-v0"])[2]
+    return STRESS.get(env_id, STRESS["DCMotor-v0"]).limits
 
 
 def _signal(name: str, env_id: str) -> ReferenceGenerator:
