@@ -118,7 +118,7 @@ class DisturbanceEstimator:
     measurement_noise : array_like, optional
         Covariance of ``v``; ``1e-2`` per measurement for ``"output"`` (the
         disturbance is told from the state by time alone) and ``1e-8`` for
-        ``"input"`` and ``"load"``, whose measurements here are exact states.
+        ``"input"`` and ``"load"``, whose measurements here are exact (noise-free envs).
 
     Attributes
     ----------
@@ -487,9 +487,8 @@ def make_observer(
         False or None: no observer (unless the observation holds only the
         outputs, which needs one); True: a :class:`DisturbanceEstimator` on
         ``default_model``; a model name (``"output"``, ``"input"``, ``"load"``):
-        an estimator on that model; an estimator: that one. An ``"input"`` or
-        ``"load"`` estimator built here measures every state when the env
-        observes them (so the estimated state is the measured one), else the outputs.
+        an estimator on that model; an estimator: that one. An estimator built
+        here measures the plant's outputs (pass an estimator to measure states).
     default_model : {"output", "input", "load"}
         The model of ``offset_free=True`` (the preset's ``tuning.disturbance_model``).
 
@@ -513,8 +512,10 @@ def make_observer(
         model = default_model if offset_free is None or isinstance(offset_free, bool) else offset_free
         if model not in DISTURBANCE_MODELS:
             raise ValueError(f"unknown disturbance model {model!r}; valid models are {list(DISTURBANCE_MODELS)}")
-        measured = None if outputs_only or model == "output" else plant.state_names
-        estimator = DisturbanceEstimator(plant, model, measured=measured)  # type: ignore[arg-type]
+        # The outputs, whatever the model: as many measurements as disturbances, the square case that
+        # is offset-free under any model error (more measurements than disturbances leave innovations the
+        # disturbance cannot explain; on the motor, an inductance error then makes the load estimate chatter).
+        estimator = DisturbanceEstimator(plant, model)  # type: ignore[arg-type]
     else:
         raise TypeError(f"`offset_free` must be a bool, a disturbance model name or a DisturbanceEstimator, got {type(offset_free).__name__}")
     return StateObserver(estimator, plant, observation_layout)

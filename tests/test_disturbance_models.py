@@ -16,7 +16,7 @@ from controllers import MPCPolicy, make_policy
 from controllers.estimation import DISTURBANCE_MODELS, DisturbanceEstimator, make_observer
 from controllers.mpc import MPCSettings
 from pam_envs import PAMNonlinearParams, PAMParams
-from pam_envs.evaluation import hold_errors, rollout
+from pam_envs.evaluation import hold_errors, rollout, score
 from pam_envs.plant import LinearPlant
 
 CASES = [("DCMotor-v0", "output"), ("DCMotor-v0", "input"), ("DCMotor-v0", "load"), ("PAM-v0", "input"), ("PAM-v0", "load")]
@@ -174,3 +174,18 @@ def test_every_offset_free_mpc_ends_held_muscle_levels_on_the_step(env_id, facto
         assert holds["holds"] >= 4 and holds["hold_error_pct"] <= 0.5, (spec, holds)
         for name, excess in episode.violations.items():
             assert excess.max() <= 1e-6 * episode.violation_scale[name], (spec, name, excess.max())
+
+
+@pytest.mark.parametrize(("name", "factor"), [("inductance", 0.7), ("resistance", 0.7), ("inductance", 1.3)])
+def test_the_default_load_estimate_stays_calm_under_an_electrical_model_error(name, factor):
+    # Measuring current and speed with one load disturbance leaves current innovations the load cannot explain:
+    # with the inductance 30 % off that loop chattered at 1e5 V/s and broke the current bound on 15-28 % of steps.
+    from pam_envs import DCMotorParams
+
+    params = DCMotorParams()
+    simulated = dataclasses.replace(params, **{name: factor * getattr(params, name)})
+    env = gym.make("DCMotor-v0", reference="emg", simulated_params=simulated)
+    plain, offset_free = (score(rollout(env, make_policy(spec, env), seed=0)) for spec in ("mpc", "mpc-of"))
+    assert offset_free["current.violating_steps"] == 0
+    assert offset_free["mean_abs_input_rate"] < 1.5 * plain["mean_abs_input_rate"]
+    assert offset_free["nrmse_pct"] < 1.2 * plain["nrmse_pct"]

@@ -14,6 +14,9 @@ It is regenerated only when a change means to move these numbers
   every mpc-of / lqr-of row and the muscles' MPC, adaptive and scheduled
   MPC rows moved; LQR, PID and the agents stayed exact and Koopman MPC
   within 6.5e-8 relative (checked against the previous file before it was replaced).
+  Then, in the same issue, the offset-free estimators measure the plant's
+  outputs instead of every state (robust to electrical model errors on the
+  motor): only the mpc-of and lqr-of rows moved.
 """
 
 import csv
