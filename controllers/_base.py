@@ -265,7 +265,9 @@ class LinearPolicy(ABC):
         ndarray, shape (nx + nu + P ny + nd, observation size)
             For controllers affine in the observation (LQR, MPC's QP vectors); ``d`` only with an observer.
         """
-        parts = [self._state, self._u_prev, self._reference] + ([self.inner_layout["disturbance"]] if self.observer is not None else [])
+        parts = [self._state, self._u_prev, self._reference] + (
+            [self.inner_layout["disturbance"]] if self.observer is not None else []
+        )
         picks = np.concatenate([np.arange(self._internal_size)[part] for part in parts])
         return np.eye(self._internal_size)[picks]
 

@@ -46,7 +46,9 @@ Predictor = Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float
 """``predict(x, u, d) -> x+``: a one-step model in absolute units, for an estimator whose model changes (adaptive MPC)."""
 
 
-def disturbance_targets(plant: LinearPlant, g: NDArray[np.float64], h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def disturbance_targets(
+    plant: LinearPlant, g: NDArray[np.float64], h: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """How a constant disturbance moves the steady-state targets: ``xs += Xd d``, ``us += Ud d``.
 
     Solves ``[[Ad - I, Bd], [C, D]] [Xd; Ud] = [-G; -H]``: the equilibrium
@@ -173,7 +175,9 @@ class DisturbanceEstimator:
             self.disturbance_names = tuple(f"input disturbance on {name}" for name in plant.input_names)
         else:
             if plant.n_disturbances == 0:
-                raise ValueError("the 'load' disturbance model needs a plant with a disturbance input (E); use 'input' or 'output'")
+                raise ValueError(
+                    "the 'load' disturbance model needs a plant with a disturbance input (E); use 'input' or 'output'"
+                )
             g, h = plant.ed, np.zeros((nm, plant.n_disturbances))
             self.disturbance_names = tuple(plant.disturbance_names)
         nd = g.shape[1]
@@ -195,7 +199,10 @@ class DisturbanceEstimator:
             default_process if process_noise is None else process_noise, "process_noise", nx + nd, positive_definite=False
         )
         self.measurement_noise = weight_matrix(
-            default_measurement if measurement_noise is None else measurement_noise, "measurement_noise", nm, positive_definite=True
+            default_measurement if measurement_noise is None else measurement_noise,
+            "measurement_noise",
+            nm,
+            positive_definite=True,
         )
         # Prior (predicted) error covariance P and gain L = P C' (C P C' + R)^-1.
         # The filter Riccati equation is the control one on the transposed system.
@@ -252,7 +259,9 @@ class DisturbanceEstimator:
         """
         return self._measure @ np.asarray(x, dtype=np.float64)
 
-    def predict(self, estimate: NDArray[np.float64], u_prev: ArrayLike, predictor: Predictor | None = None) -> NDArray[np.float64]:
+    def predict(
+        self, estimate: NDArray[np.float64], u_prev: ArrayLike, predictor: Predictor | None = None
+    ) -> NDArray[np.float64]:
         """The prior: the estimate one step on, under the applied input.
 
         Parameters
@@ -277,7 +286,9 @@ class DisturbanceEstimator:
             x_next = np.asarray(predictor(x, u, d), dtype=np.float64)
         return np.concatenate([x_next, d])
 
-    def update(self, estimate: NDArray[np.float64], u_prev: ArrayLike, y: ArrayLike, predictor: Predictor | None = None) -> NDArray[np.float64]:
+    def update(
+        self, estimate: NDArray[np.float64], u_prev: ArrayLike, y: ArrayLike, predictor: Predictor | None = None
+    ) -> NDArray[np.float64]:
         """One filter step: predict with the applied input, correct with the measurement.
 
         Parameters
@@ -393,7 +404,9 @@ class StateObserver:
             )
         missing = [name for name in outputs if name not in estimator.measured]
         if estimator.model == "output" and missing and tuple(estimator.measured) != outputs:
-            raise ValueError(f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}")
+            raise ValueError(
+                f"offset-free tracking needs the outputs {missing} among the measured quantities {list(estimator.measured)}"
+            )
         self.g, self.h = estimator.g, estimator.output_effect(outputs)
         self._plant = plant
         self._measured = observation_layout["output" if self.outputs_only else "state"]
@@ -517,7 +530,9 @@ def make_observer(
         # disturbance cannot explain; on the motor, an inductance error then makes the load estimate chatter).
         estimator = DisturbanceEstimator(plant, model)  # type: ignore[arg-type]
     else:
-        raise TypeError(f"`offset_free` must be a bool, a disturbance model name or a DisturbanceEstimator, got {type(offset_free).__name__}")
+        raise TypeError(
+            f"`offset_free` must be a bool, a disturbance model name or a DisturbanceEstimator, got {type(offset_free).__name__}"
+        )
     return StateObserver(estimator, plant, observation_layout)
 
 

@@ -139,7 +139,9 @@ def has_nonlinear_model(env: gym.Env) -> bool:
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
     spec, model = _split(spec)
     if model is not None and (not spec.endswith("-of") or model not in DISTURBANCE_MODELS or spec.startswith("koopman")):
-        raise ValueError(f"unknown controller {spec}:{model}; a disturbance model follows an offset-free name (mpc-of:output), one of {list(DISTURBANCE_MODELS)}")
+        raise ValueError(
+            f"unknown controller {spec}:{model}; a disturbance model follows an offset-free name (mpc-of:output), one of {list(DISTURBANCE_MODELS)}"
+        )
     if spec.removesuffix("-of") in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
         raise ValueError(f"{spec} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {spec})")
     if spec.removesuffix("-of") == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
@@ -253,8 +255,12 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
         return ScheduledMPCPolicy.from_env(env, offset_free=offset_free)
     if base == "koopman-mpc":
         if model is not None:
-            raise ValueError(f"{spec}: Koopman MPC estimates a lifted disturbance and takes no disturbance model; use koopman-mpc-of")
-        return KoopmanMPCPolicy.from_env(env, koopman_model_path(env.spec.id if env.spec else "", root), offset_free=bool(offset_free))
+            raise ValueError(
+                f"{spec}: Koopman MPC estimates a lifted disturbance and takes no disturbance model; use koopman-mpc-of"
+            )
+        return KoopmanMPCPolicy.from_env(
+            env, koopman_model_path(env.spec.id if env.spec else "", root), offset_free=bool(offset_free)
+        )
     if spec.startswith("sb3:"):
         return SB3Policy.load(spec.removeprefix("sb3:"))
     raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")

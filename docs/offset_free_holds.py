@@ -29,7 +29,16 @@ MUSCLES = {
     "PAMNonlinear-v0": (
         PAMNonlinearParams(),
         "spring",
-        ["mpc", "mpc-of", "adaptive-mpc", "adaptive-mpc-of", "scheduled-mpc", "scheduled-mpc-of", "koopman-mpc", "koopman-mpc-of"],
+        [
+            "mpc",
+            "mpc-of",
+            "adaptive-mpc",
+            "adaptive-mpc-of",
+            "scheduled-mpc",
+            "scheduled-mpc-of",
+            "koopman-mpc",
+            "koopman-mpc-of",
+        ],
     ),
 }
 

@@ -504,7 +504,9 @@ class Weights:
         if self.input_rate is not None and not (
             len(self.input_rate) == len(self.input) and all(np.isfinite(v) and v >= 0 for v in self.input_rate)
         ):
-            raise ValueError(f"Weights.input_rate must be one finite weight >= 0 per input ({len(self.input)}), got {self.input_rate}")
+            raise ValueError(
+                f"Weights.input_rate must be one finite weight >= 0 per input ({len(self.input)}), got {self.input_rate}"
+            )
 
 
 @dataclass(frozen=True)

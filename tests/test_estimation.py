@@ -81,7 +81,8 @@ def test_bad_estimator_settings_raise_saying_so():
     with pytest.raises(ValueError, match=r"`measurement_noise` must be positive definite"):
         DisturbanceEstimator(plant, measurement_noise=0.0)
     with pytest.raises(
-        ValueError, match=r"measuring \['pressure'\] cannot see part of the state \(the state \+ disturbance model has rank 2 of 4\)"
+        ValueError,
+        match=r"measuring \['pressure'\] cannot see part of the state \(the state \+ disturbance model has rank 2 of 4\)",
     ):
         DisturbanceEstimator(plant, measured=["pressure"])
     with pytest.raises(ValueError, match=r"unknown measured state\(s\) \['angle'\]"):

@@ -65,7 +65,10 @@ def test_workers_give_the_same_rows(tmp_path):
 @pytest.mark.parametrize(
     "arguments, message",
     [
-        (["--controllers", "lqr", "nmpc"], r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', .*'koopman-mpc-of'\] or sb3:PATH"),
+        (
+            ["--controllers", "lqr", "nmpc"],
+            r"unknown controller 'nmpc'; valid are \['lqr', 'mpc', 'pid', 'mpc-of', .*'koopman-mpc-of'\] or sb3:PATH",
+        ),
         (
             ["--controllers", "mpc-of:wind"],
             r"unknown controller mpc-of:wind; a disturbance model follows an offset-free name \(mpc-of:output\), one of \['output', 'input', 'load'\]",

@@ -27,7 +27,9 @@ def test_every_name_is_a_signal_of_the_env_and_a_scenario_of_the_evaluator():
     from pam_envs.evaluation import SCENARIOS
 
     assert set(REFERENCES) == {"step", "steps", "sine", "random", "emg", "emg-file"}
-    assert set(SCENARIOS) == {*REFERENCES, "stress"}, "one registry: the evaluator's scenarios are the envs' signal names, and the stress test"
+    assert set(SCENARIOS) == {*REFERENCES, "stress"}, (
+        "one registry: the evaluator's scenarios are the envs' signal names, and the stress test"
+    )
     assert isinstance(make_reference("emg-file"), EMGReference) and make_reference("emg-file").source != "simulated"
 
 

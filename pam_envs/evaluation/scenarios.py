@@ -11,6 +11,7 @@ from pam_envs.signals import REFERENCES, make_reference
 
 __all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "StressCase", "scenario"]
 
+
 @dataclass(frozen=True)
 class StressCase:
     """One env's ``"stress"`` scenario (:data:`STRESS`).
