@@ -193,6 +193,16 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
     return out
 
 
+def _cells(
+    summary: Sequence[Mapping[str, Any]],
+) -> tuple[dict[tuple[str, str, str, str], Mapping[str, Any]], list[tuple[str, str, str]]]:
+    """The summary indexed by (env, scenario, controller, metric), and its cells in table order (scenarios as listed)."""
+    index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
+    order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
+    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    return index, keys
+
+
 def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
     """The evaluator's table: NRMSE [95 % CI], worst violating fraction, predict time and fallbacks per cell.
 
@@ -208,9 +218,7 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
     str
         The table, one line per env, scenario and controller.
     """
-    index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
-    order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
-    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    index, keys = _cells(summary)
     header = f"{'env':12s} {'scenario':9s} {'controller':28s} {'NRMSE % [95% CI]':>24s} {'violating steps %':>18s} {'predict us':>11s} {'fallbacks %':>11s}"
     lines = [header, "-" * len(header)]
     for env_id, scenario, controller in keys:
@@ -242,9 +250,7 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
         One row per env, scenario and controller; per constraint its mean violating-step % with the 95 %
         bootstrap interval and its largest mean peak excess; an env without a constraint shows "-".
     """
-    index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
-    order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
-    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    index, keys = _cells(summary)
     constraints = sorted({r["metric"].rsplit(".", 1)[0] for r in summary if r["metric"].endswith(".violation_fraction")})
     header = ["env", "scenario", "controller", "n", "NRMSE % [95 % CI]"]
     for name in constraints:
