@@ -189,3 +189,20 @@ def test_the_default_load_estimate_stays_calm_under_an_electrical_model_error(na
     assert offset_free["current.violating_steps"] == 0
     assert offset_free["mean_abs_input_rate"] < 1.5 * plain["mean_abs_input_rate"]
     assert offset_free["nrmse_pct"] < 1.2 * plain["nrmse_pct"]
+
+
+def test_a_disturbance_no_input_can_cancel_is_refused_with_the_target_equations():
+    from controllers.estimation import disturbance_targets
+
+    # Two measured outputs, one input: an offset on each output cannot both be cancelled at steady state.
+    plant = LinearPlant(
+        a=[[-1.0, 0.0], [0.0, -2.0]], b=[[1.0], [1.0]], c=np.eye(2), d=np.zeros((2, 1)), dt=0.01,
+        state_names=["a", "b"], input_names=["u"], output_names=["a", "b"],
+        state_units=["-", "-"], input_units=["-"], output_units=["-", "-"],
+    )  # fmt: skip
+    estimator = DisturbanceEstimator(plant, "output")
+    with pytest.raises(ValueError, match=r"no steady state holds the outputs \['a', 'b'\] against this disturbance model"):
+        disturbance_targets(plant, estimator.g, estimator.h)
+    # An input disturbance on the double integrator is square: its targets exist.
+    xd, ud = disturbance_targets(double_integrator(), double_integrator().bd, np.zeros((1, 1)))
+    np.testing.assert_allclose(ud, [[-1.0]], atol=1e-12)  # an input offset is cancelled by the opposite input
