@@ -1,7 +1,7 @@
 """Controllers with Stable-Baselines3's ``predict()``: LQR, the MPC family (OSQP or DAQP), PID, and trained SB3 agents.
 
 :func:`make_policy` (``controllers.registry``) builds any of them from a
-spec string (``"mpc"``, ``"lqr-of"``, ``"sb3:PATH"``, ...): the policy
+spec string (``"mpc"``, ``"lqr-of"``, ``"sb3:PATH"``, ``"filtered:pid"``, ...): the policy
 factory the evaluator takes.
 """
 
@@ -9,7 +9,16 @@ from controllers._base import LinearPolicy, SolveInfo
 from controllers.estimation import DisturbanceEstimator
 from controllers.identification import KoopmanModel
 from controllers.lqr import LQRPolicy, dlqr
-from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, MPCSettings, MPCSolveError, ScheduledMPCPolicy
+from controllers.mpc import (
+    AdaptiveMPCPolicy,
+    FilterSettings,
+    KoopmanMPCPolicy,
+    MPCPolicy,
+    MPCSettings,
+    MPCSolveError,
+    SafetyFilter,
+    ScheduledMPCPolicy,
+)
 from controllers.pid import PIDPolicy, simc_gains
 from controllers.registry import CONTROLLERS, display_name, make_policy
 from controllers.sb3 import SB3Policy
@@ -18,6 +27,7 @@ __all__ = [
     "CONTROLLERS",
     "AdaptiveMPCPolicy",
     "DisturbanceEstimator",
+    "FilterSettings",
     "KoopmanMPCPolicy",
     "KoopmanModel",
     "LQRPolicy",
@@ -27,6 +37,7 @@ __all__ = [
     "MPCSolveError",
     "PIDPolicy",
     "SB3Policy",
+    "SafetyFilter",
     "ScheduledMPCPolicy",
     "SolveInfo",
     "display_name",

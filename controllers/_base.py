@@ -42,6 +42,10 @@ class SolveInfo(TypedDict):
         Which fallback answered (``"soft"``, ``"shifted"``, ``"lqr"``, ...); None when the primary method did.
     blend : dict of int to float, optional
         Gain-scheduled MPC: the weight of each design that acted.
+    intervened : bool, optional
+        Safety filter: whether it changed the policy's action.
+    change : float, optional
+        Safety filter: the largest change of the action (normalized units).
     """
 
     solve_time: float
@@ -49,6 +53,8 @@ class SolveInfo(TypedDict):
     iterations: int
     fallback: str | None
     blend: NotRequired[dict[int, float]]
+    intervened: NotRequired[bool]
+    change: NotRequired[float]
 
 
 def env_core(env: EnvLike) -> Any:

@@ -4,7 +4,10 @@ A spec is a name of :data:`CONTROLLERS` or ``"sb3:PATH"`` (a ``model.zip``
 written by ``train.py``, or any SB3 zip). ``-of`` means offset-free (a
 Kalman estimate of the state and of a constant disturbance, on the preset's
 disturbance model; ``"mpc-of:output"`` names another of
-``controllers.estimation.DISTURBANCE_MODELS``). Agents and
+``controllers.estimation.DISTURBANCE_MODELS``). ``"filtered:<spec>"`` puts
+any of them behind the predictive safety filter
+(:class:`~controllers.mpc.safety.SafetyFilter`, offset-free on the preset's
+disturbance model). Agents and
 fitted models live beside the code, under a root folder: ``agents/<env>/*/``
 and ``models/<env>/koopman.npz``.
 """
@@ -22,6 +25,7 @@ import gymnasium as gym
 from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
+from controllers.mpc.safety import SafetyFilter
 from controllers.pid import PIDPolicy
 from controllers.sb3 import SB3Policy
 
@@ -31,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CONTROLLERS",
     "DEFAULT_CONTROLLERS",
+    "FILTERED",
     "NONLINEAR_CONTROLLERS",
     "controllers_for",
     "display_name",
@@ -114,8 +119,11 @@ def display_name(spec: str) -> str:
     Returns
     -------
     str
-        The spec itself, or for an agent ``sb3:<run folder>`` (``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``).
+        The spec itself, or for an agent ``sb3:<run folder>`` (``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``),
+        behind ``filtered:`` when filtered.
     """
+    if spec.startswith(FILTERED):
+        return FILTERED + display_name(spec.removeprefix(FILTERED))
     if not spec.startswith("sb3:"):
         return spec
     path = Path(spec.removeprefix("sb3:"))
@@ -136,7 +144,17 @@ def has_nonlinear_model(env: gym.Env) -> bool:
     return hasattr(getattr(env.unwrapped, "params", None), "linearize")
 
 
+FILTERED = "filtered:"
+"""The prefix that puts a controller behind the safety filter."""
+
+
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
+    if spec.startswith(FILTERED):
+        inner = spec.removeprefix(FILTERED)
+        if not inner or inner.startswith(FILTERED):
+            raise ValueError(f"{spec!r}: filtered: wraps one controller spec (filtered:pid, filtered:sb3:PATH), not {inner!r}")
+        _check(inner, env_id, nonlinear, preview, root)
+        return
     spec, model = _split(spec)
     if model is not None and (not spec.endswith("-of") or model not in DISTURBANCE_MODELS or spec.startswith("koopman")):
         raise ValueError(
@@ -222,7 +240,7 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     ----------
     spec : str
         A name of :data:`CONTROLLERS` (an offset-free one optionally with a
-        disturbance model: ``"mpc-of:output"``) or ``"sb3:PATH"``.
+        disturbance model: ``"mpc-of:output"``), ``"sb3:PATH"``, or either behind ``"filtered:"``.
     env : gymnasium.Env
         The env it will control.
     root : str or Path
@@ -239,6 +257,8 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     FileNotFoundError
         For a missing agent or model file.
     """
+    if spec.startswith(FILTERED):
+        return SafetyFilter.from_env(env, make_policy(spec.removeprefix(FILTERED), env, root=root), offset_free=True)
     name, model = _split(spec)
     base, offset_free = name.removesuffix("-of"), (model or True) if name.endswith("-of") else False
     if name not in CONTROLLERS and not spec.startswith("sb3:"):

@@ -204,5 +204,5 @@ def test_a_disturbance_no_input_can_cancel_is_refused_with_the_target_equations(
     with pytest.raises(ValueError, match=r"no steady state holds the outputs \['a', 'b'\] against this disturbance model"):
         disturbance_targets(plant, estimator.g, estimator.h)
     # An input disturbance on the double integrator is square: its targets exist.
-    xd, ud = disturbance_targets(double_integrator(), double_integrator().bd, np.zeros((1, 1)))
+    _, ud = disturbance_targets(double_integrator(), double_integrator().bd, np.zeros((1, 1)))
     np.testing.assert_allclose(ud, [[-1.0]], atol=1e-12)  # an input offset is cancelled by the opposite input

@@ -1,0 +1,583 @@
+"""A predictive safety filter for any policy: :class:`SafetyFilter`, its settings, and its terminal set.
+
+Model predictive safety certification (Wabersich and Zeilinger, 2018/2021;
+safe-control-gym's MPSC) on the linear model, in normalized actions. Each step::
+
+    min  |u_0 - u_policy|_W^2 + delta sum_{j=1..N-1} |u_j - u_{j-1}|^2
+    s.t. x_{i+1} = Ad x_i + Bd u_i + G d,   u_min <= u_j <= u_max,   |u_j - u_{j-1}| <= rate dt,
+         x_min <= x_i <= x_max (i = 1..N),   (x_N - xs, xs) in O,   xs = (I - Ad)^-1 (Bd u_{N-1} + G d)
+
+The terminal set ``O`` holds the states from which *holding the last input*
+keeps every state bound forever, with that input's equilibrium ``xs`` at
+least ``margin`` of each bound's span inside the bounds: the maximal
+admissible set of the error ``e = x - xs`` under ``e+ = Ad e``, for every
+``xs``, computed once per model by Gilbert and Tan's finite determination
+(:func:`held_input_set`). Why this set and not the LQR invariant set of
+MPSC: both plants here are stable and track references across their whole
+range, and a set around one operating point would forbid most of it;
+holding an input is always possible, and from ``O`` it stays safe. It makes
+the filter recursively feasible on the nominal model: the last plan shifted
+by one step, its last input held once more, is feasible at the next step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import TYPE_CHECKING, Any, Literal, get_args
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linprog
+
+from controllers._base import LinearPolicy, SolveInfo, env_model
+from controllers.estimation import DisturbanceEstimator, StateObserver, disturbance_entry, make_observer, preset_disturbance_model
+from controllers.mpc.qp import QP, RowBuilder, disturbance_predictions, move_differences, prediction_matrices
+from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
+from controllers.weights import weight_matrix
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.type_aliases import PolicyPredictor
+
+    from controllers._base import EnvLike
+    from pam_envs.plant import Limits, LinearPlant
+
+__all__ = ["FilterSettings", "SafetyFilter", "held_input_set"]
+
+Solver = Literal["daqp", "osqp"]
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """How a :class:`SafetyFilter` plans and solves.
+
+    Parameters
+    ----------
+    horizon : int
+        N: the inputs planned before the last one is held (default 10, as MPC's p).
+    margin : float
+        How far inside its bounds the held input's equilibrium must lie, as
+        a fraction of each bound's span (0 < margin < 0.5; default 0.01). It
+        makes the terminal set finitely determined.
+    weight : array_like, optional
+        W on the first move's change (matrix or diagonal, normalized
+        actions); the identity if None.
+    regularization : float
+        delta: a small weight on the later moves, which makes the QP strictly
+        convex (DAQP needs it); it moves a safe action by at most about
+        ``2 delta`` of a normalized unit (default 1e-9).
+    tolerance : float
+        An action changed by less than this (normalized units) passes
+        unchanged and does not count as an intervention (default 1e-6).
+    solver : {"daqp", "osqp"}
+        DAQP by default: an active-set solution is exact, so the next
+        step's QP stays feasible; OSQP's ADMM tolerance can leave it
+        infeasible by that tolerance.
+    solver_settings : mapping
+        Passed to the solver.
+
+    Raises
+    ------
+    ValueError
+        For a value outside its range (the message names the field).
+    """
+
+    horizon: int = 10
+    margin: float = 0.01
+    weight: ArrayLike | None = None
+    regularization: float = 1e-9
+    tolerance: float = 1e-6
+    solver: Solver = "daqp"
+    solver_settings: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
+            raise ValueError(f"`horizon` must be an integer >= 1, got {self.horizon!r}")
+        if not (np.isfinite(self.margin) and 0 < self.margin < 0.5):
+            raise ValueError(f"`margin` must be in (0, 0.5) (a fraction of each bound's span), got {self.margin!r}")
+        for name in ("regularization", "tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"`{name}` must be a positive number, got {value!r}")
+        if self.solver not in get_args(Solver):
+            raise ValueError(f"`solver` must be one of {list(get_args(Solver))}, got {self.solver!r}")
+        object.__setattr__(self, "solver_settings", dict(self.solver_settings))
+
+
+def held_input_set(
+    ad: NDArray[np.float64],
+    bounded: NDArray[np.int_],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    margin: float,
+    max_steps: int = 20000,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The states from which holding an input keeps the bounds forever: rows ``F [e; xs] <= f``.
+
+    For an equilibrium ``xs`` (any, in deviations) and the error ``e = x - xs``,
+    holding the input gives ``x_j = xs + Ad^j e``. The set is
+    ``{(e, xs): lower <= C (xs + Ad^j e) <= upper for all j >= 0, C xs within margin}``
+    with ``C`` the bounded states: Gilbert and Tan's maximal output admissible
+    set, which is finitely determined when ``Ad`` is stable and the
+    equilibrium is kept strictly inside. The rows of step ``j`` are added
+    until all of them are implied by the earlier ones (one LP each, SciPy's
+    HiGHS); redundant rows are left out.
+
+    Parameters
+    ----------
+    ad : ndarray, shape (nx, nx)
+        The model's state matrix (stable).
+    bounded : ndarray of int
+        Indices of the bounded states.
+    lower, upper : ndarray, shape (len(bounded),)
+        Their bounds in deviations from the operating point (``+-inf`` where one side is open).
+    margin : float
+        The equilibrium's distance from each bound, as a fraction of the span.
+    max_steps : int
+        Give up after this many steps.
+
+    Returns
+    -------
+    f_matrix : ndarray, shape (rows, 2 nx)
+    f_vector : ndarray, shape (rows,)
+
+    Raises
+    ------
+    ValueError
+        If ``Ad`` is not stable, or the set is not determined within ``max_steps`` steps.
+    """
+    return _held_input_set(
+        ad.tobytes(), ad.shape[0], tuple(bounded.tolist()), lower.tobytes(), upper.tobytes(), margin, max_steps
+    )
+
+
+@lru_cache(maxsize=16)
+def _held_input_set(
+    ad_bytes: bytes, nx: int, bounded: tuple[int, ...], lower_bytes: bytes, upper_bytes: bytes, margin: float, max_steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    ad = np.frombuffer(ad_bytes).reshape(nx, nx)
+    lower, upper = np.frombuffer(lower_bytes), np.frombuffer(upper_bytes)
+    radius = float(np.abs(np.linalg.eigvals(ad)).max())
+    if radius >= 1.0:
+        raise ValueError(f"holding an input keeps the bounds only on a stable model; this one has spectral radius {radius:.6g}")
+    pick = np.eye(nx)[list(bounded)]
+    span = np.where(
+        np.isfinite(upper - lower), upper - lower, np.maximum(np.abs(np.where(np.isfinite(lower), lower, upper)), 1.0)
+    )
+
+    def step_rows(power: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # C (xs + Ad^j e) <= upper and -C (xs + Ad^j e) <= -lower, where finite.
+        block = np.hstack([pick @ power, pick])
+        rows, values = [], []
+        for sign, bound in ((1.0, upper), (-1.0, -lower)):
+            finite = np.isfinite(bound)
+            rows.append(sign * block[finite])
+            values.append(bound[finite])
+        return np.vstack(rows), np.concatenate(values)
+
+    # The equilibrium strictly inside: C xs within [lower + margin span, upper - margin span].
+    xs_block = np.hstack([np.zeros((len(bounded), nx)), pick])
+    inner_upper = np.where(np.isfinite(upper), upper - margin * span, np.inf)
+    inner_lower = np.where(np.isfinite(lower), lower + margin * span, -np.inf)
+    keep_rows = [xs_block[np.isfinite(inner_upper)], -xs_block[np.isfinite(inner_lower)]]
+    keep_values = [inner_upper[np.isfinite(inner_upper)], -inner_lower[np.isfinite(inner_lower)]]
+    first_rows, first_values = step_rows(np.eye(nx))
+    matrix, vector = np.vstack([*keep_rows, first_rows]), np.concatenate([*keep_values, first_values])
+    power = np.eye(nx)
+    for _ in range(max_steps):
+        power = ad @ power
+        candidates, bounds = step_rows(power)
+        new = []
+        for row, bound in zip(candidates, bounds):
+            result = linprog(-row, A_ub=matrix, b_ub=vector, bounds=(None, None), method="highs")
+            # Unbounded (status 3) or above the bound: this row cuts the set.
+            if result.status != 0 or -result.fun > bound + 1e-9 * max(1.0, abs(bound)):
+                new.append((row, bound))
+        if not new:
+            matrix.setflags(write=False)
+            vector.setflags(write=False)
+            return matrix, vector
+        matrix = np.vstack([matrix, [r for r, _ in new]])
+        vector = np.concatenate([vector, [b for _, b in new]])
+    raise ValueError(f"the held-input set was not determined within {max_steps} steps; raise `margin` (now {margin})")
+
+
+def build_filter_qp(
+    plant: LinearPlant,
+    limits: Limits,
+    settings: FilterSettings,
+    g: NDArray[np.float64] | None = None,
+    soft: bool = False,
+) -> QP:
+    """The safety filter's QP in normalized moves, affine in ``theta = [dx0, du_prev, v_policy, d]``.
+
+    ``v = (u - u_op) / half range`` per input: the policy's action in the
+    same units is ``v_policy``. With ``soft``, one slack (in units of each
+    row's bound span, shared by every state and terminal row) makes any
+    state feasible at the cost ``rho (s + s^2)``, ``rho`` = 1e6.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The model (stable).
+    limits : Limits
+        Input, rate and state bounds.
+    settings : FilterSettings
+    g : ndarray, shape (nx, nd), optional
+        Where an estimated constant disturbance enters the state.
+    soft : bool
+        Build the soft retry.
+
+    Returns
+    -------
+    QP
+    """
+    nx, nu, n = plant.n_states, plant.n_inputs, settings.horizon
+    ad, bd = plant.ad, plant.bd
+    g = np.zeros((nx, 0)) if g is None else g
+    nd = g.shape[1]
+    n_theta = nx + 2 * nu + nd
+    half = 0.5 * (limits.input_upper - limits.input_lower)
+    ds = np.diag(np.tile(half, n))
+    moves = n * nu
+    n_slack = 1 if soft else 0
+    n_var = moves + n_slack
+
+    # Cost: |v_0 - v_policy|_W^2 + delta sum |v_j - v_{j-1}|^2 (j >= 1), as 0.5 z'Hz + q'z.
+    weight = weight_matrix(np.eye(nu) if settings.weight is None else settings.weight, "weight", nu, positive_definite=True)
+    first = np.zeros((nu, moves))
+    first[:, :nu] = np.eye(nu)
+    later = (np.eye(moves) - np.eye(moves, k=-nu))[nu:]
+    hessian = np.zeros((n_var, n_var))
+    hessian[:moves, :moves] = 2.0 * (first.T @ weight @ first + settings.regularization * later.T @ later)
+    linear_map = np.zeros((n_var, n_theta))
+    linear_map[:moves, nx + nu : nx + 2 * nu] = -2.0 * first.T @ weight
+    linear0 = np.zeros(n_var)
+    if soft:
+        rho = 1e6
+        hessian[moves, moves] = 2.0 * rho
+        linear0[moves] = rho
+
+    rows = RowBuilder(n_var)
+    zero = np.zeros((n_var, n_theta))
+    v_low = np.tile((limits.input_lower - plant.u_op) / half, n)
+    v_high = np.tile((limits.input_upper - plant.u_op) / half, n)
+    rows.add(
+        np.eye(n_var),
+        np.concatenate([v_low, np.zeros(n_slack)]),
+        zero,
+        np.concatenate([v_high, np.full(n_slack, np.inf)]),
+        zero,
+    )
+
+    def theta(
+        dx0: NDArray[np.float64] | None = None,
+        du: NDArray[np.float64] | None = None,
+        dd: NDArray[np.float64] | None = None,
+        count: int = 0,
+    ) -> NDArray[np.float64]:
+        out = np.zeros((count, n_theta))
+        if dx0 is not None:
+            out[:, :nx] = dx0
+        if du is not None:
+            out[:, nx : nx + nu] = du
+        if dd is not None and nd:
+            out[:, nx + 2 * nu :] = dd
+        return out
+
+    # Rate bounds on the moves, the first against the previous input.
+    rated = np.flatnonzero(np.isfinite(limits.input_rate))
+    if rated.size:
+        difference, first_move = move_differences(n, nu)
+        picks = np.concatenate([np.arange(j, moves, nu) for j in rated])
+        step = np.tile(limits.input_rate * plant.dt, n)[picks]
+        matrix = np.zeros((picks.size, n_var))
+        matrix[:, :moves] = (difference @ ds)[picks]
+        offset = theta(du=first_move[picks], count=picks.size)
+        rows.add(matrix, -step, offset, step, offset)
+
+    # Predicted states x_1..x_N (deviations): X = phi dx0 + gamma ds v + psi d.
+    phi, gamma = prediction_matrices(ad, bd, n, n)
+    psi = disturbance_predictions(phi, g, n) if nd else np.zeros((n * nx, 0))
+    bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
+    lower = (limits.state_lower - plant.x_op)[bounded]
+    upper = (limits.state_upper - plant.x_op)[bounded]
+    span = np.where(
+        np.isfinite(upper - lower), upper - lower, np.maximum(np.abs(np.where(np.isfinite(lower), lower, upper)), 1.0)
+    )
+    # Rows r z <= b + (map) theta, each with its scale for the soft slack.
+    general: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = []
+    if bounded.size:
+        select = np.concatenate([i * nx + bounded for i in range(n)])
+        state_v, state_x0, state_d = (gamma @ ds)[select], phi[select], psi[select]
+        low, high = np.tile(lower, n), np.tile(upper, n)
+        for sign, bound in ((1.0, high), (-1.0, -low)):
+            finite = np.isfinite(bound)
+            general.append(
+                (
+                    sign * state_v[finite],
+                    bound[finite],
+                    -sign * theta(dx0=state_x0[finite], dd=state_d[finite], count=int(finite.sum())),
+                    np.tile(span, n)[finite],
+                )
+            )
+        # Terminal: (x_N - xs, xs) in the held-input set, xs = (I - Ad)^-1 (Bd ds_last v_{N-1} + G d).
+        f_matrix, f_vector = held_input_set(ad, bounded, lower, upper, settings.margin)
+        inverse = np.linalg.inv(np.eye(nx) - ad)
+        last = np.zeros((nu, moves))
+        last[:, -nu:] = np.diag(half)
+        xs_v, xs_d = inverse @ bd @ last, inverse @ g
+        x_n_v, x_n_x0, x_n_d = (gamma @ ds)[-nx:], phi[-nx:], psi[-nx:]
+        f_e, f_s = f_matrix[:, :nx], f_matrix[:, nx:]
+        # F_e (x_N - xs) + F_s xs = F_e x_N + (F_s - F_e) xs <= f.
+        row_v = f_e @ x_n_v + (f_s - f_e) @ xs_v
+        row_x0 = f_e @ x_n_x0
+        row_d = f_e @ x_n_d + (f_s - f_e) @ xs_d
+        x_scale = np.ones(nx)
+        x_scale[bounded] = span
+        scale = np.abs(f_matrix) @ np.concatenate([x_scale, x_scale])
+        general.append((row_v, f_vector, -theta(dx0=row_x0, dd=row_d, count=f_vector.size), np.maximum(scale, 1e-12)))
+    for matrix_v, bound, bound_map, scale in general:
+        matrix = np.zeros((bound.size, n_var))
+        matrix[:, :moves] = matrix_v
+        if soft:
+            matrix[:, moves] = -scale
+        rows.add(matrix, np.full(bound.size, -np.inf), np.zeros_like(bound_map), bound, bound_map)
+    return rows.qp(0.5 * (hessian + hessian.T), linear0, linear_map, 0, n)
+
+
+class SafetyFilter(LinearPolicy):
+    """Any policy's actions, changed only where the constraints would otherwise be broken within the horizon.
+
+    Each step the wrapped policy proposes an action; the filter solves
+    :func:`build_filter_qp` (see the module docstring) from the observed
+    state, or the offset-free estimate with its disturbance, and applies
+    the first input of the safe plan closest to the proposal. A proposal
+    that is already safe passes unchanged (within ``settings.tolerance``).
+
+    What it guarantees: on the nominal model (the envs' linear plants
+    without disturbance), every state bound holds at every step, and the QP
+    stays feasible once it was (the held-input terminal set makes it
+    recursively feasible). With an estimated disturbance, the plan is safe
+    for the model with that disturbance held constant; a disturbance that
+    changes, or model error it does not explain, can make the QP
+    infeasible. Then a soft retry (one slack on every state and terminal
+    row, on DAQP) gives the least violating plan, and if even that fails
+    the last plan's next input, then the policy's own action: never a
+    crash, and ``diagnostics[i]["fallback"]`` says which answered.
+
+    Parameters
+    ----------
+    policy : PolicyPredictor
+        Anything with SB3's ``predict`` on the env's observation (an SB3
+        model, :class:`~controllers.sb3.SB3Policy`, any controller here).
+    plant : LinearPlant
+        The model the filter plans with (stable).
+    limits : Limits
+        The bounds it keeps.
+    observation_layout : mapping of str to slice
+        The env's layout.
+    settings : FilterSettings, optional
+    observer : StateObserver, optional
+        Plan from an offset-free estimate.
+
+    Attributes
+    ----------
+    qp, soft_qp : QP
+        The filter's QP and its soft retry.
+    interventions, steps : int
+        How many actions were changed, out of how many.
+    fallback_counts : dict of str to int
+        How often each fallback answered.
+
+    Raises
+    ------
+    ValueError
+        For an unstable model or invalid settings.
+    """
+
+    def __init__(
+        self,
+        policy: PolicyPredictor,
+        plant: LinearPlant,
+        limits: Limits,
+        observation_layout: Mapping[str, slice],
+        settings: FilterSettings | None = None,
+        *,
+        observer: StateObserver | None = None,
+    ) -> None:
+        super().__init__(plant, limits, observation_layout, observer)
+        self.policy = policy
+        self.settings = settings = FilterSettings() if settings is None else settings
+        g = None if observer is None else disturbance_entry(observer.estimator.model, plant, observer.h.shape[1])
+        self.qp = build_filter_qp(plant, limits, settings, g)
+        self.soft_qp = build_filter_qp(plant, limits, settings, g, soft=True)
+        self._nd = 0 if g is None else g.shape[1]
+        self._action_op = self.to_action(plant.u_op)
+        self._setup = np.zeros(self.qp.n_parameters)
+        self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
+        self._soft_solvers: dict[int, OSQPSolver | DAQPSolver] = {}
+        self._plans: dict[int, tuple[NDArray[np.float64], int]] = {}
+        self._proposed = np.zeros((1, plant.n_inputs))
+        self.interventions, self.steps = 0, 0
+        self.fallback_counts: dict[str, int] = {"soft": 0, "shifted": 0, "policy": 0}
+
+    @classmethod
+    def from_env(
+        cls,
+        env: EnvLike,
+        policy: PolicyPredictor,
+        settings: FilterSettings | None = None,
+        *,
+        offset_free: bool | str | DisturbanceEstimator = False,
+        **overrides: Any,
+    ) -> SafetyFilter:
+        """Wrap a policy with a filter on an env's nominal model and limits.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A pam_envs env (wrapped or vectorized).
+        policy : PolicyPredictor
+            The policy to filter.
+        settings : FilterSettings, optional
+        offset_free : bool, str or DisturbanceEstimator
+            Plan from an offset-free estimate (as ``MPCPolicy.from_env``): True on the preset's disturbance model.
+        **overrides
+            :class:`FilterSettings` fields (``horizon=20``, ...).
+
+        Returns
+        -------
+        SafetyFilter
+        """
+        plant, limits, layout, params = env_model(env)
+        observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
+        settings = FilterSettings() if settings is None else settings
+        return cls(policy, plant, limits, layout, replace(settings, **overrides) if overrides else settings, observer=observer)
+
+    def predict(
+        self,
+        observation: ArrayLike | dict[str, NDArray[Any]],
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """SB3's ``predict``: the policy's actions, filtered.
+
+        Parameters
+        ----------
+        observation : array_like
+            The env's raw observation(s), given to the policy as they are.
+        state : object, optional
+            The policy's recurrent state, passed to it and returned from it.
+        episode_start : array_like of bool, optional
+            Resets the policy's and the filter's memory of those envs.
+        deterministic : bool
+            Passed to the policy.
+
+        Returns
+        -------
+        action : ndarray of float32
+        state : object
+            The policy's.
+        """
+        proposed, state = self.policy.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)  # type: ignore[arg-type]
+        self._proposed = np.asarray(proposed, dtype=np.float64).reshape(-1, self.plant.n_inputs)
+        action, _ = super().predict(observation, None, episode_start, deterministic)
+        return action, state
+
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s last safe plan.
+
+        Parameters
+        ----------
+        index : int
+        """
+        self._plans.pop(index, None)
+
+    def theta(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The QP parameter ``[dx0, du_prev, v_policy, d]`` of env ``index``.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+            The observation :meth:`act` sees.
+
+        Returns
+        -------
+        ndarray
+        """
+        x, u_prev, _ = self.split(observation)
+        proposal = np.clip(self._proposed[index if self._proposed.shape[0] > 1 else 0], -1.0, 1.0)
+        parts = [x - self.plant.x_op, u_prev - self.plant.u_op, proposal - self._action_op]
+        if self._nd:
+            parts.append(observation[self.inner_layout["disturbance"]])
+        return np.concatenate(parts)
+
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """The safe action closest to the policy's for env ``index``.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+            With ``intervened`` (the action was changed) and ``change`` (its largest change, normalized).
+        """
+        start = time.perf_counter()
+        nu = self.plant.n_inputs
+        theta = self.theta(index, observation)
+        proposal = theta[self.plant.n_states + nu : self.plant.n_states + 2 * nu] + self._action_op
+        fallback: str | None = None
+        solver = self._solvers.get(index)
+        if solver is None:
+            solver = self._solvers[index] = make_solver(self.settings.solver, self.qp, self.settings.solver_settings, self._setup)
+        solution, status, iterations = solver.solve(theta)
+        if solution is None:
+            soft = self._soft_solvers.get(index)
+            if soft is None:
+                soft = self._soft_solvers[index] = make_solver("daqp", self.soft_qp, {}, self._setup)
+            solution, status, more = soft.solve(theta)
+            iterations += more
+            fallback = "soft"
+        if solution is not None:
+            plan = solution[: self.qp.n_moves * nu].reshape(-1, nu)
+            self._plans[index] = (plan, 0)
+            action = plan[0] + self._action_op
+        else:
+            kept = self._plans.get(index)
+            if kept is not None and kept[1] + 1 < kept[0].shape[0]:
+                plan, age = kept[0], kept[1] + 1
+                self._plans[index] = (plan, age)
+                action, fallback = plan[age] + self._action_op, "shifted"
+            else:
+                action, fallback = proposal, "policy"
+        change = float(np.abs(action - proposal).max())
+        intervened = change > self.settings.tolerance
+        if not intervened:
+            action, change = proposal, 0.0
+        if fallback is not None:
+            self.fallback_counts[fallback] += 1
+        self.steps += 1
+        self.interventions += int(intervened)
+        info: SolveInfo = {
+            "solve_time": time.perf_counter() - start,
+            "status": status,
+            "iterations": iterations,
+            "fallback": fallback,
+            "intervened": intervened,
+            "change": change,
+        }
+        return action, info
+
+    @property
+    def intervention_rate(self) -> float:
+        """The fraction of actions the filter changed so far."""
+        return self.interventions / self.steps if self.steps else 0.0
