@@ -1,0 +1,171 @@
+"""The predictive safety filter against an independent QP (cvxpy + Clarabel), its terminal set by simulation, its feasibility in closed loop."""
+
+import cvxpy as cp
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers import PIDPolicy, SafetyFilter, make_policy
+from controllers.mpc import FilterSettings
+from controllers.mpc.safety import held_input_set
+from pam_envs.evaluation import rollout, score
+
+
+class RandomPolicy:
+    """Uniform actions over the action space: the worst a policy can do."""
+
+    def __init__(self, space, seed):
+        self.space, self.rng = space, np.random.default_rng(seed)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        shape = (np.asarray(observation).shape[0], *self.space.shape) if np.ndim(observation) == 2 else self.space.shape
+        return self.rng.uniform(-1.0, 1.0, shape).astype(np.float32), state
+
+
+class FixedPolicy:
+    def __init__(self, action):
+        self.action = np.asarray(action, dtype=np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.action, state
+
+
+STRESS = {"contraction": (0.003, 0.057), "pressure": (0.0, 5.0)}
+"""The stress scenario's muscle limits: the regulator can then exceed the pressure bound (6 bar > 5 bar)."""
+
+
+def make(env_id, **kwargs):
+    return gym.make(env_id, **({"limits": STRESS} if env_id.startswith("PAM") else {}), **kwargs)
+
+
+def bounded_box(env):
+    plant, limits = env.unwrapped.plant, env.unwrapped.limits
+    bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
+    return plant, limits, bounded, (limits.state_lower - plant.x_op)[bounded], (limits.state_upper - plant.x_op)[bounded]
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_holding_an_input_from_the_terminal_set_keeps_the_bounds(env_id):
+    plant, _, bounded, lower, upper = bounded_box(make(env_id))
+    f_matrix, f_vector = held_input_set(plant.ad, bounded, lower, upper, 0.01)
+    nx = plant.n_states
+    rng = np.random.default_rng(0)
+    # Equilibria of random inputs, errors up to a third of each bounded state's span (and 1 elsewhere).
+    du = rng.uniform(-1.0, 1.0, (4000, plant.n_inputs)) * 0.5 * np.abs(plant.u_op + 1.0)
+    xs = du @ (np.linalg.inv(np.eye(nx) - plant.ad) @ plant.bd).T
+    scale = np.ones(nx)
+    scale[bounded] = upper - lower
+    e = rng.uniform(-1.0, 1.0, (4000, nx)) * scale / 3
+    inside = np.all(np.hstack([e, xs]) @ f_matrix.T <= f_vector, axis=1)
+    assert inside.sum() >= 50, f"only {inside.sum()} samples fell in the set"
+    assert (~inside).sum() >= 50, "the set should not hold every sample"
+    xs, e = xs[inside], e[inside]
+    for _ in range(3000):  # longer than the slowest mode's settling
+        x = (xs + e)[:, bounded]
+        assert np.all(x <= upper + 1e-9) and np.all(x >= lower - 1e-9)
+        e = e @ plant.ad.T
+
+
+def cvxpy_filter(env, policy_action, x, u_prev, horizon, fix_first=False):
+    """The filter's problem written directly (physical deviations), solved by Clarabel: the first move, or None if infeasible."""
+    plant, limits, bounded, lower, upper = bounded_box(env)
+    nx, nu = plant.n_states, plant.n_inputs
+    half = 0.5 * (limits.input_upper - limits.input_lower)
+    f_matrix, f_vector = held_input_set(plant.ad, bounded, lower, upper, 0.01)
+    v = cp.Variable((horizon, nu))  # normalized moves (u - u_op) / half
+    du = cp.multiply(v, np.tile(half, (horizon, 1)))
+    v_policy = (plant.u_op - limits.input_lower) / half - 1.0
+    v_policy = np.asarray(policy_action) - v_policy
+    constraints = [
+        v >= np.tile((limits.input_lower - plant.u_op) / half, (horizon, 1)),
+        v <= np.tile((limits.input_upper - plant.u_op) / half, (horizon, 1)),
+    ]
+    state = x - plant.x_op
+    for i in range(horizon):
+        state = plant.ad @ state + plant.bd @ du[i]
+        constraints += [state[bounded] <= upper, state[bounded] >= lower]
+    xs = np.linalg.inv(np.eye(nx) - plant.ad) @ plant.bd @ du[horizon - 1]
+    constraints.append(f_matrix @ cp.hstack([state - xs, xs]) <= f_vector)
+    if fix_first:
+        constraints.append(v[0] == v_policy)
+    cost = cp.sum_squares(v[0] - v_policy) + 1e-9 * cp.sum_squares(v[1:] - v[:-1])
+    problem = cp.Problem(cp.Minimize(cost), constraints)
+    problem.solve(solver=cp.CLARABEL)
+    if problem.status not in ("optimal", "optimal_inaccurate"):
+        return None
+    return v.value[0] + (plant.u_op - limits.input_lower) / half - 1.0
+
+
+@pytest.mark.parametrize(("env_id", "horizon", "samples"), [("DCMotor-v0", 10, 80), ("PAM-v0", 2, 200)])
+def test_safe_actions_pass_and_unsafe_ones_become_the_qp_solution(env_id, horizon, samples):
+    # The muscle's valve moves the pressure slowly: over 10 steps later moves undo almost any first one, so a
+    # short horizon is where its unsafe actions are.
+    env = make(env_id)
+    plant, limits, bounded, lower, upper = bounded_box(env)
+    layout = env.unwrapped.observation_layout
+    rng = np.random.default_rng(1)
+    passed = changed = 0
+    for _ in range(samples):
+        x = plant.x_op.copy()
+        x[bounded] += rng.beta(0.3, 0.3, bounded.size) * (upper - lower) + lower  # often near a bound
+        u_prev = rng.uniform(limits.input_lower, limits.input_upper)
+        action = rng.choice([-1.0, 1.0], plant.n_inputs) * rng.uniform(0.5, 1.0, plant.n_inputs)  # strong actions
+        observation = np.zeros(env.observation_space.shape)
+        observation[layout["state"]], observation[layout["u_prev"]] = x, u_prev
+        feasible = cvxpy_filter(env, action, x, u_prev, horizon)
+        if feasible is None:
+            continue  # a state the filter cannot make safe at all: not what this test is about
+        safe_filter = SafetyFilter.from_env(env, FixedPolicy(action), horizon=horizon)
+        filtered = safe_filter.predict(observation.astype(np.float32))[0]
+        # The filter saw the float32 observation: the reference solution uses it too.
+        seen = observation.astype(np.float32).astype(np.float64)
+        x32, u32 = seen[layout["state"]], seen[layout["u_prev"]]
+        if cvxpy_filter(env, action, x32, u32, horizon, fix_first=True) is not None:
+            np.testing.assert_allclose(filtered, action.astype(np.float32), atol=2e-6)  # 1e-6 of the range (2 units)
+            assert not safe_filter.diagnostics[0]["intervened"]
+            passed += 1
+        else:
+            expected = cvxpy_filter(env, action, x32, u32, horizon)
+            np.testing.assert_allclose(filtered, expected, atol=2e-4)
+            assert safe_filter.diagnostics[0]["intervened"]
+            changed += 1
+    assert passed >= 5 and changed >= 5, (passed, changed)
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_random_actions_behind_the_filter_never_leave_the_qp_feasible_set(env_id):
+    # 10 episodes of 1000 steps of uniform random actions, nominal plant, no disturbance: the QP must solve every step.
+    env = make(env_id, reference="random", duration=1000 * gym.make(env_id).unwrapped.dt)
+    steps = violations = 0
+    for seed in range(10):
+        safe_filter = SafetyFilter.from_env(env, RandomPolicy(env.action_space, seed))
+        episode = rollout(env, safe_filter, seed=seed)
+        steps += safe_filter.steps
+        assert safe_filter.fallback_counts == {"soft": 0, "shifted": 0, "policy": 0}, (seed, safe_filter.fallback_counts)
+        metrics = score(episode)
+        violations += sum(int(metrics[f"{name}.violating_steps"]) for name in episode.violations)
+    assert steps == 10_000 and violations == 0
+
+
+def test_filtered_specs_keep_the_motor_current_bound_where_the_bare_policy_breaks_it():
+    env = gym.make("DCMotor-v0", reference="steps", disturbance="steps")
+    bare, filtered = (score(rollout(env, make_policy(spec, env), seed=0)) for spec in ("pid", "filtered:pid"))
+    assert bare["current.violating_steps"] > 100
+    assert filtered["current.violating_steps"] == 0
+
+
+def test_bad_filter_settings_and_specs_say_what_is_wrong():
+    with pytest.raises(ValueError, match=r"`margin` must be in \(0, 0.5\)"):
+        FilterSettings(margin=0.0)
+    with pytest.raises(ValueError, match=r"`horizon` must be an integer >= 1, got 0"):
+        FilterSettings(horizon=0)
+    with pytest.raises(ValueError, match=r"`solver` must be one of \['daqp', 'osqp'\], got 'gurobi'"):
+        FilterSettings(solver="gurobi")
+    from controllers.registry import controllers_for
+
+    with pytest.raises(ValueError, match=r"filtered: wraps one controller spec"):
+        controllers_for("DCMotor-v0", ["filtered:"], agents=False)
+    with pytest.raises(ValueError, match=r"unknown controller 'bogus'"):
+        controllers_for("DCMotor-v0", ["filtered:bogus"], agents=False)
+    env = gym.make("PAM-v0")
+    assert isinstance(SafetyFilter.from_env(env, PIDPolicy.from_env(env)).policy, PIDPolicy)
