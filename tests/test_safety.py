@@ -115,7 +115,7 @@ def test_safe_actions_pass_and_unsafe_ones_become_the_qp_solution(env_id, horizo
         feasible = cvxpy_filter(env, action, x, u_prev, horizon)
         if feasible is None:
             continue  # a state the filter cannot make safe at all: not what this test is about
-        safe_filter = SafetyFilter.from_env(env, FixedPolicy(action), horizon=horizon)
+        safe_filter = SafetyFilter.from_env(env, FixedPolicy(action), horizon=horizon, disturbance_step=0.0)
         filtered = safe_filter.predict(observation.astype(np.float32))[0]
         # The filter saw the float32 observation: the reference solution uses it too.
         seen = observation.astype(np.float32).astype(np.float64)
@@ -169,3 +169,18 @@ def test_bad_filter_settings_and_specs_say_what_is_wrong():
         controllers_for("DCMotor-v0", ["filtered:bogus"], agents=False)
     env = gym.make("PAM-v0")
     assert isinstance(SafetyFilter.from_env(env, PIDPolicy.from_env(env)).policy, PIDPolicy)
+
+
+def test_the_bounds_are_tightened_by_a_disturbance_steps_one_step_effect():
+    env = gym.make("DCMotor-v0")
+    plant, limits = env.unwrapped.plant, env.unwrapped.limits
+    safe_filter = SafetyFilter.from_env(env, FixedPolicy([0.0]))
+    span = env.unwrapped.params.disturbance_range[1] - env.unwrapped.params.disturbance_range[0]
+    effect = np.abs(plant.ed[:, 0]) * span
+    np.testing.assert_allclose(safe_filter.constraint_limits.state_upper, limits.state_upper - effect)
+    np.testing.assert_allclose(safe_filter.constraint_limits.state_lower, limits.state_lower + effect)
+    assert SafetyFilter.from_env(env, FixedPolicy([0.0]), disturbance_step=0.0).constraint_limits is limits
+    with pytest.raises(ValueError, match=r"`disturbance_step` must be a finite fraction >= 0"):
+        FilterSettings(disturbance_step=-1.0)
+    with pytest.raises(ValueError, match=r"leaves no room between the bounds of \['current', 'speed'\]"):
+        SafetyFilter.from_env(env, FixedPolicy([0.0]), disturbance_step=1e6)

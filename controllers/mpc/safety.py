@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from controllers._base import EnvLike
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["FilterSettings", "SafetyFilter", "held_input_set"]
+__all__ = ["FilterSettings", "SafetyFilter", "build_filter_qp", "held_input_set", "tightened"]
 
 Solver = Literal["daqp", "osqp"]
 
@@ -77,6 +77,13 @@ class FilterSettings:
         infeasible by that tolerance.
     solver_settings : mapping
         Passed to the solver.
+    disturbance_step : float
+        The largest change of the plant's disturbance input (load torque,
+        force) between two samples that the filter absorbs, as a fraction
+        of the env's disturbance range (``params.disturbance_range``; 1 by
+        default, 0 for none): every state bound is tightened by its one-step
+        effect ``|Ed| step``, so a load step that arrives unannounced cannot
+        push the next state past a bound the plan kept. ``from_env`` applies it.
 
     Raises
     ------
@@ -91,6 +98,7 @@ class FilterSettings:
     tolerance: float = 1e-6
     solver: Solver = "daqp"
     solver_settings: Mapping[str, Any] = field(default_factory=dict)
+    disturbance_step: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
@@ -101,6 +109,10 @@ class FilterSettings:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {value!r}")
+        if not (np.isfinite(self.disturbance_step) and self.disturbance_step >= 0):
+            raise ValueError(
+                f"`disturbance_step` must be a finite fraction >= 0 of the disturbance range, got {self.disturbance_step!r}"
+            )
         if self.solver not in get_args(Solver):
             raise ValueError(f"`solver` must be one of {list(get_args(Solver))}, got {self.solver!r}")
         object.__setattr__(self, "solver_settings", dict(self.solver_settings))
@@ -202,6 +214,43 @@ def _held_input_set(
         matrix = np.vstack([matrix, [r for r, _ in new]])
         vector = np.concatenate([vector, [b for _, b in new]])
     raise ValueError(f"the held-input set was not determined within {max_steps} steps; raise `margin` (now {margin})")
+
+
+def tightened(plant: LinearPlant, limits: Limits, disturbance_step: ArrayLike | None) -> Limits:
+    """The limits with every finite state bound moved inwards by the one-step effect ``|Ed| step`` of a disturbance change.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+    limits : Limits
+    disturbance_step : array_like, shape (nw,), optional
+        The largest change of each disturbance input between two samples; None or zeros: ``limits`` itself.
+
+    Returns
+    -------
+    Limits
+
+    Raises
+    ------
+    ValueError
+        For a step of the wrong size or negative, or one that closes a state's bounds.
+    """
+    if disturbance_step is None:
+        return limits
+    step = np.asarray(disturbance_step, dtype=np.float64).reshape(-1)
+    if step.size != plant.n_disturbances or not np.all(np.isfinite(step) & (step >= 0)):
+        raise ValueError(
+            f"`disturbance_step` must be {plant.n_disturbances} finite values >= 0 (one per disturbance input), got {step.tolist()}"
+        )
+    if not np.any(step):
+        return limits
+    effect = np.abs(plant.ed) @ step
+    lower = np.where(np.isfinite(limits.state_lower), limits.state_lower + effect, limits.state_lower)
+    upper = np.where(np.isfinite(limits.state_upper), limits.state_upper - effect, limits.state_upper)
+    closed = [name for name, low, high in zip(limits.state_names, lower, upper) if low >= high]
+    if closed:
+        raise ValueError(f"a disturbance step of {step.tolist()} per sample leaves no room between the bounds of {closed}")
+    return replace(limits, state_lower=lower, state_upper=upper)
 
 
 def build_filter_qp(
@@ -382,9 +431,14 @@ class SafetyFilter(LinearPolicy):
     settings : FilterSettings, optional
     observer : StateObserver, optional
         Plan from an offset-free estimate.
+    disturbance_step : array_like, shape (nw,), optional
+        The largest change of each disturbance input between two samples
+        [its unit]; the state bounds are tightened by its one-step effect.
 
     Attributes
     ----------
+    constraint_limits : Limits
+        The limits the QP keeps (tightened for ``disturbance_step``).
     qp, soft_qp : QP
         The filter's QP and its soft retry.
     interventions, steps : int
@@ -407,13 +461,15 @@ class SafetyFilter(LinearPolicy):
         settings: FilterSettings | None = None,
         *,
         observer: StateObserver | None = None,
+        disturbance_step: ArrayLike | None = None,
     ) -> None:
         super().__init__(plant, limits, observation_layout, observer)
         self.policy = policy
         self.settings = settings = FilterSettings() if settings is None else settings
+        self.constraint_limits = tightened(plant, limits, disturbance_step)
         g = None if observer is None else disturbance_entry(observer.estimator.model, plant, observer.h.shape[1])
-        self.qp = build_filter_qp(plant, limits, settings, g)
-        self.soft_qp = build_filter_qp(plant, limits, settings, g, soft=True)
+        self.qp = build_filter_qp(plant, self.constraint_limits, settings, g)
+        self.soft_qp = build_filter_qp(plant, self.constraint_limits, settings, g, soft=True)
         self._nd = 0 if g is None else g.shape[1]
         self._action_op = self.to_action(plant.u_op)
         self._setup = np.zeros(self.qp.n_parameters)
@@ -455,7 +511,14 @@ class SafetyFilter(LinearPolicy):
         plant, limits, layout, params = env_model(env)
         observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
         settings = FilterSettings() if settings is None else settings
-        return cls(policy, plant, limits, layout, replace(settings, **overrides) if overrides else settings, observer=observer)
+        settings = replace(settings, **overrides) if overrides else settings
+        span = getattr(params, "disturbance_range", None)
+        step = (
+            None
+            if span is None or plant.n_disturbances == 0
+            else np.full(plant.n_disturbances, settings.disturbance_step * (span[1] - span[0]))
+        )
+        return cls(policy, plant, limits, layout, settings, observer=observer, disturbance_step=step)
 
     def predict(
         self,

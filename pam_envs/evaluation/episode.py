@@ -50,6 +50,10 @@ class Episode:
         Each constraint's bound magnitude, the yardstick of the counting tolerance.
     fallbacks : int
         Steps whose ``predict`` answered with a fallback (``diagnostics[0]["fallback"]``).
+    interventions : ndarray of bool, shape (n,), optional
+        A safety filter's ``diagnostics[0]["intervened"]`` per step (None for a policy without one).
+    action_change : ndarray, shape (n,), optional
+        And its ``diagnostics[0]["change"]``: how far it moved the policy's action (normalized units).
     limits : Limits, optional
         The env's limits during the episode (a scenario may have changed them): the plots draw them.
     metadata : dict
@@ -73,6 +77,8 @@ class Episode:
     input_operating_point: NDArray[np.float64]
     violation_scale: dict[str, float]
     fallbacks: int = 0
+    interventions: NDArray[np.bool_] | None = None
+    action_change: NDArray[np.float64] | None = None
     limits: Limits | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
 
@@ -128,6 +134,7 @@ def rollout(
     }
     violations: dict[str, list[float]] = {}
     fallbacks, start, done, state = 0, True, False, None
+    filtered: list[tuple[bool, float]] = []  # a safety filter's (intervened, change) per step
     while not done:
         began = time.perf_counter()
         # Only predict is timed: the env's step is the same for every policy and is not the controller's cost.
@@ -138,6 +145,8 @@ def rollout(
         # SB3 models have no diagnostics; the controllers here report which fallback answered, if any.
         if diagnostics and diagnostics[0].get("fallback") is not None:
             fallbacks += 1
+        if diagnostics and "intervened" in diagnostics[0]:
+            filtered.append((bool(diagnostics[0]["intervened"]), float(diagnostics[0].get("change", 0.0))))
         obs, reward, terminated, truncated, info = env.step(action)
         for key in ("time", "state", "output", "reference", "input", "input_requested"):
             rows[key].append(info[key])
@@ -157,6 +166,8 @@ def rollout(
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
         violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
         fallbacks=fallbacks,
+        interventions=np.array([f[0] for f in filtered], dtype=bool) if filtered else None,
+        action_change=np.array([f[1] for f in filtered]) if filtered else None,
         limits=core.limits,  # type: ignore[attr-defined]
         metadata=dict(metadata or {}),
         **arrays,

@@ -152,7 +152,9 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None, hold
     ``c.violation_fraction``, ``c.peak``, ``c.integral`` (of the violation dt),
     ``c.first_violation_time`` (NaN if none). Compute: ``predict_mean``,
     ``predict_p99``, ``predict_max`` [s] and ``predict_over_dt_fraction``; and
-    ``fallback_fraction``, ``return``.
+    ``fallback_fraction``, ``return``; behind a safety filter also
+    ``intervention_rate`` (fraction of steps it changed the action) and
+    ``mean_action_change`` (mean |change|, normalized action units).
 
     Parameters
     ----------
@@ -204,6 +206,9 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None, hold
     out["predict_max"] = float(times.max())
     out["predict_over_dt_fraction"] = float(np.mean(times > dt))
     out["fallback_fraction"] = episode.fallbacks / max(1, times.size)
+    if episode.interventions is not None and episode.action_change is not None:
+        out["intervention_rate"] = float(np.mean(episode.interventions))
+        out["mean_action_change"] = float(np.mean(episode.action_change))
     out["return"] = float(episode.reward.sum())
     return out
 

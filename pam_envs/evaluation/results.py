@@ -204,7 +204,7 @@ def _cells(
 
 
 def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
-    """The evaluator's table: NRMSE [95 % CI], worst violating fraction, predict time and fallbacks per cell.
+    """The evaluator's table: NRMSE [95 % CI], worst violating fraction, predict time, fallbacks and a filter's interventions per cell.
 
     Parameters
     ----------
@@ -219,7 +219,10 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         The table, one line per env, scenario and controller.
     """
     index, keys = _cells(summary)
-    header = f"{'env':12s} {'scenario':9s} {'controller':28s} {'NRMSE % [95% CI]':>24s} {'violating steps %':>18s} {'predict us':>11s} {'fallbacks %':>11s}"
+    header = (
+        f"{'env':12s} {'scenario':9s} {'controller':28s} {'NRMSE % [95% CI]':>24s} {'violating steps %':>18s} "
+        f"{'predict us':>11s} {'fallbacks %':>11s} {'filter changed %':>17s}"
+    )
     lines = [header, "-" * len(header)]
     for env_id, scenario, controller in keys:
         nrmse = index[(env_id, scenario, controller, "nrmse_pct")]
@@ -228,8 +231,11 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         predict = index[(env_id, scenario, controller, "predict_mean")]["mean"] * 1e6
         fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
         ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
+        # Only a safety filter reports interventions: the others show a dash.
+        changed = index.get((env_id, scenario, controller, "intervention_rate"))
+        changed_text = f"{100 * changed['mean']:.2f}" if changed is not None else "-"
         lines.append(
-            f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f}"
+            f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f} {changed_text:>17s}"
         )
     return "\n".join(lines)
 
