@@ -7,7 +7,7 @@ disturbance model; ``"mpc-of:output"`` names another of
 ``controllers.estimation.DISTURBANCE_MODELS``). ``"filtered:<spec>"`` puts
 any of them behind the predictive safety filter
 (:class:`~controllers.mpc.safety.SafetyFilter`, offset-free on the preset's
-disturbance model). Agents and
+disturbance model, on the env's nominal linear model). Agents and
 fitted models live beside the code, under a root folder: ``agents/<env>/*/``
 and ``models/<env>/koopman.npz``.
 """
@@ -258,7 +258,10 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
         For a missing agent or model file.
     """
     if spec.startswith(FILTERED):
-        return SafetyFilter.from_env(env, make_policy(spec.removeprefix(FILTERED), env, root=root), offset_free=True)
+        inner = make_policy(spec.removeprefix(FILTERED), env, root=root)
+        # The nominal model with the load estimate, on the nonlinear muscle too: measured on its stress
+        # scenario, it kept the bounds better than the filter re-linearized every step (AdaptiveSafetyFilter).
+        return SafetyFilter.from_env(env, inner, offset_free=True)
     name, model = _split(spec)
     base, offset_free = name.removesuffix("-of"), (model or True) if name.endswith("-of") else False
     if name not in CONTROLLERS and not spec.startswith("sb3:"):

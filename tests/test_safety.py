@@ -184,3 +184,18 @@ def test_the_bounds_are_tightened_by_a_disturbance_steps_one_step_effect():
         FilterSettings(disturbance_step=-1.0)
     with pytest.raises(ValueError, match=r"leaves no room between the bounds of \['current', 'speed'\]"):
         SafetyFilter.from_env(env, FixedPolicy([0.0]), disturbance_step=1e6)
+
+
+def test_the_adaptive_filter_runs_on_the_nonlinear_muscle_and_says_when_it_falls_back():
+    from controllers.mpc.safety import AdaptiveSafetyFilter
+
+    env = gym.make("PAMNonlinear-v0", reference="steps", duration=2.0, limits=STRESS)
+    safe_filter = AdaptiveSafetyFilter.from_env(env, RandomPolicy(env.action_space, 0), offset_free=True)
+    episode = rollout(env, safe_filter, seed=0)
+    assert safe_filter.steps == episode.time.size == 200
+    assert safe_filter.terminal_steps == int(
+        np.ceil(np.log(1e-3) / np.log(np.abs(np.linalg.eigvals(env.unwrapped.plant.ad)).max()))
+    )
+    assert episode.fallbacks == sum(safe_filter.fallback_counts.values())
+    with pytest.raises(TypeError, match=r"needs an env with a nonlinear model"):
+        AdaptiveSafetyFilter.from_env(gym.make("PAM-v0"), RandomPolicy(env.action_space, 0))

@@ -33,7 +33,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
 from controllers._base import LinearPolicy, SolveInfo, env_model
-from controllers.estimation import DisturbanceEstimator, StateObserver, disturbance_entry, make_observer, preset_disturbance_model
+from controllers.estimation import (
+    DisturbanceEstimator,
+    StateObserver,
+    disturbance_entry,
+    linear_predictor,
+    make_observer,
+    preset_disturbance_model,
+)
 from controllers.mpc.qp import QP, RowBuilder, disturbance_predictions, move_differences, prediction_matrices
 from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
 from controllers.weights import weight_matrix
@@ -44,7 +51,15 @@ if TYPE_CHECKING:
     from controllers._base import EnvLike
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["FilterSettings", "SafetyFilter", "build_filter_qp", "held_input_set", "tightened"]
+__all__ = [
+    "AdaptiveSafetyFilter",
+    "FilterSettings",
+    "SafetyFilter",
+    "build_filter_qp",
+    "held_input_rows",
+    "held_input_set",
+    "tightened",
+]
 
 Solver = Literal["daqp", "osqp"]
 
@@ -165,6 +180,65 @@ def held_input_set(
     )
 
 
+def held_input_rows(
+    ad: NDArray[np.float64],
+    bounded: NDArray[np.int_],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    margin: float,
+    steps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The rows of :func:`held_input_set` for steps ``0 .. steps`` and the equilibrium's margin, none left out.
+
+    Parameters
+    ----------
+    ad, bounded, lower, upper, margin
+        As :func:`held_input_set`.
+    steps : int
+        The last step checked.
+
+    Returns
+    -------
+    f_matrix : ndarray, shape (rows, 2 nx)
+    f_vector : ndarray, shape (rows,)
+    """
+    nx = ad.shape[0]
+    pick = np.eye(nx)[np.asarray(bounded, dtype=int)]
+    span = _spans(lower, upper)
+    inner_upper = np.where(np.isfinite(upper), upper - margin * span, np.inf)
+    inner_lower = np.where(np.isfinite(lower), lower + margin * span, -np.inf)
+    xs_block = np.hstack([np.zeros((pick.shape[0], nx)), pick])
+    matrices = [xs_block[np.isfinite(inner_upper)], -xs_block[np.isfinite(inner_lower)]]
+    vectors = [inner_upper[np.isfinite(inner_upper)], -inner_lower[np.isfinite(inner_lower)]]
+    power = np.eye(nx)
+    for _ in range(steps + 1):
+        rows, values = _step_rows(pick, power, lower, upper)
+        matrices.append(rows)
+        vectors.append(values)
+        power = ad @ power
+    return np.vstack(matrices), np.concatenate(vectors)
+
+
+def _spans(lower: NDArray[np.float64], upper: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each bound's span, or its magnitude (at least 1) where one side is open."""
+    return np.where(
+        np.isfinite(upper - lower), upper - lower, np.maximum(np.abs(np.where(np.isfinite(lower), lower, upper)), 1.0)
+    )
+
+
+def _step_rows(
+    pick: NDArray[np.float64], power: NDArray[np.float64], lower: NDArray[np.float64], upper: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``lower <= C (xs + Ad^j e) <= upper`` as rows on ``[e; xs]``, where finite."""
+    block = np.hstack([pick @ power, pick])
+    rows, values = [], []
+    for sign, bound in ((1.0, upper), (-1.0, -lower)):
+        finite = np.isfinite(bound)
+        rows.append(sign * block[finite])
+        values.append(bound[finite])
+    return np.vstack(rows), np.concatenate(values)
+
+
 @lru_cache(maxsize=16)
 def _held_input_set(
     ad_bytes: bytes, nx: int, bounded: tuple[int, ...], lower_bytes: bytes, upper_bytes: bytes, margin: float, max_steps: int
@@ -175,32 +249,12 @@ def _held_input_set(
     if radius >= 1.0:
         raise ValueError(f"holding an input keeps the bounds only on a stable model; this one has spectral radius {radius:.6g}")
     pick = np.eye(nx)[list(bounded)]
-    span = np.where(
-        np.isfinite(upper - lower), upper - lower, np.maximum(np.abs(np.where(np.isfinite(lower), lower, upper)), 1.0)
-    )
-
-    def step_rows(power: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        # C (xs + Ad^j e) <= upper and -C (xs + Ad^j e) <= -lower, where finite.
-        block = np.hstack([pick @ power, pick])
-        rows, values = [], []
-        for sign, bound in ((1.0, upper), (-1.0, -lower)):
-            finite = np.isfinite(bound)
-            rows.append(sign * block[finite])
-            values.append(bound[finite])
-        return np.vstack(rows), np.concatenate(values)
-
-    # The equilibrium strictly inside: C xs within [lower + margin span, upper - margin span].
-    xs_block = np.hstack([np.zeros((len(bounded), nx)), pick])
-    inner_upper = np.where(np.isfinite(upper), upper - margin * span, np.inf)
-    inner_lower = np.where(np.isfinite(lower), lower + margin * span, -np.inf)
-    keep_rows = [xs_block[np.isfinite(inner_upper)], -xs_block[np.isfinite(inner_lower)]]
-    keep_values = [inner_upper[np.isfinite(inner_upper)], -inner_lower[np.isfinite(inner_lower)]]
-    first_rows, first_values = step_rows(np.eye(nx))
-    matrix, vector = np.vstack([*keep_rows, first_rows]), np.concatenate([*keep_values, first_values])
+    # Step 0 and the equilibrium's margin; then each step's rows that the earlier ones do not imply.
+    matrix, vector = held_input_rows(ad, np.array(bounded, dtype=int), lower, upper, margin, 0)
     power = np.eye(nx)
     for _ in range(max_steps):
         power = ad @ power
-        candidates, bounds = step_rows(power)
+        candidates, bounds = _step_rows(pick, power, lower, upper)
         new = []
         for row, bound in zip(candidates, bounds):
             result = linprog(-row, A_ub=matrix, b_ub=vector, bounds=(None, None), method="highs")
@@ -259,6 +313,7 @@ def build_filter_qp(
     settings: FilterSettings,
     g: NDArray[np.float64] | None = None,
     soft: bool = False,
+    terminal_steps: int | None = None,
 ) -> QP:
     """The safety filter's QP in normalized moves, affine in ``theta = [dx0, du_prev, v_policy, d]``.
 
@@ -278,6 +333,10 @@ def build_filter_qp(
         Where an estimated constant disturbance enters the state.
     soft : bool
         Build the soft retry.
+    terminal_steps : int, optional
+        Check the held input over this many steps after the horizon instead
+        of the exact held-input set (no LPs: for a model that changes every
+        step; not invariant, so not recursively feasible).
 
     Returns
     -------
@@ -373,7 +432,10 @@ def build_filter_qp(
                 )
             )
         # Terminal: (x_N - xs, xs) in the held-input set, xs = (I - Ad)^-1 (Bd ds_last v_{N-1} + G d).
-        f_matrix, f_vector = held_input_set(ad, bounded, lower, upper, settings.margin)
+        if terminal_steps is None:
+            f_matrix, f_vector = held_input_set(ad, bounded, lower, upper, settings.margin)
+        else:
+            f_matrix, f_vector = held_input_rows(ad, bounded, lower, upper, settings.margin, terminal_steps)
         inverse = np.linalg.inv(np.eye(nx) - ad)
         last = np.zeros((nu, moves))
         last[:, -nu:] = np.diag(half)
@@ -471,8 +533,6 @@ class SafetyFilter(LinearPolicy):
         self.qp = build_filter_qp(plant, self.constraint_limits, settings, g)
         self.soft_qp = build_filter_qp(plant, self.constraint_limits, settings, g, soft=True)
         self._nd = 0 if g is None else g.shape[1]
-        self._action_op = self.to_action(plant.u_op)
-        self._setup = np.zeros(self.qp.n_parameters)
         self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
         self._soft_solvers: dict[int, OSQPSolver | DAQPSolver] = {}
         self._plans: dict[int, tuple[NDArray[np.float64], int]] = {}
@@ -560,28 +620,31 @@ class SafetyFilter(LinearPolicy):
         """
         self._plans.pop(index, None)
 
-    def theta(self, index: int, observation: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The QP parameter ``[dx0, du_prev, v_policy, d]`` of env ``index``.
+    def theta(self, index: int, observation: NDArray[np.float64], plant: LinearPlant | None = None) -> NDArray[np.float64]:
+        """The QP parameter ``[dx0, du_prev, v_policy, d]`` of env ``index``, about a model's operating point.
 
         Parameters
         ----------
         index : int
         observation : ndarray
             The observation :meth:`act` sees.
+        plant : LinearPlant, optional
+            The model planned with (the nominal one if None).
 
         Returns
         -------
         ndarray
         """
+        plant = self.plant if plant is None else plant
         x, u_prev, _ = self.split(observation)
         proposal = np.clip(self._proposed[index if self._proposed.shape[0] > 1 else 0], -1.0, 1.0)
-        parts = [x - self.plant.x_op, u_prev - self.plant.u_op, proposal - self._action_op]
+        parts = [x - plant.x_op, u_prev - plant.u_op, proposal - self.to_action(plant.u_op)]
         if self._nd:
             parts.append(observation[self.inner_layout["disturbance"]])
         return np.concatenate(parts)
 
     def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
-        """The safe action closest to the policy's for env ``index``.
+        """The safe action closest to the policy's for env ``index`` (see :meth:`filter`).
 
         Parameters
         ----------
@@ -594,32 +657,50 @@ class SafetyFilter(LinearPolicy):
         info : SolveInfo
             With ``intervened`` (the action was changed) and ``change`` (its largest change, normalized).
         """
+        return self.filter(index, observation, self.plant, self.qp, self.soft_qp)
+
+    def filter(
+        self, index: int, observation: NDArray[np.float64], plant: LinearPlant, qp: QP, soft_qp: QP
+    ) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Solve a model's filter QP for env ``index``, with every fallback.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+        plant : LinearPlant
+            The model ``qp`` was built for (its operating point centres the parameter).
+        qp, soft_qp : QP
+            Its filter QP and soft retry.
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
         start = time.perf_counter()
         nu = self.plant.n_inputs
-        theta = self.theta(index, observation)
-        proposal = theta[self.plant.n_states + nu : self.plant.n_states + 2 * nu] + self._action_op
+        theta = self.theta(index, observation, plant)
+        action_op = self.to_action(plant.u_op)
+        proposal = theta[self.plant.n_states + nu : self.plant.n_states + 2 * nu] + action_op
         fallback: str | None = None
-        solver = self._solvers.get(index)
-        if solver is None:
-            solver = self._solvers[index] = make_solver(self.settings.solver, self.qp, self.settings.solver_settings, self._setup)
-        solution, status, iterations = solver.solve(theta)
+        solution, status, iterations = self._solve(
+            self._solvers, index, qp, theta, self.settings.solver, self.settings.solver_settings
+        )
         if solution is None:
-            soft = self._soft_solvers.get(index)
-            if soft is None:
-                soft = self._soft_solvers[index] = make_solver("daqp", self.soft_qp, {}, self._setup)
-            solution, status, more = soft.solve(theta)
+            solution, status, more = self._solve(self._soft_solvers, index, soft_qp, theta, "daqp", {})
             iterations += more
             fallback = "soft"
         if solution is not None:
-            plan = solution[: self.qp.n_moves * nu].reshape(-1, nu)
+            plan = solution[: qp.n_moves * nu].reshape(-1, nu) + action_op
             self._plans[index] = (plan, 0)
-            action = plan[0] + self._action_op
+            action = plan[0]
         else:
             kept = self._plans.get(index)
             if kept is not None and kept[1] + 1 < kept[0].shape[0]:
                 plan, age = kept[0], kept[1] + 1
                 self._plans[index] = (plan, age)
-                action, fallback = plan[age] + self._action_op, "shifted"
+                action, fallback = plan[age], "shifted"
             else:
                 action, fallback = proposal, "policy"
         change = float(np.abs(action - proposal).max())
@@ -640,7 +721,196 @@ class SafetyFilter(LinearPolicy):
         }
         return action, info
 
+    def _solve(
+        self,
+        solvers: dict[int, OSQPSolver | DAQPSolver],
+        index: int,
+        qp: QP,
+        theta: NDArray[np.float64],
+        name: str,
+        options: Mapping[str, Any],
+    ) -> tuple[NDArray[np.float64] | None, str, int]:
+        """Solve ``qp`` at ``theta`` in env ``index``'s workspace, set up again for a new QP (a new local model)."""
+        solver = solvers.get(index)
+        if solver is None or solver.source is not qp:
+            try:
+                # Set up at this step's parameter: DAQP's set-up refuses a QP infeasible where it is set up.
+                solver = solvers[index] = make_solver(name, qp, options, theta)
+            except ValueError:
+                solvers.pop(index, None)
+                return None, "infeasible at set-up", 0
+        return solver.solve(theta)
+
     @property
     def intervention_rate(self) -> float:
         """The fraction of actions the filter changed so far."""
         return self.interventions / self.steps if self.steps else 0.0
+
+
+class AdaptiveSafetyFilter(SafetyFilter):
+    """The safety filter on the local linearization at the measured state, re-built every step (the nonlinear muscle).
+
+    Each step the model is linearized at ``(x_k, u_{k-1})`` as adaptive MPC
+    does (:class:`~controllers.mpc.AdaptiveMPCPolicy`: the local model's own
+    equilibrium carries the drift) and the filter's QP is built for it,
+    with the held input checked over ``terminal_steps`` steps after the
+    horizon instead of the exact held-input set (which would cost a few
+    hundred LPs per step). The estimate, when offset-free, predicts with the
+    same local model. A local model that is unstable, or that the
+    linearization refuses, is skipped for the last good one (the nominal at
+    first).
+
+    What it guarantees, and what not: each plan keeps the bounds on the
+    local model with the estimated disturbance; the plant is not that
+    model, the finite check is not invariant, so neither the bounds nor
+    recursive feasibility are guaranteed. An infeasible QP falls back as the
+    linear filter does (soft retry, then the last plan, then the policy),
+    and every excess is counted by the env and the evaluator.
+
+    Parameters
+    ----------
+    policy, plant, limits, observation_layout, settings, observer, disturbance_step
+        As :class:`SafetyFilter` (``plant``: the nominal linearization).
+    linearize : callable
+        ``linearize(x, u) -> LinearPlant`` (``env.unwrapped.params.linearize``).
+    terminal_steps : int, optional
+        Steps of the held-input check; by default until the nominal model's
+        slowest mode has decayed to 1e-3.
+
+    Raises
+    ------
+    ValueError
+        As :class:`SafetyFilter`, or for an outputs-only observation.
+    TypeError
+        If ``linearize`` is not callable.
+    """
+
+    def __init__(
+        self,
+        policy: PolicyPredictor,
+        plant: LinearPlant,
+        limits: Limits,
+        observation_layout: Mapping[str, slice],
+        settings: FilterSettings | None = None,
+        *,
+        linearize: Any,
+        observer: StateObserver | None = None,
+        disturbance_step: ArrayLike | None = None,
+        terminal_steps: int | None = None,
+    ) -> None:
+        if "state" not in observation_layout:
+            raise ValueError("AdaptiveSafetyFilter linearizes at the measured state: make the env with observe='state'")
+        if not callable(linearize):
+            raise TypeError(f"`linearize` must be a callable (x, u) -> LinearPlant, got {type(linearize).__name__}")
+        super().__init__(
+            policy, plant, limits, observation_layout, settings, observer=observer, disturbance_step=disturbance_step
+        )
+        radius = float(np.abs(np.linalg.eigvals(plant.ad)).max())
+        self.terminal_steps = int(np.ceil(np.log(1e-3) / np.log(radius))) if terminal_steps is None else int(terminal_steps)
+        self._linearize = linearize
+        self._local: dict[int, LinearPlant] = {}
+        self.skipped = 0
+
+    @classmethod
+    def from_env(
+        cls,
+        env: EnvLike,
+        policy: PolicyPredictor,
+        settings: FilterSettings | None = None,
+        *,
+        offset_free: bool | str | DisturbanceEstimator = False,
+        terminal_steps: int | None = None,
+        **overrides: Any,
+    ) -> AdaptiveSafetyFilter:
+        """Wrap a policy with an adaptive filter on an env whose params can ``linearize`` (``PAMNonlinear-v0``).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+        policy : PolicyPredictor
+        settings : FilterSettings, optional
+        offset_free : bool, str or DisturbanceEstimator
+            As :meth:`SafetyFilter.from_env`.
+        terminal_steps : int, optional
+            As the constructor.
+        **overrides
+            :class:`FilterSettings` fields.
+
+        Returns
+        -------
+        AdaptiveSafetyFilter
+
+        Raises
+        ------
+        TypeError
+            If the env's params have no ``linearize``.
+        """
+        plant, limits, layout, params = env_model(env)
+        if not hasattr(params, "linearize"):
+            raise TypeError(
+                f"the adaptive safety filter needs an env with a nonlinear model (PAMNonlinear-v0); {type(params).__name__} has no `linearize`"
+            )
+        base = SafetyFilter.from_env(env, policy, settings, offset_free=offset_free, **overrides)
+        step = None
+        span = getattr(params, "disturbance_range", None)
+        if span is not None and plant.n_disturbances:
+            step = np.full(plant.n_disturbances, base.settings.disturbance_step * (span[1] - span[0]))
+        return cls(
+            policy, plant, limits, layout, base.settings, linearize=params.linearize, observer=base.observer,
+            disturbance_step=step, terminal_steps=terminal_steps,
+        )  # fmt: skip
+
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s plan and local model.
+
+        Parameters
+        ----------
+        index : int
+        """
+        super().reset_memory(index)
+        self._local.pop(index, None)
+
+    def local_model(self, index: int, observation: NDArray[np.float64]) -> LinearPlant:
+        """The model env ``index`` plans with this step: the linearization at its state, or the last good one.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+
+        Returns
+        -------
+        LinearPlant
+        """
+        x, u_prev, _ = self.split(observation)
+        try:
+            plant = self._linearize(x, u_prev)
+            stable = float(np.abs(np.linalg.eigvals(plant.ad)).max()) < 1.0
+        except (ValueError, np.linalg.LinAlgError):
+            plant, stable = None, False
+        if plant is None or not stable:
+            self.skipped += 1
+            return self._local.get(index, self.plant)
+        self._local[index] = plant
+        return plant
+
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Linearize, build the filter's QP for that model, and filter env ``index``'s action.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
+        plant = self.local_model(index, observation)
+        g = None if self.observer is None else disturbance_entry(self.observer.estimator.model, plant, self.observer.h.shape[1])
+        if self.observer is not None:
+            self.observer.use_model(index, linear_predictor(plant, np.zeros((plant.n_states, 0)) if g is None else g))
+        qp = build_filter_qp(plant, self.constraint_limits, self.settings, g, terminal_steps=self.terminal_steps)
+        soft_qp = build_filter_qp(plant, self.constraint_limits, self.settings, g, soft=True, terminal_steps=self.terminal_steps)
+        return self.filter(index, observation, plant, qp, soft_qp)
