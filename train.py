@@ -3,6 +3,7 @@
     python train.py --env PAM-v0 --algo sac
     python train.py --env DCMotor-v0 --algo sac --timesteps 200000 --n-envs 4 --output agents/DCMotor-v0/sac
     python train.py --resume runs/PAM-v0-sac-0/checkpoints/model_50000_steps.zip
+    python train.py --env DCMotor-v0 --algo sac --safety-filter   # the safety filter in the loop
 
 Observations and rewards go through VecNormalize. Every ``--eval-freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
@@ -30,6 +31,7 @@ import numpy as np
 import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
+from controllers.mpc.safety import FilteredActions, SafetyFilter
 from controllers.sb3 import ALGORITHMS, SB3Policy, algorithm_class
 from pam_envs.evaluation import rollout, score, worst_violation
 
@@ -104,6 +106,8 @@ class TrainArgs:
     """continue from a checkpoint zip (its run's args.json supplies the rest)"""
     progress: bool = True
     """show SB3's progress bar"""
+    safety_filter: bool = False
+    """train with the predictive safety filter in the loop (the agent learns on filtered actions; evaluations filter too)"""
 
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
@@ -129,13 +133,16 @@ def make_vec_env(args: TrainArgs) -> Any:
         seed=args.seed,
         env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},
         vec_env_cls=SubprocVecEnv if args.subprocess else DummyVecEnv,
+        wrapper_class=FilteredActions if args.safety_filter else None,
     )
 
 
 def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, float]:
     """The project's metrics of the current agent on :data:`EVAL_SEEDS`: mean NRMSE % and worst violating fraction."""
-    policy = SB3Policy(model, normalizer)
     env = gym.make(args.env, reference_preview=args.preview)
+    policy: Any = SB3Policy(model, normalizer)
+    if args.safety_filter:
+        policy = SafetyFilter.from_env(env, policy, offset_free=True)
     scores = [score(rollout(env, policy, seed)) for seed in EVAL_SEEDS]
     violation = max((worst_violation(s) for s in scores), default=0.0)
     return {

@@ -104,3 +104,29 @@ def test_an_agent_is_refused_on_another_preview(tmp_path, capsys):
         ["--envs", "PAM-v0", "--controllers", f"sb3:{folder / 'model.zip'}", "--preview", "5", "--output", str(tmp_path / "out")]
     )
     assert code == 2 and "trained with reference preview 1; evaluate with --preview 1" in capsys.readouterr().err
+
+
+def test_training_with_the_safety_filter_in_the_loop(tmp_path):
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from controllers.mpc.safety import FilteredActions
+
+    env = FilteredActions(gym.make("DCMotor-v0", reference="steps", disturbance="steps"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # Gymnasium warns about any wrapper (it checks the unwrapped env best): that one warning only is let through.
+        warnings.filterwarnings("ignore", message=".*is different from the unwrapped version.*")
+        check_env(env, skip_render_check=True)
+        sb3_check_env(env)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.ones(1, dtype=np.float32))
+    assert set(info["filter"]) >= {"intervened", "change"} and info["proposed_action"].shape == (1,)
+    folder = train.main(tiny(tmp_path, "sac", env="DCMotor-v0", timesteps=400, eval_freq=200, safety_filter=True))
+    assert json.loads((folder / "args.json").read_text())["safety_filter"] is True
+    with open(folder / "evaluations.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    # The evaluations filter too: the current bound holds whatever the untrained agent does.
+    assert rows and all(float(row["violation_fraction"]) == 0.0 for row in rows)
