@@ -55,6 +55,7 @@ if TYPE_CHECKING:
 __all__ = [
     "AdaptiveSafetyFilter",
     "FilterSettings",
+    "FilteredActions",
     "SafetyFilter",
     "build_filter_qp",
     "held_input_rows",
@@ -982,6 +983,11 @@ class FilteredActions(gym.Wrapper, gym.utils.RecordConstructorArgs):
         Returns
         -------
         observation, reward, terminated, truncated, info
+
+        Raises
+        ------
+        RuntimeError
+            Before the first ``reset``.
         """
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
