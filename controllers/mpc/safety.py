@@ -272,6 +272,27 @@ def _held_input_set(
     raise ValueError(f"the held-input set was not determined within {max_steps} steps; raise `margin` (now {margin})")
 
 
+def env_disturbance_step(plant: LinearPlant, params: object, settings: FilterSettings) -> NDArray[np.float64] | None:
+    """The disturbance step ``from_env`` tightens for: ``settings.disturbance_step`` times the span of ``params.disturbance_range``.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+    params : object
+        The env's params.
+    settings : FilterSettings
+
+    Returns
+    -------
+    ndarray, shape (nw,), or None
+        None for a plant without a disturbance input or params without a disturbance range.
+    """
+    span = getattr(params, "disturbance_range", None)
+    if span is None or plant.n_disturbances == 0:
+        return None
+    return np.full(plant.n_disturbances, settings.disturbance_step * (span[1] - span[0]))
+
+
 def tightened(plant: LinearPlant, limits: Limits, disturbance_step: ArrayLike | None) -> Limits:
     """The limits with every finite state bound moved inwards by the one-step effect ``|Ed| step`` of a disturbance change.
 
@@ -574,13 +595,15 @@ class SafetyFilter(LinearPolicy):
         observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
         settings = FilterSettings() if settings is None else settings
         settings = replace(settings, **overrides) if overrides else settings
-        span = getattr(params, "disturbance_range", None)
-        step = (
-            None
-            if span is None or plant.n_disturbances == 0
-            else np.full(plant.n_disturbances, settings.disturbance_step * (span[1] - span[0]))
+        return cls(
+            policy,
+            plant,
+            limits,
+            layout,
+            settings,
+            observer=observer,
+            disturbance_step=env_disturbance_step(plant, params, settings),
         )
-        return cls(policy, plant, limits, layout, settings, observer=observer, disturbance_step=step)
 
     def predict(
         self,
@@ -853,13 +876,9 @@ class AdaptiveSafetyFilter(SafetyFilter):
                 f"the adaptive safety filter needs an env with a nonlinear model (PAMNonlinear-v0); {type(params).__name__} has no `linearize`"
             )
         base = SafetyFilter.from_env(env, policy, settings, offset_free=offset_free, **overrides)
-        step = None
-        span = getattr(params, "disturbance_range", None)
-        if span is not None and plant.n_disturbances:
-            step = np.full(plant.n_disturbances, base.settings.disturbance_step * (span[1] - span[0]))
         return cls(
             policy, plant, limits, layout, base.settings, linearize=params.linearize, observer=base.observer,
-            disturbance_step=step, terminal_steps=terminal_steps,
+            disturbance_step=env_disturbance_step(plant, params, base.settings), terminal_steps=terminal_steps,
         )  # fmt: skip
 
     def reset_memory(self, index: int) -> None:
