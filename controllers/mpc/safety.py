@@ -58,6 +58,7 @@ __all__ = [
     "FilteredActions",
     "SafetyFilter",
     "build_filter_qp",
+    "env_disturbance_step",
     "held_input_rows",
     "held_input_set",
     "tightened",
