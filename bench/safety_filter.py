@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
@@ -32,16 +31,6 @@ CONTROLLERS = {
 }
 
 
-def stress_env(env_id: str) -> gym.Env:
-    scenario = SCENARIOS["stress"]
-    return gym.make(
-        env_id,
-        reference=scenario.reference(env_id),
-        disturbance=scenario.disturbance(env_id) if scenario.disturbance else None,
-        limits=scenario.limits(env_id) if scenario.limits else None,
-    )
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -52,7 +41,7 @@ def main() -> None:
         for name, build in CONTROLLERS.items():
             times, changed, steps = [], 0, 0
             for repeat in range(args.repeats):
-                env = stress_env(env_id)
+                env = SCENARIOS["stress"].make_env(env_id)
                 policy = build(env)
                 obs, _ = env.reset(seed=repeat)
                 done, start = False, True

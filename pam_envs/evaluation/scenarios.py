@@ -5,6 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
+
+import gymnasium as gym
 
 from pam_envs.references import ReferenceGenerator, Steps
 from pam_envs.signals import REFERENCES, make_reference
@@ -95,6 +98,26 @@ class Scenario:
     step_metrics: bool = False
     hold_metrics: bool = False
     limits: Callable[[str], dict[str, tuple[float, float]]] | None = None
+
+    def make_env(self, env_id: str, **options: Any) -> gym.Env[Any, Any]:
+        """A fresh env of this scenario: its reference, and its disturbance and limits under the caller's own.
+
+        Parameters
+        ----------
+        env_id : str
+        **options
+            ``gym.make`` keyword arguments; a ``disturbance`` given here (not None) replaces the
+            scenario's, and ``limits`` given here override the scenario's per name.
+
+        Returns
+        -------
+        gymnasium.Env
+        """
+        if self.disturbance is not None and options.get("disturbance") is None:
+            options["disturbance"] = self.disturbance(env_id)
+        if self.limits is not None:
+            options["limits"] = {**self.limits(env_id), **(options.get("limits") or {})}
+        return gym.make(env_id, reference=self.reference(env_id), **options)
 
 
 SCENARIOS: dict[str, Scenario] = {

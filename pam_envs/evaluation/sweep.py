@@ -239,13 +239,8 @@ def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], E
         The recording, if ``job.keep_trace``.
     """
     chosen = lookup_scenario(job.scenario)
-    options = dict(job.options)
-    if chosen.disturbance is not None and options.get("disturbance") is None:
-        options["disturbance"] = chosen.disturbance(job.env_id)
-    if chosen.limits is not None:
-        options["limits"] = {**chosen.limits(job.env_id), **options.get("limits", {})}
     # A fresh env and policy per episode: nothing carries over between jobs, so workers need no shared state.
-    env = gym.make(job.env_id, reference=chosen.reference(job.env_id), **options)
+    env = chosen.make_env(job.env_id, **job.options)
     policy = make_policy(job.controller, env)
     metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
     episode = rollout(env, policy, job.seed, metadata=metadata)
