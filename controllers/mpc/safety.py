@@ -23,7 +23,7 @@ by one step, its last input held once more, is feasible at the next step.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any, Literal, get_args
@@ -483,6 +483,21 @@ def build_filter_qp(
     return rows.qp(0.5 * (hessian + hessian.T), linear0, linear_map, 0, n)
 
 
+def _from_env_parts(
+    plant: LinearPlant,
+    layout: Mapping[str, slice],
+    params: object,
+    settings: FilterSettings | None,
+    offset_free: bool | str | DisturbanceEstimator,
+    overrides: Mapping[str, Any],
+) -> tuple[FilterSettings, StateObserver | None, NDArray[np.float64] | None]:
+    """What every filter's ``from_env`` resolves: the settings with their overrides, the observer, the disturbance step."""
+    settings = FilterSettings() if settings is None else settings
+    settings = replace(settings, **overrides) if overrides else settings
+    observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
+    return settings, observer, env_disturbance_step(plant, params, settings)
+
+
 class SafetyFilter(LinearPolicy):
     """Any policy's actions, changed only where the constraints would otherwise be broken within the horizon.
 
@@ -593,18 +608,8 @@ class SafetyFilter(LinearPolicy):
         SafetyFilter
         """
         plant, limits, layout, params = env_model(env)
-        observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
-        settings = FilterSettings() if settings is None else settings
-        settings = replace(settings, **overrides) if overrides else settings
-        return cls(
-            policy,
-            plant,
-            limits,
-            layout,
-            settings,
-            observer=observer,
-            disturbance_step=env_disturbance_step(plant, params, settings),
-        )
+        settings, observer, step = _from_env_parts(plant, layout, params, settings, offset_free, overrides)
+        return cls(policy, plant, limits, layout, settings, observer=observer, disturbance_step=step)
 
     def predict(
         self,
@@ -683,10 +688,10 @@ class SafetyFilter(LinearPolicy):
         info : SolveInfo
             With ``intervened`` (the action was changed) and ``change`` (its largest change, normalized).
         """
-        return self.filter(index, observation, self.plant, self.qp, self.soft_qp)
+        return self.filter(index, observation, self.plant, self.qp, lambda: self.soft_qp)
 
     def filter(
-        self, index: int, observation: NDArray[np.float64], plant: LinearPlant, qp: QP, soft_qp: QP
+        self, index: int, observation: NDArray[np.float64], plant: LinearPlant, qp: QP, soft_qp: Callable[[], QP]
     ) -> tuple[NDArray[np.float64], SolveInfo]:
         """Solve a model's filter QP for env ``index``, with every fallback.
 
@@ -696,8 +701,10 @@ class SafetyFilter(LinearPolicy):
         observation : ndarray
         plant : LinearPlant
             The model ``qp`` was built for (its operating point centres the parameter).
-        qp, soft_qp : QP
-            Its filter QP and soft retry.
+        qp : QP
+            Its filter QP.
+        soft_qp : callable
+            ``soft_qp()`` gives its soft retry, asked for only when ``qp`` fails.
 
         Returns
         -------
@@ -714,7 +721,7 @@ class SafetyFilter(LinearPolicy):
             self._solvers, index, qp, theta, self.settings.solver, self.settings.solver_settings
         )
         if solution is None:
-            solution, status, more = self._solve(self._soft_solvers, index, soft_qp, theta, "daqp", {})
+            solution, status, more = self._solve(self._soft_solvers, index, soft_qp(), theta, "daqp", {})
             iterations += more
             fallback = "soft"
         if solution is not None:
@@ -876,10 +883,10 @@ class AdaptiveSafetyFilter(SafetyFilter):
             raise TypeError(
                 f"the adaptive safety filter needs an env with a nonlinear model (PAMNonlinear-v0); {type(params).__name__} has no `linearize`"
             )
-        base = SafetyFilter.from_env(env, policy, settings, offset_free=offset_free, **overrides)
+        settings, observer, step = _from_env_parts(plant, layout, params, settings, offset_free, overrides)
         return cls(
-            policy, plant, limits, layout, base.settings, linearize=params.linearize, observer=base.observer,
-            disturbance_step=env_disturbance_step(plant, params, base.settings), terminal_steps=terminal_steps,
+            policy, plant, limits, layout, settings, linearize=params.linearize, observer=observer,
+            disturbance_step=step, terminal_steps=terminal_steps,
         )  # fmt: skip
 
     def reset_memory(self, index: int) -> None:
@@ -934,8 +941,11 @@ class AdaptiveSafetyFilter(SafetyFilter):
         if self.observer is not None:
             self.observer.use_model(index, linear_predictor(plant, np.zeros((plant.n_states, 0)) if g is None else g))
         qp = build_filter_qp(plant, self.constraint_limits, self.settings, g, terminal_steps=self.terminal_steps)
-        soft_qp = build_filter_qp(plant, self.constraint_limits, self.settings, g, soft=True, terminal_steps=self.terminal_steps)
-        return self.filter(index, observation, plant, qp, soft_qp)
+        # The soft retry of this step's model is built only if the hard QP fails (about 1 % of steps).
+        return self.filter(
+            index, observation, plant, qp,
+            lambda: build_filter_qp(plant, self.constraint_limits, self.settings, g, soft=True, terminal_steps=self.terminal_steps),
+        )  # fmt: skip
 
 
 class _Proposal:
