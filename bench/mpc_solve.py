@@ -1,11 +1,13 @@
 """MPC predict time: our OSQP and DAQP paths beside cvxpy (DPP) + OSQP, a naive rebuilt OSQP, and the closed-form floor.
 
-    python bench/mpc_solve.py [--episodes 1] [--horizons 10,20,50,100,200,500]
+    python bench/mpc_solve.py [--episodes 3] [--rounds 3] [--horizons 10,20,50,100,200,500]
 
-Part 1 runs one closed-loop episode per variant on DCMotor-v0 (steps
+Part 1 runs closed-loop episodes per variant on DCMotor-v0 (steps
 reference: the 96 A current bound binds at each step) and PAM-v0 (a 20 V/s
-input-rate bound binds at each step), p = 10, m = 3, the same seed for all,
-and prints the median and p99 of ``predict`` wall time. Part 2 times OSQP with
+input-rate bound binds at each step), p = 10, m = 3, seeds 0 .. episodes - 1
+for all, in ``rounds`` interleaved rounds (every variant once per round, the
+order rotated, so all see the same machine load), and prints the median and
+p99 of ``predict`` wall time over all their steps. Part 2 times OSQP with
 p = m over the horizons for the condensed and sparse formulations.
 Needs the dev extras (cvxpy). Not a test: numbers depend on the machine.
 """
@@ -125,6 +127,7 @@ def episode_times(env_id: str, policy: LinearPolicy, seed: int = 0) -> tuple[np.
     u_span = limits.input_upper - limits.input_lower
     x_span = np.where(np.isfinite(limits.state_upper - limits.state_lower), limits.state_upper - limits.state_lower, 1.0)
     obs, _ = env.reset(seed=seed)
+    policy.reset()
     u_prev = obs[env.unwrapped.observation_layout["u_prev"]].astype(float)
     times, active, done = [], 0, False
     while not done:
@@ -144,15 +147,19 @@ def episode_times(env_id: str, policy: LinearPolicy, seed: int = 0) -> tuple[np.
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--horizons", default="10,20,50,100,200,500", help="p = m values for part 2")
+    parser.add_argument("--horizons", default="10,20,50,100,200,500", help="p = m values for part 2 ('' skips it)")
+    parser.add_argument("--episodes", type=int, default=3, help="closed-loop episodes (seeds) per variant and round")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of part 1")
     args = parser.parse_args()
+    if args.episodes < 1 or args.rounds < 1:
+        parser.error(f"--episodes and --rounds must be at least 1, got {args.episodes} and {args.rounds}")
 
     print("Part 1: predict time, p = 10, m = 3, constraints active (median and p99 over one episode, us)")
     for env_id in SCENARIOS:
         env = gym.make(env_id, **SCENARIOS[env_id])
-        osqp_mpc = MPCPolicy.from_env(env, horizon=10, control_horizon=3)
+        osqp_mpc = MPCPolicy.from_env(env, horizon=10, control_horizon=3, solver="osqp")
         variants: list[tuple[str, Callable[[], LinearPolicy]]] = [
-            ("MPCPolicy osqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3)),
+            ("MPCPolicy osqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="osqp")),
             ("MPCPolicy daqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="daqp")),
             ("cvxpy DPP + OSQP, warm start", lambda m=osqp_mpc: CvxpyDPP(m)),
             ("naive OSQP rebuilt every step", lambda m=osqp_mpc: NaiveOSQP(m)),
@@ -160,7 +167,16 @@ def main() -> None:
         ]
         print(f"{env_id}: {SCENARIOS[env_id]}")
         print(f"  {'variant':34s} {'median':>10s} {'p99':>10s} {'vs cvxpy':>9s}")
-        results = {name: episode_times(env_id, build()) for name, build in variants}
+        samples: dict[str, list[np.ndarray]] = {name: [] for name, _ in variants}
+        active: dict[str, list[float]] = {name: [] for name, _ in variants}
+        for round_ in range(args.rounds):
+            for name, build in variants[round_ % len(variants) :] + variants[: round_ % len(variants)]:
+                policy = build()
+                for seed in range(args.episodes):
+                    times, fraction = episode_times(env_id, policy, seed)
+                    samples[name].append(times)
+                    active[name].append(fraction)
+        results = {name: (np.concatenate(samples[name]), float(np.mean(active[name]))) for name, _ in variants}
         cvxpy_median = float(np.median(results["cvxpy DPP + OSQP, warm start"][0]))
         for name, (times, _) in results.items():
             median = float(np.median(times))
@@ -169,11 +185,11 @@ def main() -> None:
 
     print("\nPart 2: OSQP predict time with p = m, DCMotor-v0 (median over one episode, us)")
     print(f"  {'p = m':>6s} {'condensed':>12s} {'sparse':>12s}")
-    for horizon in (int(h) for h in args.horizons.split(",")):
+    for horizon in (int(h) for h in args.horizons.split(",") if h):
         env = gym.make("DCMotor-v0", **SCENARIOS["DCMotor-v0"])
         row = []
         for formulation in ("condensed", "sparse"):
-            mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, formulation=formulation)
+            mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, formulation=formulation, solver="osqp")
             row.append(float(np.median(episode_times("DCMotor-v0", mpc)[0])))
         print(f"  {horizon:6d} {row[0] * 1e6:12.1f} {row[1] * 1e6:12.1f}")
 

@@ -315,6 +315,15 @@ class LinearPolicy(ABC):
         if isinstance(observation, dict):
             raise TypeError(f"{type(self).__name__} takes a pam_envs Box observation, got a dict with keys {sorted(observation)}")
         obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim == 1 and obs.shape[0] == self.observation_size and episode_start is None:
+            # One env, the evaluator's and a deployed controller's case: the least work that still checks.
+            if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():  # a dot product overflows only past 1e154
+                raise ValueError(f"observation must be finite, got {obs.tolist()}")
+            action, info = self.act(0, obs if self.observer is None else self.observer(0, obs))
+            self.diagnostics = [info]
+            # Clipped here, not in act(): a fallback's unclipped action stays visible to composite policies (blending).
+            # On a vector this short, Python floats clip in half the time of np.clip's dispatch.
+            return np.array([min(max(a, -1.0), 1.0) for a in action.tolist()], dtype=np.float32), state
         batch = obs if obs.ndim == 2 else obs.reshape(1, -1)
         if obs.ndim not in (1, 2) or batch.shape[1] != self.observation_size:
             raise ValueError(
@@ -322,7 +331,7 @@ class LinearPolicy(ABC):
                 "pass the env's raw observation (not VecNormalize's)"
             )
         # A NaN reaching a QP gives a garbage action or a solver error far from its cause: refuse it here.
-        if not math.isfinite(np.add.reduce(batch, axis=None)):  # one reduction: NaN and inf both survive a sum
+        if not np.isfinite(batch).all():
             raise ValueError(f"observation must be finite, got {obs.tolist()}")
         n = batch.shape[0]
         if episode_start is not None:
@@ -335,8 +344,7 @@ class LinearPolicy(ABC):
         if obs.ndim == 1:
             action, info = self.act(0, obs if observer is None else observer(0, obs))
             self.diagnostics = [info]
-            # Clipped here, not in act(): a fallback's unclipped action stays visible to composite policies (blending).
-            return np.minimum(np.maximum(action, -1.0), 1.0).astype(np.float32), state  # np.clip costs twice this
+            return np.array([min(max(a, -1.0), 1.0) for a in action.tolist()], dtype=np.float32), state
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []
         for index, row in enumerate(batch):

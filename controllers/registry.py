@@ -14,6 +14,7 @@ and ``models/<env>/koopman.npz``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Sequence
@@ -41,6 +42,7 @@ __all__ = [
     "display_name",
     "has_nonlinear_model",
     "koopman_model_path",
+    "load_agent",
     "make_policy",
     "shipped_agents",
 ]
@@ -184,7 +186,7 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
                 f"agent {agent} was trained with reference preview {saved['preview']}; evaluate with --preview {saved['preview']} so every controller sees the same observation"
             )
     # Loading costs ~40 ms; a corrupt zip found mid-sweep would lose the run.
-    SB3Policy.load(agent)  # a file that is not an SB3 model fails here, before any episode runs
+    load_agent(agent)  # a file that is not an SB3 model fails here, before any episode runs
 
 
 def controllers_for(
@@ -231,6 +233,43 @@ def controllers_for(
     for spec in specs:
         _check(spec, env_id, nonlinear, preview, root)
     return list(dict.fromkeys(specs))
+
+
+def load_agent(path: str | Path) -> SB3Policy:
+    """An SB3 agent, loaded once per process: the sweep asks for it every episode, and a load costs about 40 ms.
+
+    The cache keys on the resolved path and the file's modification time and
+    size, so an agent rewritten on disk (a training run's new best) is read
+    again. An :class:`SB3Policy` keeps no memory between calls that an
+    episode could leak into the next (its model's ``predict`` takes the
+    recurrent state from the caller).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``model.zip`` or a train.py run folder.
+
+    Returns
+    -------
+    SB3Policy
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        As :meth:`SB3Policy.load`.
+    """
+    resolved = Path(path).resolve()
+    model = resolved / "model.zip" if resolved.is_dir() else resolved
+    try:
+        stat = model.stat()
+    except OSError:
+        return SB3Policy.load(path)  # raises its own clear error
+    return _cached_agent(str(resolved), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_agent(path: str, mtime_ns: int, size: int) -> SB3Policy:
+    return SB3Policy.load(path)
 
 
 def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPredictor:
@@ -285,5 +324,5 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
             env, koopman_model_path(env.spec.id if env.spec else "", root), offset_free=bool(offset_free)
         )
     if spec.startswith("sb3:"):
-        return SB3Policy.load(spec.removeprefix("sb3:"))
+        return load_agent(spec.removeprefix("sb3:"))
     raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")

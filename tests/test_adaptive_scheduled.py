@@ -42,7 +42,7 @@ def test_adaptive_mpc_is_plain_mpc_on_a_linear_plant(solver, atol):
 
 def test_adaptive_mpc_updates_osqp_matrices_in_place():
     env = gym.make("PAMNonlinear-v0", duration=2.0)
-    policy = AdaptiveMPCPolicy.from_env(env)
+    policy = AdaptiveMPCPolicy.from_env(env, solver="osqp")
     rollout(env, policy, seed=0)
     solver = policy._solvers[0]
     workspace = solver._osqp

@@ -17,6 +17,13 @@ It is regenerated only when a change means to move these numbers
   Then, in the same issue, the offset-free estimators measure the plant's
   outputs instead of every state (robust to electrical model errors on the
   motor): only the mpc-of and lqr-of rows moved.
+- Issue 18: DAQP is the MPC family's default solver (OSQP before). Against the
+  previous file: LQR, PID and the agents exact; MPC, mpc-of, adaptive,
+  scheduled and Koopman MPC within 2.8e-5 relative on every metric but two
+  kinds: the DC motor's current violations of mpc and mpc-of on one step
+  episode went from 0.002 of the steps (excesses within OSQP's 1e-6
+  tolerance) to none, and adaptive MPC's steady-state error on a step moved
+  from 1.13804e-9 to 1.13866e-9 mm (5.4e-4 relative of a value at rounding level).
 """
 
 import csv

@@ -223,7 +223,7 @@ def test_infeasible_start_runs_the_episode_through_the_soft_fallback(solver):
 
 def test_failed_solves_fall_back_to_the_shifted_plan_then_lqr():
     env = gym.make("PAM-v0")
-    mpc = MPCPolicy.from_env(env, state_constraints="none")  # no soft retry: straight to the plan
+    mpc = MPCPolicy.from_env(env, state_constraints="none", solver="osqp")  # no soft retry: straight to the plan
     lqr = LQRPolicy.from_env(env, q=mpc.q, r=mpc.r)
     obs, _ = env.reset(seed=0)
     first = mpc.predict(obs)[0]
@@ -245,11 +245,12 @@ def test_failed_solves_fall_back_to_the_shifted_plan_then_lqr():
     assert mpc.fallback_counts["shifted"] == mpc.control_horizon - 1 and mpc.fallback_counts["lqr"] >= 1
 
 
-def test_strict_mode_raises_instead_of_falling_back():
+@pytest.mark.parametrize("solver, status", [("osqp", "primal infeasible"), ("daqp", "infeasible")])
+def test_strict_mode_raises_instead_of_falling_back(solver, status):
     env = gym.make("DCMotor-v0")
-    mpc = MPCPolicy.from_env(env, strict=True)
+    mpc = MPCPolicy.from_env(env, strict=True, solver=solver)
     obs, _ = env.reset(seed=0, options={"x0": [0.0, 150.0]})
-    with pytest.raises(MPCSolveError, match=r"MPC solve failed \(primal infeasible\) at x = \[0.0, 150.0\]"):
+    with pytest.raises(MPCSolveError, match=rf"MPC solve failed \({status}\) at x = \[0.0, 150.0\]"):
         mpc.predict(obs)
 
 

@@ -388,7 +388,6 @@ class MPCPolicy(LinearPolicy):
             On a failed solve with ``strict=True``.
         """
         start = time.perf_counter()
-        nu, m, fallback = self.plant.n_inputs, self.settings.control_horizon, None
         solver = self._solvers.get(index)
         if solver is None:
             solver = self._solvers[index] = make_solver(
@@ -398,11 +397,29 @@ class MPCPolicy(LinearPolicy):
         elif solver.source is not design.observation_qp:
             solver.load(design.observation_qp)
         solution, status, iterations = solver.solve(observation)
-        qp = design.qp
-        if solution is None and self.settings.strict:
+        if solution is not None:  # the common case, kept short: it is most of a step's Python
+            qp, nu = design.qp, self.plant.n_inputs
+            plan = solution[qp.input_index : qp.input_index + self.settings.control_horizon * nu]
+            self._plans[index], self._plan_ages[index] = plan, 0
+            action = design.action_op + plan[:nu]
+            return action, {
+                "solve_time": time.perf_counter() - start,
+                "status": status,
+                "iterations": iterations,
+                "fallback": None,
+            }
+        return self._fall_back(index, observation, design, start, status, iterations)
+
+    def _fall_back(
+        self, index: int, observation: NDArray[np.float64], design: MPCDesign, start: float, status: str, iterations: int
+    ) -> tuple[NDArray[np.float64], SolveInfo]:
+        """After a failed solve: the soft retry, the shifted plan, saturated LQR (see :meth:`solve`)."""
+        nu, m = self.plant.n_inputs, self.settings.control_horizon
+        qp, solution = design.qp, None
+        if self.settings.strict:
             x, u_prev, _ = self.split(observation)
             raise MPCSolveError(f"MPC solve failed ({status}) at x = {x.tolist()}, u_prev = {u_prev.tolist()}")
-        if solution is None and self.soft(design) is not None:
+        if self.soft(design) is not None:
             soft_qp = design.observation_soft_qp
             assert soft_qp is not None  # built by soft() with design.soft_qp
             soft_solver = self._soft_solvers.get(index)
@@ -413,11 +430,12 @@ class MPCPolicy(LinearPolicy):
                 soft_solver = self._soft_solvers[index] = make_solver("daqp", soft_qp, settings, self._setup_observation)
             solution, status, more = soft_solver.solve(observation)
             iterations += more
-            qp, fallback = design.soft_qp, "soft"  # type: ignore[assignment]
+            qp = design.soft_qp  # type: ignore[assignment]
         plan = self._plans.get(index)
         if solution is not None:
             plan = solution[qp.input_index : qp.input_index + m * nu]
             self._plans[index], self._plan_ages[index] = plan, 0
+            fallback = "soft"
         elif plan is not None and self._plan_ages[index] + 1 < m:
             # The last plan still has moves of its own left: take the next one.
             plan = np.concatenate([plan[nu:], plan[-nu:]])
@@ -427,11 +445,8 @@ class MPCPolicy(LinearPolicy):
         else:
             self._plans.pop(index, None)
             fallback = "lqr"
-        if fallback is None:
-            action = design.action_op + plan[:nu]  # type: ignore[index]
-        else:
-            self.fallback_counts[fallback] += 1
-            action = self.lqr.action(observation) if fallback == "lqr" else design.action_op + plan[:nu]  # type: ignore[index]
+        self.fallback_counts[fallback] += 1
+        action = self.lqr.action(observation) if fallback == "lqr" else design.action_op + plan[:nu]  # type: ignore[index]
         return action, {
             "solve_time": time.perf_counter() - start,
             "status": status,

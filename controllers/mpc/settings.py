@@ -90,7 +90,7 @@ class MPCSettings:
     state_constraints: StateConstraints = "hard"
     soft_penalty: tuple[float, float] | None = None
     formulation: Formulation = "condensed"
-    solver: Solver = "osqp"
+    solver: Solver = "daqp"
     solver_settings: Mapping[str, Any] = field(default_factory=dict)
     strict: bool = False
     backoff: float = 0.0

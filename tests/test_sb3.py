@@ -1,0 +1,115 @@
+"""SB3Policy and MLPActor: SB3's own action, faster, and a checked observation."""
+
+import os
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO, SAC, TD3
+
+import pam_envs  # noqa: F401
+from controllers.registry import load_agent
+from controllers.sb3 import MLPActor, SB3Policy
+
+SHIPPED = "agents/PAM-v0/sac"
+
+
+def models():
+    env = gym.make("PAM-v0")
+    torch.manual_seed(0)
+    yield "sac", SAC("MlpPolicy", env, seed=0)
+    yield "td3", TD3("MlpPolicy", env, seed=0)
+    yield "ppo", PPO("MlpPolicy", env, seed=0, n_steps=64, batch_size=64)
+    yield (
+        "sac-tanh-3-layers",
+        SAC("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [32, 16, 8], "activation_fn": torch.nn.Tanh}),
+    )
+
+
+def observations(size, count=64, seed=0):
+    # Spread wide enough that tanh saturates and PPO's mean leaves [-1, 1] (the clip is exercised).
+    return np.random.default_rng(seed).normal(scale=3.0, size=(count, size)).astype(np.float32)
+
+
+@pytest.mark.parametrize("name, model", list(models()), ids=lambda v: v if isinstance(v, str) else "")
+def test_the_default_forward_is_sb3s_action_bit_for_bit(name, model):
+    policy = SB3Policy(model)
+    assert policy.actor is not None
+    obs = observations(policy.observation_size)
+    expected, _ = model.predict(obs, deterministic=True)
+    assert np.array_equal(policy.predict(obs)[0], expected)
+    for row in obs[:16]:
+        assert np.array_equal(policy.predict(row)[0], model.predict(row, deterministic=True)[0])
+    assert policy.predict(obs[0])[0].dtype == np.float32
+
+
+@pytest.mark.parametrize("name, model", list(models()), ids=lambda v: v if isinstance(v, str) else "")
+def test_the_numpy_forward_equals_sb3s_action_to_float32_rounding(name, model):
+    policy = SB3Policy(model, forward="numpy")
+    obs = observations(policy.observation_size, seed=1)
+    expected, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(policy.predict(obs)[0], expected, rtol=0, atol=1e-5)
+
+
+def test_a_shipped_agent_with_its_normalization_is_sb3s_action_on_normalized_observations():
+    policy = SB3Policy.load(SHIPPED)
+    assert policy.normalizer is not None
+    obs = observations(policy.observation_size, seed=2) * 0.02
+    normalized = policy.normalizer.normalize_obs(obs).astype(np.float32)
+    assert np.array_equal(policy.predict(obs)[0], policy.model.predict(normalized, deterministic=True)[0])
+    assert np.array_equal(SB3Policy.load(SHIPPED, forward="sb3").predict(obs)[0], policy.predict(obs)[0])
+
+
+def test_a_network_mlp_actor_cannot_read_falls_back_to_sb3s_predict_or_refuses_numpy():
+    env = gym.make("PAM-v0")
+    model = PPO("MlpPolicy", env, seed=0, use_sde=True, n_steps=64, batch_size=64)
+    with pytest.raises(TypeError, match="gSDE"):
+        MLPActor.from_policy(model.policy)
+    policy = SB3Policy(model)
+    assert policy.actor is None
+    obs = observations(policy.observation_size)
+    assert np.array_equal(policy.predict(obs)[0], model.predict(obs, deterministic=True)[0])
+    with pytest.raises(TypeError, match="gSDE"):
+        SB3Policy(model, forward="numpy")
+    with pytest.raises(ValueError, match=r"`forward` must be 'torch', 'numpy' or 'sb3', got 'fast'"):
+        SB3Policy(model, forward="fast")
+
+
+def test_predict_is_checked_like_every_controller():
+    policy = SB3Policy.load(SHIPPED)
+    size = policy.observation_size
+    with pytest.raises(ValueError, match=r"observation must be finite"):
+        policy.predict(np.full(size, np.nan))
+    with pytest.raises(ValueError, match=r"observation must be finite"):
+        policy.predict(np.full(size, np.inf))
+    with pytest.raises(ValueError, match=rf"shape \({size},\) or \(n_envs, {size}\) with n_envs >= 1, got \(0, {size}\)"):
+        policy.predict(np.zeros((0, size)))
+    with pytest.raises(ValueError, match=rf"got \({size + 1},\)"):
+        policy.predict(np.zeros(size + 1))
+    with pytest.raises(TypeError, match="got a dict"):
+        policy.predict({"obs": np.zeros(size)})
+
+
+def test_a_stochastic_predict_is_sb3s_own():
+    policy = SB3Policy.load(SHIPPED)
+    obs = observations(policy.observation_size, count=200) * 0.02
+    deterministic, _ = policy.predict(obs)
+    stochastic, _ = policy.predict(obs, deterministic=False)
+    assert np.abs(stochastic - deterministic).max() > 1e-3
+
+
+def test_an_agent_is_loaded_once_per_process_until_its_file_changes(tmp_path):
+    first = load_agent(SHIPPED)
+    assert load_agent(SHIPPED) is first
+    assert load_agent(os.path.join(SHIPPED, "model.zip")) is not None
+    copy = tmp_path / "agent"
+    copy.mkdir()
+    for name in ("model.zip", "vecnormalize.pkl", "args.json"):
+        (copy / name).write_bytes(Path(SHIPPED, name).read_bytes())
+    loaded = load_agent(copy)
+    assert load_agent(copy) is loaded
+    model = copy / "model.zip"
+    os.utime(model, ns=(model.stat().st_atime_ns, model.stat().st_mtime_ns + 10**9))
+    assert load_agent(copy) is not loaded
