@@ -315,10 +315,16 @@ class LinearPolicy(ABC):
         if isinstance(observation, dict):
             raise TypeError(f"{type(self).__name__} takes a pam_envs Box observation, got a dict with keys {sorted(observation)}")
         obs = np.asarray(observation, dtype=np.float64)
-        if obs.ndim == 1 and obs.shape[0] == self.observation_size and episode_start is None:
+        if obs.ndim == 1 and obs.shape[0] == self.observation_size:
             # One env, the evaluator's and a deployed controller's case: the least work that still checks.
             if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():  # a dot product overflows only past 1e154
                 raise ValueError(f"observation must be finite, got {obs.tolist()}")
+            if episode_start is not None:
+                flags = np.asarray(episode_start, dtype=bool).reshape(-1)
+                if flags.size != 1:
+                    raise ValueError(f"episode_start must have one entry per env (1), got {flags.size}")
+                if flags[0]:
+                    self._start(0)
             action, info = self.act(0, obs if self.observer is None else self.observer(0, obs))
             self.diagnostics = [info]
             # Clipped here, not in act(): a fallback's unclipped action stays visible to composite policies (blending).

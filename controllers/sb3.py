@@ -83,6 +83,7 @@ class MLPActor:
     ) -> None:
         self.layers, self.squash, self.rescale = layers, squash, rescale
         self.low, self.high = np.asarray(low, dtype=np.float32), np.asarray(high, dtype=np.float32)
+        self._span = self.high - self.low  # SB3 computes it on every call: the same float32 value
         self._numpy = [
             (weight.detach().cpu().numpy().astype(np.float64).T.copy(), bias.detach().cpu().numpy().astype(np.float64), kind)
             for weight, bias, kind in layers
@@ -191,7 +192,7 @@ class MLPActor:
     def _finish(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
         # SB3's predict: a squashing policy's [-1, 1] is rescaled onto the space (unscale_action), any other clipped.
         if self.rescale:
-            return self.low + (0.5 * (action + 1.0) * (self.high - self.low))
+            return self.low + (0.5 * (action + 1.0) * self._span)
         return np.clip(action, self.low, self.high)
 
 
@@ -345,7 +346,8 @@ class SB3Policy:
         if self._scale is None:
             return observation
         mean, std, clip = self._scale
-        return np.clip((observation - mean) / std, -clip, clip).astype(np.float32)
+        # VecNormalize's np.clip, as minimum(maximum()): equal for finite values (predict refuses others), 3x faster.
+        return np.minimum(np.maximum((observation - mean) / std, -clip), clip).astype(np.float32)
 
     def predict(
         self,

@@ -55,6 +55,11 @@ __version__ = "0.2.0"
 
 # No max_episode_steps: each env truncates itself after its `duration`, so that a
 # `duration` passed to gym.make is never cut short by a TimeLimit wrapper.
-register(id="DCMotor-v0", entry_point="pam_envs.dc_motor:DCMotorEnv")
-register(id="PAM-v0", entry_point="pam_envs.pam:PAMEnv")
-register(id="PAMNonlinear-v0", entry_point="pam_envs.pam_nonlinear:PAMNonlinearEnv")
+# gym.make_vec(id, n) builds the native batched env (pam_envs.vector); vectorization_mode="sync" the single envs.
+register(id="DCMotor-v0", entry_point="pam_envs.dc_motor:DCMotorEnv", vector_entry_point="pam_envs.vector:DCMotorVectorEnv")
+register(id="PAM-v0", entry_point="pam_envs.pam:PAMEnv", vector_entry_point="pam_envs.vector:PAMVectorEnv")
+register(
+    id="PAMNonlinear-v0",
+    entry_point="pam_envs.pam_nonlinear:PAMNonlinearEnv",
+    vector_entry_point="pam_envs.vector:PAMNonlinearVectorEnv",
+)

@@ -8,6 +8,7 @@ Jacobians and the integrator (:class:`MuscleSimulator`) all call it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
@@ -619,6 +620,172 @@ class MuscleSimulator:
                 v = v if v < 0.0 else 0.0
         self.hysteresis = q
         return np.array([s, v, p, s])
+
+    @staticmethod
+    def stack(simulators: Sequence[MuscleSimulator]) -> MuscleStack:
+        """N muscles stepped together (see :class:`MuscleStack`).
+
+        Parameters
+        ----------
+        simulators : sequence of MuscleSimulator
+
+        Returns
+        -------
+        MuscleStack
+        """
+        return MuscleStack(simulators)
+
+
+def _tanh(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    # math.tanh per element, not np.tanh: numpy's SIMD tanh differs from the C library's in the last
+    # bit on about a third of inputs, and the batched muscle must equal the scalar one exactly.
+    return np.array(list(map(math.tanh, x.tolist())))
+
+
+class MuscleStack:
+    """N :class:`MuscleSimulator` muscles in one numpy RK4 step, equal to each one's own step bit for bit.
+
+    The same operations in the same order as :meth:`MuscleSimulator.step`,
+    elementwise over the batch (numpy's ``+ - * /`` and ``abs`` round as
+    Python's floats do; ``tanh`` is the C library's, as there).
+
+    Parameters
+    ----------
+    simulators : sequence of MuscleSimulator
+        Muscles with the same ``dt`` and substep (their physical parameters may differ).
+
+    Raises
+    ------
+    ValueError
+        If the muscles' substeps differ.
+    """
+
+    def __init__(self, simulators: Sequence[MuscleSimulator]) -> None:
+        steps = {(s._substeps, s._h) for s in simulators}
+        if len(steps) != 1:
+            raise ValueError(f"stacked muscles need one dt and substep, got (substeps, h) {sorted(steps)}")
+        ((self._substeps, self._h),) = steps
+        n = len(simulators)
+        self._constants = np.zeros((10, n))
+        self._law = np.zeros((5, n))
+        self._bounds = np.zeros((4, n))  # stroke low, high; voltage low, high
+        self._decay = np.zeros(n)
+        self.hysteresis = np.zeros(n)
+        for index, simulator in enumerate(simulators):
+            self.set(index, simulator)
+
+    def set(self, index: int, simulator: MuscleSimulator) -> None:
+        """Replace muscle ``index`` (a sub-env drew new parameters at its reset); its hysteresis state restarts at 0.
+
+        Parameters
+        ----------
+        index : int
+        simulator : MuscleSimulator
+        """
+        self._constants[:, index] = simulator._constants
+        self._law[:, index] = simulator._law
+        self._bounds[:, index] = (*simulator._stroke, *simulator._voltage)
+        inv_tau = simulator._constants[7]
+        self._decay[index] = math.exp(-(0.5 * simulator._h) * inv_tau)
+        self.hysteresis[index] = simulator.hysteresis
+
+    def reset(self, index: int) -> None:
+        """Start muscle ``index``'s hysteresis state at 0.
+
+        Parameters
+        ----------
+        index : int
+        """
+        self.hysteresis[index] = 0.0
+
+    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The measured contractions.
+
+        Parameters
+        ----------
+        x : ndarray, shape (N, 3)
+        u : ndarray, shape (N, 1)
+
+        Returns
+        -------
+        ndarray, shape (N, 1)
+        """
+        return x[:, :1].copy()
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One control step of every muscle.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, 6)
+            ``[contraction, velocity, pressure, input, external force, 1]`` per muscle.
+
+        Returns
+        -------
+        ndarray, shape (N, 4)
+            ``[contraction, velocity, pressure, contraction]``.
+        """
+        s, v, p, u, force = (z[:, j].copy() for j in range(5))
+        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, _, fh, inv_xh = self._constants
+        law = tuple(self._law)
+        low, high, u_low, u_high = self._bounds
+        u = np.where(u < u_low, u_low, np.where(u > u_high, u_high, u))
+        target = gain * u
+        load = fs0 + force
+        h = self._h
+        half, sixth = 0.5 * h, h / 6.0
+        decay = self._decay
+        hysteretic = fh > 0.0
+        anyhysteretic = bool(hysteretic.any())
+        q = self.hysteresis.copy()
+
+        def acceleration(
+            s: NDArray[np.float64], v: NDArray[np.float64], p: NDArray[np.float64], q: NDArray[np.float64]
+        ) -> NDArray[np.float64]:
+            force = muscle_force(s, p, law)
+            if anyhysteretic:  # the scalar hysteresis loop's terms, in its order; the others keep theirs
+                force = np.where(hysteretic, force - fh * q, force)
+            return (force - (b_mean + b_half * _tanh(v * inv_blend)) * v - ks * s - load) * inv_m
+
+        def rate(v: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+            return v * inv_xh * (1.0 - np.where(q * v > 0.0, np.abs(q), 0.0))
+
+        for _ in range(self._substeps):
+            p_mid = target + (p - target) * decay
+            p_end = target + (p_mid - target) * decay
+            a1 = acceleration(s, v, p, q)
+            v2 = v + half * a1
+            if anyhysteretic:
+                q1 = rate(v, q)
+                qa, qb = q + half * q1, q
+            else:
+                qa = qb = q
+            a2 = acceleration(s + half * v, v2, p_mid, qa)
+            v3 = v + half * a2
+            if anyhysteretic:
+                q2 = rate(v2, qa)
+                qb = q + half * q2
+            a3 = acceleration(s + half * v2, v3, p_mid, qb)
+            v4 = v + h * a3
+            if anyhysteretic:
+                q3 = rate(v3, qb)
+                qc = q + h * q3
+            else:
+                qc = q
+            a4 = acceleration(s + h * v3, v4, p_end, qc)
+            s = s + sixth * (v + 2.0 * (v2 + v3) + v4)
+            if anyhysteretic:
+                q_next = q + sixth * (q1 + 2.0 * (q2 + q3) + rate(v4, qc))
+                q_next = np.where(q_next < -1.0, -1.0, np.where(q_next > 1.0, 1.0, q_next))
+                q = np.where(hysteretic, q_next, q)
+            v = v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            p = p_end
+            below = s < low
+            above = ~below & (s > high)
+            s = np.where(below, low, np.where(above, high, s))
+            v = np.where(below, np.where(v > 0.0, v, 0.0), np.where(above, np.where(v < 0.0, v, 0.0), v))
+        self.hysteresis = q
+        return np.column_stack([s, v, p, s])
 
 
 PRESETS: dict[str, PAMNonlinearParams] = {"default": PAMNonlinearParams()}

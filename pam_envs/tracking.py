@@ -10,9 +10,9 @@ plant (:class:`LinearSimulator` here, the muscle's RK4 in
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import replace
-from typing import Any, ClassVar, Protocol, TypeVar
+from typing import Any, ClassVar, NamedTuple, Protocol, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +26,9 @@ from pam_envs.signals import make_reference
 ParamsT = TypeVar("ParamsT")
 
 __all__ = [
+    "EpisodeData",
     "LinearSimulator",
+    "LinearStack",
     "ObservationLayout",
     "PlantParams",
     "Simulator",
@@ -140,6 +142,11 @@ class LinearSimulator:
         x+ = Ad x + Bd u + Ed w + (x_op - Ad x_op - Bd u_op)
         y+ = C x+ + D u + (y_op - C x_op - D u_op)
 
+    The products are summed term by term in column order on Python floats,
+    not by BLAS (whose kernels sum in an order of their own, with fused
+    multiply-adds): :meth:`stack` then steps N plants with numpy's elementwise
+    operations to the same last bit (the batched env's identity with this one).
+
     Parameters
     ----------
     plant : LinearPlant
@@ -155,6 +162,8 @@ class LinearSimulator:
         output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
         output_rows[:, -1] += y_offset
         self.transition = np.vstack([state_rows, output_rows])
+        self._rows = self.transition.tolist()
+        self._output_terms = (plant.y_op.tolist(), plant.c.tolist(), plant.x_op.tolist(), plant.d.tolist(), plant.u_op.tolist())
 
     def reset(self) -> None:
         """Nothing to forget: the state is all there is."""
@@ -172,10 +181,17 @@ class LinearSimulator:
         ndarray, shape (nx + ny,)
             ``[x+, y+]``.
         """
-        return self.transition @ z
+        values = z.tolist()
+        out = []
+        for row in self._rows:
+            acc = row[0] * values[0]
+            for m, v in zip(row[1:], values[1:]):
+                acc += m * v
+            out.append(acc)
+        return np.array(out)
 
     def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """The output ``y = y_op + C (x - x_op) + D (u - u_op)``.
+        """The output ``y = y_op + C (x - x_op) + D (u - u_op)``, summed in column order.
 
         Parameters
         ----------
@@ -188,8 +204,145 @@ class LinearSimulator:
         -------
         ndarray, shape (ny,)
         """
-        plant = self.plant
-        return plant.y_op + plant.c @ (np.asarray(x) - plant.x_op) + plant.d @ (np.asarray(u) - plant.u_op)
+        y_op, c, x_op, d, u_op = self._output_terms
+        dx = [a - b for a, b in zip(np.asarray(x, dtype=np.float64).tolist(), x_op)]
+        du = [a - b for a, b in zip(np.asarray(u, dtype=np.float64).tolist(), u_op)]
+        out = []
+        for y0, c_row, d_row in zip(y_op, c, d):
+            acc = y0
+            for m, v in zip(c_row, dx):
+                acc += m * v
+            for m, v in zip(d_row, du):
+                acc += m * v
+            out.append(acc)
+        return np.array(out)
+
+    @staticmethod
+    def stack(simulators: Sequence[LinearSimulator]) -> LinearStack:
+        """N linear simulators stepped together (see :class:`LinearStack`).
+
+        Parameters
+        ----------
+        simulators : sequence of LinearSimulator
+            Plants of the same sizes (perturbed copies of one, say).
+
+        Returns
+        -------
+        LinearStack
+        """
+        return LinearStack(simulators)
+
+
+class LinearStack:
+    """N :class:`LinearSimulator` plants in one numpy step, equal to each one's own step bit for bit.
+
+    Parameters
+    ----------
+    simulators : sequence of LinearSimulator
+
+    Attributes
+    ----------
+    transition : ndarray, shape (N, nx + ny, nz)
+        Each plant's matrix.
+    """
+
+    def __init__(self, simulators: Sequence[LinearSimulator]) -> None:
+        first = simulators[0].plant
+        self.transition = np.stack([s.transition for s in simulators])
+        self._y_op = np.stack([s.plant.y_op for s in simulators])
+        self._c = np.stack([s.plant.c for s in simulators])
+        self._x_op = np.stack([s.plant.x_op for s in simulators])
+        self._d = np.stack([s.plant.d for s in simulators])
+        self._u_op = np.stack([s.plant.u_op for s in simulators])
+        self._nz = self.transition.shape[2]
+        self._shape = (first.n_states, first.n_inputs, first.n_outputs)
+
+    def set(self, index: int, simulator: LinearSimulator) -> None:
+        """Replace plant ``index`` (a sub-env drew new parameters at its reset).
+
+        Parameters
+        ----------
+        index : int
+        simulator : LinearSimulator
+        """
+        plant = simulator.plant
+        self.transition[index] = simulator.transition
+        self._y_op[index], self._c[index], self._x_op[index] = plant.y_op, plant.c, plant.x_op
+        self._d[index], self._u_op[index] = plant.d, plant.u_op
+
+    def reset(self, index: int) -> None:
+        """Nothing to forget (the state is all there is).
+
+        Parameters
+        ----------
+        index : int
+        """
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance every plant one control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, nz)
+            ``[x, u, w, 1]`` per plant.
+
+        Returns
+        -------
+        ndarray, shape (N, nx + ny)
+        """
+        t = self.transition
+        acc = t[:, :, 0] * z[:, 0:1]
+        for j in range(1, self._nz):
+            acc += t[:, :, j] * z[:, j : j + 1]
+        return acc
+
+    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Every plant's output, as :meth:`LinearSimulator.output` sums it.
+
+        Parameters
+        ----------
+        x : ndarray, shape (N, nx)
+        u : ndarray, shape (N, nu)
+
+        Returns
+        -------
+        ndarray, shape (N, ny)
+        """
+        nx, nu, _ = self._shape
+        dx, du = x - self._x_op, u - self._u_op
+        acc = self._y_op.copy()
+        for j in range(nx):
+            acc += self._c[:, :, j] * dx[:, j : j + 1]
+        for j in range(nu):
+            acc += self._d[:, :, j] * du[:, j : j + 1]
+        return acc
+
+
+class EpisodeData(NamedTuple):
+    """An episode as :meth:`TrackingEnv.hand_over` gives it to a batched stepper (:mod:`pam_envs.vector`).
+
+    Attributes
+    ----------
+    state : ndarray, shape (nx,)
+        The initial state (absolute).
+    u_prev : ndarray, shape (nu,)
+        The input applied before the episode.
+    reference : ndarray, shape (steps + preview + 1, ny)
+        The episode's reference, sample 0 at the reset.
+    disturbance : ndarray, shape (steps + preview + 1, nw)
+        The disturbance input per step (zeros when off).
+    noise : ndarray, shape (steps, nx) or None
+        The measurement noise each step's observation adds (row k for step k + 1), already scaled; None without noise.
+    simulator : Simulator
+        The simulated plant of this episode (its parameters drawn at the reset).
+    """
+
+    state: NDArray[np.float64]
+    u_prev: NDArray[np.float64]
+    reference: NDArray[np.float64]
+    disturbance: NDArray[np.float64]
+    noise: NDArray[np.float64] | None
+    simulator: Simulator
 
 
 class ObservationLayout(Mapping[str, slice]):
@@ -701,6 +854,49 @@ class TrackingEnv(gym.Env):
                 "state": [info["state"]],
             }
         return self._observation(), info
+
+    @property
+    def constraint_checks(self) -> tuple[list[tuple[str, int, float, float, float]], list[tuple[str, int, float]]]:
+        """The monitored constraints in the order each step scores them.
+
+        Returns
+        -------
+        states : list of (str, int, float, float, float)
+            ``(name, state index, lower, upper, scale)`` per bounded state (scale: its observation span).
+        rates : list of (str, int, float)
+            ``(name, input index, bound)`` per rate-bounded input.
+        """
+        return list(self._state_checks), list(self._rate_checks)
+
+    def hand_over(self) -> EpisodeData:
+        """Give the episode just reset to a batched stepper, which steps it from here.
+
+        The measurement noise of the remaining steps is drawn now, from the
+        episode's own noise stream (a block draw gives the same numbers as one
+        draw per step), so the batched env's observations equal this env's.
+        This env then counts its episode as over: it must be reset before it steps again.
+
+        Returns
+        -------
+        EpisodeData
+
+        Raises
+        ------
+        RuntimeError
+            If the episode has already taken a step (only a fresh reset can be handed over).
+        """
+        if self._k != 0:
+            raise RuntimeError(f"hand_over() needs a fresh reset; this episode is at step {self._k}")
+        nw, steps = self.plant.n_disturbances, self.episode_steps
+        if self._disturbance_rows is None:
+            disturbance = np.zeros((self._reference.shape[0], nw))
+        else:
+            disturbance = np.array([row[:-1] for row in self._disturbance_rows]).reshape(-1, nw)
+        noise = None
+        if self._noise_std is not None and self._noise_rng is not None:
+            noise = self._noise_std * self._noise_rng.standard_normal((steps, self._nx))
+        self._k = steps  # stepped elsewhere now
+        return EpisodeData(np.array(self._x), np.array(self._u_prev), self._reference, disturbance, noise, self._simulator)
 
     def _observation(self) -> NDArray[np.float32]:
         x = self._x

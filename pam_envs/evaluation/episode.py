@@ -96,6 +96,10 @@ def _violation_scale(limits: Limits) -> dict[str, float]:
     return scale
 
 
+_STARTED = np.array([True])
+_STARTED.setflags(write=False)
+
+
 def rollout(
     env: gym.Env,
     policy: PolicyPredictor,
@@ -105,7 +109,7 @@ def rollout(
 ) -> Episode:
     """Run one episode of ``policy`` on ``env`` from ``reset(seed=seed, options=options)`` and record every step.
 
-    ``predict`` gets ``episode_start=True`` on the first step, so policies
+    ``predict`` gets ``episode_start=True`` on the first step (None after it), so policies
     with memory start fresh; its wall time is recorded per step.
 
     Parameters
@@ -138,7 +142,7 @@ def rollout(
     while not done:
         began = time.perf_counter()
         # Only predict is timed: the env's step is the same for every policy and is not the controller's cost.
-        action, state = policy.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)
+        action, state = policy.predict(obs, state=state, episode_start=_STARTED if start else None, deterministic=True)
         rows["predict_time"].append(time.perf_counter() - began)
         start = False
         diagnostics = getattr(policy, "diagnostics", None)

@@ -1,0 +1,351 @@
+"""The native batched env: N plants of one id in one numpy step, each sub-env equal to the single env bit for bit.
+
+``gym.make_vec("PAM-v0", 64)`` builds a :class:`TrackingVectorEnv` (each id
+registers one as its ``vector_entry_point``); ``vectorization_mode="sync"``
+still gives Gymnasium's ``SyncVectorEnv`` of single envs.
+
+Resets stay with the single env's own code: sub-env ``i`` is a
+:class:`~pam_envs.tracking.TrackingEnv` that draws its episode (reference,
+disturbance, perturbed plant, noise) and hands it over
+(:meth:`~pam_envs.tracking.TrackingEnv.hand_over`); every step after that
+runs here on arrays, with the single env's operations in its order
+(:class:`~pam_envs.tracking.LinearStack`,
+:class:`~pam_envs.pam_nonlinear.MuscleStack`), so that observations,
+rewards and infos equal the single env's with the same seed to the last bit
+(tested for all three ids with every option on).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import ArrayLike, NDArray
+
+from pam_envs.dc_motor import DCMotorEnv
+from pam_envs.pam import PAMEnv
+from pam_envs.pam_nonlinear import PAMNonlinearEnv
+from pam_envs.tracking import TrackingEnv
+
+__all__ = ["DCMotorVectorEnv", "PAMNonlinearVectorEnv", "PAMVectorEnv", "TrackingVectorEnv"]
+
+INFO_MODES = ("full", "lean")
+
+
+class TrackingVectorEnv(VectorEnv):
+    """N sub-envs of one :class:`~pam_envs.tracking.TrackingEnv` class stepped together.
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of sub-envs N.
+    autoreset_mode : {"NextStep", "SameStep", "Disabled"} or AutoresetMode
+        Gymnasium's autoreset modes. ``NextStep`` (the default, as
+        ``SyncVectorEnv``): the step after an episode's end resets that
+        sub-env (its action is ignored; reward 0; the info holds the reset's
+        ``state``, ``output``, ``reference`` and ``time``). ``SameStep``: the
+        sub-env resets within the step that ended its episode; the step's
+        info describes the final step and ``info["final_obs"]`` holds its
+        last observation. ``Disabled``: ``reset(options={"reset_mask": ...})``
+        is the caller's job; stepping an ended sub-env raises.
+    infos : {"full", "lean"}
+        ``"full"``: every key of the single env's info as a batched array with
+        Gymnasium's ``_key`` masks (``violations`` a dict of arrays).
+        ``"lean"``: only what autoreset needs (``final_obs`` in ``SameStep``).
+    **kwargs
+        The single env's arguments (``reference``, ``parameter_spread``,
+        ``measurement_noise``, ...), the same for every sub-env; each draws its
+        own episode from its own seed.
+
+    Raises
+    ------
+    ValueError
+        For ``num_envs < 1``, an unknown mode, or ``render_mode`` (a batch has no picture).
+    """
+
+    env_class: ClassVar[type[TrackingEnv]]
+    """The single env this batches."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        infos: str = "full",
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"`num_envs` must be an integer >= 1, got {num_envs!r}")
+        if infos not in INFO_MODES:
+            raise ValueError(f"`infos` must be one of {list(INFO_MODES)}, got {infos!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            valid = [m.value for m in AutoresetMode]
+            raise ValueError(f"`autoreset_mode` must be one of {valid}, got {autoreset_mode!r}") from None
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("the batched env does not render; use gym.make(...) for one env with render_mode='rgb_array'")
+        kwargs.pop("render_mode", None)
+        self.num_envs = n = int(num_envs)
+        self.envs = [self.env_class(**kwargs) for _ in range(n)]
+        """The sub-envs: each draws its own episodes at reset (they do not step; this env does)."""
+        first = self.envs[0]
+        self.single_observation_space, self.single_action_space = first.observation_space, first.action_space
+        self.observation_space = batch_space(first.observation_space, n)
+        self.action_space = batch_space(first.action_space, n)
+        self.metadata = {"autoreset_mode": mode, "render_modes": []}
+        self.render_mode = None
+        self.autoreset_mode, self.infos = mode, infos
+        plant, limits = first.plant, first.limits
+        self.plant, self.limits, self.observation_layout, self.params = plant, limits, first.observation_layout, first.params
+        self.dt, self.episode_steps = first.dt, first.episode_steps
+        self._nx, self._nu, self._ny, self._nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
+        self._preview = first.reference_preview
+        self._observe = first.observe
+        low, high = first.observation_space.low.astype(np.float64), first.observation_space.high.astype(np.float64)
+        measured = first.observation_layout[first.observe]
+        self._measured_low, self._measured_high = low[measured], high[measured]
+        self._u_low, self._u_half = limits.input_lower.copy(), 0.5 * (limits.input_upper - limits.input_lower)
+        self._u_span = limits.input_upper - limits.input_lower
+        self._ref_scale = first.reference_range[1] - first.reference_range[0]
+        self._state_checks, self._rate_checks = first.constraint_checks
+        self._rate_weight, self._violation_weight = first.rate_weight, first.violation_weight
+        self._terminate = first.terminate_on_violation
+        self._stack = type(first.simulated_params.simulator()).stack([e.simulated_params.simulator() for e in self.envs])
+        length = first.episode_steps + self._preview + 1
+        self._x = np.zeros((n, self._nx))
+        self._u_prev = np.zeros((n, self._nu))
+        self._k = np.full(n, first.episode_steps)
+        self._reference = np.zeros((n, length * self._ny))
+        self._disturbance = np.zeros((n, length, self._nw))
+        self._noise: NDArray[np.float64] | None = None
+        self._done = np.ones(n, dtype=bool)
+        self._started = False
+        self._rows = np.arange(n)
+        self._ones = np.ones((n, 1))
+        self._preview_index = np.arange(self._preview * self._ny)
+
+    # ------------------------------------------------------------------ reset
+    def _reset_one(
+        self, index: int, seed: int | None, options: dict[str, Any] | None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        env = self.envs[index]
+        obs, info = env.reset(seed=seed, options=options)
+        data = env.hand_over()
+        self._x[index], self._u_prev[index], self._k[index] = data.state, data.u_prev, 0
+        self._reference[index] = data.reference.ravel()
+        self._disturbance[index] = data.disturbance
+        if data.noise is not None:
+            if self._noise is None:
+                self._noise = np.zeros((self.num_envs, self.episode_steps, self._nx))
+            self._noise[index] = data.noise
+        self._stack.set(index, data.simulator)
+        self._done[index] = False
+        return obs, info
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset every sub-env (or those of ``options["reset_mask"]``).
+
+        Parameters
+        ----------
+        seed : int, list of int or None, optional
+            An int seeds sub-env ``i`` with ``seed + i`` (as ``SyncVectorEnv``); a list gives one seed per sub-env.
+        options : dict, optional
+            The single env's reset options (``x0``, ``reference``) for every
+            reset sub-env, and ``reset_mask`` (bool per sub-env) to reset only some.
+
+        Returns
+        -------
+        observations : ndarray of float32, shape (N, obs_dim)
+        infos : dict
+            The reset infos, batched with ``_key`` masks.
+
+        Raises
+        ------
+        ValueError
+            For a seed list or mask of the wrong length.
+        """
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"`seed` must be an int or a list of {n} seeds, got {len(seeds)}")
+        options = dict(options or {})
+        mask = np.asarray(options.pop("reset_mask", np.ones(n, dtype=bool)), dtype=bool)
+        if mask.shape != (n,):
+            raise ValueError(f"`reset_mask` must have one bool per sub-env ({n}), got shape {mask.shape}")
+        observations = self._observations()
+        infos: dict[str, Any] = {}
+        for index in np.flatnonzero(mask).tolist():
+            obs, info = self._reset_one(index, seeds[index], options or None)
+            observations[index] = obs
+            infos = self._add_info(infos, info, index)
+        self._started = True
+        return observations, infos
+
+    # ------------------------------------------------------------------ step
+    def _observations(self) -> NDArray[np.float32]:
+        x, k = self._x, self._k
+        if self._noise is not None:
+            steps = np.minimum(k, self.episode_steps) - 1  # row k - 1 for the observation after step k
+            x = x + np.where((k > 0)[:, None], self._noise[self._rows, np.maximum(steps, 0)], 0.0)
+        if self._observe == "output":
+            x = self._stack.output(x, self._u_prev)
+        low, high = self._measured_low, self._measured_high
+        x = np.where(x < low, low, np.where(x > high, high, x))
+        start = np.minimum(k + 1, self.episode_steps + 1) * self._ny
+        preview = self._reference[self._rows[:, None], start[:, None] + self._preview_index]
+        return np.concatenate([x, self._u_prev, preview], axis=1).astype(np.float32)
+
+    def step(
+        self, actions: ArrayLike
+    ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """Step every sub-env (``NextStep`` autoreset: ended ones reset instead).
+
+        Parameters
+        ----------
+        actions : array_like, shape (N, nu)
+            Normalized actions in [-1, 1]; beyond it the actuators saturate.
+
+        Returns
+        -------
+        observations, rewards, terminations, truncations, infos
+
+        Raises
+        ------
+        ValueError
+            For actions of the wrong shape or with NaN or inf.
+        RuntimeError
+            Before :meth:`reset`, or (``Disabled`` autoreset) stepping an ended sub-env.
+        """
+        if not self._started:
+            raise RuntimeError("step() called before reset()")
+        n, nu, nx, ny = self.num_envs, self._nu, self._nx, self._ny
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, nu):
+            if a.shape == (n,) and nu == 1:
+                a = a.reshape(n, 1)
+            else:
+                raise ValueError(f"actions must have shape ({n}, {nu}), got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
+            raise ValueError(f"actions must be finite; sub-envs {bad} got {a[bad].tolist()}")
+        restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+            raise RuntimeError(
+                f"sub-envs {np.flatnonzero(self._done).tolist()} ended; reset them (options={{'reset_mask': ...}})"
+            )
+        k = np.minimum(self._k, self.episode_steps - 1)  # ended sub-envs compute a throwaway step
+        clipped = np.where(a < -1.0, -1.0, np.where(a > 1.0, 1.0, a))
+        saturated = (clipped != a).any(axis=1)
+        u = self._u_low + (clipped + 1.0) * self._u_half
+        u_prev = self._u_prev
+        z = np.concatenate([self._x, u, self._disturbance[self._rows, k], self._ones], axis=1)
+        xy = self._stack.step(z)
+        x, y = xy[:, :nx], xy[:, nx:]
+        r = self._reference[self._rows[:, None], ((k + 1) * ny)[:, None] + np.arange(ny)]
+        e = (y[:, 0] - r[:, 0]) / self._ref_scale[0]
+        tracking = e * e
+        for i in range(1, ny):
+            e = (y[:, i] - r[:, i]) / self._ref_scale[i]
+            tracking = tracking + e * e
+        d = (u[:, 0] - u_prev[:, 0]) / self._u_span[0]
+        input_rate = d * d
+        for j in range(1, nu):
+            d = (u[:, j] - u_prev[:, j]) / self._u_span[j]
+            input_rate = input_rate + d * d
+        penalty = np.zeros(n)
+        violations: dict[str, NDArray[np.float64]] = {}
+        for name, i, low, high, scale in self._state_checks:
+            v = x[:, i]
+            v = np.where(v > high, v - high, np.where(v < low, low - v, 0.0))
+            violations[name] = v
+            penalty = penalty + v / scale
+        for name, j, bound in self._rate_checks:
+            v = np.abs(u[:, j] - u_prev[:, j]) / self.dt - bound
+            v = np.where(v > 0.0, v, 0.0)
+            violations[name] = v
+            penalty = penalty + v / bound
+        rewards = -(tracking + self._rate_weight * input_rate + self._violation_weight * penalty)
+        step_k = k + 1
+        # Copies: a reset writes its row into these, and the infos returned hold x and u.
+        self._x, self._u_prev, self._k = x.copy(), u.copy(), step_k
+        terminated = (penalty > 0.0) if self._terminate else np.zeros(n, dtype=bool)
+        truncated = (step_k >= self.episode_steps) & ~terminated
+        infos: dict[str, Any] = {}
+        if self.infos == "full":
+            requested = self._u_low + (a + 1.0) * self._u_half
+            infos = {
+                "state": x,
+                "output": y,
+                "reference": self._reference[self._rows[:, None], (step_k * ny)[:, None] + np.arange(ny)],
+                "input": u,
+                "input_requested": np.where(saturated[:, None], requested, u),
+                "saturated": saturated,
+                "violations": violations,
+                "disturbance": z[:, nx + nu : -1],
+                "time": step_k * self.dt,
+            }
+        self._done = terminated | truncated
+        observations = self._observations()
+        if self.infos == "full":
+            infos = self._with_masks(infos, ~restart)
+        if restart.any():
+            rewards[restart], terminated[restart], truncated[restart] = 0.0, False, False
+            self._done[restart] = False
+            for index in np.flatnonzero(restart).tolist():
+                obs, info = self._reset_one(index, None, None)
+                observations[index] = obs
+                if self.infos == "full":
+                    infos = self._add_info(infos, info, index)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and self._done.any():
+            final = np.full(n, None, dtype=object)
+            for index in np.flatnonzero(self._done).tolist():
+                final[index] = observations[index].copy()
+                observations[index] = self._reset_one(index, None, None)[0]
+            infos["final_obs"], infos["_final_obs"] = final, final != None  # noqa: E711  (elementwise on an object array)
+        return observations, rewards, terminated, truncated, infos
+
+    def _with_masks(self, infos: dict[str, Any], mask: NDArray[np.bool_]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in infos.items():
+            out[key] = self._with_masks(value, mask) if isinstance(value, dict) else value
+            out[f"_{key}"] = mask.copy()
+        return out
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the sub-envs.
+
+        Parameters
+        ----------
+        **kwargs
+            Unused (Gymnasium's signature).
+        """
+        for env in self.envs:
+            env.close()
+
+
+class DCMotorVectorEnv(TrackingVectorEnv):
+    """``DCMotor-v0`` batched (its ``vector_entry_point``)."""
+
+    env_class = DCMotorEnv
+
+
+class PAMVectorEnv(TrackingVectorEnv):
+    """``PAM-v0`` batched (its ``vector_entry_point``)."""
+
+    env_class = PAMEnv
+
+
+class PAMNonlinearVectorEnv(TrackingVectorEnv):
+    """``PAMNonlinear-v0`` batched (its ``vector_entry_point``)."""
+
+    env_class = PAMNonlinearEnv
