@@ -20,7 +20,16 @@ from pam_envs.pam import PAMParams, muscle_limits, muscle_plant
 from pam_envs.plant import Limits, LinearPlant, Tuning, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = ["PRESETS", "ForceLaw", "MuscleSimulator", "PAMNonlinearEnv", "PAMNonlinearParams", "muscle_force"]
+__all__ = [
+    "PRESETS",
+    "ForceLaw",
+    "MuscleCoefficients",
+    "MuscleSimulator",
+    "MuscleStack",
+    "PAMNonlinearEnv",
+    "PAMNonlinearParams",
+    "muscle_force",
+]
 
 _PASCAL_PER_BAR = 1e5
 _LINEAR = PAMParams()
@@ -621,6 +630,15 @@ class MuscleSimulator:
         self.hysteresis = q
         return np.array([s, v, p, s])
 
+    def coefficients(self) -> MuscleCoefficients:
+        """What one step computes with, as :class:`MuscleStack` stacks it.
+
+        Returns
+        -------
+        MuscleCoefficients
+        """
+        return MuscleCoefficients(self._constants, self._law, self._stroke, self._voltage, self._substeps, self._h)
+
     @staticmethod
     def stack(simulators: Sequence[MuscleSimulator]) -> MuscleStack:
         """N muscles stepped together (see :class:`MuscleStack`).
@@ -636,10 +654,36 @@ class MuscleSimulator:
         return MuscleStack(simulators)
 
 
+class MuscleCoefficients(NamedTuple):
+    """A :class:`MuscleSimulator`'s step constants, in the order its loop reads them.
+
+    Attributes
+    ----------
+    constants : tuple of 10 floats
+        Mean and half-difference of the damping, 1 / blend velocity, spring, preload, 1 / mass,
+        regulator gain, 1 / time constant, hysteresis force, 1 / hysteresis length.
+    law : tuple of 5 floats
+        The force law (:func:`muscle_force`'s ``law``).
+    stroke, voltage : (float, float)
+        End stops [m] and the regulator's input range [V].
+    substeps : int
+        RK4 substeps per control step.
+    h : float
+        Substep [s].
+    """
+
+    constants: tuple[float, ...]
+    law: tuple[float, float, float, float, float]
+    stroke: tuple[float, float]
+    voltage: tuple[float, float]
+    substeps: int
+    h: float
+
+
 def _tanh(x: NDArray[np.float64]) -> NDArray[np.float64]:
     # math.tanh per element, not np.tanh: numpy's SIMD tanh differs from the C library's in the last
     # bit on about a third of inputs, and the batched muscle must equal the scalar one exactly.
-    return np.array(list(map(math.tanh, x.tolist())))
+    return np.fromiter(map(math.tanh, x.tolist()), dtype=np.float64, count=x.size)
 
 
 class MuscleStack:
@@ -661,7 +705,7 @@ class MuscleStack:
     """
 
     def __init__(self, simulators: Sequence[MuscleSimulator]) -> None:
-        steps = {(s._substeps, s._h) for s in simulators}
+        steps = {(c.substeps, c.h) for c in (s.coefficients() for s in simulators)}
         if len(steps) != 1:
             raise ValueError(f"stacked muscles need one dt and substep, got (substeps, h) {sorted(steps)}")
         ((self._substeps, self._h),) = steps
@@ -682,11 +726,11 @@ class MuscleStack:
         index : int
         simulator : MuscleSimulator
         """
-        self._constants[:, index] = simulator._constants
-        self._law[:, index] = simulator._law
-        self._bounds[:, index] = (*simulator._stroke, *simulator._voltage)
-        inv_tau = simulator._constants[7]
-        self._decay[index] = math.exp(-(0.5 * simulator._h) * inv_tau)
+        terms = simulator.coefficients()
+        self._constants[:, index] = terms.constants
+        self._law[:, index] = terms.law
+        self._bounds[:, index] = (*terms.stroke, *terms.voltage)
+        self._decay[index] = math.exp(-(0.5 * terms.h) * terms.constants[7])  # the scalar step's decay, per muscle
         self.hysteresis[index] = simulator.hysteresis
 
     def reset(self, index: int) -> None:
@@ -703,31 +747,31 @@ class MuscleStack:
 
         Parameters
         ----------
-        x : ndarray, shape (N, 3)
-        u : ndarray, shape (N, 1)
+        x : ndarray, shape (3, N)
+        u : ndarray, shape (1, N)
 
         Returns
         -------
-        ndarray, shape (N, 1)
+        ndarray, shape (1, N)
         """
-        return x[:, :1].copy()
+        return x[:1].copy()
 
     def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """One control step of every muscle.
 
         Parameters
         ----------
-        z : ndarray, shape (N, 6)
-            ``[contraction, velocity, pressure, input, external force, 1]`` per muscle.
+        z : ndarray, shape (6, N)
+            ``[contraction, velocity, pressure, input, external force, 1]``, one row each (feature-major).
 
         Returns
         -------
-        ndarray, shape (N, 4)
+        ndarray, shape (4, N)
             ``[contraction, velocity, pressure, contraction]``.
         """
-        s, v, p, u, force = (z[:, j].copy() for j in range(5))
+        s, v, p, u, force = z[0], z[1], z[2], z[3], z[4]
         b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, _, fh, inv_xh = self._constants
-        law = tuple(self._law)
+        law: Any = tuple(self._law)  # muscle_force takes arrays as floats
         low, high, u_low, u_high = self._bounds
         u = np.where(u < u_low, u_low, np.where(u > u_high, u_high, u))
         target = gain * u
@@ -785,7 +829,7 @@ class MuscleStack:
             s = np.where(below, low, np.where(above, high, s))
             v = np.where(below, np.where(v > 0.0, v, 0.0), np.where(above, np.where(v < 0.0, v, 0.0), v))
         self.hysteresis = q
-        return np.column_stack([s, v, p, s])
+        return np.stack([s, v, p, s])
 
 
 PRESETS: dict[str, PAMNonlinearParams] = {"default": PAMNonlinearParams()}

@@ -32,6 +32,7 @@ __all__ = [
     "ObservationLayout",
     "PlantParams",
     "Simulator",
+    "SimulatorStack",
     "TrackingEnv",
     "observation_bounds",
     "resolve_params",
@@ -76,6 +77,61 @@ class Simulator(Protocol):
         Returns
         -------
         ndarray, shape (ny,)
+        """
+
+    @staticmethod
+    def stack(simulators: Sequence[Any]) -> SimulatorStack:
+        """Simulators of this kind stepped together (the batched env's :mod:`pam_envs.vector`).
+
+        Parameters
+        ----------
+        simulators : sequence of Simulator
+
+        Returns
+        -------
+        SimulatorStack
+        """
+
+
+class SimulatorStack(Protocol):
+    """N simulators of one kind stepped together on feature-major arrays (``Simulator.stack`` builds one).
+
+    Each entry of ``z`` (and of the result) is a row, each plant a column; the
+    result must equal each simulator's own :meth:`Simulator.step` bit for bit.
+    """
+
+    def set(self, index: int, simulator: Any) -> None:
+        """Replace plant ``index`` (a sub-env's new episode).
+
+        Parameters
+        ----------
+        index : int
+        simulator : Simulator
+        """
+
+    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance every plant one control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (nz, N)
+
+        Returns
+        -------
+        ndarray, shape (nx + ny, N)
+        """
+
+    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Every plant's measured output.
+
+        Parameters
+        ----------
+        x : ndarray, shape (nx, N)
+        u : ndarray, shape (nu, N)
+
+        Returns
+        -------
+        ndarray, shape (ny, N)
         """
 
 
@@ -236,25 +292,29 @@ class LinearSimulator:
 class LinearStack:
     """N :class:`LinearSimulator` plants in one numpy step, equal to each one's own step bit for bit.
 
+    Arrays are feature-major, one row per state, input or output and one
+    column per plant: numpy's elementwise loops then run along the batch
+    (inner loops of length N, not of the few states), at memory speed.
+
     Parameters
     ----------
     simulators : sequence of LinearSimulator
 
     Attributes
     ----------
-    transition : ndarray, shape (N, nx + ny, nz)
-        Each plant's matrix.
+    transition : ndarray, shape (nz, nx + ny, N)
+        Each plant's matrix, column ``j`` of every plant in ``transition[j]``.
     """
 
     def __init__(self, simulators: Sequence[LinearSimulator]) -> None:
         first = simulators[0].plant
-        self.transition = np.stack([s.transition for s in simulators])
-        self._y_op = np.stack([s.plant.y_op for s in simulators])
-        self._c = np.stack([s.plant.c for s in simulators])
-        self._x_op = np.stack([s.plant.x_op for s in simulators])
-        self._d = np.stack([s.plant.d for s in simulators])
-        self._u_op = np.stack([s.plant.u_op for s in simulators])
-        self._nz = self.transition.shape[2]
+        self.transition = np.ascontiguousarray(np.stack([s.transition for s in simulators], axis=-1).transpose(1, 0, 2))
+        self._y_op = np.stack([s.plant.y_op for s in simulators], axis=-1)
+        self._c = np.stack([s.plant.c for s in simulators], axis=-1).transpose(1, 0, 2).copy()
+        self._x_op = np.stack([s.plant.x_op for s in simulators], axis=-1)
+        self._d = np.stack([s.plant.d for s in simulators], axis=-1).transpose(1, 0, 2).copy()
+        self._u_op = np.stack([s.plant.u_op for s in simulators], axis=-1)
+        self._nz = self.transition.shape[0]
         self._shape = (first.n_states, first.n_inputs, first.n_outputs)
 
     def set(self, index: int, simulator: LinearSimulator) -> None:
@@ -266,9 +326,9 @@ class LinearStack:
         simulator : LinearSimulator
         """
         plant = simulator.plant
-        self.transition[index] = simulator.transition
-        self._y_op[index], self._c[index], self._x_op[index] = plant.y_op, plant.c, plant.x_op
-        self._d[index], self._u_op[index] = plant.d, plant.u_op
+        self.transition[:, :, index] = simulator.transition.T
+        self._y_op[:, index], self._c[:, :, index], self._x_op[:, index] = plant.y_op, plant.c.T, plant.x_op
+        self._d[:, :, index], self._u_op[:, index] = plant.d.T, plant.u_op
 
     def reset(self, index: int) -> None:
         """Nothing to forget (the state is all there is).
@@ -283,17 +343,17 @@ class LinearStack:
 
         Parameters
         ----------
-        z : ndarray, shape (N, nz)
-            ``[x, u, w, 1]`` per plant.
+        z : ndarray, shape (nz, N)
+            ``[x, u, w, 1]`` of every plant, one row per entry.
 
         Returns
         -------
-        ndarray, shape (N, nx + ny)
+        ndarray, shape (nx + ny, N)
         """
         t = self.transition
-        acc = t[:, :, 0] * z[:, 0:1]
+        acc = t[0] * z[0]
         for j in range(1, self._nz):
-            acc += t[:, :, j] * z[:, j : j + 1]
+            acc += t[j] * z[j]
         return acc
 
     def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -301,20 +361,20 @@ class LinearStack:
 
         Parameters
         ----------
-        x : ndarray, shape (N, nx)
-        u : ndarray, shape (N, nu)
+        x : ndarray, shape (nx, N)
+        u : ndarray, shape (nu, N)
 
         Returns
         -------
-        ndarray, shape (N, ny)
+        ndarray, shape (ny, N)
         """
         nx, nu, _ = self._shape
         dx, du = x - self._x_op, u - self._u_op
         acc = self._y_op.copy()
         for j in range(nx):
-            acc += self._c[:, :, j] * dx[:, j : j + 1]
+            acc += self._c[j] * dx[j]
         for j in range(nu):
-            acc += self._d[:, :, j] * du[:, j : j + 1]
+            acc += self._d[j] * du[j]
         return acc
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
+from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike, NDArray
@@ -104,7 +105,9 @@ class TrackingVectorEnv(VectorEnv):
         self._nx, self._nu, self._ny, self._nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
         self._preview = first.reference_preview
         self._observe = first.observe
-        low, high = first.observation_space.low.astype(np.float64), first.observation_space.high.astype(np.float64)
+        box = first.observation_space
+        assert isinstance(box, spaces.Box)  # every TrackingEnv's
+        low, high = box.low.astype(np.float64), box.high.astype(np.float64)
         measured = first.observation_layout[first.observe]
         self._measured_low, self._measured_high = low[measured], high[measured]
         self._u_low, self._u_half = limits.input_lower.copy(), 0.5 * (limits.input_upper - limits.input_lower)
@@ -115,12 +118,13 @@ class TrackingVectorEnv(VectorEnv):
         self._terminate = first.terminate_on_violation
         self._stack = type(first.simulated_params.simulator()).stack([e.simulated_params.simulator() for e in self.envs])
         length = first.episode_steps + self._preview + 1
-        self._x = np.zeros((n, self._nx))
-        self._u_prev = np.zeros((n, self._nu))
+        # Feature-major (one row per state or input, one column per sub-env): numpy's loops run along the batch.
+        self._x = np.zeros((self._nx, n))
+        self._u_prev = np.zeros((self._nu, n))
         self._k = np.full(n, first.episode_steps)
         self._reference = np.zeros((n, length * self._ny))
-        self._disturbance = np.zeros((n, length, self._nw))
-        self._noise: NDArray[np.float64] | None = None
+        self._disturbance = np.zeros((length, self._nw, n))
+        self._noise: NDArray[np.float64] | None = None  # (steps, nx, N)
         self._done = np.ones(n, dtype=bool)
         self._started = False
         self._rows = np.arange(n)
@@ -134,13 +138,13 @@ class TrackingVectorEnv(VectorEnv):
         env = self.envs[index]
         obs, info = env.reset(seed=seed, options=options)
         data = env.hand_over()
-        self._x[index], self._u_prev[index], self._k[index] = data.state, data.u_prev, 0
+        self._x[:, index], self._u_prev[:, index], self._k[index] = data.state, data.u_prev, 0
         self._reference[index] = data.reference.ravel()
-        self._disturbance[index] = data.disturbance
+        self._disturbance[:, :, index] = data.disturbance
         if data.noise is not None:
             if self._noise is None:
-                self._noise = np.zeros((self.num_envs, self.episode_steps, self._nx))
-            self._noise[index] = data.noise
+                self._noise = np.zeros((self.episode_steps, self._nx, self.num_envs))
+            self._noise[:, :, index] = data.noise
         self._stack.set(index, data.simulator)
         self._done[index] = False
         return obs, info
@@ -193,17 +197,27 @@ class TrackingVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ step
     def _observations(self) -> NDArray[np.float32]:
-        x, k = self._x, self._k
+        x, k, ny = self._x, self._k, self._ny
+        lockstep = bool(k[0] == k[-1]) and bool((k == k[0]).all())  # the usual case: slices, not gathers
         if self._noise is not None:
-            steps = np.minimum(k, self.episode_steps) - 1  # row k - 1 for the observation after step k
-            x = x + np.where((k > 0)[:, None], self._noise[self._rows, np.maximum(steps, 0)], 0.0)
+            if lockstep:
+                x = x + self._noise[int(k[0]) - 1] if k[0] > 0 else x + 0.0
+            else:
+                rows = np.maximum(np.minimum(k, self.episode_steps) - 1, 0)
+                x = x + np.where(k > 0, self._noise[rows, :, self._rows].T, 0.0)
         if self._observe == "output":
             x = self._stack.output(x, self._u_prev)
-        low, high = self._measured_low, self._measured_high
-        x = np.where(x < low, low, np.where(x > high, high, x))
-        start = np.minimum(k + 1, self.episode_steps + 1) * self._ny
-        preview = self._reference[self._rows[:, None], start[:, None] + self._preview_index]
-        return np.concatenate([x, self._u_prev, preview], axis=1).astype(np.float32)
+        nm, nu = x.shape[0], self._nu
+        obs = np.empty((self.num_envs, nm + nu + self._preview * ny), dtype=np.float32)
+        # The single env's clip into the observation space, as minimum(maximum()): equal, NaN included.
+        obs[:, :nm] = np.minimum(np.maximum(x, self._measured_low[:, None]), self._measured_high[:, None]).T
+        obs[:, nm : nm + nu] = self._u_prev.T
+        if lockstep:
+            start = (int(k[0]) + 1) * ny
+            obs[:, nm + nu :] = self._reference[:, start : start + self._preview * ny]
+        else:
+            obs[:, nm + nu :] = self._reference[self._rows[:, None], ((k + 1) * ny)[:, None] + self._preview_index]
+        return obs
 
     def step(
         self, actions: ArrayLike
@@ -235,86 +249,102 @@ class TrackingVectorEnv(VectorEnv):
                 a = a.reshape(n, 1)
             else:
                 raise ValueError(f"actions must have shape ({n}, {nu}), got {a.shape}")
+        a = a.T  # feature-major
         if not np.isfinite(a).all():
-            bad = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
-            raise ValueError(f"actions must be finite; sub-envs {bad} got {a[bad].tolist()}")
-        restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
-        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
-            raise RuntimeError(
-                f"sub-envs {np.flatnonzero(self._done).tolist()} ended; reset them (options={{'reset_mask': ...}})"
-            )
-        k = np.minimum(self._k, self.episode_steps - 1)  # ended sub-envs compute a throwaway step
-        clipped = np.where(a < -1.0, -1.0, np.where(a > 1.0, 1.0, a))
-        saturated = (clipped != a).any(axis=1)
-        u = self._u_low + (clipped + 1.0) * self._u_half
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=0)).tolist()
+            raise ValueError(f"actions must be finite; sub-envs {bad} got {a.T[bad].tolist()}")
+        done = self._done
+        any_done = bool(done.any())
+        restart = done.copy() if any_done and self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        if any_done and self.autoreset_mode == AutoresetMode.DISABLED:
+            raise RuntimeError(f"sub-envs {np.flatnonzero(done).tolist()} ended; reset them (options={{'reset_mask': ...}})")
+        k = self._k
+        if any_done:
+            k = np.minimum(k, self.episode_steps - 1)  # ended sub-envs compute a throwaway step
+        lockstep = bool(k[0] == k[-1]) and bool((k == k[0]).all())
+        clipped = np.minimum(np.maximum(a, -1.0), 1.0)
+        saturated = (clipped != a).any(axis=0)
+        u = self._u_low[:, None] + (clipped + 1.0) * self._u_half[:, None]
         u_prev = self._u_prev
-        z = np.concatenate([self._x, u, self._disturbance[self._rows, k], self._ones], axis=1)
+        z = np.empty((nx + nu + self._nw + 1, n))
+        z[:nx], z[nx : nx + nu], z[-1] = self._x, u, 1.0
+        if lockstep:
+            k0 = int(k[0])
+            z[nx + nu : -1] = self._disturbance[k0]
+            r = self._reference[:, (k0 + 1) * ny : (k0 + 2) * ny].T
+        else:
+            z[nx + nu : -1] = self._disturbance[k, :, self._rows].T
+            r = self._reference[self._rows[:, None], ((k + 1) * ny)[:, None] + np.arange(ny)].T
         xy = self._stack.step(z)
-        x, y = xy[:, :nx], xy[:, nx:]
-        r = self._reference[self._rows[:, None], ((k + 1) * ny)[:, None] + np.arange(ny)]
-        e = (y[:, 0] - r[:, 0]) / self._ref_scale[0]
-        tracking = e * e
-        for i in range(1, ny):
-            e = (y[:, i] - r[:, i]) / self._ref_scale[i]
-            tracking = tracking + e * e
-        d = (u[:, 0] - u_prev[:, 0]) / self._u_span[0]
-        input_rate = d * d
-        for j in range(1, nu):
-            d = (u[:, j] - u_prev[:, j]) / self._u_span[j]
-            input_rate = input_rate + d * d
+        x, y = xy[:nx], xy[nx:]
+        tracking = None
+        for i in range(ny):
+            e = (y[i] - r[i]) / self._ref_scale[i]
+            tracking = e * e if tracking is None else tracking + e * e
+        input_rate = None
+        for j in range(nu):
+            d = (u[j] - u_prev[j]) / self._u_span[j]
+            input_rate = d * d if input_rate is None else input_rate + d * d
         penalty = np.zeros(n)
         violations: dict[str, NDArray[np.float64]] = {}
         for name, i, low, high, scale in self._state_checks:
-            v = x[:, i]
+            v = x[i]
             v = np.where(v > high, v - high, np.where(v < low, low - v, 0.0))
             violations[name] = v
-            penalty = penalty + v / scale
+            penalty += v / scale
         for name, j, bound in self._rate_checks:
-            v = np.abs(u[:, j] - u_prev[:, j]) / self.dt - bound
+            v = np.abs(u[j] - u_prev[j]) / self.dt - bound
             v = np.where(v > 0.0, v, 0.0)
             violations[name] = v
-            penalty = penalty + v / bound
-        rewards = -(tracking + self._rate_weight * input_rate + self._violation_weight * penalty)
+            penalty += v / bound
+        rewards = -(tracking + self._rate_weight * input_rate + self._violation_weight * penalty)  # type: ignore[operator]
         step_k = k + 1
-        # Copies: a reset writes its row into these, and the infos returned hold x and u.
-        self._x, self._u_prev, self._k = x.copy(), u.copy(), step_k
+        self._x, self._u_prev, self._k = x, u, step_k
         terminated = (penalty > 0.0) if self._terminate else np.zeros(n, dtype=bool)
         truncated = (step_k >= self.episode_steps) & ~terminated
         infos: dict[str, Any] = {}
         if self.infos == "full":
-            requested = self._u_low + (a + 1.0) * self._u_half
+            requested = self._u_low[:, None] + (a + 1.0) * self._u_half[:, None]
+            if lockstep:
+                reference = self._reference[:, (k0 + 1) * ny : (k0 + 2) * ny].copy()  # an autoreset writes into infos
+            else:
+                reference = self._reference[self._rows[:, None], (step_k * ny)[:, None] + np.arange(ny)]
             infos = {
-                "state": x,
-                "output": y,
-                "reference": self._reference[self._rows[:, None], (step_k * ny)[:, None] + np.arange(ny)],
-                "input": u,
-                "input_requested": np.where(saturated[:, None], requested, u),
+                "state": x.T,
+                "output": y.T,
+                "reference": reference,
+                "input": u.T,
+                "input_requested": np.where(saturated, requested, u).T,
                 "saturated": saturated,
                 "violations": violations,
-                "disturbance": z[:, nx + nu : -1],
+                "disturbance": z[nx + nu : -1].T,
                 "time": step_k * self.dt,
             }
         self._done = terminated | truncated
         observations = self._observations()
         if self.infos == "full":
-            infos = self._with_masks(infos, ~restart)
-        if restart.any():
+            infos = self._with_masks(infos, np.ones(n, dtype=bool) if restart is None else ~restart)
+        if restart is not None:
             rewards[restart], terminated[restart], truncated[restart] = 0.0, False, False
             self._done[restart] = False
+            # The reset writes rows of these: the infos returned keep this step's values.
+            self._x, self._u_prev = self._x.copy(), self._u_prev.copy()
             for index in np.flatnonzero(restart).tolist():
                 obs, info = self._reset_one(index, None, None)
                 observations[index] = obs
                 if self.infos == "full":
                     infos = self._add_info(infos, info, index)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._done.any():
-            final = np.full(n, None, dtype=object)
-            for index in np.flatnonzero(self._done).tolist():
+            final, ended = np.full(n, None, dtype=object), self._done.copy()
+            self._x, self._u_prev = self._x.copy(), self._u_prev.copy()
+            for index in np.flatnonzero(ended).tolist():
                 final[index] = observations[index].copy()
                 observations[index] = self._reset_one(index, None, None)[0]
-            infos["final_obs"], infos["_final_obs"] = final, final != None  # noqa: E711  (elementwise on an object array)
+            infos["final_obs"], infos["_final_obs"] = final, ended
         return observations, rewards, terminated, truncated, infos
 
     def _with_masks(self, infos: dict[str, Any], mask: NDArray[np.bool_]) -> dict[str, Any]:
+        # Gymnasium's `_key` masks; one array per key, as _add_info sets entries of a key's mask alone.
         out: dict[str, Any] = {}
         for key, value in infos.items():
             out[key] = self._with_masks(value, mask) if isinstance(value, dict) else value

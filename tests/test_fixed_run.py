@@ -24,6 +24,11 @@ It is regenerated only when a change means to move these numbers
   episode went from 0.002 of the steps (excesses within OSQP's 1e-6
   tolerance) to none, and adaptive MPC's steady-state error on a step moved
   from 1.13804e-9 to 1.13866e-9 mm (5.4e-4 relative of a value at rounding level).
+  Then, in the same issue, the linear envs sum ``[x+, y+] = M z`` term by term
+  (the batched env's identity with the single env) instead of by BLAS: the
+  nonlinear muscle's rows and every metric above 1e-6 stayed within 2e-13
+  relative; the DC motor's steady-state errors, about -1.8e-7 rad/s, moved by
+  1.7e-14 rad/s (9.5e-7 relative).
 """
 
 import csv
