@@ -8,7 +8,8 @@ input-rate bound binds at each step), p = 10, m = 3, seeds 0 .. episodes - 1
 for all, in ``rounds`` interleaved rounds (every variant once per round, the
 order rotated, so all see the same machine load), and prints the median and
 p99 of ``predict`` wall time over all their steps. Part 2 times OSQP with
-p = m over the horizons for the condensed and sparse formulations.
+p = m over the horizons for the condensed and sparse formulations, and DAQP
+(condensed) beside them, with the largest first-move difference between the solvers.
 Needs the dev extras (cvxpy). Not a test: numbers depend on the machine.
 """
 
@@ -183,15 +184,33 @@ def main() -> None:
             print(f"  {name:34s} {median * 1e6:10.1f} {np.percentile(times, 99) * 1e6:10.1f} {cvxpy_median / median:8.1f}x")
         print(f"  a bound was active on {results['MPCPolicy osqp (condensed)'][1]:.0%} of the MPC's steps")
 
-    print("\nPart 2: OSQP predict time with p = m, DCMotor-v0 (median over one episode, us)")
-    print(f"  {'p = m':>6s} {'condensed':>12s} {'sparse':>12s}")
+    print("\nPart 2: predict time with p = m, DCMotor-v0 (median over one episode, us)")
+    print(f"  {'p = m':>6s} {'OSQP condensed':>15s} {'OSQP sparse':>12s} {'DAQP condensed':>15s} {'max |du| DAQP-OSQP':>19s}")
     for horizon in (int(h) for h in args.horizons.split(",") if h):
         env = gym.make("DCMotor-v0", **SCENARIOS["DCMotor-v0"])
         row = []
-        for formulation in ("condensed", "sparse"):
-            mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, formulation=formulation, solver="osqp")
+        for formulation, solver in (("condensed", "osqp"), ("sparse", "osqp"), ("condensed", "daqp")):
+            mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, formulation=formulation, solver=solver)
             row.append(float(np.median(episode_times("DCMotor-v0", mpc)[0])))
-        print(f"  {horizon:6d} {row[0] * 1e6:12.1f} {row[1] * 1e6:12.1f}")
+        gap = first_move_gap(env, horizon)
+        print(f"  {horizon:6d} {row[0] * 1e6:15.1f} {row[1] * 1e6:12.1f} {row[2] * 1e6:15.1f} {gap:17.2e} V")
+
+
+def first_move_gap(env: gym.Env, horizon: int) -> float:
+    """Largest first-move difference [V] between DAQP and OSQP (condensed) on one closed loop driven by DAQP."""
+    daqp = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, solver="daqp")
+    osqp_mpc = MPCPolicy.from_env(env, horizon=horizon, control_horizon=horizon, solver="osqp")
+    half = float(daqp.u_half[0])
+    obs, _ = env.reset(seed=0)
+    gap, done = 0.0, False
+    while not done:
+        a, _ = daqp.predict(obs)
+        b, _ = osqp_mpc.predict(obs)
+        if osqp_mpc.diagnostics[0]["fallback"] is None:
+            gap = max(gap, float(abs(a[0] - b[0])) * half)
+        obs, _, terminated, truncated, _ = env.step(a)
+        done = terminated or truncated
+    return gap
 
 
 if __name__ == "__main__":
