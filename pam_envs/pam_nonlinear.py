@@ -22,6 +22,7 @@ from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = [
     "PRESETS",
+    "SCALAR_BELOW",
     "ForceLaw",
     "MuscleCoefficients",
     "MuscleSimulator",
@@ -680,6 +681,10 @@ class MuscleCoefficients(NamedTuple):
     h: float
 
 
+SCALAR_BELOW = 48
+"""A :class:`MuscleStack` of fewer muscles steps each with :meth:`MuscleSimulator.step` (faster there; the same numbers)."""
+
+
 def _tanh(x: NDArray[np.float64]) -> NDArray[np.float64]:
     # math.tanh per element, not np.tanh: numpy's SIMD tanh differs from the C library's in the last
     # bit on about a third of inputs, and the batched muscle must equal the scalar one exactly.
@@ -697,6 +702,8 @@ class MuscleStack:
     ----------
     simulators : sequence of MuscleSimulator
         Muscles with the same ``dt`` and substep (their physical parameters may differ).
+    scalar_below : int
+        Fewer muscles than this step one by one (:data:`SCALAR_BELOW`).
 
     Raises
     ------
@@ -704,12 +711,16 @@ class MuscleStack:
         If the muscles' substeps differ.
     """
 
-    def __init__(self, simulators: Sequence[MuscleSimulator]) -> None:
+    def __init__(self, simulators: Sequence[MuscleSimulator], *, scalar_below: int = SCALAR_BELOW) -> None:
         steps = {(c.substeps, c.h) for c in (s.coefficients() for s in simulators)}
         if len(steps) != 1:
             raise ValueError(f"stacked muscles need one dt and substep, got (substeps, h) {sorted(steps)}")
         ((self._substeps, self._h),) = steps
         n = len(simulators)
+        # Below this many muscles the scalar loop (about 18 us a muscle) beats the batched one (about 0.9 ms
+        # a step plus 3.5 us a muscle, most of it dispatch): the stack then steps each muscle itself.
+        self._scalar = n < scalar_below
+        self._muscles = list(simulators)
         self._constants = np.zeros((10, n))
         self._law = np.zeros((5, n))
         self._bounds = np.zeros((4, n))  # stroke low, high; voltage low, high
@@ -726,6 +737,7 @@ class MuscleStack:
         index : int
         simulator : MuscleSimulator
         """
+        self._muscles[index] = simulator
         terms = simulator.coefficients()
         self._constants[:, index] = terms.constants
         self._law[:, index] = terms.law
@@ -741,6 +753,7 @@ class MuscleStack:
         index : int
         """
         self.hysteresis[index] = 0.0
+        self._muscles[index].reset()
 
     def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
         """The measured contractions.
@@ -769,6 +782,12 @@ class MuscleStack:
         ndarray, shape (4, N)
             ``[contraction, velocity, pressure, contraction]``.
         """
+        if self._scalar:
+            for muscle, q in zip(self._muscles, self.hysteresis.tolist()):
+                muscle.hysteresis = q
+            out = np.array([muscle.step(column) for muscle, column in zip(self._muscles, z.T)]).T
+            self.hysteresis = np.array([muscle.hysteresis for muscle in self._muscles])
+            return out
         s, v, p, u, force = z[0], z[1], z[2], z[3], z[4]
         b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, _, fh, inv_xh = self._constants
         law: Any = tuple(self._law)  # muscle_force takes arrays as floats

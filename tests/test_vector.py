@@ -8,7 +8,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import pam_envs  # noqa: F401
-from pam_envs.pam_nonlinear import MuscleSimulator, PAMNonlinearParams
+from pam_envs.pam_nonlinear import SCALAR_BELOW, MuscleStack, PAMNonlinearParams
 from pam_envs.tracking import LinearSimulator
 from pam_envs.vector import PAMVectorEnv, TrackingVectorEnv
 
@@ -62,10 +62,12 @@ def assert_same_step(batched, single, i):
         assert info["violations"][name][i] == value, name
 
 
-@pytest.mark.parametrize("env_id", list(EVERY_OPTION))
-def test_each_sub_env_is_the_single_env_bit_for_bit_over_two_episodes(env_id):
-    kwargs = EVERY_OPTION[env_id]
-    n = 3
+@pytest.mark.parametrize(
+    "env_id, n", [(env_id, 3) for env_id in EVERY_OPTION] + [("PAMNonlinear-v0", SCALAR_BELOW)], ids=lambda v: str(v)
+)
+def test_each_sub_env_is_the_single_env_bit_for_bit_over_two_episodes(env_id, n):
+    # PAMNonlinear-v0 at SCALAR_BELOW sub-envs: the batched RK4 (fewer step the muscles one by one).
+    kwargs = EVERY_OPTION[env_id] if n < SCALAR_BELOW else {**EVERY_OPTION[env_id], "duration": 0.1}
     vector = gym.make_vec(env_id, n, **kwargs)
     assert isinstance(vector.unwrapped, TrackingVectorEnv)
     singles = [gym.make(env_id, **kwargs).unwrapped for _ in range(n)]
@@ -192,7 +194,7 @@ def test_stacked_simulators_equal_their_parts_on_random_inputs():
         for i in range(6)
     ]
     muscles = [p.simulator() for p in params]
-    stack = MuscleSimulator.stack(muscles)
+    stack = MuscleStack(muscles, scalar_below=0)  # the batched RK4, not the scalar loop small stacks use
     z = np.stack(
         [
             rng.uniform(0, 0.07, 6),
