@@ -783,8 +783,8 @@ class MuscleStack:
             ``[contraction, velocity, pressure, contraction]``.
         """
         if self._scalar:
-            for muscle, q in zip(self._muscles, self.hysteresis.tolist()):
-                muscle.hysteresis = q
+            for muscle, state in zip(self._muscles, self.hysteresis.tolist()):
+                muscle.hysteresis = state
             out = np.array([muscle.step(column) for muscle, column in zip(self._muscles, z.T)]).T
             self.hysteresis = np.array([muscle.hysteresis for muscle in self._muscles])
             return out
