@@ -81,7 +81,11 @@ class MLPActor:
     def __init__(
         self, layers: list[tuple[Any, Any, str]], squash: bool, rescale: bool, low: NDArray[Any], high: NDArray[Any]
     ) -> None:
+        import torch
+        from torch.nn import functional
+
         self.layers, self.squash, self.rescale = layers, squash, rescale
+        self._torch = (torch, functional)  # bound once: an import statement per call costs a microsecond
         self.low, self.high = np.asarray(low, dtype=np.float32), np.asarray(high, dtype=np.float32)
         self._span = self.high - self.low  # SB3 computes it on every call: the same float32 value
         self._numpy = [
@@ -159,16 +163,16 @@ class MLPActor:
         -------
         ndarray of float32, shape (n, n_actions)
         """
-        import torch
-        from torch.nn import functional
-
-        activations = {"ReLU": torch.relu, "Tanh": torch.tanh, "Identity": lambda z: z}
-        with torch.no_grad():
+        torch, functional = self._torch
+        # In place on each layer's fresh output (never on the input, which shares the caller's memory);
+        # inference_mode dispatches less than no_grad. The kernels, hence the numbers, are SB3's.
+        activations = {"ReLU": torch.Tensor.relu_, "Tanh": torch.Tensor.tanh_, "Identity": lambda z: z}
+        with torch.inference_mode():
             z = torch.from_numpy(np.ascontiguousarray(observation, dtype=np.float32))
             for weight, bias, kind in self.layers:
                 z = activations[kind](functional.linear(z, weight, bias))
             if self.squash:
-                z = torch.tanh(z)
+                z = z.tanh_()
             return self._finish(z.numpy())
 
     def numpy(self, observation: NDArray[Any]) -> NDArray[np.float32]:
