@@ -7,7 +7,7 @@ Checks the baseline commit out into a temporary git worktree, then runs
 alternating order per round, so both see the same machine load) and prints
 the median wall time and CPU time (user + system of the child) per checkout
 and their ratio. Then it compares the two runs' ``episodes.csv`` row by row
-(timing columns aside): per controller, the largest relative difference of
+(timing columns aside): per controller, the three largest relative differences of
 any metric, so a change that meant to keep the numbers shows 0 (or 1e-9) and
 one that changes arithmetic (a float64 actor, another solver) shows by how
 much. Not a test: numbers depend on the machine.
@@ -47,12 +47,12 @@ def read(path: Path) -> dict[tuple[str, ...], dict[str, str]]:
         return {tuple(row[k] for k in KEYS): row for row in csv.DictReader(stream)}
 
 
-def differences(this: Path, base: Path) -> dict[str, tuple[float, str]]:
-    """Per controller, the largest relative difference of a metric between two ``episodes.csv`` and its column."""
+def differences(this: Path, base: Path) -> dict[str, list[tuple[float, str]]]:
+    """Per controller, the three largest relative differences of a metric between two ``episodes.csv``, with their columns."""
     new, old = read(this), read(base)
     if set(new) != set(old):
         raise SystemExit(f"the runs have different episodes: {sorted(set(new) ^ set(old))[:5]}")
-    worst: dict[str, tuple[float, str]] = {}
+    worst: dict[str, dict[str, float]] = {}
     for key, before in old.items():
         after = new[key]
         for column, value in before.items():
@@ -62,9 +62,9 @@ def differences(this: Path, base: Path) -> dict[str, tuple[float, str]]:
             if math.isnan(x) and math.isnan(y):
                 continue
             error = 0.0 if x == y else abs(x - y) / max(abs(x), abs(y), 1e-300)
-            if error >= worst.get(key[2], (-1.0, ""))[0]:
-                worst[key[2]] = (error, column)
-    return worst
+            columns = worst.setdefault(key[2], {})
+            columns[column] = max(columns.get(column, 0.0), error)
+    return {c: sorted(((e, col) for col, e in cols.items()), reverse=True)[:3] for c, cols in worst.items()}
 
 
 def main() -> None:
@@ -101,12 +101,12 @@ def main() -> None:
                 print(f"  {name:28s} wall {wall:7.1f} s  cpu {cpu:7.1f} s")
             (this_wall, this_cpu), (base_wall, base_cpu) = medians.values()
             print(f"  baseline / this: wall {base_wall / this_wall:.2f}x, cpu {base_cpu / this_cpu:.2f}x")
-            print("\nlargest relative metric difference per controller (this vs baseline, round 1)")
+            print("\nlargest relative metric differences per controller (this vs baseline, round 1)")
             worst = differences(
                 Path(scratch) / "this-0" / "run" / "episodes.csv", Path(scratch) / "baseline-0" / "run" / "episodes.csv"
             )
-            for controller, (error, column) in sorted(worst.items()):
-                print(f"  {controller:24s} {error:9.2e}  ({column})")
+            for controller, largest in sorted(worst.items()):
+                print(f"  {controller:40s} " + ", ".join(f"{error:.2e} ({column})" for error, column in largest))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base_tree)], cwd=here, check=False)
 

@@ -9,8 +9,9 @@ plant (:class:`LinearSimulator` here, the muscle's RK4 in
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from typing import Any, ClassVar, NamedTuple, Protocol, TypeVar
 
@@ -218,8 +219,12 @@ class LinearSimulator:
         output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
         output_rows[:, -1] += y_offset
         self.transition = np.vstack([state_rows, output_rows])
-        self._rows = self.transition.tolist()
+        self._step = _sum_in_order(self.transition)
         self._output_terms = (plant.y_op.tolist(), plant.c.tolist(), plant.x_op.tolist(), plant.d.tolist(), plant.u_op.tolist())
+
+    def __reduce__(self) -> tuple[type[LinearSimulator], tuple[LinearPlant]]:
+        # Rebuilt from the plant: the generated sum is a function of this process (it does not pickle).
+        return (LinearSimulator, (self.plant,))
 
     def reset(self) -> None:
         """Nothing to forget: the state is all there is."""
@@ -237,14 +242,7 @@ class LinearSimulator:
         ndarray, shape (nx + ny,)
             ``[x+, y+]``.
         """
-        values = z.tolist()
-        out = []
-        for row in self._rows:
-            acc = row[0] * values[0]
-            for m, v in zip(row[1:], values[1:]):
-                acc += m * v
-            out.append(acc)
-        return np.array(out)
+        return np.array(self._step(z.tolist()))
 
     def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """The output ``y = y_op + C (x - x_op) + D (u - u_op)``, summed in column order.
@@ -287,6 +285,25 @@ class LinearSimulator:
         LinearStack
         """
         return LinearStack(simulators)
+
+
+@functools.lru_cache(maxsize=64)
+def _compile_sums(rows: tuple[tuple[float, ...], ...]) -> Callable[[list[float]], list[float]]:
+    # Straight-line code, one sum per row: Python evaluates `a*v0 + b*v1 + ...` left to right with a
+    # rounding after each operation, as numpy's elementwise loops do in LinearStack.step; and at 0.9 us
+    # for PAM-v0's 4 x 6 matrix it costs about what BLAS does (0.7 us), where a loop costs 2.5 us.
+    # The float literals are repr()'s, which round-trip exactly.
+    sums = ", ".join("(" + " + ".join(f"{m!r} * v[{j}]" for j, m in enumerate(row)) + ")" for row in rows)
+    namespace: dict[str, Any] = {}
+    exec(f"def sums(v):\n    return [{sums}]\n", namespace)  # generated from finite floats only
+    return namespace["sums"]
+
+
+def _sum_in_order(matrix: NDArray[np.float64]) -> Callable[[list[float]], list[float]]:
+    """``matrix @ v`` summed term by term in column order, as a function of a list of floats."""
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"a simulated plant's matrices must be finite, got {matrix.tolist()}")
+    return _compile_sums(tuple(tuple(row) for row in matrix.tolist()))
 
 
 class LinearStack:
