@@ -17,7 +17,9 @@ violations) on fixed seeds and the best model is kept. The output folder gets
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
+import os
 import shutil
 import sys
 import time
@@ -83,7 +85,7 @@ class TrainArgs:
     algo: str = "sac"
     """algorithm: ppo, sac or td3"""
     timesteps: int | None = None
-    """training budget [env steps]; 100k per env by default"""
+    """training budget [env steps], at least 1; 100k per env by default"""
     n_envs: int = 1
     """parallel training envs"""
     subprocess: bool = False
@@ -108,6 +110,8 @@ class TrainArgs:
     """show SB3's progress bar"""
     safety_filter: bool = False
     """train with the predictive safety filter in the loop (the agent learns on filtered actions; evaluations filter too)"""
+    overwrite: bool = False
+    """train into an output folder that already holds a run (its agent is replaced)"""
 
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
@@ -121,6 +125,67 @@ class TrainArgs:
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
     """Command line -> :class:`TrainArgs` (one option per field)."""
     return tyro.cli(TrainArgs, args=argv, prog="train.py", description=__doc__)
+
+
+def check(args: TrainArgs) -> None:
+    """Refuse a request that cannot run, before anything is created or trained.
+
+    Raises
+    ------
+    ValueError
+        For an unknown env or algorithm, a value out of its range, an output
+        folder that already holds a run (without ``--overwrite`` or ``--resume``),
+        or ``--tensorboard`` without tensorboard installed; the message names the value and the fix.
+    """
+    known = sorted(env_id for env_id in gym.registry if env_id in TIMESTEPS)
+    if args.env not in gym.registry:
+        raise ValueError(f"unknown env {args.env!r}; pam_envs registers {known}")
+    if args.algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {args.algo!r}; valid are {list(ALGORITHMS)}")
+    if args.timesteps is not None and args.timesteps < 1:
+        raise ValueError(f"--timesteps must be at least 1 env step, got {args.timesteps} (leave it out for the default budget)")
+    for name, value, least in [
+        ("n-envs", args.n_envs, 1),
+        ("preview", args.preview, 1),
+        ("eval-freq", args.eval_freq, 0),
+        ("checkpoint-freq", args.checkpoint_freq, 0),
+    ]:
+        if value < least:
+            raise ValueError(f"--{name} must be at least {least}, got {value}")
+    if not 0.0 <= args.spread < 1.0:
+        raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
+    if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
+        raise ValueError("--tensorboard needs the tensorboard package: `pip install tensorboard`, or leave the option out")
+    folder = Path(args.output or args.resolved().output)  # type: ignore[arg-type]
+    if not args.resume and not args.overwrite and any((folder / name).exists() for name in ("model.zip", "args.json")):
+        raise ValueError(
+            f"{folder} already holds a training run; pass --overwrite to replace it, --output for another folder, "
+            f"or --resume {folder}/checkpoints/<checkpoint>.zip to continue it"
+        )
+
+
+def save_atomic(save: Any, path: Path) -> None:
+    """Write a file whole or not at all: ``save(temporary)`` beside it, then a rename over ``path``.
+
+    A kill during a save then leaves the previous file (the best agent so far) intact.
+    """
+    temporary = path.with_name(f".{path.name}.partial")
+    try:
+        save(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def previous_best(folder: Path) -> float:
+    """The best NRMSE % a run's ``evaluations.csv`` recorded (the agent in its ``model.zip``); inf without one."""
+    path = folder / "evaluations.csv"
+    if not path.is_file():
+        return float(np.inf)
+    with open(path, newline="") as stream:
+        values = [float(row["nrmse_pct"]) for row in csv.DictReader(stream) if row.get("nrmse_pct")]
+    return min(values, default=float(np.inf))
 
 
 def make_vec_env(args: TrainArgs) -> Any:
@@ -153,15 +218,22 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
 
 
 def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class ProjectEvaluation(BaseCallback):
         """Score with the project's evaluator every ``eval_freq`` steps; keep the best model."""
 
         def __init__(self) -> None:
             super().__init__()
-            self.best = np.inf
+            # A resumed run must beat the agent it already kept, not start over at infinity.
+            self.best = previous_best(folder) if args.resume else float(np.inf)
+            self.saved = False  # whether this run kept an agent of its own
             self.next_at = args.eval_freq
+
+        def _on_training_start(self) -> None:
+            # A resumed model starts past 0: its next evaluation is the next multiple of eval_freq, not every step.
+            if args.eval_freq:
+                self.next_at = (self.model.num_timesteps // args.eval_freq + 1) * args.eval_freq
 
         def _on_step(self) -> bool:
             if args.eval_freq and self.num_timesteps >= self.next_at:
@@ -182,25 +254,35 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
                 writer.writerow({"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - started, 1), **metrics})
             if metrics["nrmse_pct"] < self.best:
                 self.best = metrics["nrmse_pct"]
-                self.model.save(folder / "model.zip")
-                normalizer.save(folder / "vecnormalize.pkl")
+                save_atomic(self.model.save, folder / "model.zip")
+                save_atomic(normalizer.save, folder / "vecnormalize.pkl")
+                self.saved = True
             print(
                 f"[{self.num_timesteps} steps] eval NRMSE {metrics['nrmse_pct']:.2f} % (best {self.best:.2f} %), violating {100 * metrics['violation_fraction']:.2f} % of steps",
                 file=sys.stderr,
             )
 
+    class Checkpoints(BaseCallback):
+        """SB3's CheckpointCallback's files (the names --resume reads), each written atomically."""
+
+        def __init__(self, every: int) -> None:
+            super().__init__()
+            self.every, self.path = every, folder / "checkpoints"
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.every == 0:
+                self.path.mkdir(parents=True, exist_ok=True)
+                steps = self.num_timesteps
+                save_atomic(self.model.save, self.path / f"model_{steps}_steps.zip")
+                save_atomic(self.model.get_vec_normalize_env().save, self.path / f"model_vecnormalize_{steps}_steps.pkl")
+                if args.algo != "ppo":
+                    save_atomic(self.model.save_replay_buffer, self.path / f"model_replay_buffer_{steps}_steps.pkl")
+            return True
+
     started = time.perf_counter()
     out: list[Any] = [ProjectEvaluation()]
     if args.checkpoint_freq:
-        out.append(
-            CheckpointCallback(
-                save_freq=max(1, args.checkpoint_freq // args.n_envs),
-                save_path=str(folder / "checkpoints"),
-                name_prefix="model",
-                save_vecnormalize=True,
-                save_replay_buffer=args.algo != "ppo",
-            )
-        )
+        out.append(Checkpoints(max(1, args.checkpoint_freq // args.n_envs)))
     return out
 
 
@@ -213,21 +295,33 @@ def resume_run(checkpoint: Path) -> tuple[TrainArgs, Path]:
     return TrainArgs(**{k: v for k, v in saved.items() if k in {f.name for f in fields(TrainArgs)}}), folder
 
 
+def request(args: TrainArgs) -> TrainArgs:
+    """The arguments a run will use, checked: a resumed run's own (its ``args.json``) with this budget, resolved.
+
+    Raises
+    ------
+    ValueError, FileNotFoundError
+        As :func:`check`, or for a checkpoint that does not exist.
+    """
+    if args.resume:
+        checkpoint = Path(args.resume)
+        saved, _ = resume_run(checkpoint)
+        timesteps = saved.timesteps if args.timesteps is None else args.timesteps
+        args = replace(saved, resume=str(checkpoint), timesteps=timesteps, progress=args.progress)
+    check(args)
+    return args.resolved()
+
+
 def main(argv: TrainArgs | Sequence[str] | None = None) -> Path:
     """Train; return the output folder."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    args = argv if isinstance(argv, TrainArgs) else parse_args(argv)
-    if args.resume:
-        checkpoint = Path(args.resume)
-        saved, folder = resume_run(checkpoint)
-        args = replace(saved, resume=str(checkpoint), timesteps=args.timesteps or saved.timesteps, progress=args.progress)
-    if args.algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {args.algo!r}; valid are {list(ALGORITHMS)}")
-    args = args.resolved()
-    folder = Path(args.output)
+    args = request(argv if isinstance(argv, TrainArgs) else parse_args(argv))
+    folder = Path(args.output)  # type: ignore[arg-type]
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "args.json").write_text(json.dumps(asdict(args), indent=1))
+    if not args.resume:  # a new run (--overwrite): the replaced run's evaluations are not this one's
+        (folder / "evaluations.csv").unlink(missing_ok=True)
+    save_atomic(lambda path: path.write_text(json.dumps(asdict(args), indent=1)), folder / "args.json")
     venv = make_vec_env(args)
     algorithm = algorithm_class(args.algo)
     tensorboard = str(folder / "tensorboard") if args.tensorboard else None
@@ -250,21 +344,34 @@ def main(argv: TrainArgs | Sequence[str] | None = None) -> Path:
             options["action_noise"] = NormalActionNoise(np.zeros(n), 0.1 * np.ones(n))
         model = algorithm("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, tensorboard_log=tensorboard, **options)
         remaining = args.timesteps
+    hooks = callbacks(args, folder)
     model.learn(
         total_timesteps=remaining,
-        callback=callbacks(args, folder),
+        callback=hooks,
         progress_bar=args.progress,
         reset_num_timesteps=not args.resume,
     )
-    model.save(folder / "last_model.zip")
-    model.get_vec_normalize_env().save(folder / "last_vecnormalize.pkl")
-    if not (folder / "model.zip").exists():  # never evaluated: the last model is the best known
-        shutil.copy(folder / "last_model.zip", folder / "model.zip")
-        shutil.copy(folder / "last_vecnormalize.pkl", folder / "vecnormalize.pkl")
+    save_atomic(model.save, folder / "last_model.zip")
+    save_atomic(model.get_vec_normalize_env().save, folder / "last_vecnormalize.pkl")
+    # Never evaluated better: the last model is the best known, unless a resumed run already kept one.
+    if not hooks[0].saved and (not args.resume or not (folder / "model.zip").exists()):
+        save_atomic(lambda path: shutil.copy(folder / "last_model.zip", path), folder / "model.zip")
+        save_atomic(lambda path: shutil.copy(folder / "last_vecnormalize.pkl", path), folder / "vecnormalize.pkl")
     venv.close()
     print(f"saved {folder}/model.zip ({model.num_timesteps} steps)")
     return folder
 
 
+def cli(argv: Sequence[str] | None = None) -> int:
+    """``python train.py``: train and return 0, or print a bad request's error and return 2 before anything runs."""
+    try:
+        args = request(parse_args(argv))
+    except (ValueError, FileNotFoundError) as err:
+        print(f"train.py: error: {err}", file=sys.stderr)
+        return 2
+    main(args)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(cli())

@@ -1,5 +1,6 @@
 import csv
 import json
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -130,3 +131,79 @@ def test_training_with_the_safety_filter_in_the_loop(tmp_path):
         rows = list(csv.DictReader(stream))
     # The evaluations filter too: the current bound holds whatever the untrained agent does.
     assert rows and all(float(row["violation_fraction"]) == 0.0 for row in rows)
+
+
+def scripted_evaluations(monkeypatch, values):
+    """Make the periodic evaluation return these NRMSE values in turn (and record nothing else)."""
+    queue = list(values)
+
+    def evaluate_agent(model, normalizer, args):
+        return {"nrmse_pct": queue.pop(0), "violation_fraction": 0.0, "return": -1.0}
+
+    monkeypatch.setattr(train, "evaluate_agent", evaluate_agent)
+
+
+def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeypatch):
+    scripted_evaluations(monkeypatch, [10.0, 12.0, 20.0, 9.0])
+    folder = train.main(tiny(tmp_path, "sac", timesteps=400, eval_freq=200, checkpoint_freq=200))
+    best = (folder / "model.zip").read_bytes()
+    checkpoint = folder / "checkpoints" / "model_400_steps.zip"
+    # 20 % is worse than the kept 10 %: model.zip must not move (it did: "best" restarted at infinity).
+    train.main(train.TrainArgs(resume=str(checkpoint), timesteps=600, progress=False))
+    assert (folder / "model.zip").read_bytes() == best
+    train.main(train.TrainArgs(resume=str(folder / "checkpoints" / "model_600_steps.zip"), timesteps=800, progress=False))
+    assert (folder / "model.zip").read_bytes() != best  # 9 % beats it
+    with open(folder / "evaluations.csv") as stream:
+        assert [float(r["nrmse_pct"]) for r in csv.DictReader(stream)] == [10.0, 12.0, 20.0, 9.0]
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--timesteps", "-5"], r"--timesteps must be at least 1 env step, got -5"),
+        (["--timesteps", "0"], r"--timesteps must be at least 1 env step, got 0"),
+        (["--env", "PAM-v1"], r"unknown env 'PAM-v1'; pam_envs registers \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
+        (["--algo", "dqn"], r"unknown algorithm 'dqn'; valid are \['ppo', 'sac', 'td3'\]"),
+        (["--n-envs", "0"], r"--n-envs must be at least 1, got 0"),
+        (["--preview", "0"], r"--preview must be at least 1, got 0"),
+        (["--eval-freq", "-1"], r"--eval-freq must be at least 0, got -1"),
+        (["--spread", "1.5"], r"--spread must be in \[0, 1\), got 1.5"),
+    ],
+)
+def test_a_bad_request_exits_2_with_its_reason_before_anything_is_written(tmp_path, capsys, arguments, message):
+    output = tmp_path / "run"
+    assert train.cli([*arguments, "--output", str(output), "--no-progress"]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not output.exists()
+
+
+def test_tensorboard_without_tensorboard_is_refused_with_the_fix(tmp_path, capsys, monkeypatch):
+    real = train.importlib.util.find_spec
+    monkeypatch.setattr(train.importlib.util, "find_spec", lambda name: None if name == "tensorboard" else real(name))
+    assert train.cli(["--tensorboard", "--output", str(tmp_path / "run")]) == 2
+    assert "pip install tensorboard" in capsys.readouterr().err
+
+
+def test_an_existing_run_is_not_overwritten_unless_asked(tmp_path, capsys):
+    folder = train.main(tiny(tmp_path, "ppo"))
+    kept = (folder / "model.zip").read_bytes()
+    arguments = ["--env", "PAM-v0", "--algo", "ppo", "--timesteps", "300", "--eval-freq", "0", "--checkpoint-freq", "0"]
+    assert train.cli([*arguments, "--no-progress", "--output", str(folder)]) == 2
+    assert "already holds a training run; pass --overwrite" in capsys.readouterr().err
+    assert (folder / "model.zip").read_bytes() == kept
+    assert train.cli([*arguments, "--no-progress", "--seed", "1", "--output", str(folder), "--overwrite"]) == 0
+    assert (folder / "model.zip").read_bytes() != kept
+
+
+def test_a_save_interrupted_midway_leaves_the_previous_model_whole(tmp_path):
+    target = tmp_path / "model.zip"
+    target.write_bytes(b"the best agent so far")
+
+    def dying_save(path):
+        path.write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train.save_atomic(dying_save, target)
+    assert target.read_bytes() == b"the best agent so far"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
