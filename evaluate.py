@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -164,7 +163,7 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
         if mismatch:
             cells = sweep.sweep_cells(rows)
             results.write_atomic(folder / "sweep.csv", results.csv_text(rows))
-            results.write_atomic(folder / "summary.json", json.dumps({**meta, "sweep": cells}, indent=1, default=float))
+            results.write_atomic(folder / "summary.json", results.json_text({**meta, "sweep": cells}))
             print(results.format_mismatch_table(cells, controllers, label=display_name))
         else:
             summary = results.summary_rows(rows)
@@ -172,7 +171,7 @@ def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Pat
             results.write_atomic(folder / "episodes.csv", results.csv_text(rows))
             results.write_atomic(folder / "summary.csv", results.csv_text(summary))
             results.write_atomic(folder / "constraints.md", results.format_constraint_table(summary, label=display_name))
-            results.write_atomic(folder / "summary.json", json.dumps({**meta, "summary": summary}, indent=1, default=float))
+            results.write_atomic(folder / "summary.json", results.json_text({**meta, "summary": summary}))
         log.finish()
     if args.plots and mismatch:
         plots.mismatch_figures(
@@ -199,7 +198,7 @@ def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
         print(f"{row['experiment']:3s} {row['claim']:{width}s}  {row['holds']:13s}  {row['measured']}")
     results.write_atomic(folder / "claims.csv", results.csv_text(rows))
     results.write_atomic(
-        folder / "summary.json", json.dumps({**results.run_metadata(dataclasses.asdict(args), ROOT), "claims": rows}, indent=1)
+        folder / "summary.json", results.json_text({**results.run_metadata(dataclasses.asdict(args), ROOT), "claims": rows})
     )
     return rows
 

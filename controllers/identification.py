@@ -334,7 +334,7 @@ class KoopmanModel:
         FileNotFoundError
             Naming the path and the fitting command.
         ValueError
-            If the file lacks a field or is not an npz.
+            If the file lacks a field, is not an npz, or holds NaN or inf.
         """
         path = Path(path)
         if not path.is_file():
@@ -347,5 +347,8 @@ class KoopmanModel:
         missing = {"a", "b", "centers", "shift", "scale", "n_states", "delays", "dt"} - set(fields)
         if missing:
             raise ValueError(f"{path} lacks {sorted(missing)}; it was not written by KoopmanModel.save")
+        broken = sorted(k for k, v in fields.items() if np.issubdtype(v.dtype, np.number) and not np.all(np.isfinite(v)))
+        if broken:
+            raise ValueError(f"{path} holds NaN or inf in {broken}; refit it with `python fit_koopman.py --output {path}`")
         lifting = ThinPlateLifting(fields["centers"], fields["shift"], fields["scale"], int(fields["n_states"]))
         return cls(fields["a"], fields["b"], lifting, int(fields["delays"]), float(fields["dt"]))

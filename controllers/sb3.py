@@ -298,7 +298,7 @@ class SB3Policy:
         FileNotFoundError
             If there is no model file.
         ValueError
-            If a file cannot be read as what it should be (corrupt or from another program).
+            If a file cannot be read as what it should be (corrupt or from another program), or holds NaN or inf.
         """
         path = Path(path)
         model_path = path / "model.zip" if path.is_dir() else path
@@ -324,6 +324,11 @@ class SB3Policy:
                 errors.append(f"{name}: {type(err).__name__}: {err}")
         if model is None:
             raise ValueError(f"cannot load {model_path} as an SB3 {'/'.join(names)} model ({'; '.join(errors)})")
+        broken = [name for name, tensor in model.policy.state_dict().items() if not bool(tensor.isfinite().all())]
+        if broken:
+            raise ValueError(
+                f"{model_path} holds NaN or inf weights in {broken[:5]}; it cannot act (retrain or use another checkpoint)"
+            )
         normalizer = None
         stats = folder / f"{stem}vecnormalize.pkl"
         if stats.is_file():
@@ -334,6 +339,12 @@ class SB3Policy:
                 raise ValueError(f"cannot read the VecNormalize statistics {stats}: {err}") from err
             # Frozen statistics: evaluation must not move the normalization the agent was trained with.
             normalizer.training = False
+            stats_arrays = getattr(normalizer, "obs_rms", None)
+            if stats_arrays is not None and not isinstance(stats_arrays, dict):
+                if not (np.all(np.isfinite(stats_arrays.mean)) and np.all(np.isfinite(stats_arrays.var))):
+                    raise ValueError(
+                        f"the VecNormalize statistics {stats} hold NaN or inf; the agent's observations cannot be normalized"
+                    )
         return cls(model, normalizer, info, forward=forward)
 
     def normalize(self, observation: NDArray[Any]) -> NDArray[np.float32]:

@@ -332,6 +332,11 @@ class EMGReference(ReferenceGenerator):
     warmup : float
         EMG processed before the episode starts and discarded, so causal
         filters have settled [s].
+
+    Raises
+    ------
+    ValueError
+        For an unknown source, a negative warm-up, or a recording of more than two channels (choose them).
     """
 
     source: str | EMGRecording = "simulated"
@@ -344,6 +349,12 @@ class EMGReference(ReferenceGenerator):
             raise ValueError(f"EMGReference source must be 'simulated', 'report' or an EMGRecording, got {self.source!r}")
         if not self.warmup >= 0:
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
+        if isinstance(self.source, EMGRecording) and self.source.emg.shape[1] > 2:
+            raise ValueError(
+                f"EMG recording {self.source.source} has {self.source.emg.shape[1]} channels; the reference uses one "
+                "(two, agonist and antagonist, for a signed range): choose them with `channels=[k]` or `[agonist, antagonist]` "
+                "(load_recording or EMGReference.from_file)"
+            )
 
     @classmethod
     def from_file(

@@ -36,7 +36,7 @@ class EMGRecording:
     Raises
     ------
     ValueError
-        For an empty array, a NaN or infinite sample, or a non-positive rate.
+        For an empty array, a NaN or infinite sample, a constant channel, or a non-positive rate.
     """
 
     emg: NDArray[np.float64]
@@ -57,6 +57,13 @@ class EMGRecording:
             )
         if not self.rate > 0:
             raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
+        flat = [int(c) for c in np.flatnonzero(np.ptp(emg, axis=0) == 0)]
+        if flat and emg.shape[0] > 1:
+            # A constant channel has no envelope: its MVC is 0 and the normalized activation 0 / 0.
+            raise ValueError(
+                f"EMG in {self.source} is constant in channel(s) {flat} (e.g. all zero: an unplugged electrode); "
+                "it carries no EMG: choose other channels"
+            )
         object.__setattr__(self, "emg", emg)
 
     @property
@@ -100,10 +107,30 @@ def load_recording(
     ------
     ValueError
         For an unknown extension, a missing key or rate, an empty array, a
-        NaN sample or a channel that does not exist; each message says what is expected.
+        NaN sample, a constant channel, a channel that does not exist, or a
+        file that cannot be read (truncated, another format); each message names the file and says what is expected.
+    FileNotFoundError
+        For a path with no file.
     """
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in (".mat", ".csv", ".npy"):
+        raise ValueError(
+            f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy"
+        )
+    if not path.is_file():
+        raise FileNotFoundError(f"no EMG recording at {path}")
+    try:
+        return _load(path, suffix, channels, rate, enveloped, key)
+    except (OSError, EOFError, UnicodeDecodeError, scipy.io.matlab.MatReadError) as error:
+        raise ValueError(
+            f"cannot read the EMG recording {path} ({type(error).__name__}: {error}); is it complete and of its extension's format?"
+        ) from None
+
+
+def _load(
+    path: Path, suffix: str, channels: Sequence[int] | None, rate: float | None, enveloped: bool | None, key: str
+) -> EMGRecording:
     stimulus = None
     if suffix == ".mat":
         data = scipy.io.loadmat(path)
@@ -123,13 +150,15 @@ def load_recording(
         try:
             emg = np.loadtxt(path, delimiter=",", ndmin=2)
         except ValueError:
-            emg = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=1)
-    elif suffix == ".npy":
-        emg = np.load(path)
+            try:  # a header row
+                emg = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=1)
+            except ValueError as error:
+                raise ValueError(f"cannot read the EMG recording {path} as comma-separated numbers: {error}") from None
     else:
-        raise ValueError(
-            f"unknown EMG file extension {path.suffix!r} of {path.name}; expected .mat (NinaPro layout), .csv or .npy"
-        )
+        try:
+            emg = np.load(path)
+        except ValueError as error:
+            raise ValueError(f"cannot read the EMG recording {path} as a .npy array: {error}") from None
     if rate is None:
         raise ValueError(f"the sampling rate of {path.name} is unknown: pass `rate` [Hz] (or store 'frequency' in the .mat)")
     emg = np.asarray(emg, dtype=np.float64)

@@ -660,7 +660,8 @@ class TrackingEnv(gym.Env):
         For an argument out of its range (the message names it and its value),
         an unknown name (reference, state, limit), or ``disturbance`` on a plant without a disturbance input.
     TypeError
-        For ``simulated_params`` of another type than ``params``.
+        For ``simulated_params`` of another type than ``params``, or ``limits`` or
+        ``measurement_noise`` that is not a mapping (the message names it).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
@@ -683,6 +684,14 @@ class TrackingEnv(gym.Env):
         violation_weight: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
+        for name, value, example in [
+            ("limits", limits, "{'current': 60.0}"),
+            ("measurement_noise", measurement_noise, "{'contraction': 2e-4}"),
+        ]:
+            if value is not None and not isinstance(value, Mapping):
+                raise TypeError(
+                    f"`{name}` must be a mapping of name to value, e.g. {example}; got {type(value).__name__} {value!r}"
+                )
         self.params = params
         self.plant = params.plant()
         plant = self.plant

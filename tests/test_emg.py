@@ -207,3 +207,35 @@ def test_bad_processing_settings_raise(kwargs, message):
 def test_unknown_source_raises():
     with pytest.raises(ValueError, match=r"EMGReference source must be 'simulated', 'report' or an EMGRecording, got 'ninapro'"):
         EMGReference(source="ninapro")
+
+
+def test_unreadable_recordings_name_their_file(tmp_path):
+    data = SAMPLE_RECORDING.read_bytes()
+    (tmp_path / "cut.mat").write_bytes(data[: len(data) // 3])
+    with pytest.raises(ValueError, match=r"cannot read the EMG recording .*cut.mat \(OSError"):
+        load_recording(tmp_path / "cut.mat")
+    np.save(tmp_path / "x.npy", np.ones((1000, 2)))
+    (tmp_path / "cut.npy").write_bytes((tmp_path / "x.npy").read_bytes()[:1000])
+    with pytest.raises(ValueError, match=r"cannot read the EMG recording .*cut.npy as a .npy array"):
+        load_recording(tmp_path / "cut.npy", rate=2000.0)
+    (tmp_path / "words.csv").write_text("a,b\nc,d\n")
+    with pytest.raises(ValueError, match=r"cannot read the EMG recording .*words.csv as comma-separated numbers"):
+        load_recording(tmp_path / "words.csv", rate=2000.0)
+    with pytest.raises(FileNotFoundError, match=r"no EMG recording at .*absent.mat"):
+        load_recording(tmp_path / "absent.mat")
+
+
+def test_a_flat_channel_and_an_unchosen_channel_are_refused(tmp_path):
+    rng = np.random.default_rng(7)
+    emg = rng.standard_normal((30000, 3))
+    emg[:, 1] = 0.0  # an unplugged electrode: its reference was NaN
+    with pytest.raises(ValueError, match=r"EMG in flat.mat is constant in channel\(s\) \[1\]"):
+        load_recording(ninapro(tmp_path / "flat.mat", emg), rate=2000.0)
+    many = load_recording(ninapro(tmp_path / "many.mat", rng.standard_normal((30000, 12))), rate=2000.0)
+    # Twelve channels and none chosen: the reference silently took column 0.
+    with pytest.raises(ValueError, match=r"many.mat has 12 channels; the reference uses one .*`channels=\[k\]`"):
+        EMGReference(source=many)
+    chosen = load_recording(tmp_path / "many.mat", rate=2000.0, channels=[7])
+    env = gym.make("PAM-v0", reference=EMGReference(source=chosen))
+    env.reset(seed=0)
+    assert np.isfinite(env.step(np.zeros(1, dtype=np.float32))[4]["reference"]).all()

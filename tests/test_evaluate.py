@@ -45,6 +45,31 @@ def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
     assert "NRMSE" in capsys.readouterr().out
 
 
+def refuse(constant):
+    raise ValueError(f"non-standard JSON token {constant}")
+
+
+def test_result_files_are_strict_json_and_readable_by_others(tmp_path):
+    # Step episodes of an env whose output never settles give NaN metrics (rise time, ...): null in the JSON.
+    assert evaluate.main([*TINY, "--output", str(tmp_path), "--run", "strict", "--no-plots"]) == 0
+    folder = tmp_path / "strict"
+    text = (folder / "summary.json").read_text()
+    json.loads(text, parse_constant=refuse)  # Python's json accepts NaN; strict parsers do not
+    mask = os.umask(0)
+    os.umask(mask)
+    for name in ("episodes.csv", "summary.csv", "summary.json", "constraints.md"):
+        assert (folder / name).stat().st_mode & 0o777 == 0o666 & ~mask, name
+
+
+def test_json_text_writes_null_for_nan_and_plain_numbers_for_numpy():
+    from pam_envs.evaluation.results import json_text
+
+    text = json_text(
+        {"a": float("nan"), "b": [np.float64(np.inf), np.int64(3)], "c": np.array([1.5, np.nan]), "d": np.bool_(True)}
+    )
+    assert json.loads(text, parse_constant=refuse) == {"a": None, "b": [None, 3], "c": [1.5, None], "d": True}
+
+
 def test_the_sweep_subcommand_and_plain_options_are_the_same_program():
     assert evaluate.parse_args(TINY) == evaluate.parse_args(["sweep", *TINY])
     assert evaluate.parse_args([]) == evaluate.EvaluateArgs(), "plain `python evaluate.py` runs the default sweep"

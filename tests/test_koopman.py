@@ -204,3 +204,14 @@ def test_more_bad_koopman_inputs_raise(tmp_path):
         KoopmanMPCPolicy.from_env(gym.make("PAMNonlinear-v0"), model, solver="cvx")
     with pytest.raises(ValueError, match="lifts the measured state: make the env with observe='state'"):
         KoopmanMPCPolicy.from_env(gym.make("PAMNonlinear-v0", observe="output"), model)
+
+
+def test_a_model_file_with_nan_is_refused_at_load(tmp_path):
+    # It loaded, then failed inside OSQP (`OSQPException: '4'`) at the first solve.
+    with np.load("models/PAMNonlinear-v0/koopman.npz") as data:
+        fields = {k: data[k] for k in data.files}
+    fields["a"] = fields["a"].copy()
+    fields["a"][0, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", **fields)
+    with pytest.raises(ValueError, match=r"nan.npz holds NaN or inf in \['a'\]; refit it"):
+        KoopmanModel.load(tmp_path / "nan.npz")

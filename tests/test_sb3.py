@@ -113,3 +113,24 @@ def test_an_agent_is_loaded_once_per_process_until_its_file_changes(tmp_path):
     model = copy / "model.zip"
     os.utime(model, ns=(model.stat().st_atime_ns, model.stat().st_mtime_ns + 10**9))
     assert load_agent(copy) is not loaded
+
+
+def test_an_agent_with_nan_weights_or_statistics_is_refused_at_load(tmp_path):
+    policy = SB3Policy.load(SHIPPED)
+    with torch.no_grad():
+        next(iter(policy.model.policy.actor.parameters()))[0, 0] = float("nan")
+    folder = tmp_path / "broken"
+    folder.mkdir()
+    policy.model.save(folder / "model.zip")
+    with pytest.raises(ValueError, match=r"model.zip holds NaN or inf weights in \['actor"):
+        SB3Policy.load(folder / "model.zip")
+    healthy = tmp_path / "stats"
+    healthy.mkdir()
+    SB3Policy.load(SHIPPED).model.save(healthy / "model.zip")
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    normalizer = VecNormalize(DummyVecEnv([lambda: gym.make("PAM-v0")]))
+    normalizer.obs_rms.var[0] = float("inf")
+    normalizer.save(healthy / "vecnormalize.pkl")
+    with pytest.raises(ValueError, match=r"VecNormalize statistics .*vecnormalize.pkl hold NaN or inf"):
+        SB3Policy.load(healthy)

@@ -388,3 +388,18 @@ def test_an_env_pickles_and_deep_copies_mid_episode(env_id):
         np.testing.assert_array_equal(twin.step(action)[0], expected)
     with pytest.raises(AttributeError, match="read-only"):
         env.unwrapped.observation_layout.state = slice(0, 1)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (
+            {"measurement_noise": 0.01},
+            r"`measurement_noise` must be a mapping of name to value, e.g. \{'contraction': 2e-4\}; got float 0.01",
+        ),
+        ({"limits": [0.0, 0.06]}, r"`limits` must be a mapping of name to value, e.g. \{'current': 60.0\}; got list"),
+    ],
+)
+def test_env_options_of_the_wrong_type_raise_a_type_error_naming_them(kwargs, message):
+    with pytest.raises(TypeError, match=message):
+        gym.make("PAM-v0", **kwargs)

@@ -6,6 +6,7 @@ import csv
 import importlib.metadata
 import io
 import json
+import math
 import os
 import platform
 import subprocess
@@ -29,6 +30,7 @@ __all__ = [
     "format_constraint_table",
     "format_mismatch_table",
     "format_table",
+    "json_text",
     "prepare_folder",
     "run_metadata",
     "summary_rows",
@@ -56,10 +58,51 @@ def write_atomic(path: Path, text: str) -> None:
     try:
         with os.fdopen(handle, "w", newline="") as stream:
             stream.write(text)
+        # mkstemp makes the file 0600; a result file gets the mode open() would give it (0644 under umask 022).
+        os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _strict(value: Any) -> Any:
+    if isinstance(value, float) or isinstance(value, np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {key: _strict(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return [_strict(item) for item in value.tolist()]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def json_text(value: Any, *, indent: int | None = 1) -> str:
+    """Strict JSON (RFC 8259): NaN and inf become ``null``, numpy scalars and arrays plain numbers and lists.
+
+    Python's ``json`` writes bare ``NaN`` tokens, which strict parsers (browsers, ``jq``, most languages) reject.
+
+    Parameters
+    ----------
+    value : object
+    indent : int or None
+
+    Returns
+    -------
+    str
+    """
+    return json.dumps(_strict(value), indent=indent, allow_nan=False, default=str)
 
 
 def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -138,7 +181,7 @@ class PartialLog:
         row : mapping
             One episode's row.
         """
-        self._stream.write(json.dumps(row, default=float) + "\n")
+        self._stream.write(json_text(row, indent=None) + "\n")
         # Flushed per row: a killed run keeps every finished episode.
         self._stream.flush()
 
