@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,6 +121,30 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     for name, value in [("seeds", args.seeds), ("workers", args.workers), ("preview", args.preview)]:
         if value < 1:
             raise ValueError(f"--{name} must be >= 1, got {value}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be >= 0 (Gymnasium's seeds are), got {args.first_seed}")
+    if not (math.isfinite(args.noise) and args.noise >= 0):
+        raise ValueError(f"--noise must be a finite fraction >= 0 of each bounded state's span, got {args.noise}")
+    if not 0.0 <= args.mismatch < 1.0:
+        raise ValueError(f"--mismatch must be in [0, 1) (a relative parameter spread), got {args.mismatch}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    # Every env of every scenario once, as the sweep will make it: what the envs refuse (a disturbance
+    # name, a duration shorter than a sample, ...) is refused here, before the results folder exists.
+    for env_id in args.envs:
+        options = sweep.env_options(
+            env_id,
+            preview=args.preview,
+            mismatch=args.mismatch,
+            noise=args.noise,
+            disturbance=args.disturbance,
+            duration=args.duration,
+        )
+        for name in args.scenarios:
+            try:
+                scenario(name).make_env(env_id, **options).reset(seed=args.first_seed)
+            except (ValueError, TypeError) as err:
+                raise ValueError(f"{env_id}, scenario {name}: {err}") from None
     return {
         env_id: controllers_for(env_id, args.controllers, preview=args.preview, agents=args.agents, root=ROOT)
         for env_id in args.envs

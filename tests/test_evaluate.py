@@ -110,6 +110,17 @@ def test_workers_give_the_same_rows(tmp_path):
             r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file', 'stress'\]",
         ),
         (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
+        (["--first-seed", "-1"], r"--first-seed must be >= 0 \(Gymnasium's seeds are\), got -1"),
+        (["--noise", "-0.1"], r"--noise must be a finite fraction >= 0 of each bounded state's span, got -0.1"),
+        (["--noise", "nan"], r"--noise must be a finite fraction >= 0 of each bounded state's span, got nan"),
+        (["--noise", "inf"], r"--noise must be a finite fraction >= 0 .*got inf"),
+        (["--mismatch", "1.5"], r"--mismatch must be in \[0, 1\) \(a relative parameter spread\), got 1.5"),
+        (["--duration", "-1"], r"--duration must be a positive number of seconds, got -1.0"),
+        (
+            ["--envs", "PAM-v0", "--duration", "0.001"],
+            r"PAM-v0, scenario step: `duration` must be at least one sample time \(0.01 s\), got 0.001",
+        ),
+        (["--disturbance", "bogus"], r"DCMotor-v0, scenario step: unknown reference 'bogus'; valid names are"),
     ],
 )
 def test_bad_requests_exit_with_code_2_and_write_nothing(tmp_path, capsys, arguments, message):
