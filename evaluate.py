@@ -239,10 +239,13 @@ def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)
         return 2
-    if isinstance(args, ReportArgs):
-        run_report(args, folder)
-    else:
-        run_sweep(args, controllers, folder, mismatch=isinstance(args, MismatchArgs))
+    try:
+        if isinstance(args, ReportArgs):
+            run_report(args, folder)
+        else:
+            run_sweep(args, controllers, folder, mismatch=isinstance(args, MismatchArgs))
+    finally:
+        results.release_folder(folder)
     print(f"results in {folder}")
     return 0
 

@@ -254,3 +254,26 @@ def test_every_mismatch_axis_is_a_physical_parameter_of_its_env():
             options = sweep.mismatch_options(env_id, axis, 0.15, {})
             if axis != "load":
                 assert getattr(options["simulated_params"], axis) == pytest.approx(1.15 * getattr(params, axis))
+
+
+def test_a_run_folder_is_claimed_by_one_run_at_a_time(tmp_path, capsys, monkeypatch):
+    taken = tmp_path / "mine"
+    taken.mkdir()
+    (taken / ".claim").write_text("12345\n")  # another evaluate.py is writing here
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "mine"]) == 2
+    assert "another evaluate.py run is writing" in capsys.readouterr().err
+    assert sorted(p.name for p in taken.iterdir()) == [".claim"]
+    # An interrupted run's kept episodes are not truncated by a rerun of the same name.
+    kept = tmp_path / "cut"
+    kept.mkdir()
+    (kept / "episodes.partial.jsonl").write_text('{"env": "PAM-v0"}\n')
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "cut"]) == 2
+    assert "holds the finished episodes of an interrupted run" in capsys.readouterr().err
+    assert (kept / "episodes.partial.jsonl").read_text() == '{"env": "PAM-v0"}\n'
+    # Two runs started in the same second get a folder each.
+    monkeypatch.setattr(evaluate.results.time, "strftime", lambda _: "20260101-000000")
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path / "stamped")]) == 0
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path / "stamped")]) == 0
+    folders = sorted(p.name for p in (tmp_path / "stamped").iterdir())
+    assert folders == ["20260101-000000", "20260101-000000-2"]
+    assert all(not (tmp_path / "stamped" / f / ".claim").exists() for f in folders)

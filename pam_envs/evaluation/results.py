@@ -24,6 +24,7 @@ from pam_envs.evaluation.metrics import summarize, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
 __all__ = [
+    "CLAIM",
     "KEY_COLUMNS",
     "PartialLog",
     "csv_text",
@@ -32,6 +33,7 @@ __all__ = [
     "format_table",
     "json_text",
     "prepare_folder",
+    "release_folder",
     "run_metadata",
     "summary_rows",
     "write_atomic",
@@ -125,8 +127,19 @@ def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+CLAIM = ".claim"
+"""The file that marks a run folder as taken by a running evaluate.py (removed by :func:`release_folder`)."""
+
+
 def prepare_folder(output: str | Path, run: str | None = None) -> Path:
-    """Create ``output/run`` (``run`` a timestamp by default) and prove it is writable.
+    """Create and claim ``output/run`` (``run`` a timestamp by default) and prove it is writable.
+
+    The claim is a file created exclusively (``O_EXCL``): two runs never write
+    one folder. A timestamp whose folder exists (another run of the same
+    second) gets a suffix (``-2``, ``-3``, ...); a named run whose folder is
+    claimed, or holds an interrupted run's ``episodes.partial.jsonl``, is
+    refused (a finished named run is replaced by a rerun of its name). Call
+    :func:`release_folder` when the run ends.
 
     Parameters
     ----------
@@ -143,17 +156,45 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
     Raises
     ------
     ValueError
-        If the folder cannot be created or written to; the message says which and why.
+        If the folder is another run's, holds an interrupted run's episodes,
+        or cannot be created or written to; the message says which and what to do.
     """
-    folder = Path(output) / (run or time.strftime("%Y%m%d-%H%M%S"))
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        # Write once before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
-        with tempfile.NamedTemporaryFile(dir=folder):
-            pass
-    except OSError as err:
-        raise ValueError(f"cannot write results to {folder}: {err.strerror or err}; choose another --output") from err
-    return folder
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for attempt in range(1, 100):
+        folder = Path(output) / (run or (stamp if attempt == 1 else f"{stamp}-{attempt}"))
+        try:
+            # A timestamp names a new folder (another run of this second has its own); a named run may reuse its folder.
+            folder.mkdir(parents=True, exist_ok=run is not None)
+            if (folder / "episodes.partial.jsonl").exists() and run is not None:
+                raise ValueError(
+                    f"{folder} holds the finished episodes of an interrupted run (episodes.partial.jsonl); "
+                    "choose another --run, or move that file away to start over"
+                )
+            handle = os.open(folder / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            if run is None:
+                continue  # another run took this second's name: the next suffix
+            raise ValueError(
+                f"another evaluate.py run is writing {folder}; wait for it or choose another --run "
+                f"(if none is running, it was killed: delete {folder / CLAIM})"
+            ) from None
+        except OSError as err:
+            raise ValueError(f"cannot write results to {folder}: {err.strerror or err}; choose another --output") from err
+        # Written before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
+        with os.fdopen(handle, "w") as stream:
+            stream.write(f"{os.getpid()}\n")
+        return folder
+    raise ValueError(f"cannot find a free run folder for {stamp} under {output}; give --run a name")
+
+
+def release_folder(folder: Path) -> None:
+    """Remove a run folder's claim (:func:`prepare_folder`): the run is over.
+
+    Parameters
+    ----------
+    folder : Path
+    """
+    (folder / CLAIM).unlink(missing_ok=True)
 
 
 class PartialLog:
