@@ -1,3 +1,10 @@
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -143,3 +150,37 @@ def test_the_tracking_figure_draws_the_scenario_bounds():
         for ax in figure.axes
     }
     assert lines == {"contraction": [0.003, 0.057], "input": [0.0, 10.0], "pressure": [0.0, 5.0]}
+
+
+def alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as stream:
+            return stream.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the workers")
+def test_pool_workers_end_when_their_parent_is_killed():
+    script = textwrap.dedent(
+        """
+        import os, sys, time
+        from concurrent.futures import ProcessPoolExecutor
+        from pam_envs.evaluation.sweep import start_worker
+
+        with ProcessPoolExecutor(2, initializer=start_worker, initargs=(os.getpid(),)) as pool:
+            futures = [pool.submit(time.sleep, 60) for _ in range(2)]
+            time.sleep(1.0)
+            print(" ".join(str(p) for p in pool._processes), flush=True)
+            time.sleep(60)
+        """
+    )
+    with subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True) as parent:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(alive(p) for p in workers)
+        os.kill(parent.pid, signal.SIGKILL)  # no chance to shut its pool down
+        parent.wait()
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in workers), "the workers outlived their parent"

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
+import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -40,6 +42,7 @@ __all__ = [
     "paired_jobs",
     "run_episode",
     "run_episodes",
+    "start_worker",
     "sweep_cells",
 ]
 
@@ -263,6 +266,28 @@ def limit_blas_threads() -> None:
         os.environ.setdefault(variable, "1")  # for processes started from this one
 
 
+def start_worker(parent: int) -> None:
+    """A worker process's start: one BLAS thread, and a watch that ends the worker when its parent is gone.
+
+    A pool's workers otherwise outlive a main process killed by SIGTERM or
+    SIGKILL: they wait on the pool's queue forever (orphans of PID 1). The
+    watch is a daemon thread that compares the parent PID every half second.
+
+    Parameters
+    ----------
+    parent : int
+        The PID of the process that made the pool.
+    """
+    limit_blas_threads()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)  # the parent died: no one reads this worker's results
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def run_episodes(
     jobs: Sequence[Job],
     make_policy: PolicyFactory,
@@ -302,7 +327,7 @@ def run_episodes(
                 yield result
             return
         # Episodes are independent and seeded by their job: any order, any worker, the same rows.
-        with ProcessPoolExecutor(max_workers=workers, initializer=limit_blas_threads) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),)) as pool:
             for future in as_completed([pool.submit(run_episode, job, make_policy) for job in jobs]):
                 result = future.result()
                 _advance(bar, result[0], label)
