@@ -313,3 +313,30 @@ def test_observation_of_the_wrong_size_or_non_finite_raises():
         mpc.predict(np.array([0.0, np.nan, 0.0, 0.0]))
     with pytest.raises(ValueError, match=r"episode_start must have one entry per env \(2\), got 3"):
         mpc.predict(np.zeros((2, 4)), episode_start=[True, False, True])
+
+
+def test_ctrl_c_during_an_osqp_solve_is_an_interrupt_not_a_fallback():
+    # OSQP catches SIGINT inside its C solve and returns "interrupted": that was a fallback, and the run went on.
+    import os
+    import signal
+    import threading
+
+    env = gym.make("DCMotor-v0")
+    mpc = MPCPolicy.from_env(
+        env,
+        solver="osqp",
+        horizon=200,
+        control_horizon=200,
+        formulation="sparse",
+        solver_settings={"eps_abs": 1e-15, "eps_rel": 1e-15, "max_iter": 10},
+    )
+    obs, _ = env.reset(seed=0)
+    mpc.predict(obs)  # sets the workspace up (10 iterations cannot converge at 1e-15: a fallback)
+    mpc._solvers[0]._osqp.update_settings(max_iter=10**9)  # now the solve runs until interrupted
+    timer = threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt, match="OSQP's solve was interrupted"):
+            mpc.predict(obs)
+    finally:
+        timer.cancel()

@@ -115,6 +115,11 @@ class OSQPSolver:
         status : str
             OSQP's status text.
         iterations : int
+
+        Raises
+        ------
+        KeyboardInterrupt
+            When Ctrl-C arrived during the solve (OSQP's own handler caught it).
         """
         q, low, high = self.qp.vectors(parameters)
         if self._ext is None:
@@ -125,6 +130,10 @@ class OSQPSolver:
             self._ext.update_data_vec(q=q, l=low, u=high)
             self._ext.solve()
             info, x = self._ext.info, np.array(self._ext.solution.x)
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            # OSQP catches Ctrl-C during a solve and returns "interrupted": without this the interrupt
+            # would be swallowed (the episode going on, the solve counted as a failure and a fallback).
+            raise KeyboardInterrupt("OSQP's solve was interrupted (Ctrl-C)")
         return (x if info.status_val in _OSQP_SUCCESS else None), info.status, info.iter
 
 
