@@ -22,6 +22,7 @@ from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = [
     "PRESETS",
+    "RK4_STABLE",
     "SCALAR_BELOW",
     "ForceLaw",
     "MuscleCoefficients",
@@ -148,7 +149,9 @@ class PAMNonlinearParams:
     ------
     ValueError
         For a field out of its range (the message names it), a ``dt`` that is
-        not a whole number of ``substep``, or an operating pressure outside ``(0, K u_max]``.
+        not a whole number of ``substep``, an operating pressure outside ``(0, K u_max]``, or
+        a load so light (or stiff, or damped) that the RK4 substep would be unstable
+        (``stiffest_rate * substep > RK4_STABLE``).
     """
 
     radius: float = 0.010
@@ -217,6 +220,34 @@ class PAMNonlinearParams:
             raise ValueError(
                 f"PAMNonlinearParams.operating_pressure must be in (0, {self.max_pressure}] bar, got {self.operating_pressure}"
             )
+        rate = self.stiffest_rate
+        if rate * self.substep > RK4_STABLE:
+            raise ValueError(
+                f"PAMNonlinearParams: mass {self.mass:.4g} kg with stiffness up to {self.max_stiffness:.4g} N/m and damping up to "
+                f"{self.max_damping:.4g} N s/m moves at up to {rate:.4g} 1/s, too fast for the RK4 substep of {self.substep} s "
+                f"(|lambda h| = {rate * self.substep:.3g} > {RK4_STABLE}); use a smaller `substep` (dt a whole number of them) or a heavier mass"
+            )
+
+    # ----------------------------------------------------------------- integrability
+    @property
+    def max_stiffness(self) -> float:
+        """An upper bound of ``-dF/dx`` over the stroke and pressures, plus the load spring [N/m]."""
+        active, gain, _, _, elastic = self.force_law
+        # dF/dx = -2 P a_A k_r (1 - k_r x) - k_el: largest at full pressure and zero contraction.
+        return self.spring + 2.0 * self.max_pressure * active * gain + elastic
+
+    @property
+    def max_damping(self) -> float:
+        """An upper bound of the damping force's slope ``d c(v) / dv`` [N s/m] (the tanh blend adds up to 1.2 |b_half|)."""
+        b_mean, b_half = self.damping_terms
+        return b_mean + 1.2 * abs(b_half)
+
+    @property
+    def stiffest_rate(self) -> float:
+        """The largest |eigenvalue| of the load's local dynamics ``m x'' = -b x' - k x`` over the range [1/s]."""
+        b, k = self.max_damping / self.mass, self.max_stiffness / self.mass
+        disc = b * b - 4.0 * k
+        return 0.5 * (b + math.sqrt(disc)) if disc >= 0 else math.sqrt(k)
 
     # ----------------------------------------------------------------- the model
     @property
@@ -680,6 +711,10 @@ class MuscleCoefficients(NamedTuple):
     substeps: int
     h: float
 
+
+RK4_STABLE = 2.5
+"""The largest ``|lambda| h`` the muscle's RK4 substep accepts (its stability region reaches 2.78 on the
+real axis and 2.83 on the imaginary one: a margin for the nonlinearity)."""
 
 SCALAR_BELOW = 48
 """A :class:`MuscleStack` of fewer muscles steps each with :meth:`MuscleSimulator.step` (faster there; the same numbers)."""

@@ -191,6 +191,10 @@ class PlantParams(Protocol):
         """
 
 
+_REDRAWS = 100
+"""How often a reset draws a perturbed plant before it gives up (``parameter_spread``)."""
+
+
 class LinearSimulator:
     """Exact zero-order-hold simulation of a :class:`~pam_envs.plant.LinearPlant`.
 
@@ -888,9 +892,20 @@ class TrackingEnv(gym.Env):
             rng = np.random.default_rng(mismatch_seed)
             spread = self.parameter_spread
             base = self._simulated_base
-            self.simulated_params = replace(
-                base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields}
-            )
+            # A draw the plant's params refuse (an operating point the perturbed regulator cannot reach, a load
+            # too light for the integrator) is drawn again from the same stream: valid draws stay what they were.
+            for _ in range(_REDRAWS):
+                try:
+                    self.simulated_params = replace(
+                        base, **{f: getattr(base, f) * (1 + rng.uniform(-spread, spread)) for f in base.uncertain_fields}
+                    )
+                    break
+                except ValueError as error:
+                    refused = error
+            else:
+                raise ValueError(
+                    f"`parameter_spread` {spread} gave no valid plant in {_REDRAWS} draws (last: {refused}); use a smaller spread"
+                )
             self._simulator = self.simulated_params.simulator()
         self._simulator.reset()
         x0 = options.get("x0")

@@ -6,6 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pam_envs import PAMNonlinearParams, PAMParams
+from pam_envs.pam_nonlinear import RK4_STABLE
 
 DESIGN_EQUILIBRIA_MM = {1: 5.3, 2: 22.3, 3: 35.1, 4: 45.1, 5: 53.3, 6: 60.0}
 
@@ -224,3 +225,43 @@ def test_other_bad_inputs_raise_naming_them():
         params.equilibrium(6.5)
     with pytest.raises(ValueError, match=r"`method` must be 'analytic' or 'fd', got 'complex'"):
         params.jacobians([0.035, 0.0, 3.0], [5.0], method="complex")
+
+
+@pytest.mark.parametrize("spread", [0.55, 0.8, 0.99])
+def test_every_seed_of_a_large_parameter_spread_resets_and_integrates(spread):
+    # Random plants over the documented range ([0, 1) spread of every uncertain parameter): at 0.55 and more,
+    # 8.5-23 % of seeds failed at reset (an unreachable operating point), which killed mismatch runs midway.
+    env = gym.make("PAMNonlinear-v0", parameter_spread=spread, duration=1.0).unwrapped
+    for seed in range(40):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(100):
+            info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))[4]
+            assert np.isfinite(info["state"]).all() and abs(info["state"][1]) < 5.0, (seed, info["state"])
+        assert env.simulated_params.stiffest_rate * env.simulated_params.substep <= RK4_STABLE
+
+
+def test_a_valid_spread_draw_is_what_it_was_before_redraws_existed():
+    env = gym.make("PAMNonlinear-v0", parameter_spread=0.2).unwrapped
+    env.reset(seed=3)
+    first = env.simulated_params
+    rng = np.random.default_rng(np.random.default_rng(3).integers(0, 2**63 - 1, size=4)[2])
+    expected = {f: getattr(PAMNonlinearParams(), f) * (1 + rng.uniform(-0.2, 0.2)) for f in PAMNonlinearParams.uncertain_fields}
+    assert all(getattr(first, f) == v for f, v in expected.items())
+
+
+def test_a_load_too_light_for_the_rk4_substep_is_refused_and_the_lightest_accepted_one_integrates():
+    base = PAMNonlinearParams()
+    with pytest.raises(ValueError, match=r"mass 0.5 kg .* too fast for the RK4 substep of 0.001 s .*use a smaller `substep`"):
+        dataclasses.replace(base, mass=0.5)
+    light = dataclasses.replace(base, mass=0.65)  # |lambda h| = 2.37, inside the bound
+    fine = dataclasses.replace(light, substep=1e-4)
+    coarse_env = gym.make("PAMNonlinear-v0", params=light, reference="steps").unwrapped
+    fine_env = gym.make("PAMNonlinear-v0", params=fine, reference="steps").unwrapped
+    coarse_env.reset(seed=0)
+    fine_env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        action = rng.uniform(-1, 1, 1).astype(np.float32)
+        a, b = coarse_env.step(action)[4]["state"], fine_env.step(action)[4]["state"]
+        assert abs(a[0] - b[0]) < 1e-5  # metres: the 1 ms RK4 agrees with a ten times finer one

@@ -9,6 +9,7 @@ they yield rows as they finish, so a caller can log each one at once.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -283,7 +284,7 @@ def start_worker(parent: int) -> None:
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(0.5)
-        os._exit(1)  # the parent died: no one reads this worker's results
+        os.kill(os.getpid(), signal.SIGKILL)  # the parent died: no one reads this worker's results
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
