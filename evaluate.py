@@ -50,7 +50,7 @@ class EvaluateArgs:
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
     """reference scenarios (signal names of pam_envs.signals)"""
     controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
-    """controller names or sb3:PATH; the default gains adaptive-, scheduled- and koopman-mpc on envs with a nonlinear model"""
+    """controller names, sb3:PATH, or your policy class as module:Class or file.py:Class (built by Class.from_env(env)); the default gains adaptive-, scheduled- and koopman-mpc on envs with a nonlinear model"""
     seeds: int = 5
     """episodes per env x scenario x controller (seeds first-seed, first-seed + 1, ...)"""
     first_seed: int = 0

@@ -1,7 +1,8 @@
 """Controllers by name: :func:`make_policy` (the evaluator's policy factory), the known names, shipped agents, display names.
 
-A spec is a name of :data:`CONTROLLERS` or ``"sb3:PATH"`` (a ``model.zip``
-written by ``train.py``, or any SB3 zip). ``-of`` means offset-free (a
+A spec is a name of :data:`CONTROLLERS`, ``"sb3:PATH"`` (a ``model.zip``
+written by ``train.py``, or any SB3 zip), or a user's policy class,
+``"module:Class"`` or ``"path/file.py:Class"`` (:func:`user_policy`). ``-of`` means offset-free (a
 Kalman estimate of the state and of a constant disturbance, on the preset's
 disturbance model; ``"mpc-of:output"`` names another of
 ``controllers.estimation.DISTURBANCE_MODELS``). ``"filtered:<spec>"`` puts
@@ -15,6 +16,8 @@ and ``models/<env>/koopman.npz``.
 from __future__ import annotations
 
 import functools
+import importlib
+import importlib.util
 import json
 import os
 from collections.abc import Sequence
@@ -41,10 +44,12 @@ __all__ = [
     "controllers_for",
     "display_name",
     "has_nonlinear_model",
+    "is_user_spec",
     "koopman_model_path",
     "load_agent",
     "make_policy",
     "shipped_agents",
+    "user_policy",
 ]
 
 CONTROLLERS = (
@@ -74,6 +79,73 @@ def _split(spec: str) -> tuple[str, str | None]:
         return spec, None
     name, _, model = spec.partition(":")
     return name, model or None
+
+
+def is_user_spec(spec: str) -> bool:
+    """Whether a spec names a user's policy class, ``module:Class`` or ``path/file.py:Class``.
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    bool
+    """
+    if spec.startswith(("sb3:", FILTERED)) or ":" not in spec:
+        return False
+    return spec.rpartition(":")[0] not in CONTROLLERS
+
+
+def user_policy(spec: str, env: gym.Env) -> PolicyPredictor:
+    """A user's policy: ``module:Class`` or ``file.py:Class``, built by ``Class.from_env(env)`` (or ``Class(env)``).
+
+    The class is imported in every process that runs it (the evaluator's
+    workers import it again), so it must live in an importable module or a file.
+
+    Parameters
+    ----------
+    spec : str
+        ``"my_package.policies:MyPolicy"`` or ``"path/to/policy.py:MyPolicy"``.
+    env : gymnasium.Env
+
+    Returns
+    -------
+    PolicyPredictor
+        The instance; it must have SB3's ``predict``.
+
+    Raises
+    ------
+    ValueError
+        If the module or file cannot be imported, has no such class, or the class builds no object with ``predict``.
+    """
+    target, _, name = spec.rpartition(":")
+    try:
+        if target.endswith(".py"):
+            path = Path(target)
+            if not path.is_file():
+                raise ValueError(f"{spec}: no file {path}")
+            loader = importlib.util.spec_from_file_location(f"pam_envs_user_{path.stem}", path)
+            if loader is None or loader.loader is None:
+                raise ValueError(f"{spec}: {path} is not a Python module")
+            module = importlib.util.module_from_spec(loader)
+            loader.loader.exec_module(module)
+        else:
+            module = importlib.import_module(target)
+    except ValueError:
+        raise
+    except Exception as error:  # the user's module failed to import: say which and why
+        raise ValueError(f"{spec}: cannot import {target} ({type(error).__name__}: {error})") from None
+    cls = getattr(module, name, None)
+    if cls is None:
+        public = sorted(n for n in vars(module) if not n.startswith("_") and isinstance(getattr(module, n), type))
+        raise ValueError(f"{spec}: {target} has no {name!r}; its classes are {public}")
+    policy = cls.from_env(env) if hasattr(cls, "from_env") else cls(env)
+    if not callable(getattr(policy, "predict", None)):
+        raise ValueError(
+            f"{spec}: {name} built a {type(policy).__name__} without SB3's predict(observation, state, episode_start, deterministic)"
+        )
+    return policy
 
 
 def koopman_model_path(env_id: str, root: str | Path = ".") -> Path:
@@ -151,6 +223,9 @@ FILTERED = "filtered:"
 
 
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
+    if is_user_spec(spec):
+        user_policy(spec, gym.make(env_id, reference_preview=preview))  # built once here: its errors come before any episode
+        return
     if spec.startswith(FILTERED):
         inner = spec.removeprefix(FILTERED)
         if not inner or inner.startswith(FILTERED):
@@ -172,7 +247,9 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
     if spec in CONTROLLERS:
         return
     if not spec.startswith("sb3:"):
-        raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
+        raise ValueError(
+            f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH, or a policy class as module:Class or file.py:Class"
+        )
     agent = Path(spec.removeprefix("sb3:"))
     if not agent.is_file():
         raise ValueError(f"agent file {agent} does not exist; train one with train.py or give the path of a model.zip")
@@ -301,10 +378,14 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
         # The nominal model with the load estimate, on the nonlinear muscle too: measured on its stress
         # scenario, it kept the bounds better than the filter re-linearized every step (AdaptiveSafetyFilter).
         return SafetyFilter.from_env(env, inner, offset_free=True)
+    if is_user_spec(spec):
+        return user_policy(spec, env)
     name, model = _split(spec)
     base, offset_free = name.removesuffix("-of"), (model or True) if name.endswith("-of") else False
     if name not in CONTROLLERS and not spec.startswith("sb3:"):
-        raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
+        raise ValueError(
+            f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH, or a policy class as module:Class or file.py:Class"
+        )
     if base == "lqr":
         return LQRPolicy.from_env(env, offset_free=offset_free)
     if base == "mpc":
@@ -325,4 +406,6 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
         )
     if spec.startswith("sb3:"):
         return load_agent(spec.removeprefix("sb3:"))
-    raise ValueError(f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH")
+    raise ValueError(
+        f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH, or a policy class as module:Class or file.py:Class"
+    )

@@ -277,3 +277,59 @@ def test_a_run_folder_is_claimed_by_one_run_at_a_time(tmp_path, capsys, monkeypa
     folders = sorted(p.name for p in (tmp_path / "stamped").iterdir())
     assert folders == ["20260101-000000", "20260101-000000-2"]
     assert all(not (tmp_path / "stamped" / f / ".claim").exists() for f in folders)
+
+
+USER_POLICY = '''
+import numpy as np
+
+
+class HalfOpen:
+    """A user's policy: always the middle of the action range."""
+
+    @classmethod
+    def from_env(cls, env):
+        return cls(env.action_space.shape)
+
+    def __init__(self, shape):
+        self.shape = shape
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        batch = np.asarray(observation).shape[:-1]
+        return np.zeros(batch + self.shape, dtype=np.float32), state
+
+
+class NoPredict:
+    def __init__(self, env):
+        pass
+'''
+
+
+def test_a_users_policy_class_is_scored_beside_the_controllers(tmp_path, capsys):
+    path = tmp_path / "my_policy.py"
+    path.write_text(USER_POLICY)
+    spec = f"{path}:HalfOpen"
+    arguments = [
+        "--envs",
+        "PAM-v0",
+        "--scenarios",
+        "step",
+        "--seeds",
+        "2",
+        "--no-agents",
+        "--no-plots",
+        "--output",
+        str(tmp_path),
+    ]
+    assert evaluate.main([*arguments, "--controllers", "lqr", spec, "--workers", "2", "--run", "user"]) == 0
+    rows = read_csv(tmp_path / "user" / "episodes.csv")
+    assert sorted({r["controller"] for r in rows}) == sorted(["lqr", spec]) and len(rows) == 4
+    assert evaluate.main([*arguments, "--controllers", f"{path}:Missing", "--run", "bad"]) == 2
+    assert re.search(
+        r"my_policy.py:Missing: .*my_policy.py has no 'Missing'; its classes are \['HalfOpen', 'NoPredict'\]",
+        capsys.readouterr().err,
+    )
+    assert evaluate.main([*arguments, "--controllers", f"{path}:NoPredict", "--run", "bad"]) == 2
+    assert "NoPredict built a NoPredict without SB3's predict" in capsys.readouterr().err
+    assert evaluate.main([*arguments, "--controllers", "no_such_module:Policy", "--run", "bad"]) == 2
+    assert "no_such_module:Policy: cannot import no_such_module (ModuleNotFoundError" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
