@@ -8,9 +8,9 @@
 Observations and rewards go through VecNormalize. Every ``--eval-freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
 violations) on fixed seeds and the best model is kept. The output folder gets
-``model.zip`` + ``vecnormalize.pkl`` (the best evaluated agent; what
-``SB3Policy.load`` and ``evaluate.py sb3:PATH`` read), ``last_model.zip`` +
-``last_vecnormalize.pkl``, ``args.json`` (the resolved arguments),
+``model.zip`` + ``vecnormalize.pkl`` + ``vecnormalize.npz`` (the best evaluated agent;
+``SB3Policy.load`` and ``evaluate.py sb3:PATH`` read the ``.npz``, plain arrays, when present), ``last_model.zip`` +
+``last_vecnormalize.pkl`` + ``last_vecnormalize.npz``, ``args.json`` (the resolved arguments),
 ``evaluations.csv`` and ``checkpoints/``.
 """
 
@@ -34,7 +34,7 @@ import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.mpc.safety import FilteredActions, SafetyFilter
-from controllers.sb3 import ALGORITHMS, SB3Policy, algorithm_class
+from controllers.sb3 import ALGORITHMS, ObservationStats, SB3Policy, algorithm_class
 from pam_envs.evaluation import rollout, score, worst_violation
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
@@ -178,6 +178,12 @@ def save_atomic(save: Any, path: Path) -> None:
         raise
 
 
+def save_normalization(normalizer: Any, folder: Path, prefix: str) -> None:
+    """``<prefix>vecnormalize.pkl`` (SB3's, to resume training) and ``<prefix>vecnormalize.npz`` (plain arrays, what evaluation reads)."""
+    save_atomic(normalizer.save, folder / f"{prefix}vecnormalize.pkl")
+    save_atomic(ObservationStats.of(normalizer).save, folder / f"{prefix}vecnormalize.npz")
+
+
 def previous_best(folder: Path) -> float:
     """The best NRMSE % a run's ``evaluations.csv`` recorded (the agent in its ``model.zip``); inf without one."""
     path = folder / "evaluations.csv"
@@ -255,7 +261,7 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
             if metrics["nrmse_pct"] < self.best:
                 self.best = metrics["nrmse_pct"]
                 save_atomic(self.model.save, folder / "model.zip")
-                save_atomic(normalizer.save, folder / "vecnormalize.pkl")
+                save_normalization(normalizer, folder, "")
                 self.saved = True
             print(
                 f"[{self.num_timesteps} steps] eval NRMSE {metrics['nrmse_pct']:.2f} % (best {self.best:.2f} %), violating {100 * metrics['violation_fraction']:.2f} % of steps",
@@ -352,11 +358,11 @@ def main(argv: TrainArgs | Sequence[str] | None = None) -> Path:
         reset_num_timesteps=not args.resume,
     )
     save_atomic(model.save, folder / "last_model.zip")
-    save_atomic(model.get_vec_normalize_env().save, folder / "last_vecnormalize.pkl")
+    save_normalization(model.get_vec_normalize_env(), folder, "last_")
     # Never evaluated better: the last model is the best known, unless a resumed run already kept one.
     if not hooks[0].saved and (not args.resume or not (folder / "model.zip").exists()):
-        save_atomic(lambda path: shutil.copy(folder / "last_model.zip", path), folder / "model.zip")
-        save_atomic(lambda path: shutil.copy(folder / "last_vecnormalize.pkl", path), folder / "vecnormalize.pkl")
+        for name in ("model.zip", "vecnormalize.pkl", "vecnormalize.npz"):
+            save_atomic(lambda path, name=name: shutil.copy(folder / f"last_{name}", path), folder / name)
     venv.close()
     print(f"saved {folder}/model.zip ({model.num_timesteps} steps)")
     return folder

@@ -6,6 +6,7 @@ import json
 import math
 import pickle
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -18,7 +19,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["ALGORITHMS", "MLPActor", "SB3Policy", "algorithm_class"]
+__all__ = ["ALGORITHMS", "MLPActor", "ObservationStats", "SB3Policy", "algorithm_class"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
 
@@ -200,6 +201,108 @@ class MLPActor:
         return np.clip(action, self.low, self.high)
 
 
+@dataclass(frozen=True)
+class ObservationStats:
+    """VecNormalize's observation statistics as plain arrays: what an agent needs to see observations as it learned them.
+
+    Written by ``train.py`` as ``vecnormalize.npz`` beside ``vecnormalize.pkl``
+    (:meth:`save`) and read without pickle (:meth:`load`): a shared agent's
+    statistics are then data, not code.
+
+    Parameters
+    ----------
+    mean, var : ndarray
+        The running mean and variance of the observations.
+    epsilon : float
+        Added to the variance.
+    clip_obs : float
+        The normalized observation's bound.
+    """
+
+    mean: NDArray[np.float64]
+    var: NDArray[np.float64]
+    epsilon: float
+    clip_obs: float
+
+    @classmethod
+    def of(cls, normalizer: VecNormalize) -> ObservationStats:
+        """The statistics of a VecNormalize (its ``obs_rms``).
+
+        Parameters
+        ----------
+        normalizer : VecNormalize
+
+        Returns
+        -------
+        ObservationStats
+
+        Raises
+        ------
+        TypeError
+            For the statistics of a dict observation space.
+        """
+        stats = normalizer.obs_rms
+        if isinstance(stats, dict):
+            raise TypeError(f"SB3Policy takes Box observations; these statistics are for a dict space ({sorted(stats)})")
+        return cls(
+            np.asarray(stats.mean, np.float64),
+            np.asarray(stats.var, np.float64),
+            float(normalizer.epsilon),
+            float(normalizer.clip_obs),
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write them as an ``.npz`` of plain arrays.
+
+        Parameters
+        ----------
+        path : str or Path
+        """
+        with open(path, "wb") as stream:
+            np.savez(stream, mean=self.mean, var=self.var, epsilon=self.epsilon, clip_obs=self.clip_obs)
+
+    @classmethod
+    def load(cls, path: str | Path) -> ObservationStats:
+        """Read an ``.npz`` of :meth:`save` (``allow_pickle=False``: no code runs).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        ObservationStats
+
+        Raises
+        ------
+        ValueError
+            If the file lacks a field, is not an npz, or holds NaN or inf.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                stats = cls(
+                    data["mean"].astype(np.float64),
+                    data["var"].astype(np.float64),
+                    float(data["epsilon"]),
+                    float(data["clip_obs"]),
+                )
+        except Exception as err:
+            raise ValueError(f"cannot read the observation statistics {path}: {type(err).__name__}: {err}") from None
+        if not (np.all(np.isfinite(stats.mean)) and np.all(np.isfinite(stats.var))):
+            raise ValueError(f"the observation statistics {path} hold NaN or inf; the agent's observations cannot be normalized")
+        return stats
+
+
+# SB3 pickles these (schedules: functions) into a model's zip; evaluation needs none, so they are not unpickled.
+_UNUSED_OBJECTS = {
+    "learning_rate": 0.0,
+    "lr_schedule": lambda _: 0.0,
+    "clip_range": lambda _: 0.0,
+    "clip_range_vf": None,
+    "exploration_schedule": lambda _: 0.0,
+}
+
+
 class SB3Policy:
     """An SB3 model plus the VecNormalize statistics it was trained with; takes raw env observations.
 
@@ -216,9 +319,8 @@ class SB3Policy:
     ----------
     model : stable_baselines3 BaseAlgorithm
         The trained model.
-    normalizer : VecNormalize, optional
-        Its observation statistics (loaded without an env); observations are
-        normalized with them before the actor.
+    normalizer : VecNormalize or ObservationStats, optional
+        Its observation statistics; observations are normalized with them before the actor.
     info : dict, optional
         What ``train.py`` recorded (``args.json``): env, algorithm, preview, ...
     forward : {"torch", "numpy", "sb3"}
@@ -244,7 +346,7 @@ class SB3Policy:
     def __init__(
         self,
         model: BaseAlgorithm,
-        normalizer: VecNormalize | None = None,
+        normalizer: VecNormalize | ObservationStats | None = None,
         info: dict[str, Any] | None = None,
         *,
         forward: str = "torch",
@@ -266,15 +368,13 @@ class SB3Policy:
                     raise
         self._recurrent = hasattr(policy, "lstm_actor")  # sb3-contrib's RecurrentPPO: keep SB3's predict
         self._scale: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None
-        if normalizer is not None and normalizer.norm_obs:
-            stats = normalizer.obs_rms
-            if isinstance(stats, dict):
-                raise TypeError(f"SB3Policy takes Box observations; these statistics are for a dict space ({sorted(stats)})")
-            self._scale = (
-                np.asarray(stats.mean, np.float64),
-                np.sqrt(stats.var + normalizer.epsilon),
-                float(normalizer.clip_obs),
-            )
+        stats = None
+        if isinstance(normalizer, ObservationStats):
+            stats = normalizer
+        elif normalizer is not None and normalizer.norm_obs:
+            stats = ObservationStats.of(normalizer)
+        if stats is not None:
+            self._scale = (stats.mean, np.sqrt(stats.var + stats.epsilon), stats.clip_obs)
 
     @classmethod
     def load(cls, path: str | Path, *, device: str = "cpu", forward: str = "torch") -> SB3Policy:
@@ -317,7 +417,7 @@ class SB3Policy:
         model = None
         for name in names:
             try:
-                model = algorithm_class(name).load(model_path, device=device)
+                model = algorithm_class(name).load(model_path, device=device, custom_objects=_UNUSED_OBJECTS)
                 info.setdefault("algo", name)
                 break
             except Exception as err:  # a wrong algorithm or a corrupt zip; SB3 raises many kinds
@@ -329,21 +429,23 @@ class SB3Policy:
             raise ValueError(
                 f"{model_path} holds NaN or inf weights in {broken[:5]}; it cannot act (retrain or use another checkpoint)"
             )
-        normalizer = None
-        stats = folder / f"{stem}vecnormalize.pkl"
-        if stats.is_file():
+        normalizer: VecNormalize | ObservationStats | None = None
+        plain, pickled = folder / f"{stem}vecnormalize.npz", folder / f"{stem}vecnormalize.pkl"
+        if plain.is_file():  # plain arrays: nothing is unpickled
+            normalizer = ObservationStats.load(plain)
+        elif pickled.is_file():
             try:
-                with open(stats, "rb") as stream:
-                    normalizer = pickle.load(stream)
+                with open(pickled, "rb") as stream:
+                    normalizer = pickle.load(stream)  # code: the README says which files of an agent run it
             except Exception as err:
-                raise ValueError(f"cannot read the VecNormalize statistics {stats}: {err}") from err
+                raise ValueError(f"cannot read the VecNormalize statistics {pickled}: {err}") from err
             # Frozen statistics: evaluation must not move the normalization the agent was trained with.
-            normalizer.training = False
+            normalizer.training = False  # type: ignore[union-attr]
             stats_arrays = getattr(normalizer, "obs_rms", None)
             if stats_arrays is not None and not isinstance(stats_arrays, dict):
                 if not (np.all(np.isfinite(stats_arrays.mean)) and np.all(np.isfinite(stats_arrays.var))):
                     raise ValueError(
-                        f"the VecNormalize statistics {stats} hold NaN or inf; the agent's observations cannot be normalized"
+                        f"the VecNormalize statistics {pickled} hold NaN or inf; the agent's observations cannot be normalized"
                     )
         return cls(model, normalizer, info, forward=forward)
 

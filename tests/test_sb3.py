@@ -1,6 +1,7 @@
 """SB3Policy and MLPActor: SB3's own action, faster, and a checked observation."""
 
 import os
+import pickle
 from pathlib import Path
 
 import gymnasium as gym
@@ -11,7 +12,7 @@ from stable_baselines3 import PPO, SAC, TD3
 
 import pam_envs  # noqa: F401
 from controllers.registry import load_agent
-from controllers.sb3 import MLPActor, SB3Policy
+from controllers.sb3 import MLPActor, ObservationStats, SB3Policy
 
 SHIPPED = "agents/PAM-v0/sac"
 
@@ -53,13 +54,40 @@ def test_the_numpy_forward_equals_sb3s_action_to_float32_rounding(name, model):
     np.testing.assert_allclose(policy.predict(obs)[0], expected, rtol=0, atol=1e-5)
 
 
+def sb3_normalizer(folder):
+    with open(Path(folder) / "vecnormalize.pkl", "rb") as stream:
+        normalizer = pickle.load(stream)
+    normalizer.training = False
+    return normalizer
+
+
 def test_a_shipped_agent_with_its_normalization_is_sb3s_action_on_normalized_observations():
     policy = SB3Policy.load(SHIPPED)
-    assert policy.normalizer is not None
+    assert isinstance(policy.normalizer, ObservationStats)  # read from vecnormalize.npz: no pickle
     obs = observations(policy.observation_size, seed=2) * 0.02
-    normalized = policy.normalizer.normalize_obs(obs).astype(np.float32)
+    normalized = sb3_normalizer(SHIPPED).normalize_obs(obs).astype(np.float32)
     assert np.array_equal(policy.predict(obs)[0], policy.model.predict(normalized, deterministic=True)[0])
     assert np.array_equal(SB3Policy.load(SHIPPED, forward="sb3").predict(obs)[0], policy.predict(obs)[0])
+
+
+def test_plain_statistics_are_read_instead_of_the_pickle_and_act_the_same(tmp_path):
+    for name in ("model.zip", "vecnormalize.npz", "args.json"):
+        (tmp_path / name).write_bytes(Path(SHIPPED, name).read_bytes())
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(tmp_path / "code-ran"), "w"))
+
+    with open(tmp_path / "vecnormalize.pkl", "wb") as stream:
+        pickle.dump(Payload(), stream)  # a pickle that runs code when loaded
+    plain = SB3Policy.load(tmp_path)
+    assert not (tmp_path / "code-ran").exists()
+    obs = observations(plain.observation_size, seed=5) * 0.02
+    (tmp_path / "vecnormalize.npz").unlink()
+    (tmp_path / "vecnormalize.pkl").write_bytes(Path(SHIPPED, "vecnormalize.pkl").read_bytes())
+    assert np.array_equal(plain.predict(obs)[0], SB3Policy.load(tmp_path).predict(obs)[0])
+    stats = ObservationStats.load(Path(SHIPPED, "vecnormalize.npz"))
+    np.testing.assert_array_equal(stats.mean, sb3_normalizer(SHIPPED).obs_rms.mean)
 
 
 def test_a_network_mlp_actor_cannot_read_falls_back_to_sb3s_predict_or_refuses_numpy():

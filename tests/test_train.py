@@ -24,7 +24,7 @@ def tiny(tmp_path, algo, **changes):
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, algo):
     folder = train.main(tiny(tmp_path, algo))
-    for name in ("model.zip", "vecnormalize.pkl", "args.json", "last_model.zip"):
+    for name in ("model.zip", "vecnormalize.pkl", "vecnormalize.npz", "args.json", "last_model.zip", "last_vecnormalize.npz"):
         assert (folder / name).is_file(), name
     assert json.loads((folder / "args.json").read_text())["algo"] == algo
     policy = SB3Policy.load(folder)
