@@ -110,6 +110,21 @@ def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ReportArgs:
     return tyro.cli(Command, args=argv, default=EvaluateArgs(), prog="evaluate.py", description=__doc__)
 
 
+def env_options(args: EvaluateArgs) -> dict[str, dict[str, Any]]:
+    """The ``gym.make`` options of each env of the sweep (shared by every controller)."""
+    return {
+        env_id: sweep.env_options(
+            env_id,
+            preview=args.preview,
+            mismatch=args.mismatch,
+            noise=args.noise,
+            disturbance=args.disturbance,
+            duration=args.duration,
+        )
+        for env_id in args.envs
+    }
+
+
 def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     """The checked controllers of every env; raises ValueError naming a bad env, scenario, count or controller."""
     known = sorted(k for k, spec in gym.registry.items() if str(spec.entry_point).startswith("pam_envs"))
@@ -131,15 +146,7 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
         raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
     # Every env of every scenario once, as the sweep will make it: what the envs refuse (a disturbance
     # name, a duration shorter than a sample, ...) is refused here, before the results folder exists.
-    for env_id in args.envs:
-        options = sweep.env_options(
-            env_id,
-            preview=args.preview,
-            mismatch=args.mismatch,
-            noise=args.noise,
-            disturbance=args.disturbance,
-            duration=args.duration,
-        )
+    for env_id, options in env_options(args).items():
         for name in args.scenarios:
             try:
                 scenario(name).make_env(env_id, **options).reset(seed=args.first_seed)
@@ -154,17 +161,7 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
 def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, mismatch: bool) -> list[dict[str, Any]]:
     """Run the jobs, log each row as it finishes, then write the result files and figures."""
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    options = {
-        env_id: sweep.env_options(
-            env_id,
-            preview=args.preview,
-            mismatch=args.mismatch,
-            noise=args.noise,
-            disturbance=args.disturbance,
-            duration=args.duration,
-        )
-        for env_id in args.envs
-    }
+    options = env_options(args)
     jobs = (
         sweep.mismatch_jobs(controllers, args.scenarios, seeds, options)
         if mismatch
