@@ -156,7 +156,7 @@ def check(args: TrainArgs) -> None:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError("--tensorboard needs the tensorboard package: `pip install tensorboard`, or leave the option out")
-    folder = Path(args.output or args.resolved().output)  # type: ignore[arg-type]
+    folder = Path(args.resolved().output)  # type: ignore[arg-type]
     if not args.resume and not args.overwrite and any((folder / name).exists() for name in ("model.zip", "args.json")):
         raise ValueError(
             f"{folder} already holds a training run; pass --overwrite to replace it, --output for another folder, "
@@ -319,10 +319,14 @@ def request(args: TrainArgs) -> TrainArgs:
 
 
 def main(argv: TrainArgs | Sequence[str] | None = None) -> Path:
-    """Train; return the output folder."""
+    """Check the request (:func:`request`), train; return the output folder."""
+    return train(request(argv if isinstance(argv, TrainArgs) else parse_args(argv)))
+
+
+def train(args: TrainArgs) -> Path:
+    """Train with arguments :func:`request` has checked and resolved; return the output folder."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    args = request(argv if isinstance(argv, TrainArgs) else parse_args(argv))
     folder = Path(args.output)  # type: ignore[arg-type]
     folder.mkdir(parents=True, exist_ok=True)
     if not args.resume:  # a new run (--overwrite): the replaced run's evaluations are not this one's
@@ -375,7 +379,7 @@ def cli(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
-    main(args)
+    train(args)
     return 0
 
 

@@ -347,10 +347,6 @@ class LinearPolicy(ABC):
             for start in np.flatnonzero(np.broadcast_to(starts, (n,))).tolist():
                 self._start(start)
         observer = self.observer
-        if obs.ndim == 1:
-            action, info = self.act(0, obs if observer is None else observer(0, obs))
-            self.diagnostics = [info]
-            return np.array([min(max(a, -1.0), 1.0) for a in action.tolist()], dtype=np.float32), state
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []
         for index, row in enumerate(batch):

@@ -288,9 +288,14 @@ class ObservationStats:
                 )
         except Exception as err:
             raise ValueError(f"cannot read the observation statistics {path}: {type(err).__name__}: {err}") from None
-        if not (np.all(np.isfinite(stats.mean)) and np.all(np.isfinite(stats.var))):
+        if not stats.finite:
             raise ValueError(f"the observation statistics {path} hold NaN or inf; the agent's observations cannot be normalized")
         return stats
+
+    @property
+    def finite(self) -> bool:
+        """Whether the mean and variance hold no NaN or inf."""
+        return bool(np.all(np.isfinite(self.mean)) and np.all(np.isfinite(self.var)))
 
 
 # SB3 pickles these (schedules: functions) into a model's zip; evaluation needs none, so they are not unpickled.
@@ -441,12 +446,11 @@ class SB3Policy:
                 raise ValueError(f"cannot read the VecNormalize statistics {pickled}: {err}") from err
             # Frozen statistics: evaluation must not move the normalization the agent was trained with.
             normalizer.training = False  # type: ignore[union-attr]
-            stats_arrays = getattr(normalizer, "obs_rms", None)
-            if stats_arrays is not None and not isinstance(stats_arrays, dict):
-                if not (np.all(np.isfinite(stats_arrays.mean)) and np.all(np.isfinite(stats_arrays.var))):
-                    raise ValueError(
-                        f"the VecNormalize statistics {pickled} hold NaN or inf; the agent's observations cannot be normalized"
-                    )
+            # Dict statistics pass here: SB3Policy refuses them with its own message.
+            if not isinstance(getattr(normalizer, "obs_rms", {}), dict) and not ObservationStats.of(normalizer).finite:  # type: ignore[arg-type]
+                raise ValueError(
+                    f"the VecNormalize statistics {pickled} hold NaN or inf; the agent's observations cannot be normalized"
+                )
         return cls(model, normalizer, info, forward=forward)
 
     def normalize(self, observation: NDArray[Any]) -> NDArray[np.float32]:

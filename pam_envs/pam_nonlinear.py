@@ -780,16 +780,6 @@ class MuscleStack:
         self._decay[index] = math.exp(-(0.5 * terms.h) * terms.constants[7])  # the scalar step's decay, per muscle
         self.hysteresis[index] = simulator.hysteresis
 
-    def reset(self, index: int) -> None:
-        """Start muscle ``index``'s hysteresis state at 0.
-
-        Parameters
-        ----------
-        index : int
-        """
-        self.hysteresis[index] = 0.0
-        self._muscles[index].reset()
-
     def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
         """The measured contractions.
 

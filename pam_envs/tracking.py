@@ -351,14 +351,6 @@ class LinearStack:
         self._y_op[:, index], self._c[:, :, index], self._x_op[:, index] = plant.y_op, plant.c.T, plant.x_op
         self._d[:, :, index], self._u_op[:, index] = plant.d.T, plant.u_op
 
-    def reset(self, index: int) -> None:
-        """Nothing to forget (the state is all there is).
-
-        Parameters
-        ----------
-        index : int
-        """
-
     def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Advance every plant one control step.
 

@@ -128,7 +128,6 @@ class TrackingVectorEnv(VectorEnv):
         self._done = np.ones(n, dtype=bool)
         self._started = False
         self._rows = np.arange(n)
-        self._ones = np.ones((n, 1))
         self._preview_index = np.arange(self._preview * self._ny)
 
     # ------------------------------------------------------------------ reset

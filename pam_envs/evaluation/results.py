@@ -75,7 +75,7 @@ def _umask() -> int:
 
 
 def _strict(value: Any) -> Any:
-    if isinstance(value, float) or isinstance(value, np.floating):
+    if isinstance(value, (float, np.floating)):
         return float(value) if math.isfinite(value) else None
     if isinstance(value, Mapping):
         return {key: _strict(item) for key, item in value.items()}
