@@ -4,6 +4,7 @@
     python evaluate.py --envs PAM-v0 --scenarios emg --controllers mpc pid --seeds 10   # options without a subcommand are the sweep's
     python evaluate.py mismatch --envs PAM-v0 --scenarios emg --controllers mpc mpc-of --seeds 2
     python evaluate.py reproduce-report      # the report's experiments S1-S6 and its claims
+    python evaluate.py --resume results/RUN  # finish an interrupted sweep (mismatch too) from its kept episodes
 
 All controllers see the same seeds, hence the same references, noise and
 disturbances (paired). Results go to ``results/<run>/``: ``episodes.csv``
@@ -11,13 +12,16 @@ disturbances (paired). Results go to ``results/<run>/``: ``episodes.csv``
 95 % bootstrap interval per metric), ``constraints.md`` (per constraint:
 violating steps with intervals, peak excess), ``summary.json`` (also arguments,
 versions, commit) and ``*.png``. Files appear only when complete; finished
-episodes are kept in ``episodes.partial.jsonl`` while a sweep runs.
+episodes are kept in ``episodes.partial.jsonl`` while a sweep runs, and
+``--resume`` runs only the episodes an interrupted sweep had not finished
+(Ctrl-C stops a run at once, with exit code 130).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import sys
 from collections.abc import Sequence
@@ -75,6 +79,8 @@ class EvaluateArgs:
     """add the agents shipped in agents/<env>/"""
     plots: bool = True
     """draw the figures"""
+    resume: str | None = None
+    """finish the interrupted run in this folder (or this run name under --output) with its own arguments; only --workers, --no-plots and --output may be given with it"""
 
 
 @dataclass(frozen=True)
@@ -158,29 +164,70 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     }
 
 
-def run_sweep(args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, mismatch: bool) -> list[dict[str, Any]]:
-    """Run the jobs, log each row as it finishes, then write the result files and figures."""
+def jobs_of(args: EvaluateArgs, controllers: dict[str, list[str]]) -> list[sweep.Job]:
+    """The episodes of a sweep (paired, or the mismatch grid for :class:`MismatchArgs`), in table order."""
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     options = env_options(args)
-    jobs = (
-        sweep.mismatch_jobs(controllers, args.scenarios, seeds, options)
-        if mismatch
-        else sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
-    )
-    order = {(j.env_id, j.scenario, j.controller, j.seed, *j.extra.values()): i for i, j in enumerate(jobs)}
-    rows, traces = [], []
-    with results.PartialLog(folder / "episodes.partial.jsonl") as log:
+    if isinstance(args, MismatchArgs):
+        return sweep.mismatch_jobs(controllers, args.scenarios, seeds, options)
+    return sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+
+
+def job_key(job: sweep.Job) -> tuple[Any, ...]:
+    """What names a job's episode: env, scenario, controller, seed and its mismatch cell."""
+    return (job.env_id, job.scenario, job.controller, job.seed, *job.extra.values())
+
+
+def row_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    """:func:`job_key` of the job a row came from."""
+    return (row["env"], row["scenario"], row["controller"], row["seed"], *(row[k] for k in ("axis", "level") if k in row))
+
+
+def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
+    """An interrupted run's own arguments (with this call's ``--workers`` and ``--no-plots``) and its kept rows."""
+    folder = Path(cast(str, args.resume))
+    if not (folder / results.RUN_FILE).is_file() and (Path(args.output) / folder).is_dir():
+        folder = Path(args.output) / folder  # a run's name under --output
+    given = {
+        f.name
+        for f in dataclasses.fields(EvaluateArgs)
+        if getattr(args, f.name) != f.default and f.name not in ("resume", "workers", "plots", "output")
+    }
+    if given:
+        raise ValueError(f"--resume reruns the run's own arguments; drop {sorted('--' + g.replace('_', '-') for g in given)}")
+    try:
+        stored = json.loads((folder / results.RUN_FILE).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{folder} holds no evaluate.py run to resume (no {results.RUN_FILE}); give the run's folder") from None
+    kind = MismatchArgs if stored["command"] == "mismatch" else EvaluateArgs
+    fields = {f.name: f for f in dataclasses.fields(kind)}
+    arguments = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
+    arguments.update(workers=args.workers, plots=args.plots and arguments.get("plots", True), resume=str(folder))
+    if not (folder / results.PARTIAL).is_file():
+        raise ValueError(f"{folder} holds no interrupted run ({results.PARTIAL} is gone: the run finished); nothing to resume")
+    return kind(**arguments), results.read_partial(folder / results.PARTIAL)
+
+
+def run_sweep(
+    args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, done: Sequence[dict[str, Any]] = ()
+) -> list[dict[str, Any]]:
+    """Run the jobs not ``done``, log each row as it finishes, then write the result files and figures."""
+    mismatch = isinstance(args, MismatchArgs)
+    jobs = jobs_of(args, controllers)
+    order = {job_key(j): i for i, j in enumerate(jobs)}
+    kept = {row_key(row): row for row in done}
+    # A kept episode of the traced seed runs again for its trace only (its row stays the kept one).
+    todo = [j for j in jobs if job_key(j) not in kept or (j.keep_trace and args.plots)]
+    rows, traces = list(kept.values()), []
+    with results.PartialLog(folder / results.PARTIAL, append=bool(done)) as log:
         for row, episode in sweep.run_episodes(
-            jobs, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name
+            todo, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name
         ):
-            log.write(row)
-            rows.append(row)
+            if row_key(row) not in kept:
+                log.write(row)
+                rows.append(row)
             traces += [] if episode is None else [episode]
-        rows.sort(
-            key=lambda r: order[
-                (r["env"], r["scenario"], r["controller"], r["seed"], *(r[k] for k in ("axis", "level") if k in r))
-            ]
-        )
+        rows.sort(key=lambda r: order[row_key(r)])
         meta = results.run_metadata(dataclasses.asdict(args), ROOT)
         if mismatch:
             cells = sweep.sweep_cells(rows)
@@ -226,13 +273,28 @@ def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:
 
 
 def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
-    """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr before anything runs)."""
+    """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr before anything runs; 130 for Ctrl-C)."""
     args = argv if isinstance(argv, (EvaluateArgs, ReportArgs)) else parse_args(argv)
     # Here, not at import: importing evaluate.py (tests, notebooks) must not change a process's BLAS.
     sweep.limit_blas_threads()
+    done: list[dict[str, Any]] = []
     try:
+        if isinstance(args, EvaluateArgs) and args.resume is not None:
+            args, done = resume(args)
         controllers = plan(args) if isinstance(args, EvaluateArgs) else {}
-        folder = results.prepare_folder(args.output, args.run)
+        if isinstance(args, EvaluateArgs):
+            planned = {job_key(j) for j in jobs_of(args, controllers)}
+            strays = [row_key(r) for r in done if row_key(r) not in planned]
+            if strays:
+                raise ValueError(
+                    f"the kept episodes include {strays[0]}, which this run does not plan (were agents or models changed?)"
+                )
+        resumed = isinstance(args, EvaluateArgs) and args.resume is not None
+        folder = (
+            results.resume_folder(cast(EvaluateArgs, args).resume or "")
+            if resumed
+            else results.prepare_folder(args.output, args.run)
+        )
     except (ValueError, FileNotFoundError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)
         return 2
@@ -240,7 +302,21 @@ def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
         if isinstance(args, ReportArgs):
             run_report(args, folder)
         else:
-            run_sweep(args, controllers, folder, mismatch=isinstance(args, MismatchArgs))
+            if not resumed:
+                command = "mismatch" if isinstance(args, MismatchArgs) else "sweep"
+                results.write_atomic(
+                    folder / results.RUN_FILE, results.json_text({"command": command, "arguments": dataclasses.asdict(args)})
+                )
+            run_sweep(args, controllers, folder, done)
+    except KeyboardInterrupt:
+        kept = folder / results.PARTIAL
+        hint = (
+            f"; its finished episodes are in {kept}: finish it with `python evaluate.py --resume {folder}`"
+            if kept.exists()
+            else ""
+        )
+        print(f"evaluate.py: interrupted{hint}", file=sys.stderr)
+        return 130
     finally:
         results.release_folder(folder)
     print(f"results in {folder}")

@@ -2,6 +2,11 @@ import csv
 import json
 import os
 import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +16,7 @@ import evaluate
 from controllers.registry import display_name, shipped_agents
 from pam_envs.evaluation import sweep
 
+ROOT = Path(evaluate.__file__).resolve().parent
 TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2", "--no-agents"]
 
 
@@ -150,9 +156,12 @@ def test_a_failed_sweep_leaves_no_half_written_results(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="simulated crash"):
         evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "crash"])
     files = sorted(os.listdir(tmp_path / "crash"))
-    assert files == ["episodes.partial.jsonl"], files
+    assert files == ["episodes.partial.jsonl", "run.json"], files
     lines = (tmp_path / "crash" / "episodes.partial.jsonl").read_text().splitlines()
     assert len(lines) == 2 and json.loads(lines[0])["controller"] == "lqr", "finished episodes are kept"
+    monkeypatch.setattr(sweep, "run_episode", original)
+    assert evaluate.main(["--resume", str(tmp_path / "crash")]) == 0, "a crashed run resumes too"
+    assert len(read_csv(tmp_path / "crash" / "episodes.csv")) == 8
 
 
 def test_reproduce_report_writes_claims_and_figures(tmp_path):
@@ -333,3 +342,121 @@ def test_a_users_policy_class_is_scored_beside_the_controllers(tmp_path, capsys)
     assert evaluate.main([*arguments, "--controllers", "no_such_module:Policy", "--run", "bad"]) == 2
     assert "no_such_module:Policy: cannot import no_such_module (ModuleNotFoundError" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+TIMING = ("predict_mean", "predict_p99", "predict_max", "predict_over_dt_fraction")
+
+
+def without_timing(rows):
+    return [{k: v for k, v in row.items() if k not in TIMING} for row in rows]
+
+
+def interrupt_after(monkeypatch, episodes):
+    """Make the in-process sweep raise KeyboardInterrupt (as Ctrl-C does) once `episodes` episodes have run."""
+    real, count = sweep.run_episode, [0]
+
+    def counted(job, make_policy):
+        if count[0] == episodes:
+            raise KeyboardInterrupt
+        count[0] += 1
+        return real(job, make_policy)
+
+    monkeypatch.setattr(sweep, "run_episode", counted)
+
+
+@pytest.mark.parametrize(
+    ("command", "table", "interrupt_at"),
+    [
+        ([], "episodes.csv", 3),
+        (["mismatch", "--envs", "DCMotor-v0", "--scenarios", "step", "--controllers", "lqr", "--seeds", "1"], "sweep.csv", 7),
+    ],
+)
+def test_resume_finishes_an_interrupted_run_with_the_rows_of_an_uninterrupted_one(
+    tmp_path, monkeypatch, capsys, command, table, interrupt_at
+):
+    arguments = command or [*TINY, "--duration", "1"]
+    if command:
+        arguments = [*arguments, "--duration", "0.5", "--no-agents"]
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "whole"]) == 0
+    with monkeypatch.context() as patch:
+        interrupt_after(patch, interrupt_at)
+        assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "cut"]) == 130
+    cut = tmp_path / "cut"
+    assert f"--resume {cut}" in capsys.readouterr().err
+    kept = (cut / "episodes.partial.jsonl").read_text().splitlines()
+    assert len(kept) == interrupt_at and not (cut / table).exists() and not (cut / ".claim").exists()
+    # A rerun of the name is refused (it would lose the kept episodes); --resume with other options too.
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "cut"]) == 2
+    assert evaluate.main(["--resume", str(cut), "--seeds", "9"]) == 2
+    assert "--resume reruns the run's own arguments; drop ['--seeds']" in capsys.readouterr().err
+    # The resumed run runs only the missing episodes (the trace seed's again, for the figures, without a new row).
+    ran = []
+    real = sweep.run_episode
+    monkeypatch.setattr(sweep, "run_episode", lambda job, factory: ran.append(job) or real(job, factory))
+    assert evaluate.main(["--resume", "cut", "--output", str(tmp_path)]) == 0
+    whole = read_csv(tmp_path / "whole" / table)
+    assert without_timing(read_csv(cut / table)) == without_timing(whole)
+    new = len(whole) - interrupt_at
+    assert new <= len(ran) <= new + interrupt_at and not (cut / "episodes.partial.jsonl").exists()
+    assert json.loads((cut / "summary.json").read_text())["arguments"]["seeds"] == (1 if command else 2)
+    # A finished run has nothing to resume.
+    assert evaluate.main(["--resume", str(cut)]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_a_cut_last_line_of_the_partial_log_is_run_again(tmp_path):
+    path = tmp_path / "episodes.partial.jsonl"
+    path.write_text('{"env": "PAM-v0", "seed": 0, "rise_time": null}\n{"env": "PAM-v0", "se')
+    rows = evaluate.results.read_partial(path)
+    assert len(rows) == 1 and np.isnan(rows[0]["rise_time"])
+    with evaluate.results.PartialLog(path, append=True) as log:
+        log.write({"env": "PAM-v0", "seed": 1})
+    assert [r["seed"] for r in evaluate.results.read_partial(path)] == [0, 1]
+    path.write_text('not json\n{"env": "PAM-v0"}\n')
+    with pytest.raises(ValueError, match=r"line 1, is not a JSON row"):
+        evaluate.results.read_partial(path)
+
+
+SLOW_POLICY = '''
+from controllers import MPCPolicy
+from controllers.mpc import MPCSettings
+
+
+class SlowOSQP(MPCPolicy):
+    """MPC whose every step is a long OSQP solve: most of the run is spent inside OSQP's C code."""
+
+    @classmethod
+    def from_env(cls, env, **options):
+        return super().from_env(env, settings=MPCSettings(horizon=300, control_horizon=300, solver="osqp"))
+'''
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, workers):
+    (tmp_path / "slow.py").write_text(SLOW_POLICY)
+    arguments = ["--envs", "PAM-v0", "--scenarios", "step", "sine", "--seeds", "3", "--duration", "0.6", "--no-agents"]
+    arguments += ["--controllers", "lqr", f"{tmp_path / 'slow.py'}:SlowOSQP", "--workers", str(workers), "--no-plots"]
+    script = [sys.executable, str(ROOT / "evaluate.py"), *arguments, "--output", str(tmp_path), "--run", "cut"]
+    partial = tmp_path / "cut" / "episodes.partial.jsonl"
+    # Its own process group, as a terminal's Ctrl-C signals the whole foreground group (the workers too).
+    process = subprocess.Popen(script, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not (partial.exists() and partial.read_text().count("\n") >= 2) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert process.poll() is None, process.communicate()
+    time.sleep(0.3)  # well inside the next episodes' OSQP solves
+    sent = time.monotonic()
+    os.killpg(process.pid, signal.SIGINT)
+    _, err = process.communicate(timeout=30)
+    elapsed = time.monotonic() - sent
+    assert process.returncode == 130, err
+    assert elapsed < 1.0, f"took {elapsed:.2f} s to stop"
+    assert "Traceback" not in err and "--resume" in err
+    kept = [json.loads(line) for line in partial.read_text().splitlines()]
+    assert 2 <= len(kept) < 12 and all(row["fallback_fraction"] == 0 for row in kept)
+    if workers == 2:
+        assert subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True).stdout == b"", "workers left behind"
+    assert evaluate.main(["--resume", str(tmp_path / "cut"), "--workers", str(workers)]) == 0
+    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "whole"]) == 0
+    whole = read_csv(tmp_path / "whole" / "episodes.csv")
+    assert without_timing(read_csv(tmp_path / "cut" / "episodes.csv")) == without_timing(whole) and len(whole) == 12

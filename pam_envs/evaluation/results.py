@@ -33,7 +33,9 @@ __all__ = [
     "format_table",
     "json_text",
     "prepare_folder",
+    "read_partial",
     "release_folder",
+    "resume_folder",
     "run_metadata",
     "summary_rows",
     "write_atomic",
@@ -129,6 +131,10 @@ def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
 
 CLAIM = ".claim"
 """The file that marks a run folder as taken by a running evaluate.py (removed by :func:`release_folder`)."""
+PARTIAL = "episodes.partial.jsonl"
+"""The finished episodes of a running (or interrupted) run: :class:`PartialLog`."""
+RUN_FILE = "run.json"
+"""A run's command and arguments, written before its first episode (what ``--resume`` reruns)."""
 
 
 def prepare_folder(output: str | Path, run: str | None = None) -> Path:
@@ -165,10 +171,11 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
         try:
             # A timestamp names a new folder (another run of this second has its own); a named run may reuse its folder.
             folder.mkdir(parents=True, exist_ok=run is not None)
-            if (folder / "episodes.partial.jsonl").exists() and run is not None:
+            if (folder / PARTIAL).exists() and run is not None:
                 raise ValueError(
-                    f"{folder} holds the finished episodes of an interrupted run (episodes.partial.jsonl); "
-                    "choose another --run, or move that file away to start over"
+                    f"{folder} holds the finished episodes of an interrupted run ({PARTIAL}); "
+                    f"finish it with `python evaluate.py --resume {folder}`, choose another --run, "
+                    "or move that file away to start over"
                 )
             handle = os.open(folder / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
@@ -185,6 +192,82 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
             stream.write(f"{os.getpid()}\n")
         return folder
     raise ValueError(f"cannot find a free run folder for {stamp} under {output}; give --run a name")
+
+
+def resume_folder(folder: str | Path) -> Path:
+    """Claim an interrupted run's folder again (``evaluate.py --resume``).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The run folder: it holds ``run.json`` and ``episodes.partial.jsonl``.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        If the folder holds no interrupted run, or a live process still claims it.
+    """
+    folder = Path(folder)
+    if not (folder / RUN_FILE).is_file():
+        raise ValueError(f"{folder} holds no evaluate.py run to resume (no {RUN_FILE}); give the run's folder")
+    if not (folder / PARTIAL).is_file():
+        raise ValueError(f"{folder} holds no interrupted run ({PARTIAL} is gone: the run finished); nothing to resume")
+    claim = folder / CLAIM
+    if claim.exists():
+        text = claim.read_text().strip()
+        if text.isdigit() and _alive(int(text)):
+            raise ValueError(f"evaluate.py (PID {text}) is still writing {folder}; wait for it or stop it first")
+        claim.unlink()  # the claim of a run that was killed
+    try:
+        handle = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        raise ValueError(f"another evaluate.py run claimed {folder} just now; wait for it") from None
+    with os.fdopen(handle, "w") as stream:
+        stream.write(f"{os.getpid()}\n")
+    return folder
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process
+    return pid != os.getpid()
+
+
+def read_partial(path: Path) -> list[dict[str, Any]]:
+    """The rows a :class:`PartialLog` kept, ``null`` read back as NaN; a last line cut by a kill is dropped.
+
+    Parameters
+    ----------
+    path : Path
+
+    Returns
+    -------
+    list of dict
+
+    Raises
+    ------
+    ValueError
+        For a line other than the last that is not a JSON row (the file is not a partial log).
+    """
+    lines = path.read_text().splitlines()
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break  # killed while writing it: that episode runs again
+            raise ValueError(f"{path}, line {number}, is not a JSON row: {line[:60]!r}") from None
+        rows.append({key: math.nan if value is None else value for key, value in row.items()})
+    return rows
 
 
 def release_folder(folder: Path) -> None:
@@ -207,12 +290,16 @@ class PartialLog:
     Parameters
     ----------
     path : Path
-        The ``.jsonl`` file (created empty).
+        The ``.jsonl`` file.
+    append : bool
+        Keep what the file holds (a resumed run) instead of starting it empty.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, append: bool = False) -> None:
         self.path = path
-        self._stream = open(path, "w")
+        if append:
+            _drop_cut_line(path)
+        self._stream = open(path, "a" if append else "w")
 
     def write(self, row: Mapping[str, Any]) -> None:
         """Append one row and flush it to disk.
@@ -236,6 +323,14 @@ class PartialLog:
 
     def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None) -> None:
         self._stream.close()
+
+
+def _drop_cut_line(path: Path) -> None:
+    """Cut a last line a kill left unfinished (no newline), so appended rows start on a line of their own."""
+    data = path.read_bytes() if path.exists() else b""
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as stream:
+            stream.truncate(data.rfind(b"\n") + 1)
 
 
 def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("preview",)) -> list[dict[str, Any]]:

@@ -268,7 +268,7 @@ def limit_blas_threads() -> None:
 
 
 def start_worker(parent: int) -> None:
-    """A worker process's start: one BLAS thread, and a watch that ends the worker when its parent is gone.
+    """A worker process's start: one BLAS thread, Ctrl-C left to the parent, and a watch that ends the worker with its parent.
 
     A pool's workers otherwise outlive a main process killed by SIGTERM or
     SIGKILL: they wait on the pool's queue forever (orphans of PID 1). The
@@ -280,6 +280,8 @@ def start_worker(parent: int) -> None:
         The PID of the process that made the pool.
     """
     limit_blas_threads()
+    # Ctrl-C reaches the whole process group; the parent alone handles it (it stops the workers at once).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -328,14 +330,33 @@ def run_episodes(
                 yield result
             return
         # Episodes are independent and seeded by their job: any order, any worker, the same rows.
-        with ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),)) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),))
+        try:
             for future in as_completed([pool.submit(run_episode, job, make_policy) for job in jobs]):
                 result = future.result()
                 _advance(bar, result[0], label)
                 yield result
+        except BaseException:
+            _stop(pool)
+            raise
+        pool.shutdown()
     finally:
         if bar is not None:
             bar.close()
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """End a pool now (Ctrl-C, an error): drop its queued jobs and kill its workers, whatever they are running.
+
+    ``shutdown(cancel_futures=True)`` alone waits for the episodes already
+    running and for those already in the call queue: seconds or minutes.
+    """
+    processes = list(getattr(pool, "_processes", {}).values())  # Python 3.14's terminate_workers() does this
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.kill()
+    for process in processes:
+        process.join(timeout=5)
 
 
 def _advance(bar: tqdm[Any] | None, row: Mapping[str, Any], label: Callable[[str], str]) -> None:
