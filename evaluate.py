@@ -38,6 +38,9 @@ from controllers.registry import DEFAULT_CONTROLLERS, controllers_for, display_n
 from pam_envs.emg import EMGChain, EMGReference
 from pam_envs.evaluation import DEFAULT_SCENARIOS, plots, results, scenario, sweep
 from pam_envs.evaluation.report import reproduce
+from pam_envs.evaluation.scenarios import Recording
+from pam_envs.recordings import EMGRecording
+from pam_envs.references import ReferenceSpec
 from pam_envs.tracking import TrackingEnv
 
 ROOT = Path(__file__).resolve().parent
@@ -69,6 +72,12 @@ class EvaluateArgs:
     """relative parameter spread of the simulated plant (parameter_spread)"""
     duration: float | None = None
     """episode length [s] (default: each env's own)"""
+    emg_file: str | None = None
+    """your EMG recording for the emg-file scenario: a NinaPro-style .mat, a .csv or a .npy, samples x channels (default: the shipped 12 s sample)"""
+    emg_channel: tuple[int, ...] | None = None
+    """its channel (column) to use, or two (agonist antagonist) for an env with a signed range; needed when it has more than two"""
+    emg_rate: float | None = None
+    """its sampling rate [Hz], when the file does not say (a .mat's 'frequency')"""
     output: str = "results"
     """folder for the results"""
     run: str | None = None
@@ -131,6 +140,13 @@ def env_options(args: EvaluateArgs) -> dict[str, dict[str, Any]]:
     }
 
 
+def recording_of(args: EvaluateArgs) -> Recording | None:
+    """The ``emg-file`` scenario's recording (None: the shipped sample)."""
+    if args.emg_file is None:
+        return None
+    return Recording(str(Path(args.emg_file).expanduser().resolve()), args.emg_channel, args.emg_rate)
+
+
 def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     """The checked controllers of every env; raises ValueError naming a bad env, scenario, count or controller."""
     known = sorted(k for k, spec in gym.registry.items() if str(spec.entry_point).startswith("pam_envs"))
@@ -150,12 +166,26 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
         raise ValueError(f"--mismatch must be in [0, 1) (a relative parameter spread), got {args.mismatch}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if args.emg_file is None and (args.emg_channel is not None or args.emg_rate is not None):
+        raise ValueError("--emg-channel and --emg-rate describe the file of --emg-file; give it too")
+    if args.emg_file is not None and "emg-file" not in args.scenarios:
+        raise ValueError(
+            f"--emg-file is the emg-file scenario's recording; add emg-file to --scenarios (got {list(args.scenarios)})"
+        )
+    if args.emg_rate is not None and not (math.isfinite(args.emg_rate) and args.emg_rate > 0):
+        raise ValueError(f"--emg-rate must be a positive sampling rate [Hz], got {args.emg_rate}")
+    recording = recording_of(args)
+    if recording is not None:
+        try:
+            recording.reference()
+        except (ValueError, OSError, IndexError) as err:
+            raise ValueError(f"--emg-file {args.emg_file}: {err}") from None
     # Every env of every scenario once, as the sweep will make it: what the envs refuse (a disturbance
     # name, a duration shorter than a sample, ...) is refused here, before the results folder exists.
     for env_id, options in env_options(args).items():
         for name in args.scenarios:
             try:
-                scenario(name).make_env(env_id, **options).reset(seed=args.first_seed)
+                scenario(name).make_env(env_id, recording=recording, **options).reset(seed=args.first_seed)
             except (ValueError, TypeError) as err:
                 raise ValueError(f"{env_id}, scenario {name}: {err}") from None
     return {
@@ -169,8 +199,10 @@ def jobs_of(args: EvaluateArgs, controllers: dict[str, list[str]]) -> list[sweep
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     options = env_options(args)
     if isinstance(args, MismatchArgs):
-        return sweep.mismatch_jobs(controllers, args.scenarios, seeds, options)
-    return sweep.paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed)
+        return sweep.mismatch_jobs(controllers, args.scenarios, seeds, options, recording=recording_of(args))
+    return sweep.paired_jobs(
+        controllers, args.scenarios, seeds, options, trace_seed=args.first_seed, recording=recording_of(args)
+    )
 
 
 def job_key(job: sweep.Job) -> tuple[Any, ...]:
@@ -201,7 +233,7 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
         raise ValueError(f"{folder} holds no evaluate.py run to resume (no {results.RUN_FILE}); give the run's folder") from None
     kind = MismatchArgs if stored["command"] == "mismatch" else EvaluateArgs
     fields = {f.name: f for f in dataclasses.fields(kind)}
-    arguments = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
+    arguments: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
     arguments.update(workers=args.workers, plots=args.plots and arguments.get("plots", True), resume=str(folder))
     if not (folder / results.PARTIAL).is_file():
         raise ValueError(f"{folder} holds no interrupted run ({results.PARTIAL} is gone: the run finished); nothing to resume")
@@ -229,6 +261,8 @@ def run_sweep(
             traces += [] if episode is None else [episode]
         rows.sort(key=lambda r: order[row_key(r)])
         meta = results.run_metadata(dataclasses.asdict(args), ROOT)
+        if "emg-file" in args.scenarios:
+            meta["recording"] = recording_summary(args)
         if mismatch:
             cells = sweep.sweep_cells(rows)
             results.write_atomic(folder / "sweep.csv", results.csv_text(rows))
@@ -247,16 +281,51 @@ def run_sweep(
             sweep.sweep_cells(rows), controllers, sweep.MISMATCH_AXES, sweep.MISMATCH_LEVELS, folder, label=display_name
         )
     elif args.plots:
-        plots.sweep_figures(
-            rows, traces, {env_id: emg_chain(env_id, args.first_seed) for env_id in args.envs}, folder, label=display_name
-        )
+        chains = {
+            (env_id, name): emg_chain(args, env_id, name, args.first_seed)
+            for env_id in args.envs
+            for name in args.scenarios
+            if name in ("emg", "emg-file")
+        }
+        plots.sweep_figures(rows, traces, chains, folder, label=display_name)
     return rows
 
 
-def emg_chain(env_id: str, seed: int) -> tuple[EMGChain, str]:
-    """One EMG chain on an env's reference spec (for the figure), and the unit of its reference."""
-    core = cast(TrackingEnv, gym.make(env_id).unwrapped)
-    return EMGReference().chain(core.reference_spec(), np.random.default_rng(seed)), core.plant.output_units[0]
+def _episode_env(args: EvaluateArgs, env_id: str, name: str, seed: int) -> tuple[TrackingEnv, ReferenceSpec]:
+    """The env of a scenario reset as the sweep's episode of ``seed``, and the spec its reference was drawn on."""
+    env = scenario(name).make_env(env_id, recording=recording_of(args), **env_options(args)[env_id])
+    _, info = env.reset(seed=seed)
+    core = cast(TrackingEnv, env.unwrapped)
+    return core, core.reference_spec(info["output"])
+
+
+def emg_chain(args: EvaluateArgs, env_id: str, name: str, seed: int) -> tuple[EMGChain, str]:
+    """The EMG chain of the sweep's episode of ``seed`` in an EMG scenario (its source, its reference), and its unit."""
+    core, spec = _episode_env(args, env_id, name, seed)
+    generator = cast(EMGReference, core.reference)
+    return generator.chain(spec, np.random.default_rng(core.stream_seeds["reference"])), core.plant.output_units[0]
+
+
+def recording_summary(args: EvaluateArgs) -> dict[str, Any]:
+    """The ``emg-file`` scenario's recording in ``summary.json``: file, channels, rate, and each episode's segment."""
+    recording = recording_of(args) or Recording()
+    source = recording.reference().source
+    assert isinstance(source, EMGRecording)
+    segments = []
+    for env_id in args.envs:
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            core, spec = _episode_env(args, env_id, "emg-file", seed)
+            generator = cast(EMGReference, core.reference)
+            start, end = cast(tuple[float, float], generator.segment(spec, np.random.default_rng(core.stream_seeds["reference"])))
+            segments.append({"env": env_id, "seed": seed, "start_s": start, "end_s": end})
+    return {
+        "path": recording.path,
+        "channels": recording.channels,
+        "rate_hz": source.rate,
+        "duration_s": source.duration,
+        "channels_used": source.emg.shape[1],
+        "segments": segments,
+    }
 
 
 def run_report(args: ReportArgs, folder: Path) -> list[dict[str, Any]]:

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.io
@@ -291,6 +291,8 @@ class EMGChain:
         The env's sample time [s].
     reference : ndarray, shape (n_samples, 1)
         The reference on the env's time base.
+    source : str
+        Where the EMG came from: ``"simulated EMG"``, the report's demo, or the recording's file and segment.
     """
 
     rate: float
@@ -301,6 +303,7 @@ class EMGChain:
     true_activation: NDArray[np.float64] | None
     dt: float
     reference: NDArray[np.float64]
+    source: str = "simulated EMG"
 
 
 def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -433,13 +436,7 @@ class EMGReference(ReferenceGenerator):
         if isinstance(self.source, EMGRecording):
             recording = self.source
             rate = recording.rate
-            needed = int(np.ceil((span + self.warmup) * rate)) + 1
-            if recording.emg.shape[0] < needed:
-                raise ValueError(
-                    f"EMG recording {recording.source} lasts {recording.duration:.3g} s, shorter than one episode "
-                    f"({spec.duration:.3g} s plus {self.warmup:g} s warm-up and {processing.delay:g} s delay); use a longer recording or a shorter `duration`"
-                )
-            start = int(rng.integers(0, recording.emg.shape[0] - needed + 1))
+            start, needed = self._draw_start(spec, rng)
             raw = recording.emg[start : start + needed, : 2 if signed else 1]
             enveloped = recording.enveloped
         else:
@@ -473,6 +470,10 @@ class EMGReference(ReferenceGenerator):
         reference = rate_limit(_map(delayed, spec.low, spec.high), spec.max_rate * spec.dt, spec.start)
         window = slice(first, first + round(spec.duration * rate) + 1)
         truth = None if true_activation is None else true_activation[window]
+        described = "simulated EMG"
+        if isinstance(self.source, EMGRecording):
+            begin = (start + first) / rate
+            described = f"{Path(self.source.source).name}, {begin:.2f}-{begin + spec.duration:.2f} s"
         return EMGChain(
             rate,
             raw[window],
@@ -482,7 +483,40 @@ class EMGReference(ReferenceGenerator):
             truth,
             spec.dt,
             np.clip(reference, spec.low, spec.high),
+            described,
         )
+
+    def _draw_start(self, spec: ReferenceSpec, rng: np.random.Generator) -> tuple[int, int]:
+        """The first sample of a recording's segment (warm-up included) drawn from ``rng``, and the segment's length."""
+        recording = cast(EMGRecording, self.source)
+        needed = int(np.ceil((spec.duration + spec.dt + self.processing.delay + self.warmup) * recording.rate)) + 1
+        if recording.emg.shape[0] < needed:
+            raise ValueError(
+                f"EMG recording {recording.source} lasts {recording.duration:.3g} s, shorter than one episode "
+                f"({spec.duration:.3g} s plus {self.warmup:g} s warm-up and {self.processing.delay:g} s delay); "
+                "use a longer recording or a shorter `duration`"
+            )
+        return int(rng.integers(0, recording.emg.shape[0] - needed + 1)), needed
+
+    def segment(self, spec: ReferenceSpec, rng: np.random.Generator) -> tuple[float, float] | None:
+        """Where in the recording an episode's reference comes from: what :meth:`chain` draws from the same ``rng``.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            In the state :meth:`generate` gets it (e.g. ``default_rng(env.stream_seeds["reference"])``).
+
+        Returns
+        -------
+        (float, float) or None
+            Start and end [s] in the recording of the reference's samples (after the warm-up, preview included); None for simulated EMG.
+        """
+        if not isinstance(self.source, EMGRecording):
+            return None
+        start, _ = self._draw_start(spec, rng)
+        begin = (start + round(self.warmup * self.source.rate)) / self.source.rate
+        return begin, begin + spec.duration
 
     def _report_chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
         """The report's demo: three sinc bursts plus randn noise, low-passed (20 Hz) and smoothed (150 ms moving average)."""
@@ -505,6 +539,7 @@ class EMGReference(ReferenceGenerator):
             bursts[:, None],
             spec.dt,
             np.clip(reference, spec.low, spec.high),
+            "the report's demo signal",
         )
 
 

@@ -789,6 +789,9 @@ class TrackingEnv(gym.Env):
         self._no_disturbance = [0.0] * nw + [1.0]
         self._noise_rng: np.random.Generator | None = None
         self._history: dict[str, list[Any]] = {}
+        self.stream_seeds: dict[str, int] = {}
+        """The seeds of this episode's random streams (``reference``, ``disturbance``, ``mismatch``, ``noise``), set at reset:
+        ``generator.generate(spec, np.random.default_rng(stream_seeds["reference"]))`` draws its reference again."""
 
     # ------------------------------------------------------------------ setup
     def _noise(self, measurement_noise: Mapping[str, float] | None) -> NDArray[np.float64] | None:
@@ -879,6 +882,12 @@ class TrackingEnv(gym.Env):
         plant = self.plant
         # One independent stream per random source: turning noise on does not change the reference of a seed.
         reference_seed, disturbance_seed, mismatch_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=4)
+        self.stream_seeds = {
+            "reference": int(reference_seed),
+            "disturbance": int(disturbance_seed),
+            "mismatch": int(mismatch_seed),
+            "noise": int(noise_seed),
+        }
 
         if self.parameter_spread > 0:
             rng = np.random.default_rng(mismatch_seed)

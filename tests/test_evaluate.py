@@ -43,7 +43,7 @@ def test_main_on_a_tiny_configuration_writes_files_that_parse(tmp_path, capsys):
         "tracking_PAM-v0_emg.png",
         "violations.png",
         "predict_time.png",
-        "emg_chain_PAM-v0.png",
+        "emg_chain_PAM-v0_emg.png",
     ):
         assert (folder / name).stat().st_size > 1000, name
     assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [], "no temporary files left"
@@ -460,3 +460,70 @@ def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, wor
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "whole"]) == 0
     whole = read_csv(tmp_path / "whole" / "episodes.csv")
     assert without_timing(read_csv(tmp_path / "cut" / "episodes.csv")) == without_timing(whole) and len(whole) == 12
+
+
+@pytest.fixture(scope="module")
+def recording_file(tmp_path_factory):
+    """60 s of four-channel EMG at 1 kHz in a .npy (which holds no rate), only channel 2 active."""
+    from pam_envs.emg import simulate_activation, simulate_emg
+
+    rng = np.random.default_rng(3)
+    emg = 0.01 * rng.standard_normal((60_000, 4))
+    emg[:, 2] = simulate_emg(simulate_activation(60.0, 1000.0, rng), 1000.0, rng)
+    path = tmp_path_factory.mktemp("emg") / "patient.npy"
+    np.save(path, emg)
+    return path, emg
+
+
+def test_a_users_recording_drives_the_emg_file_scenario(tmp_path, capsys, recording_file):
+    path, emg = recording_file
+    arguments = ["--envs", "PAM-v0", "--scenarios", "emg-file", "--controllers", "lqr", "--seeds", "3", "--no-agents"]
+    arguments += ["--emg-file", str(path), "--emg-channel", "2", "--emg-rate", "1000", "--output", str(tmp_path)]
+    assert evaluate.main([*arguments, "--run", "mine"]) == 0
+    folder = tmp_path / "mine"
+    recording = json.loads((folder / "summary.json").read_text())["recording"]
+    assert recording["path"] == str(path) and recording["channels"] == [2] and recording["rate_hz"] == 1000.0
+    segments = recording["segments"]
+    duration = gym.make("PAM-v0").unwrapped.reference_spec().duration  # the episode's reference samples, preview included
+    assert [s["seed"] for s in segments] == [0, 1, 2]
+    assert all(
+        0 <= s["start_s"] and s["end_s"] <= 60.0 and s["end_s"] - s["start_s"] == pytest.approx(duration) for s in segments
+    )
+    assert len({round(s["start_s"], 3) for s in segments}) == 3, "every seed its own segment of the recording"
+    # The figure's chain is the traced episode's: its raw EMG is the recording at the recorded segment, its reference the env's.
+    args = evaluate.parse_args(arguments)
+    chain, units = evaluate.emg_chain(args, "PAM-v0", "emg-file", 0)
+    first = round(segments[0]["start_s"] * 1000)
+    np.testing.assert_array_equal(chain.raw[:, 0], emg[first : first + chain.raw.shape[0], 2])
+    core, _ = evaluate._episode_env(args, "PAM-v0", "emg-file", 0)
+    np.testing.assert_array_equal(chain.reference, core._reference)
+    assert "patient.npy" in chain.source and units == "m"
+    assert (folder / "emg_chain_PAM-v0_emg-file.png").stat().st_size > 1000
+    # The shipped sample gives other episodes (the rows differ), and the summary names it.
+    assert evaluate.main([*arguments[:8], "--output", str(tmp_path), "--run", "sample", "--no-plots"]) == 0
+    ours, shipped = read_csv(folder / "episodes.csv"), read_csv(tmp_path / "sample" / "episodes.csv")
+    assert [r["nrmse_pct"] for r in ours] != [r["nrmse_pct"] for r in shipped]
+    assert json.loads((tmp_path / "sample" / "summary.json").read_text())["recording"]["path"].endswith("sample_emg.mat")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (["--emg-file", "absent.mat"], r"--emg-file absent.mat: .*absent.mat"),
+        (["--emg-channel", "2"], r"--emg-channel and --emg-rate describe the file of --emg-file; give it too"),
+        (["--scenarios", "emg", "--emg-file", "{path}"], r"add emg-file to --scenarios"),
+        (["--emg-file", "{path}", "--emg-rate", "1000"], r"patient.npy has 4 channels; the reference uses one"),
+        (
+            ["--emg-file", "{path}", "--emg-channel", "7", "--emg-rate", "1000"],
+            r"has 4 channel\(s\); channels \[7\] do not exist",
+        ),
+        (["--emg-file", "{path}", "--emg-channel", "2", "--emg-rate", "0"], r"--emg-rate must be a positive sampling rate"),
+        (["--emg-file", "{path}", "--emg-channel", "2"], r"the sampling rate of patient.npy is unknown"),
+    ],
+)
+def test_bad_recording_options_exit_2_before_anything_runs(tmp_path, capsys, recording_file, change, message):
+    change = [c.replace("{path}", str(recording_file[0])) for c in change]
+    base = ["--envs", "PAM-v0", "--scenarios", "emg-file", "--controllers", "lqr", "--no-agents", "--output", str(tmp_path)]
+    assert evaluate.main([*base, *change]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not any(tmp_path.iterdir())

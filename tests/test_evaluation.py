@@ -184,3 +184,49 @@ def test_pool_workers_end_when_their_parent_is_killed():
     while any(alive(p) for p in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(alive(p) for p in workers), "the workers outlived their parent"
+
+
+def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
+    import daqp
+
+    from controllers import MPCPolicy
+    from controllers.mpc import MPCSettings
+    from controllers.mpc.solvers import OSQP_SETTINGS
+    from pam_envs.evaluation import SOLVER_ACCURACY
+
+    assert OSQP_SETTINGS["eps_abs"] <= SOLVER_ACCURACY and OSQP_SETTINGS["eps_rel"] <= SOLVER_ACCURACY
+    assert daqp.Model().settings["primal_tol"] <= SOLVER_ACCURACY
+    # A policy's own settings go over these; the project's presets add none.
+    policy = MPCPolicy.from_env(gym.make("PAM-v0"), settings=MPCSettings(solver="daqp"))
+    assert not policy.settings.solver_settings
+
+
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+@pytest.mark.parametrize(
+    ("env_id", "limits"),
+    [
+        ("DCMotor-v0", {"current": (-3.0, 3.0), "voltage_rate": 5e3}),
+        ("PAM-v0", {"contraction": (0.0, 0.045), "voltage_rate": 30.0}),
+    ],
+)
+def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver):
+    """Hard-constrained MPC on the exact model, its bounds binding: what it exceeds is solver accuracy, inside the tolerance."""
+    from controllers import MPCPolicy
+    from controllers.mpc import MPCSettings
+    from pam_envs.evaluation import VIOLATION_TOLERANCE, score
+    from pam_envs.evaluation import scenario as lookup
+
+    env = lookup("steps").make_env(env_id, limits=limits)
+    policy = MPCPolicy.from_env(env, settings=MPCSettings(solver=solver))
+    old_count = 0
+    for seed in range(2):
+        episode = rollout(env, policy, seed=seed)
+        metrics = score(episode)
+        assert episode.fallbacks == 0
+        for name, excess in episode.violations.items():
+            tolerance = episode.violation_tolerance[name]
+            assert excess.max() <= tolerance, (name, excess.max(), tolerance)
+            assert metrics[f"{name}.violating_steps"] == 0 and metrics[f"{name}.peak"] == excess.max()
+            old_count += int(np.count_nonzero(excess > VIOLATION_TOLERANCE * episode.violation_scale[name]))
+    if solver == "osqp":
+        assert old_count > 0, "the rate bound binds: OSQP exceeds it by its accuracy, which a 1e-6 tolerance counted"

@@ -9,12 +9,14 @@ controllers: sweeps and the report take a policy factory ``make_policy(spec, env
 
 from pam_envs.evaluation.episode import Episode, rollout
 from pam_envs.evaluation.metrics import (
+    SOLVER_ACCURACY,
     VIOLATION_TOLERANCE,
     hold_errors,
     score,
     step_of,
     step_response,
     summarize,
+    violation_tolerances,
     worst_violation,
 )
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, scenario
@@ -22,6 +24,7 @@ from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario
 __all__ = [
     "DEFAULT_SCENARIOS",
     "SCENARIOS",
+    "SOLVER_ACCURACY",
     "VIOLATION_TOLERANCE",
     "Episode",
     "Scenario",
@@ -32,5 +35,6 @@ __all__ = [
     "step_of",
     "step_response",
     "summarize",
+    "violation_tolerances",
     "worst_violation",
 ]

@@ -21,7 +21,18 @@ if TYPE_CHECKING:
 
     from pam_envs.plant import Limits
 
-__all__ = ["Episode", "rollout"]
+__all__ = ["SOLVER_ACCURACY", "VIOLATION_TOLERANCE", "Episode", "rollout", "violation_tolerances"]
+
+VIOLATION_TOLERANCE = 1e-6
+"""The smallest counting tolerance, as a fraction of a bound's magnitude: float rounding, not a violation.
+
+:func:`violation_tolerances` raises it to what the QP solvers guarantee.
+"""
+SOLVER_ACCURACY = 1e-6
+"""The primal accuracy the MPC's QP solvers are run at: OSQP's ``eps_abs`` and ``eps_rel``, DAQP's ``primal_tol``.
+
+A test checks that ``controllers.mpc.solvers`` uses no looser setting.
+"""
 
 
 @dataclass(eq=False)
@@ -47,7 +58,7 @@ class Episode:
     input_operating_point : ndarray, shape (nu,)
         The input the effort is measured from.
     violation_scale : dict of str to float
-        Each constraint's bound magnitude, the yardstick of the counting tolerance.
+        Each constraint's bound magnitude.
     fallbacks : int
         Steps whose ``predict`` answered with a fallback (``diagnostics[0]["fallback"]``).
     interventions : ndarray of bool, shape (n,), optional
@@ -58,6 +69,9 @@ class Episode:
         The env's limits during the episode (a scenario may have changed them): the plots draw them.
     metadata : dict
         What the caller attached (env, scenario, controller, seed).
+    violation_tolerance : dict of str to float
+        Each constraint's counting tolerance (:func:`violation_tolerances`, in the constraint's units);
+        a constraint missing here is counted against ``VIOLATION_TOLERANCE`` times its scale.
     """
 
     dt: float
@@ -81,10 +95,11 @@ class Episode:
     action_change: NDArray[np.float64] | None = None
     limits: Limits | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    violation_tolerance: dict[str, float] = field(default_factory=dict)
 
 
 def _violation_scale(limits: Limits) -> dict[str, float]:
-    """Each constraint's bound magnitude, the yardstick of :data:`~pam_envs.evaluation.metrics.VIOLATION_TOLERANCE`."""
+    """Each constraint's bound magnitude (the largest finite one of a state; a rate's bound)."""
     scale = {}
     for name, low, high in zip(limits.state_names, limits.state_lower, limits.state_upper):
         finite = [abs(v) for v in (low, high) if np.isfinite(v)]
@@ -94,6 +109,50 @@ def _violation_scale(limits: Limits) -> dict[str, float]:
         if np.isfinite(rate):
             scale[f"{name}_rate"] = float(rate)
     return scale
+
+
+def violation_tolerances(limits: Limits, dt: float) -> dict[str, float]:
+    """Each constraint's counting tolerance: an excess at most this large is the QP solver's accuracy, not a violation.
+
+    OSQP stops when ``|A z - s| <= eps_abs + eps_rel max(|A z|, |s|)`` (max
+    norms over all rows), DAQP when every constraint holds to ``primal_tol``;
+    both run at :data:`SOLVER_ACCURACY`. The MPC's QP rows hold the bounded
+    states in their own units, the input rates as changes per step and the
+    inputs normalized to [-1, 1], so ``|s|`` is at most the bounds' largest
+    magnitude ``B`` (at least 1) plus a free response within the observation
+    bounds (twice the reachable span): at most ``5 B``. The tolerance is then
+    ``SOLVER_ACCURACY (1 + 5 B)`` in a state's units and that over ``dt`` for
+    a rate, plus the float32 rounding of a normalized action (``2**-24`` of the
+    range, per ``dt``) for a rate; never below :data:`VIOLATION_TOLERANCE` of
+    the bound. Every controller is counted against the same tolerances; peaks
+    and integrals are reported raw.
+
+    Parameters
+    ----------
+    limits : Limits
+        The episode's limits.
+    dt : float
+        Sample time [s].
+
+    Returns
+    -------
+    dict of str to float
+        Constraint name (a state's, or ``<input>_rate``) -> tolerance in its units.
+    """
+    scale = _violation_scale(limits)
+    rates = np.where(np.isfinite(limits.input_rate), limits.input_rate * dt, 0.0)
+    states = [abs(v) for v in (*limits.state_lower, *limits.state_upper) if np.isfinite(v)]
+    largest = max([1.0, *states, *rates.tolist()])
+    solver = SOLVER_ACCURACY * (1.0 + 5.0 * largest)
+    out = {}
+    for name in limits.state_names:
+        if name in scale:
+            out[name] = float(max(solver, VIOLATION_TOLERANCE * scale[name]))
+    for name, low, high, rate in zip(limits.input_names, limits.input_lower, limits.input_upper, limits.input_rate):
+        if np.isfinite(rate):
+            rounding = 2.0**-24 * (high - low) / dt
+            out[f"{name}_rate"] = float(max(solver / dt + rounding, VIOLATION_TOLERANCE * rate))
+    return out
 
 
 _STARTED = np.array([True])
@@ -169,6 +228,7 @@ def rollout(
         output_names=tuple(plant.output_names),
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
         violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
+        violation_tolerance=violation_tolerances(core.limits, core.dt),  # type: ignore[attr-defined]
         fallbacks=fallbacks,
         interventions=np.array([f[0] for f in filtered], dtype=bool) if filtered else None,
         action_change=np.array([f[1] for f in filtered]) if filtered else None,

@@ -8,26 +8,20 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from pam_envs.evaluation.episode import Episode
+from pam_envs.evaluation.episode import SOLVER_ACCURACY, VIOLATION_TOLERANCE, Episode, violation_tolerances
 
 __all__ = [
     "HOLD_MIN_STEP",
+    "SOLVER_ACCURACY",
     "VIOLATION_TOLERANCE",
     "hold_errors",
     "score",
     "step_of",
     "step_response",
     "summarize",
+    "violation_tolerances",
     "worst_violation",
 ]
-
-VIOLATION_TOLERANCE = 1e-6
-"""A step counts as violating a constraint when the violation exceeds this fraction of the bound's magnitude.
-
-Hard-constrained MPC holds its bounds only to the QP solver's tolerance, and
-float32 actions quantize the input; neither is a violation worth counting.
-Peaks and integrals are reported without this tolerance.
-"""
 
 
 def step_response(
@@ -193,8 +187,9 @@ def score(episode: Episode, step: tuple[float, float, float] | None = None, hold
     out["input_effort"] = float(np.mean(np.abs(u - episode.input_operating_point)))
     out["mean_abs_input_rate"] = float(np.mean(np.abs(u - previous)) / dt)
     for name, values in episode.violations.items():
-        # Counted against a tolerance relative to the bound (solver accuracy, float32 actions); peaks and integrals are raw.
-        violating = values > VIOLATION_TOLERANCE * episode.violation_scale.get(name, 1.0)
+        # Counted against the solvers' accuracy (violation_tolerances); peaks and integrals are raw.
+        tolerance = episode.violation_tolerance.get(name, VIOLATION_TOLERANCE * episode.violation_scale.get(name, 1.0))
+        violating = values > tolerance
         out[f"{name}.violating_steps"] = float(np.count_nonzero(violating))
         out[f"{name}.violation_fraction"] = float(np.mean(violating))
         out[f"{name}.peak"] = float(values.max(initial=0.0))

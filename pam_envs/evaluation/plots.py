@@ -437,14 +437,14 @@ def plot_prediction_errors(
 def sweep_figures(
     rows: Sequence[Mapping[str, Any]],
     traces: Sequence[Episode],
-    chains: Mapping[str, tuple[EMGChain, str]],
+    chains: Mapping[tuple[str, str], tuple[EMGChain, str]],
     folder: Path,
     label: Callable[[str], str] = str,
 ) -> None:
     """Every figure of a paired sweep, saved into ``folder``.
 
     ``tracking_<env>_<scenario>.png`` (one per traced episode group),
-    ``violations.png``, ``predict_time.png`` and ``emg_chain_<env>.png``.
+    ``violations.png``, ``predict_time.png`` and ``emg_chain_<env>_<scenario>.png``.
 
     Parameters
     ----------
@@ -452,8 +452,8 @@ def sweep_figures(
         ``episodes.csv`` rows.
     traces : sequence of Episode
         The recorded episodes of one seed (``metadata`` names env, scenario, controller, seed).
-    chains : mapping of str to (EMGChain, str)
-        Env id -> an EMG chain and the unit of its reference.
+    chains : mapping of (str, str) to (EMGChain, str)
+        (env id, EMG scenario) -> the chain of its traced episode and the unit of its reference.
     folder : Path
     label : callable
         Display name of a controller spec.
@@ -467,10 +467,9 @@ def sweep_figures(
     save_figure(plot_violations(rows, label=label), folder / "violations.png")
     if traces:
         save_figure(plot_predict_times(traces, label=label), folder / "predict_time.png")
-    for env_id, (chain, units) in chains.items():
-        save_figure(
-            plot_emg_chain(chain, units=units, title=f"EMG chain -> {env_id} reference"), folder / f"emg_chain_{env_id}.png"
-        )
+    for (env_id, scenario), (chain, units) in chains.items():
+        title = f"EMG chain -> {env_id} reference ({chain.source})"
+        save_figure(plot_emg_chain(chain, units=units, title=title), folder / f"emg_chain_{env_id}_{scenario}.png")
 
 
 def mismatch_figures(

@@ -4,15 +4,58 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any
 
 import gymnasium as gym
 
+from pam_envs.emg import EMGReference
+from pam_envs.recordings import SAMPLE_RECORDING
 from pam_envs.references import ReferenceGenerator, Steps
 from pam_envs.signals import REFERENCES, make_reference
 
-__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Scenario", "StressCase", "scenario"]
+__all__ = ["DEFAULT_SCENARIOS", "SCENARIOS", "STRESS", "Recording", "Scenario", "StressCase", "scenario"]
+
+
+@dataclass(frozen=True)
+class Recording:
+    """The EMG recording a ``recorded`` scenario (``"emg-file"``) draws its references from.
+
+    Jobs carry this (a path, not the samples); each process loads the file once.
+
+    Parameters
+    ----------
+    path : str
+        A NinaPro-style ``.mat``, ``.csv`` or ``.npy`` file (:func:`~pam_envs.recordings.load_recording`).
+    channels : tuple of int, optional
+        Its columns to use: one, or agonist and antagonist for a signed range.
+    rate : float, optional
+        Sampling rate [Hz] when the file does not say.
+    """
+
+    path: str = str(SAMPLE_RECORDING)
+    channels: tuple[int, ...] | None = None
+    rate: float | None = None
+
+    def reference(self) -> EMGReference:
+        """The reference generator of this recording (loaded once per process).
+
+        Returns
+        -------
+        EMGReference
+
+        Raises
+        ------
+        ValueError
+            For a file that cannot be read, or bad channels or rate; the message names the file.
+        """
+        return _load(self)
+
+
+@lru_cache(maxsize=8)
+def _load(recording: Recording) -> EMGReference:
+    channels = None if recording.channels is None else list(recording.channels)
+    return EMGReference.from_file(recording.path, channels=channels, rate=recording.rate)
 
 
 @dataclass(frozen=True)
@@ -90,6 +133,8 @@ class Scenario:
         Whether the reference is a sequence of held levels, scored with end-of-hold errors too.
     limits : callable, optional
         ``limits(env_id)``: limit overrides the scenario imposes (as ``gym.make(limits=...)`` takes them).
+    recorded : bool
+        Whether the reference comes from an EMG recording (a :class:`Recording` given to :meth:`make_env` replaces the shipped one).
     """
 
     name: str
@@ -98,13 +143,16 @@ class Scenario:
     step_metrics: bool = False
     hold_metrics: bool = False
     limits: Callable[[str], dict[str, tuple[float, float]]] | None = None
+    recorded: bool = False
 
-    def make_env(self, env_id: str, **options: Any) -> gym.Env[Any, Any]:
+    def make_env(self, env_id: str, recording: Recording | None = None, **options: Any) -> gym.Env[Any, Any]:
         """A fresh env of this scenario: its reference, and its disturbance and limits under the caller's own.
 
         Parameters
         ----------
         env_id : str
+        recording : Recording, optional
+            The recording of a ``recorded`` scenario (the shipped sample if None); other scenarios ignore it.
         **options
             ``gym.make`` keyword arguments; a ``disturbance`` given here (not None) replaces the
             scenario's, and ``limits`` given here override the scenario's per name.
@@ -117,12 +165,15 @@ class Scenario:
             options["disturbance"] = self.disturbance(env_id)
         if self.limits is not None:
             options["limits"] = {**self.limits(env_id), **(options.get("limits") or {})}
-        return gym.make(env_id, reference=self.reference(env_id), **options)
+        reference = (recording or Recording()).reference() if self.recorded else self.reference(env_id)
+        return gym.make(env_id, reference=reference, **options)
 
 
 SCENARIOS: dict[str, Scenario] = {
     **{
-        name: Scenario(name, partial(_signal, name), step_metrics=name == "step", hold_metrics=name == "steps")
+        name: Scenario(
+            name, partial(_signal, name), step_metrics=name == "step", hold_metrics=name == "steps", recorded=name == "emg-file"
+        )
         for name in REFERENCES
     },
     # Bounds bind on every env (STRESS): full swings with load steps that push either way.

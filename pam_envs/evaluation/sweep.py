@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from pam_envs.evaluation.episode import Episode, rollout
 from pam_envs.evaluation.metrics import score, step_of, worst_violation
+from pam_envs.evaluation.scenarios import Recording
 from pam_envs.evaluation.scenarios import scenario as lookup_scenario
 from pam_envs.references import Step
 
@@ -80,6 +81,8 @@ class Job:
         Return the recorded :class:`Episode` too (for plots).
     extra : mapping
         Columns added to the row (e.g. the mismatch cell).
+    recording : Recording, optional
+        The EMG recording of a recorded scenario (``"emg-file"``; the shipped sample if None).
     """
 
     env_id: str
@@ -89,6 +92,7 @@ class Job:
     options: Mapping[str, Any] = field(default_factory=dict)
     keep_trace: bool = False
     extra: Mapping[str, Any] = field(default_factory=dict)
+    recording: Recording | None = None
 
 
 def env_options(
@@ -141,6 +145,7 @@ def paired_jobs(
     seeds: Sequence[int],
     options: Mapping[str, Mapping[str, Any]],
     trace_seed: int | None = None,
+    recording: Recording | None = None,
 ) -> list[Job]:
     """Every env x scenario x controller x seed, in that order.
 
@@ -154,13 +159,15 @@ def paired_jobs(
         Env id -> its ``gym.make`` options.
     trace_seed : int, optional
         Keep the recorded episodes of this seed (for plots).
+    recording : Recording, optional
+        The EMG recording of the ``"emg-file"`` scenario.
 
     Returns
     -------
     list of Job
     """
     return [
-        Job(env_id, name, controller, seed, options[env_id], keep_trace=seed == trace_seed)
+        Job(env_id, name, controller, seed, options[env_id], keep_trace=seed == trace_seed, recording=recording)
         for env_id, controllers in plan.items()
         for name in scenarios
         for controller in controllers
@@ -197,7 +204,11 @@ def mismatch_options(env_id: str, axis: str, level: float, base: Mapping[str, An
 
 
 def mismatch_jobs(
-    plan: Mapping[str, Sequence[str]], scenarios: Sequence[str], seeds: Sequence[int], options: Mapping[str, Mapping[str, Any]]
+    plan: Mapping[str, Sequence[str]],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    options: Mapping[str, Mapping[str, Any]],
+    recording: Recording | None = None,
 ) -> list[Job]:
     """Every env x axis x level x scenario x controller x seed of the mismatch grid.
 
@@ -209,6 +220,8 @@ def mismatch_jobs(
     seeds : sequence of int
     options : mapping of str to mapping
         Env id -> the options every cell of it shares.
+    recording : Recording, optional
+        The EMG recording of the ``"emg-file"`` scenario.
 
     Returns
     -------
@@ -223,7 +236,17 @@ def mismatch_jobs(
                 for name in scenarios:
                     for controller in controllers:
                         for seed in seeds:
-                            jobs.append(Job(env_id, name, controller, seed, cell, extra={"axis": axis, "level": level}))
+                            jobs.append(
+                                Job(
+                                    env_id,
+                                    name,
+                                    controller,
+                                    seed,
+                                    cell,
+                                    extra={"axis": axis, "level": level},
+                                    recording=recording,
+                                )
+                            )
     return jobs
 
 
@@ -244,7 +267,7 @@ def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], E
     """
     chosen = lookup_scenario(job.scenario)
     # A fresh env and policy per episode: nothing carries over between jobs, so workers need no shared state.
-    env = chosen.make_env(job.env_id, **job.options)
+    env = chosen.make_env(job.env_id, recording=job.recording, **job.options)
     policy = make_policy(job.controller, env)
     metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
     episode = rollout(env, policy, job.seed, metadata=metadata)
