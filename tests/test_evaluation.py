@@ -149,7 +149,71 @@ def test_the_tracking_figure_draws_the_scenario_bounds():
         ax.get_ylabel(): sorted({round(float(line.get_ydata()[0]), 6) for line in ax.get_lines() if line.get_linestyle() == ":"})
         for ax in figure.axes
     }
-    assert lines == {"contraction": [0.003, 0.057], "input": [0.0, 10.0], "pressure": [0.0, 5.0]}
+    assert lines == {"contraction [mm]": [3.0, 57.0], "voltage [V]": [0.0, 10.0], "pressure [bar]": [0.0, 5.0]}
+    # The muscle in millimetres: the drawn contraction is 1000 times the recorded one.
+    top = figure.axes[0]
+    drawn = next(line for line in top.get_lines() if line.get_label() == "lqr").get_ydata()
+    np.testing.assert_allclose(drawn, 1000 * episode.output[:, 0])
+
+
+def inside(inner, outer):
+    return inner.x0 >= outer.x0 - 1 and inner.x1 <= outer.x1 + 1 and inner.y0 >= outer.y0 - 1 and inner.y1 <= outer.y1 + 1
+
+
+def overlaps(a, b):
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+def test_every_figure_has_units_on_its_axes_and_legends_beside_the_data():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from pam_envs import EMGReference
+    from pam_envs.evaluation import plots, sweep
+
+    episodes = []
+    for env_id in ("DCMotor-v0", "PAM-v0"):
+        env = gym.make(env_id, reference="steps", duration=1.0)
+        for name, policy in (("lqr", LQRPolicy.from_env(env)),):
+            episodes.append(rollout(env, policy, seed=0, metadata={"env": env_id, "controller": name, "scenario": "steps"}))
+    rows = [{"env": e.metadata["env"], "scenario": "steps", "controller": "lqr", "x.violation_fraction": 0.0} for e in episodes]
+    core = gym.make("PAM-v0").unwrapped
+    chain = EMGReference().chain(core.reference_spec(), np.random.default_rng(0))
+    figures = {
+        "traces": plots.plot_traces(episodes[1:], "PAM"),
+        "violations": plots.plot_violations(rows),
+        "predict": plots.plot_predict_times(episodes),
+        "emg": plots.plot_emg_chain(chain, units="m"),
+    }
+    for name, figure in figures.items():
+        canvas = FigureCanvasAgg(figure)
+        canvas.draw()
+        renderer = canvas.get_renderer()
+        for ax in figure.axes:
+            if not ax.has_data():
+                continue
+            assert ax.get_ylabel() and ("[" in ax.get_ylabel()), (name, ax.get_ylabel())
+            legend = ax.get_legend()
+            if legend is not None:
+                assert not overlaps(legend.get_window_extent(renderer), ax.get_window_extent(renderer)), name
+                assert inside(legend.get_window_extent(renderer), figure.bbox), f"{name}: the legend is cut off"
+        bottom = [ax for ax in figure.axes if ax.has_data()][-1]
+        assert "[" in bottom.get_xlabel() or name == "violations" or name == "predict", (name, bottom.get_xlabel())
+    assert figures["emg"].axes[-1].get_ylabel() == "reference [mm]"
+    # All zero: the violations panel starts at zero instead of -0.04 %.
+    assert figures["violations"].axes[0].get_ylim()[0] == 0.0
+    # Heat maps: one colour scale per row, shared by the controllers.
+    cells = [
+        {"controller": c, "axis": a, "level": level, "nrmse_pct": n * (1 + i), "violation_fraction": 0.01 * i}
+        for i, c in enumerate(["lqr", "mpc"])
+        for a in sweep.MISMATCH_AXES["PAM-v0"]
+        for n, level in enumerate(sweep.MISMATCH_LEVELS)
+    ]
+    maps = plots.plot_heat_maps(cells, ["lqr", "mpc"], sweep.MISMATCH_AXES["PAM-v0"], sweep.MISMATCH_LEVELS, "sweep")
+    images = [ax.get_images()[0] for ax in maps.axes if ax.get_images()]
+    assert len(images) == 4
+    assert images[0].get_clim() == images[1].get_clim() == (0.0, 8.0)
+    assert images[2].get_clim() == images[3].get_clim() == (0.0, 1.0)
+    assert all("perturbation [%]" == ax.get_xlabel() for ax in maps.axes if ax.get_images())
 
 
 def alive(pid):

@@ -72,6 +72,8 @@ class Episode:
     violation_tolerance : dict of str to float
         Each constraint's counting tolerance (:func:`violation_tolerances`, in the constraint's units);
         a constraint missing here is counted against ``VIOLATION_TOLERANCE`` times its scale.
+    units : dict of str to str
+        The unit of every state, input and output by name (for axis labels).
     """
 
     dt: float
@@ -96,6 +98,7 @@ class Episode:
     limits: Limits | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     violation_tolerance: dict[str, float] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
 
 
 def _violation_scale(limits: Limits) -> dict[str, float]:
@@ -229,6 +232,11 @@ def rollout(
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
         violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
         violation_tolerance=violation_tolerances(core.limits, core.dt),  # type: ignore[attr-defined]
+        units={
+            **dict(zip(plant.state_names, plant.state_units)),
+            **dict(zip(plant.input_names, plant.input_units)),
+            **dict(zip(plant.output_names, plant.output_units)),
+        },
         fallbacks=fallbacks,
         interventions=np.array([f[0] for f in filtered], dtype=bool) if filtered else None,
         action_change=np.array([f[1] for f in filtered]) if filtered else None,

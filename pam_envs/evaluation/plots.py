@@ -61,10 +61,38 @@ def save_figure(figure: Figure, path: Path, dpi: int = 80) -> None:
         raise
 
 
-def _bounds(ax: Axes, low: float, high: float) -> None:
+DISPLAY_UNITS = {"m": (1e3, "mm"), "m/s": (1e3, "mm/s")}
+"""Units drawn in another unit: the muscle's contraction (a few centimetres) in millimetres."""
+
+
+def display(unit: str) -> tuple[float, str]:
+    """The factor and unit a quantity in ``unit`` is drawn in (:data:`DISPLAY_UNITS`; others as they are).
+
+    Parameters
+    ----------
+    unit : str
+
+    Returns
+    -------
+    factor : float
+    unit : str
+    """
+    return DISPLAY_UNITS.get(unit, (1.0, unit))
+
+
+def _label(name: str, unit: str) -> str:
+    return f"{name} [{display(unit)[1]}]" if unit else name
+
+
+def _bounds(ax: Axes, low: float, high: float, factor: float = 1.0) -> None:
     for value in (low, high):
         if np.isfinite(value):
-            ax.axhline(value, color="tab:red", linestyle=":", linewidth=1)
+            ax.axhline(factor * value, color="tab:red", linestyle=":", linewidth=1)
+
+
+def _legend_outside(ax: Axes, **options: Any) -> None:
+    """A legend right of the axes: it never covers data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small", **options)
 
 
 def draw_episode(
@@ -113,28 +141,31 @@ def draw_episode(
     reference = np.asarray(history.get("reference", [np.full(plant.n_outputs, np.nan)]))
     for j, name in enumerate(plant.output_names):
         ax = axes[0]
-        ax.plot(time, reference[:, j], color="black", linestyle="--", linewidth=1, label=f"reference {name}")
-        ax.plot(time, output[:, j], linewidth=1.5, label=name)
+        factor = display(plant.output_units[j])[0]
+        ax.plot(time, factor * reference[:, j], color="black", linestyle="--", linewidth=1, label=f"reference {name}")
+        ax.plot(time, factor * output[:, j], linewidth=1.5, label=name)
         if name in plant.state_names:
             i = plant.state_names.index(name)
-            _bounds(ax, limits.state_lower[i], limits.state_upper[i])
-        ax.set_ylabel(f"{name} [{plant.output_units[j]}]")
-    axes[0].legend(loc="best", fontsize="small")
+            _bounds(ax, limits.state_lower[i], limits.state_upper[i], factor)
+        ax.set_ylabel(_label(name, plant.output_units[j]))
+    _legend_outside(axes[0])
     inputs = np.asarray(history.get("input") or np.zeros((0, plant.n_inputs)))
     ax = axes[1]
     for j, name in enumerate(plant.input_names):
-        ax.step(time[1 : 1 + len(inputs)], inputs[:, j], where="pre", linewidth=1.2, label=name)
-        _bounds(ax, limits.input_lower[j], limits.input_upper[j])
-        ax.set_ylabel(f"{name} [{plant.input_units[j]}]")
+        factor = display(plant.input_units[j])[0]
+        ax.step(time[1 : 1 + len(inputs)], factor * inputs[:, j], where="pre", linewidth=1.2, label=name)
+        _bounds(ax, limits.input_lower[j], limits.input_upper[j], factor)
+        ax.set_ylabel(_label(name, plant.input_units[j]))
     states = np.asarray(history.get("state", [plant.x_op]))
     for ax, i in zip(axes[2:], bounded):
-        ax.plot(time, states[:, i], linewidth=1.2)
-        _bounds(ax, limits.state_lower[i], limits.state_upper[i])
-        ax.set_ylabel(f"{plant.state_names[i]} [{plant.state_units[i]}]")
+        factor = display(plant.state_units[i])[0]
+        ax.plot(time, factor * states[:, i], linewidth=1.2)
+        _bounds(ax, limits.state_lower[i], limits.state_upper[i], factor)
+        ax.set_ylabel(_label(plant.state_names[i], plant.state_units[i]))
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(0.0, duration)
     figure.suptitle(title)
-    figure.tight_layout()
+    figure.set_layout_engine("constrained")
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
@@ -159,6 +190,7 @@ def plot_traces(episodes: Sequence[Episode], title: str, label: Callable[[str], 
     """
     first = episodes[0]
     limits = first.limits
+    units = first.units
     bounded: list[int] = []
     if limits is not None:
         bounded = [
@@ -166,30 +198,33 @@ def plot_traces(episodes: Sequence[Episode], title: str, label: Callable[[str], 
             for i, name in enumerate(limits.state_names)
             if (np.isfinite(limits.state_lower[i]) or np.isfinite(limits.state_upper[i])) and name not in first.output_names
         ]
-    figure = Figure(figsize=(9, 3 + 1.8 * (1 + len(bounded))))
+    figure = Figure(figsize=(10.5, 3 + 1.8 * (1 + len(bounded))), layout="constrained")
     axes = np.atleast_1d(figure.subplots(2 + len(bounded), 1, sharex=True))
     top, bottom = axes[0], axes[1]
-    top.plot(first.time, first.reference[:, 0], "k--", linewidth=1, label="reference")
+    output_name = first.output_names[0]
+    input_name = limits.input_names[0] if limits is not None else "input"
+    y_factor, u_factor = display(units.get(output_name, ""))[0], display(units.get(input_name, ""))[0]
+    top.plot(first.time, y_factor * first.reference[:, 0], "k--", linewidth=1, label="reference")
     for episode in episodes:
         name = label(episode.metadata["controller"])
-        top.plot(episode.time, episode.output[:, 0], linewidth=1.2, label=name)
-        bottom.step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=name)
+        top.plot(episode.time, y_factor * episode.output[:, 0], linewidth=1.2, label=name)
+        bottom.step(episode.time, u_factor * episode.input[:, 0], where="pre", linewidth=1, label=name)
         for ax, i in zip(axes[2:], bounded):
-            ax.plot(episode.time, episode.state[:, i], linewidth=1)
+            ax.plot(episode.time, display(units.get(limits.state_names[i], ""))[0] * episode.state[:, i], linewidth=1)  # type: ignore[union-attr]
     if limits is not None:
-        if first.output_names[0] in limits.state_names:
-            i = limits.state_names.index(first.output_names[0])
-            _bounds(top, limits.state_lower[i], limits.state_upper[i])
-        _bounds(bottom, limits.input_lower[0], limits.input_upper[0])
+        if output_name in limits.state_names:
+            i = limits.state_names.index(output_name)
+            _bounds(top, limits.state_lower[i], limits.state_upper[i], y_factor)
+        _bounds(bottom, limits.input_lower[0], limits.input_upper[0], u_factor)
         for ax, i in zip(axes[2:], bounded):
-            _bounds(ax, limits.state_lower[i], limits.state_upper[i])
-            ax.set_ylabel(limits.state_names[i])
-    top.set_ylabel(first.output_names[0])
-    bottom.set_ylabel("input")
+            name = limits.state_names[i]
+            _bounds(ax, limits.state_lower[i], limits.state_upper[i], display(units.get(name, ""))[0])
+            ax.set_ylabel(_label(name, units.get(name, "")))
+    top.set_ylabel(_label(output_name, units.get(output_name, "")))
+    bottom.set_ylabel(_label(input_name, units.get(input_name, "")))
     axes[-1].set_xlabel("time [s]")
-    top.legend(fontsize="small")
+    _legend_outside(top)
     figure.suptitle(title)
-    figure.tight_layout()
     return figure
 
 
@@ -208,13 +243,14 @@ def plot_violations(rows: Sequence[Mapping[str, Any]], label: Callable[[str], st
     Figure
     """
     envs = sorted({r["env"] for r in rows})
-    figure = Figure(figsize=(10, 3.5 * len(envs)))
+    figure = Figure(figsize=(11.5, 3.5 * len(envs)), layout="constrained")
     axes = np.atleast_1d(figure.subplots(len(envs), 1))
     known = [*DEFAULT_SCENARIOS, *sorted({r["scenario"] for r in rows} - set(DEFAULT_SCENARIOS))]
     for ax, env_id in zip(axes, envs):
         scenarios = [s for s in known if any(r["env"] == env_id and r["scenario"] == s for r in rows)]
         controllers = list(dict.fromkeys(r["controller"] for r in rows if r["env"] == env_id))
         width = 0.8 / max(1, len(controllers))
+        tallest = 0.0
         for c, controller in enumerate(controllers):
             heights = []
             for scenario in scenarios:
@@ -222,11 +258,14 @@ def plot_violations(rows: Sequence[Mapping[str, Any]], label: Callable[[str], st
                 fractions = [worst_violation(m) for m in members]
                 heights.append(100 * float(np.mean(fractions)) if fractions else 0.0)
             ax.bar(np.arange(len(scenarios)) + c * width, heights, width, label=label(controller))
+            tallest = max(tallest, *heights) if heights else tallest
         ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios)
+        ax.set_xlabel("scenario")
         ax.set_ylabel("steps violating a constraint [%]")
+        # From zero up: an all-zero panel is not drawn from -0.04 to +0.04 %.
+        ax.set_ylim(0.0, 1.15 * tallest if tallest > 0 else 1.0)
         ax.set_title(env_id)
-        ax.legend(fontsize="small")
-    figure.tight_layout()
+        _legend_outside(ax)
     return figure
 
 
@@ -245,7 +284,7 @@ def plot_predict_times(episodes: Sequence[Episode], label: Callable[[str], str] 
     Figure
     """
     envs = sorted({e.metadata["env"] for e in episodes})
-    figure = Figure(figsize=(9, 3.5 * len(envs)))
+    figure = Figure(figsize=(10.5, 3.5 * len(envs)), layout="constrained")
     axes = np.atleast_1d(figure.subplots(len(envs), 1))
     for ax, env_id in zip(axes, envs):
         mine = [e for e in episodes if e.metadata["env"] == env_id]
@@ -255,14 +294,14 @@ def plot_predict_times(episodes: Sequence[Episode], label: Callable[[str], str] 
         ax.set_xticks(range(1, len(controllers) + 1), [label(c) for c in controllers])
         ax.axhline(mine[0].dt * 1e6, color="tab:red", linestyle=":", label=f"dt = {mine[0].dt * 1e3:g} ms")
         ax.set_yscale("log")
+        ax.set_xlabel("controller")
         ax.set_ylabel("predict time [us]")
         ax.set_title(env_id)
-        ax.legend(fontsize="small")
-    figure.tight_layout()
+        _legend_outside(ax)
     return figure
 
 
-def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processing chain") -> Figure:
+def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processing chain", emg_units: str = "mV") -> Figure:
     """Every stage of one episode's EMG reference: raw EMG, band-passed, envelope (and the true activation), reference.
 
     Parameters
@@ -270,16 +309,19 @@ def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processin
     chain : EMGChain
         From :meth:`pam_envs.EMGReference.chain`.
     units : str
-        Unit of the reference axis.
+        Unit of the reference (drawn in :func:`display`'s unit: metres as millimetres).
     title : str
+    emg_units : str
+        Unit of the EMG samples (simulated EMG and NinaPro's are in mV).
 
     Returns
     -------
     Figure
     """
-    figure = Figure(figsize=(9, 8))
+    figure = Figure(figsize=(10.5, 8), layout="constrained")
     axes = figure.subplots(4, 1, sharex=True)
     t = np.arange(chain.raw.shape[0]) / chain.rate
+    factor, shown = display(units)
     for j in range(chain.raw.shape[1]):
         color = f"C{j}"
         axes[0].plot(t, chain.raw[:, j], linewidth=0.4, color=color, alpha=0.7)
@@ -294,15 +336,14 @@ def plot_emg_chain(chain: EMGChain, units: str = "", title: str = "EMG processin
                 color=color,
                 label=f"true activation, channel {j}",
             )
-    axes[0].set_ylabel("raw EMG")
-    axes[1].set_ylabel("band-passed")
-    axes[2].set_ylabel("activation")
-    axes[2].legend(fontsize="x-small", loc="upper right")
-    axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, chain.reference[:, 0], color="black")
-    axes[3].set_ylabel(f"reference [{units}]" if units else "reference")
+    axes[0].set_ylabel(f"raw EMG [{emg_units}]")
+    axes[1].set_ylabel(f"band-passed [{emg_units}]")
+    axes[2].set_ylabel("activation [0-1]")
+    _legend_outside(axes[2])
+    axes[3].plot(np.arange(chain.reference.shape[0]) * chain.dt, factor * chain.reference[:, 0], color="black")
+    axes[3].set_ylabel(f"reference [{shown}]" if units else "reference")
     axes[3].set_xlabel("time [s]")
     figure.suptitle(title)
-    figure.tight_layout()
     return figure
 
 
@@ -335,32 +376,34 @@ def plot_heat_maps(
     Figure
     """
     axes_names, levels = list(axes_names), list(levels)
-    figure = Figure(figsize=(3.1 * len(controllers), 6.4))
+    figure = Figure(figsize=(3.1 * len(controllers) + 1.2, 6.4), layout="constrained")
     grid = np.atleast_2d(figure.subplots(2, len(controllers), squeeze=False))
-    for column, controller in enumerate(controllers):
-        for row, (key, name, scale) in enumerate((("nrmse_pct", "NRMSE %", 1.0), ("violation_fraction", "violating %", 100.0))):
+    metrics = (("nrmse_pct", "NRMSE [%]", 1.0, "viridis"), ("violation_fraction", "steps violating a bound [%]", 100.0, "magma"))
+    for row, (key, name, scale, colours) in enumerate(metrics):
+        maps = []
+        for controller in controllers:
             values = np.full((len(axes_names), len(levels)), np.nan)
             for cell in cells:
                 if cell["controller"] == controller:
                     values[axes_names.index(cell["axis"]), levels.index(cell["level"])] = scale * cell[key]
+            maps.append(values)
+        # One colour scale per row, shared by every controller: equal colours are equal numbers.
+        finite = np.concatenate([m[np.isfinite(m)] for m in maps]) if maps else np.zeros(0)
+        low = 0.0
+        high = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+        for column, (controller, values) in enumerate(zip(controllers, maps)):
             ax = grid[row, column]
-            image = ax.imshow(values, cmap="viridis" if row == 0 else "magma", aspect="auto")
+            image = ax.imshow(values, cmap=colours, aspect="auto", vmin=low, vmax=high)
             for (i, j), value in np.ndenumerate(values):
                 ax.text(
-                    j,
-                    i,
-                    f"{value:.1f}",
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    color="white" if value < np.nanmax(values) * 0.6 else "black",
+                    j, i, f"{value:.1f}", ha="center", va="center", fontsize=7, color="white" if value < 0.6 * high else "black"
                 )
-            ax.set_xticks(range(len(levels)), [f"{100 * v:+.0f}%" for v in levels], fontsize=7)
+            ax.set_xticks(range(len(levels)), [f"{100 * v:+.0f}" for v in levels], fontsize=7)
+            ax.set_xlabel("perturbation [%]", fontsize=8)
             ax.set_yticks(range(len(axes_names)), axes_names if column == 0 else [""] * len(axes_names), fontsize=8)
-            ax.set_title(f"{label(controller)}: {name}", fontsize=9)
-            figure.colorbar(image, ax=ax, fraction=0.046)
+            ax.set_title(label(controller), fontsize=9)
+        figure.colorbar(image, ax=list(grid[row, :]), fraction=0.046, label=name)
     figure.suptitle(title)
-    figure.tight_layout()
     return figure
 
 
@@ -383,7 +426,7 @@ def plot_pair(
     -------
     Figure
     """
-    figure = Figure(figsize=(9, 2.3 * (len(states) + 1)))
+    figure = Figure(figsize=(10.5, 2.3 * (len(states) + 1)), layout="constrained")
     axes = figure.subplots(len(states) + 1, 1, sharex=True)
     for ax, (index, name) in zip(axes, states):
         first = next(iter(episodes.values()))
@@ -395,13 +438,14 @@ def plot_pair(
             for value in (bounds[index], -bounds[index]):
                 ax.axhline(value, color="tab:red", linestyle=":", linewidth=1)
         ax.set_ylabel(name)
-        ax.legend(fontsize="small")
+        _legend_outside(ax)
     for controller, episode in episodes.items():
         axes[-1].step(episode.time, episode.input[:, 0], where="pre", linewidth=1, label=controller)
-    axes[-1].set_ylabel("input")
+    first = next(iter(episodes.values()))
+    name = next((n for n in first.units if first.limits is not None and n in first.limits.input_names), "input")
+    axes[-1].set_ylabel(_label(name, first.units.get(name, "")))
     axes[-1].set_xlabel("time [s]")
     figure.suptitle(title)
-    figure.tight_layout()
     return figure
 
 

@@ -145,7 +145,8 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
 
     if folder is not None:
         dc_states = [(0, "current [A]"), (1, "speed [rad/s]")]
-        pam_states = [(0, "x1 contraction"), (1, "x2 velocity"), (2, "x3")]
+        # The report's own values (a step to 1 m of a muscle that is not a physical one): drawn in its units, not in mm.
+        pam_states = [(0, "x1 contraction [m]"), (1, "x2 velocity [m/s]"), (2, "x3 pressure [bar]")]
         figures = [
             (s1, dc_states, "fig3_1_3_2_S1_lqr_vs_mpc.png", "S1 (figures 3.1/3.2): from 50 rad/s to rest, constraints off", None),
             (
