@@ -263,6 +263,7 @@ def run_sweep(
         meta = results.run_metadata(dataclasses.asdict(args), ROOT)
         if "emg-file" in args.scenarios:
             meta["recording"] = recording_summary(args)
+        results.write_atomic(folder / "columns.md", columns_document(rows))
         if mismatch:
             cells = sweep.sweep_cells(rows)
             results.write_atomic(folder / "sweep.csv", results.csv_text(rows))
@@ -289,6 +290,21 @@ def run_sweep(
         }
         plots.sweep_figures(rows, traces, chains, folder, label=display_name)
     return rows
+
+
+def columns_document(rows: Sequence[dict[str, Any]]) -> str:
+    """``columns.md``: what every column of the run's CSV means, in each env's units."""
+    parts = ["# Columns of episodes.csv / sweep.csv\n"]
+    for env_id in dict.fromkeys(r["env"] for r in rows):
+        plant = cast(TrackingEnv, gym.make(env_id).unwrapped).plant
+        units = {
+            **dict(zip(plant.state_names, plant.state_units)),
+            **dict(zip(plant.input_names, plant.input_units)),
+            **dict(zip(plant.output_names, plant.output_units)),
+        }
+        columns = list(dict.fromkeys(k for r in rows if r["env"] == env_id for k in r))
+        parts.append(f"\n## {env_id}\n\n" + results.columns_text(columns, units, plant.output_names[0], plant.input_names[0]))
+    return "".join(parts)
 
 
 def _episode_env(args: EvaluateArgs, env_id: str, name: str, seed: int) -> tuple[TrackingEnv, ReferenceSpec]:

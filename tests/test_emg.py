@@ -188,7 +188,12 @@ def test_report_source_is_three_sinc_bursts_in_range():
 def test_chain_figure_has_the_four_stages():
     _, spec = spec_of("DCMotor-v0")
     figure = plot_emg_chain(EMGReference().chain(spec, np.random.default_rng(0)), units="rad/s")
-    assert [ax.get_ylabel() for ax in figure.axes] == ["raw EMG [mV]", "band-passed [mV]", "activation [0-1]", "reference [rad/s]"]
+    assert [ax.get_ylabel() for ax in figure.axes] == [
+        "raw EMG [mV]",
+        "band-passed [mV]",
+        "activation [0-1]",
+        "reference [rad/s]",
+    ]
 
 
 @pytest.mark.parametrize(

@@ -527,3 +527,30 @@ def test_bad_recording_options_exit_2_before_anything_runs(tmp_path, capsys, rec
     assert evaluate.main([*base, *change]) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not any(tmp_path.iterdir())
+
+
+def test_every_csv_column_is_documented_with_its_unit(tmp_path):
+    from controllers.registry import make_policy
+    from pam_envs.evaluation import score, step_of
+    from pam_envs.evaluation.results import COLUMNS, columns_text
+
+    # Every metric score() can write: step and hold metrics, a safety filter's, a rate bound's, several outputs' suffixes.
+    env = gym.make("DCMotor-v0", reference="steps", limits={"voltage_rate": 5e4}, duration=0.5)
+    episode = evaluate.sweep.rollout(env, make_policy("filtered:pid", env), seed=0)
+    metrics = score(episode, step=step_of(episode), holds=True)
+    columns = ["env", "scenario", "controller", "seed", "preview", "axis", "level", *metrics]
+    units = episode.units
+    text = columns_text(columns, units, "speed", "voltage")
+    assert "| `voltage_rate.peak` | largest excess over the bound (0 if never exceeded; not the largest value) | V/s |" in text
+    assert "| `rmse` | root-mean-square tracking error | rad/s |" in text
+    assert "| `current.integral` | integral of the excess over the bound | A s |" in text
+    assert "| `intervention_rate` |" in text and len(text.splitlines()) == len(columns) + 2
+    with pytest.raises(KeyError):
+        columns_text(["undocumented"], units, "speed", "voltage")
+    # A run writes columns.md for its CSV, in its envs' units (the muscle's metres).
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "cols"]) == 0
+    header = (tmp_path / "cols" / "episodes.csv").read_text().splitlines()[0].split(",")
+    document = (tmp_path / "cols" / "columns.md").read_text()
+    assert all(f"| `{c}` |" in document for c in header) and "| `contraction.peak` | largest excess" in document
+    assert "| `rmse` | root-mean-square tracking error | m |" in document
+    assert set(COLUMNS) >= {"rmse", ".peak"}

@@ -25,8 +25,10 @@ from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
 __all__ = [
     "CLAIM",
+    "COLUMNS",
     "KEY_COLUMNS",
     "PartialLog",
+    "columns_text",
     "csv_text",
     "format_constraint_table",
     "format_mismatch_table",
@@ -43,6 +45,76 @@ __all__ = [
 
 KEY_COLUMNS = ("env", "scenario", "controller", "seed")
 """The columns that name an episode; every other column of ``episodes.csv`` is a metric or a setting."""
+
+COLUMNS: dict[str, tuple[str, str]] = {
+    "env": ("env id", ""),
+    "scenario": ("scenario name", ""),
+    "controller": ("controller spec", ""),
+    "seed": ("episode seed (the same episode for every controller)", ""),
+    "preview": ("reference preview P", "samples"),
+    "axis": ("mismatch sweep: the perturbed parameter, or load", ""),
+    "level": ("mismatch sweep: relative perturbation (load: fraction of the disturbance range)", "1"),
+    "rmse": ("root-mean-square tracking error", "{output}"),
+    "nrmse_pct": ("RMSE over the reference range", "%"),
+    "iae": ("integral of the absolute tracking error", "{output} s"),
+    "max_abs_error": ("largest absolute tracking error", "{output}"),
+    "rise_time": ("step: 10-90 % rise time (NaN if never reached)", "s"),
+    "overshoot_pct": ("step: overshoot over the step size", "%"),
+    "settling_time": ("step: time to stay within 2 % of the step", "s"),
+    "steady_state_error": ("step: mean error over the last 10 % after the step", "{output}"),
+    "holds": ("steps scenario: held levels scored", "count"),
+    "hold_error_pct": ("steps scenario: largest end-of-hold error over the reference range", "%"),
+    "hold_error": ("steps scenario: largest end-of-hold error", "{output}"),
+    "input_effort": ("mean |input - operating input|", "{input}"),
+    "mean_abs_input_rate": ("mean |du/dt|", "{input}/s"),
+    ".violating_steps": ("steps whose excess over the bound is beyond the solvers' accuracy (violation_tolerances)", "count"),
+    ".violation_fraction": ("violating steps over all steps", "1"),
+    ".peak": ("largest excess over the bound (0 if never exceeded; not the largest value)", "{constraint}"),
+    ".integral": ("integral of the excess over the bound", "{constraint} s"),
+    ".first_violation_time": ("time of the first violating step (NaN if none)", "s"),
+    "predict_mean": ("mean wall time of predict", "s"),
+    "predict_p99": ("99th percentile of predict's wall time", "s"),
+    "predict_max": ("longest predict", "s"),
+    "predict_over_dt_fraction": ("fraction of steps whose predict took longer than the sample time", "1"),
+    "fallback_fraction": ("fraction of steps a fallback answered (a failed or skipped solve)", "1"),
+    "intervention_rate": ("safety filter: fraction of steps it changed the action", "1"),
+    "mean_action_change": ("safety filter: mean |change| of the action", "normalized action"),
+    "return": ("sum of the env's rewards", "1"),
+}
+"""Every column of ``episodes.csv`` (and ``sweep.csv``): its meaning and unit; ``.x`` entries are per constraint
+(``<constraint>.x``), ``{output}``, ``{input}`` and ``{constraint}`` stand for the env's units (:func:`columns_text`)."""
+
+
+def columns_text(columns: Sequence[str], units: Mapping[str, str], output: str, input_name: str) -> str:
+    """``columns.md``: a Markdown table of a run's CSV columns with meaning and unit in this env's units.
+
+    Parameters
+    ----------
+    columns : sequence of str
+        The CSV's columns.
+    units : mapping of str to str
+        Unit of every state, input and output by name (``Episode.units``); a rate constraint ``<input>_rate`` gets ``<unit>/s``.
+    output, input_name : str
+        The env's tracked output and its input.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    KeyError
+        For a column :data:`COLUMNS` does not document.
+    """
+    lines = ["| column | meaning | unit |", "|---|---|---|"]
+    for column in columns:
+        base, _, metric = column.rpartition(".")
+        meaning, unit = COLUMNS[f".{metric}"] if base else COLUMNS[column.split("[")[0]]
+        constraint = units.get(base, f"{units.get(base.removesuffix('_rate'), '')}/s" if base.endswith("_rate") else "")
+        unit = unit.format(output=units.get(output, ""), input=units.get(input_name, ""), constraint=constraint)
+        lines.append(f"| `{column}` | {meaning} | {unit} |")
+    return "\n".join(lines) + "\n"
+
 
 _PACKAGES = ("pam-envs", "numpy", "scipy", "gymnasium", "osqp", "daqp", "stable-baselines3", "torch", "matplotlib")
 
