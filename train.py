@@ -1,7 +1,7 @@
 """Train a Stable-Baselines3 agent (PPO, SAC, TD3) on a pam_envs env.
 
     python train.py --env PAM-v0 --algo sac
-    python train.py --env DCMotor-v0 --algo sac --timesteps 200000 --n-envs 4 --output agents/DCMotor-v0/sac
+    python train.py --env DCMotor-v0 --algo sac --timesteps 200000 --n-envs 4 --output agents/DCMotor-v0/sac --overwrite
     python train.py --resume runs/PAM-v0-sac-0/checkpoints/model_50000_steps.zip
     python train.py --env DCMotor-v0 --algo sac --safety-filter   # the safety filter in the loop
 
