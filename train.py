@@ -149,6 +149,7 @@ def check(args: TrainArgs) -> None:
         ("preview", args.preview, 1),
         ("eval-freq", args.eval_freq, 0),
         ("checkpoint-freq", args.checkpoint_freq, 0),
+        ("seed", args.seed, 0),  # Gymnasium's seeds are >= 0
     ]:
         if value < least:
             raise ValueError(f"--{name} must be at least {least}, got {value}")

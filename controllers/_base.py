@@ -307,14 +307,19 @@ class LinearPolicy(ABC):
         Raises
         ------
         ValueError
-            For an observation of the wrong size or with NaN or inf, or an
+            For an observation of the wrong size, an empty batch, one with NaN or inf, or an
             ``episode_start`` whose length differs from the batch.
         TypeError
-            For a dict observation (pam_envs observations are a Box).
+            For a dict observation (pam_envs observations are a Box), or one that is not numbers.
         """
         if isinstance(observation, dict):
             raise TypeError(f"{type(self).__name__} takes a pam_envs Box observation, got a dict with keys {sorted(observation)}")
-        obs = np.asarray(observation, dtype=np.float64)
+        try:
+            obs = np.asarray(observation, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"observation must be an array of {self.observation_size} numbers (or n_envs rows of them), got {observation!r}"
+            ) from None
         if obs.ndim == 1 and obs.shape[0] == self.observation_size:
             # One env, the evaluator's and a deployed controller's case: the least work that still checks.
             if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():  # a dot product overflows only past 1e154
@@ -340,6 +345,8 @@ class LinearPolicy(ABC):
         if not np.isfinite(batch).all():
             raise ValueError(f"observation must be finite, got {obs.tolist()}")
         n = batch.shape[0]
+        if n == 0:
+            raise ValueError(f"observation batch is empty (shape {obs.shape}); pass at least one observation")
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.size not in (1, n):

@@ -36,8 +36,13 @@ def weight_matrix(value: ArrayLike, name: str, size: int, *, positive_definite: 
     ValueError
         On a wrong shape, a non-finite or asymmetric matrix, or one that is not
         positive semidefinite (or definite, when asked); the message names ``name``.
+    TypeError
+        For a value that is not numbers.
     """
-    array = np.asarray(value, dtype=np.float64)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"`{name}` must be a number, a diagonal or a matrix of numbers, got {value!r}") from None
     if array.ndim == 0:
         array = np.full(size, float(array))
     if array.ndim == 1:

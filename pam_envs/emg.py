@@ -24,6 +24,7 @@ import scipy.io
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
+from pam_envs._checks import array, number
 from pam_envs.recordings import SAMPLE_RECORDING, EMGRecording, load_recording
 from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
 
@@ -77,7 +78,18 @@ class EMGProcessing:
     mvc: float | Sequence[float] | None = None
 
     def __post_init__(self) -> None:
-        low, high = self.band
+        band = array("EMGProcessing.band", self.band)
+        if band.shape != (2,):
+            raise ValueError(f"EMGProcessing.band must be two edges (low, high) [Hz], got {self.band!r}")
+        low, high = band
+        number("EMGProcessing.band_order", self.band_order, low=1, integer=True)
+        number("EMGProcessing.notch_quality", self.notch_quality, low=0.0, low_open=True)
+        for name in ("notch", "envelope_cutoff"):
+            if getattr(self, name) is not None:
+                number(f"EMGProcessing.{name}", getattr(self, name), unit="Hz")
+        number("EMGProcessing.delay", self.delay, unit="s")
+        if self.mvc is not None and not np.all(array("EMGProcessing.mvc", self.mvc) > 0):
+            raise ValueError(f"EMGProcessing.mvc must be positive envelope levels (signal units) or None, got {self.mvc!r}")
         if not 0 < low < high:
             raise ValueError(f"EMGProcessing.band must satisfy 0 < low < high [Hz], got {self.band}")
         if self.notch is not None and not self.notch > 0:
@@ -350,8 +362,10 @@ class EMGReference(ReferenceGenerator):
     def __post_init__(self) -> None:
         if isinstance(self.source, str) and self.source not in ("simulated", "report"):
             raise ValueError(f"EMGReference source must be 'simulated', 'report' or an EMGRecording, got {self.source!r}")
-        if not self.warmup >= 0:
+        if not number("EMGReference `warmup`", self.warmup, unit="s") >= 0:
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
+        if not isinstance(self.causal, (bool, np.bool_)):
+            raise TypeError(f"EMGReference `causal` must be True or False, got {self.causal!r}")
         if isinstance(self.source, EMGRecording) and self.source.emg.shape[1] > 2:
             raise ValueError(
                 f"EMG recording {self.source.source} has {self.source.emg.shape[1]} channels; the reference uses one "
@@ -448,7 +462,7 @@ class EMGReference(ReferenceGenerator):
         stages = process(raw, rate, processing, causal=self.causal, enveloped=enveloped)
         envelope = stages["envelope"]
         if processing.mvc is not None:
-            mvc = np.broadcast_to(np.asarray(processing.mvc, dtype=np.float64), (envelope.shape[1],))
+            mvc = array("EMGProcessing.mvc", processing.mvc, shape=(envelope.shape[1],))
         elif isinstance(self.source, EMGRecording):
             mvc = np.percentile(
                 process(self.source.emg[:, : envelope.shape[1]], rate, processing, causal=self.causal, enveloped=enveloped)[

@@ -287,12 +287,18 @@ def _interval(value: float | tuple[float, float] | None, name: str) -> tuple[flo
     """Turn a bound spec (symmetric magnitude, ``(low, high)`` or None) into an interval."""
     if value is None:
         return (-np.inf, np.inf)
-    if np.ndim(value) == 0:
-        magnitude = float(value)  # type: ignore[arg-type]
+    try:
+        bounds = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        bounds = np.zeros(3)  # refused below
+    if bounds.shape not in ((), (2,)) or isinstance(value, (bool, str)):
+        raise TypeError(f"bound `{name}` must be a magnitude v (for [-v, v]), a pair (low, high) or None, got {value!r}")
+    if bounds.ndim == 0:
+        magnitude = float(bounds)
         if not magnitude > 0:
             raise ValueError(f"bound `{name}` given as a magnitude must be positive, got {value}")
         return (-magnitude, magnitude)
-    low, high = (float(v) for v in value)  # type: ignore[union-attr]
+    low, high = (float(v) for v in bounds)
     if np.isnan(low) or np.isnan(high) or not low < high:
         raise ValueError(f"bound `{name}` must satisfy low < high, got ({low}, {high})")
     return (low, high)
@@ -397,6 +403,8 @@ class Limits:
         ValueError
             For an unknown name (the message lists the valid ones) or an
             invalid bound.
+        TypeError
+            For a bound that is not a number, a pair of numbers or None.
         """
         state_lower, state_upper = self.state_lower.copy(), self.state_upper.copy()
         input_lower, input_upper = self.input_lower.copy(), self.input_upper.copy()
@@ -413,8 +421,8 @@ class Limits:
                 input_lower[i], input_upper[i] = _interval(value, key)
             elif key in rate_names:
                 i = rate_names.index(key)
-                if value is not None and np.ndim(value) != 0:
-                    raise ValueError(f"rate bound `{key}` must be one positive number [unit/s] or None, got {value}")
+                if value is not None and (isinstance(value, (bool, str)) or np.ndim(value) != 0):
+                    raise ValueError(f"rate bound `{key}` must be one positive number [unit/s] or None, got {value!r}")
                 rate[i] = np.inf if value is None else float(value)  # type: ignore[arg-type]
             else:
                 valid = list(self.state_names) + list(self.input_names) + rate_names

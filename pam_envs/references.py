@@ -16,10 +16,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
+
+from pam_envs._checks import array, number
 
 __all__ = [
     "ArrayReference",
@@ -90,10 +93,19 @@ class ReferenceGenerator(ABC):
         """
 
 
-def _levels(value: float | ArrayLike | None, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+def _levels(
+    value: float | ArrayLike | None, spec: ReferenceSpec, rng: np.random.Generator, name: str = "level"
+) -> NDArray[np.float64]:
     if value is None:
         return rng.uniform(spec.low, spec.high)
-    return np.broadcast_to(np.asarray(value, dtype=np.float64), spec.low.shape).copy()
+    return array(name, value, shape=spec.low.shape)
+
+
+def _optional(owner: object, name: str, **checks: Any) -> None:
+    """Check a field that may be None: a number within ``checks``' range (:func:`~pam_envs._checks.number`)."""
+    value = getattr(owner, name)
+    if value is not None:
+        number(f"{type(owner).__name__} `{name}`", value, **checks)
 
 
 def rate_limit(values: ArrayLike, max_step: ArrayLike, start: ArrayLike) -> NDArray[np.float64]:
@@ -147,6 +159,12 @@ class Step(ReferenceGenerator):
     time: float | None = None
     initial: float | ArrayLike | None = None
 
+    def __post_init__(self) -> None:
+        for name in ("level", "initial"):
+            if getattr(self, name) is not None:
+                array(f"Step `{name}`", getattr(self, name))
+        _optional(self, "time", low=0.0, unit="s")
+
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The step.
 
@@ -160,8 +178,8 @@ class Step(ReferenceGenerator):
         -------
         ndarray, shape (spec.n_samples, n)
         """
-        initial = spec.start if self.initial is None else _levels(self.initial, spec, rng)
-        level = _levels(self.level, spec, rng)
+        initial = spec.start if self.initial is None else _levels(self.initial, spec, rng, "Step `initial`")
+        level = _levels(self.level, spec, rng, "Step `level`")
         time = 0.1 * spec.duration if self.time is None else self.time
         # A step at a sample time lands on that sample despite rounding in t = k dt.
         after = spec.times[:, None] >= time - 1e-9 * spec.dt
@@ -204,6 +222,19 @@ class Steps(ReferenceGenerator):
     relative: bool = False
     phase: float = 0.0
     jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.levels is not None:
+            levels = array("Steps `levels`", self.levels)
+            if levels.ndim == 0 or levels.shape[0] == 0:
+                raise ValueError(f"Steps `levels` must be a non-empty sequence of levels, got {self.levels!r}")
+        _optional(self, "interval", low=0.0, low_open=True, unit="s")
+        _optional(self, "start_time", low=0.0, unit="s")
+        number("Steps `n_levels`", self.n_levels, low=1, integer=True)
+        number("Steps `phase`", self.phase)
+        number("Steps `jitter`", self.jitter, low=0.0)
+        if not isinstance(self.relative, (bool, np.bool_)):
+            raise TypeError(f"Steps `relative` must be True or False, got {self.relative!r}")
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The held levels.
@@ -275,6 +306,12 @@ class Sine(ReferenceGenerator):
     offset: float | None = None
     phase: float | None = None
 
+    def __post_init__(self) -> None:
+        _optional(self, "frequency", low=0.0, low_open=True, unit="Hz")
+        _optional(self, "amplitude")
+        _optional(self, "offset")
+        _optional(self, "phase", unit="rad")
+
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The sinusoid.
 
@@ -320,6 +357,11 @@ class RandomReference(ReferenceGenerator):
     bandwidth: float | None = None
     max_rate: float | None = None
     fill: float = 0.9
+
+    def __post_init__(self) -> None:
+        _optional(self, "bandwidth", low=0.0, low_open=True, unit="Hz")
+        _optional(self, "max_rate", low=0.0, low_open=True, unit="unit/s")
+        number("RandomReference `fill`", self.fill, low=0.0, low_open=True, high=1.0)
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """The band-limited random signal.

@@ -7,7 +7,7 @@ one list of names for both.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -32,7 +32,7 @@ shipped 12 s NinaPro-style recording through the same chain.
 """
 
 
-def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGenerator:
+def make_reference(value: str | ReferenceGenerator | ArrayLike, what: str = "reference") -> ReferenceGenerator:
     """Resolve a signal option: a name in :data:`REFERENCES`, a generator, or an array.
 
     Parameters
@@ -40,6 +40,8 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGene
     value : str, ReferenceGenerator or array_like
         A name (its default generator), a generator (returned as is), or
         samples in physical units (an :class:`~pam_envs.references.ArrayReference`).
+    what : str
+        What the value is (``reference``, ``disturbance``), for messages.
 
     Returns
     -------
@@ -50,6 +52,8 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGene
     ------
     ValueError
         For an unknown name; the message lists the valid names.
+    TypeError
+        For a value that is neither a name, a generator nor numbers (a dict, ...).
     """
     if isinstance(value, ReferenceGenerator):
         return value
@@ -57,6 +61,12 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike) -> ReferenceGene
         try:
             factory = REFERENCES[value]
         except KeyError:
-            raise ValueError(f"unknown reference {value!r}; valid names are {sorted(REFERENCES)}") from None
+            raise ValueError(f"unknown {what} {value!r}; valid names are {sorted(REFERENCES)}") from None
         return factory()
-    return ArrayReference(np.asarray(value, dtype=np.float64))
+    if isinstance(value, Mapping):
+        raise TypeError(f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got a dict {value!r}")
+    try:
+        samples = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got {value!r}") from None
+    return ArrayReference(samples)

@@ -20,11 +20,16 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from pam_envs._checks import array as checked_array
+from pam_envs._checks import number
 from pam_envs.plant import Limits, LinearPlant, Tuning
 from pam_envs.references import ReferenceGenerator, ReferenceSpec
 from pam_envs.signals import make_reference
 
 ParamsT = TypeVar("ParamsT")
+
+MAX_EPISODE_STEPS = 10_000_000
+"""The longest episode an env accepts (its reference and disturbance are drawn whole at reset: 80 MB per channel)."""
 
 __all__ = [
     "EpisodeData",
@@ -694,38 +699,47 @@ class TrackingEnv(gym.Env):
         # Overrides go through Limits.replace, so an unknown bound name fails here with the valid names.
         self.limits = params.limits() if limits is None else params.limits().replace(limits)
         self.dt = plant.dt
-        duration = params.duration if duration is None else duration
+        duration = params.duration if duration is None else number("`duration`", duration, unit="s")
         if not (np.isfinite(duration) and duration >= plant.dt):
             raise ValueError(f"`duration` must be at least one sample time ({plant.dt} s), got {duration}")
+        if duration / plant.dt > MAX_EPISODE_STEPS:
+            raise ValueError(
+                f"`duration` {duration} s is {duration / plant.dt:.3g} steps of {plant.dt} s, more than {MAX_EPISODE_STEPS:,} "
+                "(the episode's reference alone would not fit in memory); use a shorter duration"
+            )
         self.duration = float(duration)
         # The env counts its own steps (no TimeLimit wrapper), so a `duration` given to gym.make is the only length.
         self.episode_steps = round(self.duration / plant.dt)
         if isinstance(reference_preview, bool) or not isinstance(reference_preview, (int, np.integer)) or reference_preview < 1:
             raise ValueError(f"`reference_preview` must be an integer >= 1, got {reference_preview!r}")
         self.reference_preview = int(reference_preview)
-        if not 0.0 <= parameter_spread < 1.0:
+        if not 0.0 <= number("`parameter_spread`", parameter_spread) < 1.0:
             raise ValueError(f"`parameter_spread` must be in [0, 1), got {parameter_spread}")
         self.parameter_spread = float(parameter_spread)
         for name, weight in [("rate_weight", rate_weight), ("violation_weight", violation_weight)]:
-            if not (np.isfinite(weight) and weight >= 0):
+            if not number(f"`{name}`", weight) >= 0:
                 raise ValueError(f"`{name}` must be a finite number >= 0, got {weight}")
         self.rate_weight, self.violation_weight = float(rate_weight), float(violation_weight)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"`render_mode` must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
+        if not isinstance(terminate_on_violation, (bool, np.bool_)):
+            raise TypeError(f"`terminate_on_violation` must be True or False, got {terminate_on_violation!r}")
         self.terminate_on_violation = bool(terminate_on_violation)
-        self.reference = make_reference(reference)
+        self.reference = make_reference(reference, what="reference")
         self.reference_range = (
             # One (low, high) per output: the NRMSE denominator and the observation bounds of the preview.
             np.broadcast_to(np.asarray(params.reference_range[0], dtype=np.float64), (plant.n_outputs,)).copy(),
             np.broadcast_to(np.asarray(params.reference_range[1], dtype=np.float64), (plant.n_outputs,)).copy(),
         )
+        if isinstance(disturbance, (bool, np.bool_)):
+            raise TypeError(f"`disturbance` must be a signal name, a generator, a constant or an array, got {disturbance!r}")
         if disturbance is not None and plant.n_disturbances == 0:
             raise ValueError("`disturbance` was given but this plant has no disturbance input")
         if disturbance is None or isinstance(disturbance, (str, ReferenceGenerator)):
-            self.disturbance = None if disturbance is None else make_reference(disturbance)
+            self.disturbance = None if disturbance is None else make_reference(disturbance, what="disturbance")
         else:  # a constant or an array
-            self.disturbance = make_reference(np.atleast_1d(np.asarray(disturbance, dtype=np.float64)))
+            self.disturbance = make_reference(np.atleast_1d(checked_array("`disturbance`", disturbance)), what="disturbance")
         self._noise_std = self._noise(measurement_noise)
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
@@ -801,7 +815,7 @@ class TrackingEnv(gym.Env):
         for name, value in measurement_noise.items():
             if name not in self.plant.state_names:
                 raise ValueError(f"unknown state {name!r} in `measurement_noise`; valid names are {list(self.plant.state_names)}")
-            if not (np.isfinite(value) and value >= 0):
+            if not number(f"`measurement_noise[{name!r}]`", value) >= 0:
                 raise ValueError(f"`measurement_noise[{name!r}]` must be a standard deviation >= 0, got {value}")
             std[self.plant.state_names.index(name)] = value
         return std
@@ -873,8 +887,12 @@ class TrackingEnv(gym.Env):
         ------
         ValueError
             For an unknown option, or an ``x0`` of the wrong shape, not finite or outside the bounds.
+        TypeError
+            For ``options`` that are not a dict, or an ``x0`` that is not numbers.
         """
         super().reset(seed=seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"reset `options` must be a dict such as {{'x0': [...]}}, got {type(options).__name__} {options!r}")
         options = {} if options is None else dict(options)
         unknown = set(options) - {"x0", "reference"}
         if unknown:
@@ -913,7 +931,10 @@ class TrackingEnv(gym.Env):
         if x0 is None:
             x0 = plant.x_op
         else:
-            x0 = np.asarray(x0, dtype=np.float64)
+            try:
+                x0 = np.asarray(x0, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(f"option `x0` must be an array of {plant.n_states} numbers, got {x0!r}") from None
             if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
                 raise ValueError(
                     f"option `x0` must be a finite array of shape ({plant.n_states},) ({', '.join(plant.state_names)}), got {x0.tolist()}"
@@ -931,7 +952,7 @@ class TrackingEnv(gym.Env):
         y0 = self._simulator.output(self._x, self._u_prev)
         # The reference starts where the output is, so a rate-limited reference begins without a jump.
         spec = self.reference_spec(y0)
-        generator = make_reference(options["reference"]) if "reference" in options else self.reference
+        generator = make_reference(options["reference"], what="option `reference`") if "reference" in options else self.reference
         self._reference = self._draw(generator, spec, np.random.default_rng(reference_seed), "reference", check_range=True)
         self._reference_flat = self._reference.ravel().tolist()
         nw = plant.n_disturbances

@@ -126,7 +126,7 @@ def test_workers_give_the_same_rows(tmp_path):
             ["--envs", "PAM-v0", "--duration", "0.001"],
             r"PAM-v0, scenario step: `duration` must be at least one sample time \(0.01 s\), got 0.001",
         ),
-        (["--disturbance", "bogus"], r"DCMotor-v0, scenario step: unknown reference 'bogus'; valid names are"),
+        (["--disturbance", "bogus"], r"DCMotor-v0, scenario step: unknown disturbance 'bogus'; valid names are"),
     ],
 )
 def test_bad_requests_exit_with_code_2_and_write_nothing(tmp_path, capsys, arguments, message):

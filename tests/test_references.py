@@ -79,13 +79,19 @@ def test_rate_limit_moves_at_most_max_step():
         (lambda: ArrayReference(np.zeros((0,))), r"shape \(n,\) or \(n, channels\) with n >= 1, got \(0,\)"),
         (lambda: ArrayReference([0.01], dt=-1.0), r"`dt` of a reference array must be positive \[s\], got -1.0"),
         (lambda: ArrayReference(np.zeros((3, 2))).generate(spec(), None), r"must have 1 channel\(s\), got 2"),
-        (lambda: Steps(levels=[0.01], interval=-1.0).generate(spec(), None), r"`interval` must be positive \[s\], got -1.0"),
-        (lambda: Steps(n_levels=0).generate(spec(), np.random.default_rng(0)), r"`n_levels` must be >= 1, got 0"),
+        (
+            lambda: Steps(levels=[0.01], interval=-1.0).generate(spec(), None),
+            r"Steps `interval` must be > 0 \[s\], got -1.0",
+        ),
+        (lambda: Steps(n_levels=0).generate(spec(), np.random.default_rng(0)), r"Steps `n_levels` must be >= 1, got 0"),
         (
             lambda: RandomReference(bandwidth=80.0).generate(spec(), np.random.default_rng(0)),
             r"`bandwidth` must be in \(0, 50.0\) Hz for dt=0.01, got 80.0",
         ),
-        (lambda: RandomReference(fill=1.5).generate(spec(), np.random.default_rng(0)), r"`fill` must be in \(0, 1\], got 1.5"),
+        (
+            lambda: RandomReference(fill=1.5).generate(spec(), np.random.default_rng(0)),
+            r"RandomReference `fill` must be in \(0, 1\], got 1.5",
+        ),
     ],
 )
 def test_bad_reference_arguments_raise(build, message):

@@ -184,6 +184,11 @@ class DAQPSolver:
         exitflag, _ = self._model.setup(qp.hessian.toarray(), q, qp.constraint_matrix[n:].toarray(), high, low, sense)
         if exitflag < 0:
             raise ValueError(f"DAQP could not set up this QP (exit flag {exitflag}); its Hessian must be positive definite")
+        unknown = sorted(set(self._settings) - set(self._model.settings))
+        if unknown:
+            raise ValueError(
+                f"unknown DAQP setting(s) {unknown} in `solver_settings`; DAQP's settings are {sorted(self._model.settings)}"
+            )
         for key, value in self._settings.items():
             self._model.settings[key] = value
 
