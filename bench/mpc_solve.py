@@ -71,7 +71,7 @@ def psd_root(matrix: np.ndarray) -> np.ndarray:
 
 
 class CvxpyDPP(LinearPolicy):
-    """DESIGN.md's MPC written in cvxpy with parameters (compiled once, DPP), solved by OSQP with warm start."""
+    """docs/design.md's MPC written in cvxpy with parameters (compiled once, DPP), solved by OSQP with warm start."""
 
     def __init__(self, mpc: MPCPolicy) -> None:
         import cvxpy as cp

@@ -1,6 +1,6 @@
 """Surface EMG: simulation, the processing chain, and the reference it yields (files: :mod:`pam_envs.recordings`).
 
-The chain, in order (DESIGN.md, "References and EMG"): band-pass 20-450 Hz
+The chain, in order (docs/design.md, "References and EMG"): band-pass 20-450 Hz
 (Butterworth, order 4, SOS) -> optional 50/60 Hz notch -> full-wave
 rectification -> linear envelope (2nd-order Butterworth low-pass, 4 Hz causal
 inside an env, 6 Hz zero-phase offline) -> MVC normalization, clip to [0, 1]

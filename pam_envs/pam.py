@@ -89,7 +89,7 @@ class PAMParams:
     operating_voltage: float = 5.0
     dt: float = 0.01
     duration: float = 10.0
-    # 60 mm: 20 % of the 300 mm rest length, the bound DESIGN.md sets for this muscle.
+    # 60 mm: 20 % of the 300 mm rest length, the bound docs/design.md sets for this muscle.
     contraction_bounds: tuple[float, float] | None = (0.0, 0.060)
     velocity_bounds: tuple[float, float] | None = None
     pressure_bounds: tuple[float, float] | None = (0.0, 6.0)

@@ -52,7 +52,7 @@ def test_unconstrained_mpc_with_lqr_terminal_cost_equals_lqr(horizon, solver, fo
 
 
 def cvxpy_first_move(env, mpc, obs, soft=False):
-    """The MPC problem of DESIGN.md written directly in cvxpy (physical deviations) and solved by Clarabel."""
+    """The MPC problem of docs/design.md written directly in cvxpy (physical deviations) and solved by Clarabel."""
     cp = pytest.importorskip("cvxpy")
     core = env.unwrapped
     plant, limits = core.plant, core.limits

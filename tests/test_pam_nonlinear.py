@@ -1,8 +1,11 @@
 import dataclasses
+import re
 
 import gymnasium as gym
+import hypothesis
 import numpy as np
 import pytest
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from pam_envs import PAMNonlinearParams, PAMParams
@@ -265,3 +268,43 @@ def test_a_load_too_light_for_the_rk4_substep_is_refused_and_the_lightest_accept
         action = rng.uniform(-1, 1, 1).astype(np.float32)
         a, b = coarse_env.step(action)[4]["state"], fine_env.step(action)[4]["state"]
         assert abs(a[0] - b[0]) < 1e-5  # metres: the 1 ms RK4 agrees with a ten times finer one
+
+
+# Every uncertain parameter over the range `parameter_spread` in [0, 1) documents: a factor in (0, 2) of its nominal value.
+FACTORS = st.fixed_dictionaries({name: st.floats(0.01, 1.99) for name in PAMNonlinearParams.uncertain_fields})
+
+
+@hypothesis.settings(max_examples=60, deadline=None, derandomize=True)
+@hypothesis.given(factors=FACTORS, seed=st.integers(0, 2**32 - 1))
+def test_any_plant_of_the_documented_range_is_refused_with_a_reason_or_integrates_accurately(factors, seed):
+    base = PAMNonlinearParams()
+    try:
+        params = dataclasses.replace(base, **{name: getattr(base, name) * f for name, f in factors.items()})
+    except ValueError as refusal:
+        # Refused plants say why: an unreachable operating point or a load the RK4 substep cannot integrate.
+        assert re.search(r"operating_pressure|too fast for the RK4 substep|must be", str(refusal)), str(refusal)
+        return
+    assert params.stiffest_rate * params.substep <= RK4_STABLE
+    coarse = gym.make("PAMNonlinear-v0", params=params, reference="steps").unwrapped
+    fine = gym.make(
+        "PAMNonlinear-v0", params=dataclasses.replace(params, substep=params.substep / 10), reference="steps"
+    ).unwrapped
+    coarse.reset(seed=seed % 1000)
+    fine.reset(seed=seed % 1000)
+    rng = np.random.default_rng(seed)
+    for _ in range(60):
+        action = rng.uniform(-1, 1, 1).astype(np.float32)
+        a, b = coarse.step(action)[4]["state"], fine.step(action)[4]["state"]
+        assert np.isfinite(a).all() and abs(a[1]) < 5.0, a
+        assert abs(a[0] - b[0]) < 1e-4, (a, b)  # metres: the 1 ms RK4 agrees with a ten times finer one
+
+
+@hypothesis.settings(max_examples=60, deadline=None, derandomize=True)
+@hypothesis.given(spread=st.floats(0.0, 0.99), seed=st.integers(0, 2**32 - 1))
+def test_any_spread_and_seed_resets_and_integrates(spread, seed):
+    env = gym.make("PAMNonlinear-v0", parameter_spread=spread, duration=0.5).unwrapped
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        state = env.step(rng.uniform(-1, 1, 1).astype(np.float32))[4]["state"]
+        assert np.isfinite(state).all() and abs(state[1]) < 5.0, state

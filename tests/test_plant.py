@@ -49,7 +49,7 @@ def test_pam_steady_state_and_dc_gain():
     p = PAMParams()
     plant = p.plant()
     gain = p.force_gain * p.regulator_gain / p.stiffness
-    assert gain == pytest.approx(6.74e-3, rel=1e-3), "DESIGN.md quotes 6.74 mm/V"
+    assert gain == pytest.approx(6.74e-3, rel=1e-3), "docs/design.md quotes 6.74 mm/V"
     x_ss, u_ss = plant.steady_state([p.operating_contraction + 0.01])
     np.testing.assert_allclose(u_ss, [p.operating_voltage + 0.01 / gain], rtol=1e-10)
     np.testing.assert_allclose(x_ss[2], p.regulator_gain * u_ss[0], rtol=1e-10)

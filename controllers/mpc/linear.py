@@ -101,7 +101,7 @@ class MPCDesign:
 
 
 class MPCPolicy(LinearPolicy):
-    """Linear MPC on the nominal model with SB3's ``predict`` (DESIGN.md's formulation).
+    """Linear MPC on the nominal model with SB3's ``predict`` (docs/design.md's formulation).
 
     Each step solves, in deviations from the operating point and with
     ``x_0`` the observed state::

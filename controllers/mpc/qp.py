@@ -326,7 +326,7 @@ def build_qp(
     preview: int,
     disturbance: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> QP:
-    """DESIGN.md's MPC QP of one linear model, in normalized variables (inputs by half their range, states by their scale).
+    """docs/design.md's MPC QP of one linear model, in normalized variables (inputs by half their range, states by their scale).
 
     Cost, in deviations from the operating point::
 
@@ -437,7 +437,7 @@ def build_qp(
     u_lower = np.tile((limits.input_lower - plant.u_op) / u_scale, m)
     u_upper = np.tile((limits.input_upper - plant.u_op) / u_scale, m)
     soft = state_constraints == "soft" and nb > 0
-    # One slack per bounded state, shared over the horizon (DESIGN.md): few variables, exact penalty.
+    # One slack per bounded state, shared over the horizon (docs/design.md): few variables, exact penalty.
     n_eps = nb if soft else 0
 
     if formulation == "condensed":

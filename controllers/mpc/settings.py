@@ -32,12 +32,12 @@ def _check_horizons(horizon: object, control_horizon: object) -> None:
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """How an MPC is tuned and solved (DESIGN.md's formulation); every MPC here takes one.
+    """How an MPC is tuned and solved (docs/design.md's formulation); every MPC here takes one.
 
     Parameters
     ----------
     horizon : int
-        Prediction horizon p >= 1 (DESIGN.md's default, the report's: 10).
+        Prediction horizon p >= 1 (docs/design.md's default, the report's: 10).
     control_horizon : int
         Control horizon 1 <= m <= p; moves are held after m (default 3).
     q : array_like, optional

@@ -1,4 +1,4 @@
-"""DESIGN.md's metrics: :func:`score` one episode, :func:`summarize` many, and the helpers every report uses."""
+"""docs/design.md's metrics: :func:`score` one episode, :func:`summarize` many, and the helpers every report uses."""
 
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def step_of(episode: Episode) -> tuple[float, float, float] | None:
 
 
 def score(episode: Episode, step: tuple[float, float, float] | None = None, holds: bool = False) -> dict[str, float]:
-    """DESIGN.md's metrics of one episode, as a flat dict.
+    """docs/design.md's metrics of one episode, as a flat dict.
 
     Tracking per output (suffixed ``[name]`` when there are several): ``rmse``,
     ``nrmse_pct`` (RMSE as % of the reference range), ``iae`` (integral of

@@ -1,4 +1,4 @@
-"""The report's experiments S1-S6 (DESIGN.md): run them, check its claims against the measurements, draw its figures.
+"""The report's experiments S1-S6 (docs/design.md): run them, check its claims against the measurements, draw its figures.
 
 Every experiment runs on the ``"report"`` presets with the policy factory the
 caller passes (``make_policy("lqr", env)``, ``make_policy("mpc", env)``), so
@@ -60,7 +60,7 @@ def reproduce(make_policy: PolicyFactory, folder: Path | None = None) -> list[di
 
     S5 and S6 are run twice: with the report's MPC weights, and (S5*, S6*)
     with its Q less the weights on x2 and x3. The report put the raw
-    reference on every state; with DESIGN.md's steady-state targets those two
+    reference on every state; with docs/design.md's steady-state targets those two
     weights hold velocity and airflow near equilibrium and slow the response.
 
     Parameters
