@@ -3,10 +3,12 @@
 Each example goes through its script's own parsing and every check the
 script makes before it starts work (evaluate.py's plan: envs, scenarios,
 options, controllers and agent files; train.py's request; the bench
-scripts' parsers). Running each in full would take hours (trainings,
-ten-seed sweeps); the tests of each script run them on small sizes.
+scripts' parsers). Then every evaluate.py and train.py example runs end to
+end as written plus a small budget appended (one seed of 0.2 s episodes;
+200 training steps into a temporary folder): in full they would take hours.
 Placeholders (``RUN``, ``patient.mat``, a checkpoint of a run made by the
-example before it) are parsed only.
+example before it) are parsed only; the bench and docs scripts are parsed,
+not run (they are measurements of minutes).
 """
 
 import argparse
@@ -86,3 +88,42 @@ def test_every_example_runs_as_written(where, script, rest, monkeypatch):
         monkeypatch.setattr(sys, "argv", [script, *arguments])
         with pytest.raises(Parsed):
             runpy.run_path(str(ROOT / script), run_name="__main__")
+
+
+SWEEPS = [
+    rest
+    for _, script, rest in COMMANDS
+    if script == "evaluate.py"
+    and not any(p in rest for p in PLACEHOLDERS)
+    and "--help" not in rest
+    and not rest.startswith("reproduce-report")  # run whole by test_evaluate.py
+]
+
+
+@pytest.mark.parametrize("rest", sorted(set(SWEEPS)))
+def test_every_evaluate_example_runs_end_to_end_on_a_small_budget(rest, tmp_path):
+    # As written, then one seed of 0.2 s episodes, no figures and one process: every controller and scenario of it runs.
+    budget = ["--seeds", "1", "--duration", "0.2", "--no-plots", "--workers", "1", "--output", str(tmp_path), "--run", "x"]
+    assert evaluate.main([*shlex.split(rest), *budget]) == 0, rest
+    assert (tmp_path / "x" / "summary.json").is_file()
+
+
+TRAININGS = sorted({rest for _, script, rest in COMMANDS if script == "train.py" and not any(p in rest for p in PLACEHOLDERS)})
+
+
+@pytest.mark.parametrize("rest", TRAININGS)
+def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
+    # As written, then 200 steps into a temporary folder: the algorithm, env and options of it train and save.
+    budget = [
+        "--timesteps",
+        "200",
+        "--eval-freq",
+        "100",
+        "--checkpoint-freq",
+        "0",
+        "--no-progress",
+        "--output",
+        str(tmp_path / "run"),
+    ]
+    assert train.cli([*shlex.split(rest), *budget]) == 0, rest
+    assert (tmp_path / "run" / "model.zip").is_file()
