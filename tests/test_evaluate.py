@@ -123,6 +123,10 @@ def test_workers_give_the_same_rows(tmp_path):
         (["--mismatch", "1.5"], r"--mismatch must be in \[0, 1\) \(a relative parameter spread\), got 1.5"),
         (["--duration", "-1"], r"--duration must be a positive number of seconds, got -1.0"),
         (
+            ["--duration", "1e9"],
+            r"DCMotor-v0, scenario step: `duration` 1000000000.0 s is 1e\+12 steps of 0.001 s, more than 10,000,000",
+        ),
+        (
             ["--envs", "PAM-v0", "--duration", "0.001"],
             r"PAM-v0, scenario step: `duration` must be at least one sample time \(0.01 s\), got 0.001",
         ),

@@ -165,6 +165,7 @@ def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeyp
         (["--env", "PAM-v1"], r"unknown env 'PAM-v1'; pam_envs registers \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
         (["--algo", "dqn"], r"unknown algorithm 'dqn'; valid are \['ppo', 'sac', 'td3'\]"),
         (["--n-envs", "0"], r"--n-envs must be at least 1, got 0"),
+        (["--seed", "-1"], r"--seed must be at least 0, got -1"),
         (["--preview", "0"], r"--preview must be at least 1, got 0"),
         (["--eval-freq", "-1"], r"--eval-freq must be at least 0, got -1"),
         (["--spread", "1.5"], r"--spread must be in \[0, 1\), got 1.5"),
