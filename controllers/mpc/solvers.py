@@ -7,9 +7,10 @@ isolated here: it is the only place that reaches past a library's public API.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import ctypes
+from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import osqp
@@ -130,14 +131,31 @@ class OSQPSolver:
             self._ext.update_data_vec(q=q, l=low, u=high)
             self._ext.solve()
             info, x = self._ext.info, np.array(self._ext.solution.x)
-        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
-            # OSQP catches Ctrl-C during a solve and returns "interrupted": without this the interrupt
-            # would be swallowed (the episode going on, the solve counted as a failure and a fallback).
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT or (_OSQP_INTERRUPTED is not None and _OSQP_INTERRUPTED()):
+            # OSQP catches Ctrl-C during a solve with its own handler: it returns "interrupted" when it
+            # notices in time, and otherwise (the signal came during its last iteration) finishes and
+            # forgets it. Its flag says either way; without this the interrupt would be swallowed (the
+            # episode going on, an interrupted solve counted as a failure and a fallback).
             raise KeyboardInterrupt("OSQP's solve was interrupted (Ctrl-C)")
         return (x if info.status_val in _OSQP_SUCCESS else None), info.status, info.iter
 
 
 _OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+def _interrupt_flag() -> Callable[[], int] | None:
+    """OSQP's C ``osqp_is_interrupted()``: whether a SIGINT reached its handler during the last solve (None if not exported)."""
+    try:
+        from osqp import ext_builtin
+
+        function = ctypes.CDLL(ext_builtin.__file__).osqp_is_interrupted
+    except (ImportError, OSError, AttributeError):
+        return None
+    function.restype, function.argtypes = ctypes.c_int, []
+    return cast(Callable[[], int], function)
+
+
+_OSQP_INTERRUPTED = _interrupt_flag()
 
 
 class DAQPSolver:
