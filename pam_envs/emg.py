@@ -327,6 +327,72 @@ def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArra
     return rest + activation[:, :1] * (high - rest)
 
 
+POOL_SECONDS = 300.0
+"""Seconds of simulated EMG a process simulates once for :class:`EMGReference`'s episodes to draw from (30 PAM episodes)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Pool:
+    """Every stage of a long simulated recording (display stages in float32), computed once per process."""
+
+    raw: NDArray[np.float32]
+    filtered: NDArray[np.float32]
+    envelope: NDArray[np.float32]
+    normalized: NDArray[np.float64]
+    true_activation: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Hashable:
+    """An EMGProcessing as a cache key (its ``mvc`` may be a list)."""
+
+    processing: EMGProcessing
+
+    def __hash__(self) -> int:
+        return hash(repr(self.processing))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Hashable) and repr(other.processing) == repr(self.processing)
+
+
+@lru_cache(maxsize=4)
+def _simulated_pool(channels: int, seconds: float, seed: int, key: _Hashable, causal: bool) -> _Pool:
+    processing = key.processing
+    rng = np.random.default_rng(seed)
+    n = int(np.ceil(seconds * EMG_RATE)) + 1
+    true_activation = np.column_stack([simulate_activation(n / EMG_RATE, EMG_RATE, rng) for _ in range(channels)])
+    raw = simulate_emg(true_activation, EMG_RATE, rng)
+    stages = process(raw, EMG_RATE, processing, causal=causal)
+    if processing.mvc is not None:
+        mvc = array("EMGProcessing.mvc", processing.mvc, shape=(channels,))
+    else:
+        mvc = np.full(channels, EMG_STD_AT_MVC * np.sqrt(2 / np.pi))  # the envelope of full activation, in closed form
+    normalized = np.clip(stages["envelope"] / mvc, 0.0, 1.0)
+    for values in (normalized, true_activation):
+        values.setflags(write=False)
+    return _Pool(
+        raw.astype(np.float32),
+        stages["filtered"].astype(np.float32),
+        stages["envelope"].astype(np.float32),
+        normalized,
+        true_activation,
+    )
+
+
+@lru_cache(maxsize=16)
+def _pool_reference(
+    pool: _Pool, dt: float, low: tuple[float, ...], high: tuple[float, ...], max_rate: float, delay: float, warmup: float
+) -> NDArray[np.float64]:
+    """A pool's whole reference on an env's time base: delayed, mapped onto the range, rate-limited (cached per env)."""
+    times = np.arange(int((pool.normalized.shape[0] - 1) / EMG_RATE / dt) + 1) * dt
+    emg_times = np.arange(pool.normalized.shape[0]) / EMG_RATE
+    delayed = np.column_stack([np.interp(times - delay, emg_times, column) for column in pool.normalized.T])
+    mapped = _map(delayed, np.asarray(low), np.asarray(high))
+    reference = rate_limit(mapped, max_rate * dt, mapped[0])
+    reference.setflags(write=False)
+    return reference
+
+
 @dataclass(frozen=True, eq=False)
 class EMGReference(ReferenceGenerator):
     """A reference derived from EMG through the processing chain.
@@ -347,6 +413,13 @@ class EMGReference(ReferenceGenerator):
     warmup : float
         EMG processed before the episode starts and discarded, so causal
         filters have settled [s].
+    pool : float or None
+        Simulated EMG only: seconds of EMG simulated and processed once per
+        process (from ``pool_seed``), from which each episode draws its segment
+        as it would from a recording; a reset then costs the time of a few dozen
+        steps instead of hundreds. None simulates every episode afresh.
+    pool_seed : int
+        Seed of the pool (the same pool in every process: paired episodes stay paired across workers).
 
     Raises
     ------
@@ -358,6 +431,8 @@ class EMGReference(ReferenceGenerator):
     processing: EMGProcessing = field(default_factory=EMGProcessing)
     causal: bool = True
     warmup: float = 1.0
+    pool: float | None = POOL_SECONDS
+    pool_seed: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.source, str) and self.source not in ("simulated", "report"):
@@ -366,6 +441,9 @@ class EMGReference(ReferenceGenerator):
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
         if not isinstance(self.causal, (bool, np.bool_)):
             raise TypeError(f"EMGReference `causal` must be True or False, got {self.causal!r}")
+        if self.pool is not None:
+            number("EMGReference `pool`", self.pool, low=0.0, low_open=True, unit="s")
+        number("EMGReference `pool_seed`", self.pool_seed, low=0, integer=True)
         if isinstance(self.source, EMGRecording) and self.source.emg.shape[1] > 2:
             raise ValueError(
                 f"EMG recording {self.source.source} has {self.source.emg.shape[1]} channels; the reference uses one "
@@ -418,6 +496,8 @@ class EMGReference(ReferenceGenerator):
         -------
         ndarray, shape (spec.n_samples, 1)
         """
+        if self.source == "simulated" and self.pool is not None and spec.low.size == 1:
+            return self._pooled(spec, rng, stages=False).reference  # the chain's reference, without its display stages
         return self.chain(spec, rng).reference
 
     def chain(self, spec: ReferenceSpec, rng: np.random.Generator) -> EMGChain:
@@ -453,6 +533,8 @@ class EMGReference(ReferenceGenerator):
             start, needed = self._draw_start(spec, rng)
             raw = recording.emg[start : start + needed, : 2 if signed else 1]
             enveloped = recording.enveloped
+        elif self.pool is not None:
+            return self._pooled(spec, rng, stages=True)
         else:
             rate = EMG_RATE
             needed = int(np.ceil((span + self.warmup) * rate)) + 1
@@ -498,6 +580,43 @@ class EMGReference(ReferenceGenerator):
             spec.dt,
             np.clip(reference, spec.low, spec.high),
             described,
+        )
+
+    def _pooled(self, spec: ReferenceSpec, rng: np.random.Generator, stages: bool) -> EMGChain:
+        """An episode's segment of the process's simulated pool (:data:`POOL_SECONDS`), drawn from ``rng``.
+
+        The pool's reference on this env's time base (delayed, mapped onto the
+        range and rate-limited) is computed once per env and cached; an
+        episode takes a segment of it, rate-limited again from the env's start
+        value (a ramp until it meets the segment, which it then follows).
+        """
+        signed = bool(spec.low[0] < 0 < spec.high[0])
+        key = _Hashable(self.processing)
+        pool = _simulated_pool(2 if signed else 1, cast(float, self.pool), self.pool_seed, key, self.causal)
+        base = _pool_reference(
+            pool, spec.dt, tuple(spec.low), tuple(spec.high), float(spec.max_rate[0]), self.processing.delay, self.warmup
+        )
+        first = int(np.ceil(self.warmup / spec.dt))  # the pool's first warm-up is its filters' settling time
+        if base.shape[0] - first < spec.n_samples:
+            raise ValueError(
+                f"EMGReference pool of {self.pool:g} s is shorter than one episode ({spec.duration:.3g} s plus "
+                f"{self.warmup:g} s warm-up and {self.processing.delay:g} s delay); give a longer `pool`"
+            )
+        start = int(rng.integers(first, base.shape[0] - spec.n_samples + 1))
+        reference = rate_limit(base[start : start + spec.n_samples], spec.max_rate * spec.dt, spec.start)
+        begin = start * spec.dt
+        window = slice(round(begin * EMG_RATE), round(begin * EMG_RATE) + round(spec.duration * EMG_RATE) + 1)
+        window = window if stages else slice(0, 0)
+        return EMGChain(
+            EMG_RATE,
+            pool.raw[window].astype(np.float64),
+            pool.filtered[window].astype(np.float64),
+            pool.envelope[window].astype(np.float64),
+            pool.normalized[window],
+            pool.true_activation[window],
+            spec.dt,
+            np.clip(reference, spec.low, spec.high),
+            f"simulated EMG, {begin:.2f}-{begin + spec.duration:.2f} s of a {self.pool:g} s pool",
         )
 
     def _draw_start(self, spec: ReferenceSpec, rng: np.random.Generator) -> tuple[int, int]:

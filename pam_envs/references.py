@@ -130,14 +130,56 @@ def rate_limit(values: ArrayLike, max_step: ArrayLike, start: ArrayLike) -> NDAr
     steps = np.broadcast_to(np.asarray(max_step, dtype=np.float64), values.shape[1:]).tolist()
     starts = np.broadcast_to(np.asarray(start, dtype=np.float64), values.shape[1:]).tolist()
     out = np.empty_like(values)
-    # Sequential by nature; a loop on Python floats is ten times faster than on numpy rows.
     for channel, (step, current) in enumerate(zip(steps, starts)):
-        limited = []
-        for target in values[:, channel].tolist():
-            change = target - current
-            current += step if change > step else -step if change < -step else change
-            limited.append(current)
-        out[:, channel] = limited
+        out[:, channel] = _rate_limit(values[:, channel], step, current)
+    return out
+
+
+def _rate_limit(target: NDArray[np.float64], step: float, current: float) -> NDArray[np.float64]:
+    """One channel of :func:`rate_limit`: copied where it follows the target, stepped in Python only where it lags.
+
+    Where the output has caught up with the target, it follows it until the
+    target itself moves more than ``step`` in a sample: those stretches are one
+    slice copy. Where it lags, it ramps one ``step`` per sample toward the
+    target until the target is no longer a step ahead: a vector operation too.
+    """
+    out = np.empty_like(target)
+    n = target.size
+    values = target.tolist()
+    # Where the target moves faster than the limit (beyond rounding: a rate-limited target's ramps step by step +- 1 ulp).
+    jumps = (np.flatnonzero(np.abs(np.diff(target)) > step * (1 + 1e-9)) + 1).tolist()
+    jumps.append(n)
+    next_jump = 0
+    i = 0
+    while i < n:
+        if abs(values[i] - current) <= step * (1 + 1e-9):  # caught up: follow the target to its next jump
+            while jumps[next_jump] <= i:
+                next_jump += 1
+            following = jumps[next_jump]
+            out[i:following] = target[i:following]
+            current = values[following - 1]
+            i = following
+            continue
+        # Lagging: one step per sample toward the target. Short lags on Python floats,
+        # long ones as a vector ramp, until the target is no longer a step ahead.
+        end = min(n, i + 16)
+        while i < end:
+            change = values[i] - current
+            if -step <= change <= step:
+                break
+            current += step if change > step else -step
+            out[i] = current
+            i += 1
+        if i == n or -step <= values[i] - current <= step:
+            continue
+        direction = step if values[i] > current else -step
+        window = min(n - i, 256)
+        k = np.arange(window, dtype=np.float64)
+        ahead = (target[i : i + window] - (current + direction * k)) * np.sign(direction) > step
+        length = window if ahead.all() else int(np.argmin(ahead))
+        out[i : i + length] = current + direction * (k[:length] + 1.0)
+        current = current + direction * length
+        i += length
     return out
 
 

@@ -244,3 +244,39 @@ def test_a_flat_channel_and_an_unchosen_channel_are_refused(tmp_path):
     env = gym.make("PAM-v0", reference=EMGReference(source=chosen))
     env.reset(seed=0)
     assert np.isfinite(env.step(np.zeros(1, dtype=np.float32))[4]["reference"]).all()
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_a_pooled_episode_is_the_chain_the_figure_draws_and_its_own_segment(env_id):
+    # generate() skips the display stages; chain() has them; both draw the same segment from the same stream.
+    core = gym.make(env_id).unwrapped
+    spec = core.reference_spec()
+    reference = EMGReference()
+    chain = reference.chain(spec, np.random.default_rng(5))
+    np.testing.assert_array_equal(reference.generate(spec, np.random.default_rng(5)), chain.reference)
+    assert chain.raw.shape[0] == round(spec.duration * EMG_RATE) + 1 and "of a 300 s pool" in chain.source
+    # Starts at the env's start value and respects its rate limit; another seed, another segment.
+    assert chain.reference[0, 0] == pytest.approx(float(spec.start[0]), abs=float(spec.max_rate[0] * spec.dt) * 1.0001)
+    assert np.abs(np.diff(chain.reference[:, 0])).max() <= spec.max_rate[0] * spec.dt * (1 + 1e-9)
+    assert not np.array_equal(reference.generate(spec, np.random.default_rng(6)), chain.reference)
+    # The envelope tracks the pool's true activation as the unpooled chain does.
+    assert np.corrcoef(chain.activation[:, 0], chain.true_activation[:, 0])[0, 1] > 0.8
+
+
+def test_the_pool_is_the_same_in_every_process_and_pool_none_simulates_afresh():
+    import subprocess
+    import sys
+
+    spec = gym.make("PAM-v0").unwrapped.reference_spec()
+    here = EMGReference().generate(spec, np.random.default_rng(1))
+    code = (
+        "import numpy as np, gymnasium as gym, pam_envs; from pam_envs import EMGReference; "
+        "s = gym.make('PAM-v0').unwrapped.reference_spec(); "
+        "print(repr(float(EMGReference().generate(s, np.random.default_rng(1)).sum())))"
+    )
+    there = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert there == float(here.sum())
+    fresh = EMGReference(pool=None).generate(spec, np.random.default_rng(1))
+    assert fresh.shape == here.shape and not np.array_equal(fresh, here)
+    with pytest.raises(ValueError, match=r"EMGReference pool of 5 s is shorter than one episode"):
+        EMGReference(pool=5.0).generate(spec, np.random.default_rng(1))
