@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
+from pam_envs.emg import POOL_SECONDS, EMGReference
 
 ENV_IDS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
 DURATION = {"DCMotor-v0": 2.0, "PAM-v0": 10.0, "PAMNonlinear-v0": 10.0}  # long episodes: steps, not resets, are timed
@@ -124,21 +125,29 @@ def ppo_throughput(rounds: int) -> None:
 
 
 def emg_reset() -> None:
-    print("\nEMG reset vs step (single env, median of 10)")
+    print("\nEMG reset vs step (single env, medians of 7 rounds of 50 resets and 200 steps), fresh and pooled EMG")
+    print(f"  {'env':16s} {'step us':>8s} {'fresh: ms':>10s} {'steps':>6s} {'pooled: ms':>11s} {'steps':>6s}")
     for env_id in ENV_IDS:
-        env = gym.make(env_id, reference="emg").unwrapped
-        resets = []
-        for seed in range(10):
-            start = time.perf_counter()
-            env.reset(seed=seed)
-            resets.append(time.perf_counter() - start)
-        action = np.zeros(1, dtype=np.float32)
-        start = time.perf_counter()
-        for _ in range(200):
-            env.step(action)
-        step = (time.perf_counter() - start) / 200
-        reset = statistics.median(resets)
-        print(f"  {env_id:16s} reset {reset * 1e3:6.2f} ms, step {step * 1e6:6.2f} us: a reset costs {reset / step:6.0f} steps")
+        row = []
+        for reference in (EMGReference(), EMGReference(pool=POOL_SECONDS)):
+            env = gym.make(env_id, reference=reference).unwrapped
+            env.reset(seed=0)  # a pool is made here, once per process
+            resets, steps = [], []
+            action = np.zeros(1, dtype=np.float32)
+            for _ in range(7):
+                start = time.perf_counter()
+                for seed in range(50):
+                    env.reset(seed=seed)
+                resets.append((time.perf_counter() - start) / 50)
+                start = time.perf_counter()
+                for _ in range(200):
+                    env.step(action)
+                steps.append((time.perf_counter() - start) / 200)
+            row.append((statistics.median(resets), statistics.median(steps)))
+        (fresh, step), (pooled, _) = row
+        print(
+            f"  {env_id:16s} {step * 1e6:8.2f} {fresh * 1e3:10.2f} {fresh / step:6.0f} {pooled * 1e3:11.3f} {pooled / step:6.0f}"
+        )
 
 
 def main() -> None:
@@ -147,9 +156,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--ppo", action="store_true", help="add SB3 PPO's training throughput")
+    parser.add_argument("--emg-only", action="store_true", help="only the EMG reset's cost")
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s]
-    for env_id in ENV_IDS:
+    for env_id in [] if args.emg_only else ENV_IDS:
         print(f"\n{env_id}: env-steps/s (median of {args.rounds} interleaved rounds of {args.steps} steps)")
         names = list(variants(env_id, 1))
         print(f"  {'N':>5s} " + " ".join(f"{name:>13s}" for name in names) + f" {'full/hand':>10s}")

@@ -328,7 +328,7 @@ def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArra
 
 
 POOL_SECONDS = 300.0
-"""Seconds of simulated EMG a process simulates once for :class:`EMGReference`'s episodes to draw from (30 PAM episodes)."""
+"""A pool size for ``EMGReference(pool=...)``: 300 s of simulated EMG (30 PAM episodes), about 0.4 s to make, 17 MB a channel."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -415,9 +415,11 @@ class EMGReference(ReferenceGenerator):
         filters have settled [s].
     pool : float or None
         Simulated EMG only: seconds of EMG simulated and processed once per
-        process (from ``pool_seed``), from which each episode draws its segment
-        as it would from a recording; a reset then costs the time of a few dozen
-        steps instead of hundreds. None simulates every episode afresh.
+        process (from ``pool_seed``; :data:`POOL_SECONDS` is a good size), from
+        which each episode draws its segment as it would from a recording, its
+        reference on the env's time base cached; a reset then costs the time of
+        10-42 steps instead of about 340. None (the default, for now: the
+        published numbers use it) simulates every episode afresh.
     pool_seed : int
         Seed of the pool (the same pool in every process: paired episodes stay paired across workers).
 
@@ -431,7 +433,7 @@ class EMGReference(ReferenceGenerator):
     processing: EMGProcessing = field(default_factory=EMGProcessing)
     causal: bool = True
     warmup: float = 1.0
-    pool: float | None = POOL_SECONDS
+    pool: float | None = None
     pool_seed: int = 0
 
     def __post_init__(self) -> None:

@@ -5,7 +5,7 @@ import scipy.io
 from scipy import signal
 
 from pam_envs import EMGProcessing, EMGReference
-from pam_envs.emg import EMG_RATE, process, simulate_activation, simulate_emg
+from pam_envs.emg import EMG_RATE, POOL_SECONDS, process, simulate_activation, simulate_emg
 from pam_envs.evaluation.plots import plot_emg_chain
 from pam_envs.recordings import SAMPLE_RECORDING, load_recording
 
@@ -251,7 +251,7 @@ def test_a_pooled_episode_is_the_chain_the_figure_draws_and_its_own_segment(env_
     # generate() skips the display stages; chain() has them; both draw the same segment from the same stream.
     core = gym.make(env_id).unwrapped
     spec = core.reference_spec()
-    reference = EMGReference()
+    reference = EMGReference(pool=POOL_SECONDS)
     chain = reference.chain(spec, np.random.default_rng(5))
     np.testing.assert_array_equal(reference.generate(spec, np.random.default_rng(5)), chain.reference)
     assert chain.raw.shape[0] == round(spec.duration * EMG_RATE) + 1 and "of a 300 s pool" in chain.source
@@ -264,15 +264,16 @@ def test_a_pooled_episode_is_the_chain_the_figure_draws_and_its_own_segment(env_
 
 
 def test_the_pool_is_the_same_in_every_process_and_pool_none_simulates_afresh():
+    assert EMGReference().pool is None, "the default simulates every episode (the published numbers use it)"
     import subprocess
     import sys
 
     spec = gym.make("PAM-v0").unwrapped.reference_spec()
-    here = EMGReference().generate(spec, np.random.default_rng(1))
+    here = EMGReference(pool=300.0).generate(spec, np.random.default_rng(1))
     code = (
         "import numpy as np, gymnasium as gym, pam_envs; from pam_envs import EMGReference; "
         "s = gym.make('PAM-v0').unwrapped.reference_spec(); "
-        "print(repr(float(EMGReference().generate(s, np.random.default_rng(1)).sum())))"
+        "print(repr(float(EMGReference(pool=300.0).generate(s, np.random.default_rng(1)).sum())))"
     )
     there = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     assert there == float(here.sum())

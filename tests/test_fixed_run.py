@@ -29,12 +29,6 @@ It is regenerated only when a change means to move these numbers
   nonlinear muscle's rows and every metric above 1e-6 stayed within 2e-13
   relative; the DC motor's steady-state errors, about -1.8e-7 rad/s, moved by
   1.7e-14 rad/s (9.5e-7 relative).
-  Then, in the same issue, simulated EMG comes from a pool (``EMGReference.pool``:
-  300 s simulated and processed once per process, its reference on each env's
-  time base cached; an episode takes a segment, rate-limited from the env's
-  start value), so a reset costs 10-42 steps instead of about 340: every emg
-  row moved (mean NRMSE of the three seeds, e.g. PAM-v0 LQR 3.08 -> 3.45 %,
-  DC motor MPC 0.54 -> 0.54 %); every step row stayed exact.
 """
 
 import csv
