@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, replace
@@ -134,8 +135,8 @@ def check(args: TrainArgs) -> None:
     ------
     ValueError
         For an unknown env or algorithm, a value out of its range, an output
-        folder that already holds a run (without ``--overwrite`` or ``--resume``),
-        or ``--tensorboard`` without tensorboard installed; the message names the value and the fix.
+        folder that already holds a run (without ``--overwrite`` or ``--resume``) or cannot be
+        written, or ``--tensorboard`` without tensorboard installed; the message names the value and the fix.
     """
     known = sorted(env_id for env_id in gym.registry if env_id in TIMESTEPS)
     if args.env not in gym.registry:
@@ -163,6 +164,14 @@ def check(args: TrainArgs) -> None:
             f"{folder} already holds a training run; pass --overwrite to replace it, --output for another folder, "
             f"or --resume {folder}/checkpoints/<checkpoint>.zip to continue it"
         )
+    # Writable? Probed with a temporary folder in its nearest existing parent, removed at once: nothing stays behind.
+    ancestor = next(p for p in (folder.absolute(), *folder.absolute().parents) if p.exists())
+    try:
+        if not ancestor.is_dir():
+            raise NotADirectoryError(f"{ancestor} is a file")
+        os.rmdir(tempfile.mkdtemp(dir=ancestor, prefix=".train-probe-"))
+    except OSError as err:
+        raise ValueError(f"cannot write the run to {folder}: {err.strerror or err}; choose another --output") from None
 
 
 def save_atomic(save: Any, path: Path) -> None:

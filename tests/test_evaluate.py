@@ -116,6 +116,12 @@ def test_workers_give_the_same_rows(tmp_path):
             r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-file', 'stress'\]",
         ),
         (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
+        (["--workers", "0"], r"--workers must be >= 1, got 0"),
+        (["--preview", "0"], r"--preview must be >= 1, got 0"),
+        (
+            ["--emg-rate", "-5", "--emg-file", "x.npy", "--scenarios", "emg-file"],
+            r"--emg-rate must be a positive sampling rate \[Hz\], got -5.0",
+        ),
         (["--first-seed", "-1"], r"--first-seed must be >= 0 \(Gymnasium's seeds are\), got -1"),
         (["--noise", "-0.1"], r"--noise must be a finite fraction >= 0 of each bounded state's span, got -0.1"),
         (["--noise", "nan"], r"--noise must be a finite fraction >= 0 of each bounded state's span, got nan"),

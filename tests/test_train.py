@@ -208,3 +208,15 @@ def test_a_save_interrupted_midway_leaves_the_previous_model_whole(tmp_path):
         train.save_atomic(dying_save, target)
     assert target.read_bytes() == b"the best agent so far"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_anything_is_written(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert train.cli(["--output", str(blocker / "run"), "--no-progress"]) == 2
+    assert re.search(
+        r"cannot write the run to .*a-file/run: .*a-file is a file; choose another --output", capsys.readouterr().err
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"], "the probe leaves nothing behind"
+    assert train.cli(["--output", "/proc/no-such/run", "--no-progress"]) == 2
+    assert "cannot write the run to /proc/no-such/run" in capsys.readouterr().err
