@@ -157,7 +157,10 @@ def check(args: TrainArgs) -> None:
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
-        raise ValueError("--tensorboard needs the tensorboard package: `pip install tensorboard`, or leave the option out")
+        raise ValueError(
+            '--tensorboard needs the tensorboard package: `pip install "pam-envs[tensorboard]"` (or `pip install tensorboard`), '
+            "or leave the option out"
+        )
     folder = Path(args.resolved().output)  # type: ignore[arg-type]
     if not args.resume and not args.overwrite and any((folder / name).exists() for name in ("model.zip", "args.json")):
         raise ValueError(

@@ -182,7 +182,7 @@ def test_tensorboard_without_tensorboard_is_refused_with_the_fix(tmp_path, capsy
     real = train.importlib.util.find_spec
     monkeypatch.setattr(train.importlib.util, "find_spec", lambda name: None if name == "tensorboard" else real(name))
     assert train.cli(["--tensorboard", "--output", str(tmp_path / "run")]) == 2
-    assert "pip install tensorboard" in capsys.readouterr().err
+    assert 'pip install "pam-envs[tensorboard]"' in capsys.readouterr().err
 
 
 def test_an_existing_run_is_not_overwritten_unless_asked(tmp_path, capsys):
