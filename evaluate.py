@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
 import json
 import math
 import sys
@@ -83,7 +84,11 @@ class EvaluateArgs:
     run: str | None = None
     """name of this run's subfolder (default: a timestamp)"""
     workers: int = 1
-    """parallel worker processes"""
+    """parallel worker processes (with --backend ray: the local cluster's CPUs)"""
+    backend: str = "local"
+    """where episodes run: local (this process, or a process pool with --workers) or ray (one Ray task per episode; pip install "pam-envs[ray]")"""
+    address: str | None = None
+    """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local cluster for this run"""
     agents: bool = True
     """add the agents shipped in agents/<env>/"""
     plots: bool = True
@@ -158,6 +163,12 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     for name, value in [("seeds", args.seeds), ("workers", args.workers), ("preview", args.preview)]:
         if value < 1:
             raise ValueError(f"--{name} must be >= 1, got {value}")
+    if args.backend not in ("local", "ray"):
+        raise ValueError(f"--backend must be local or ray, got {args.backend!r}")
+    if args.backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise ValueError('--backend ray needs Ray: `pip install "pam-envs[ray]"` (or `pip install ray`)')
+    if args.address is not None and args.backend != "ray":
+        raise ValueError("--address is the Ray cluster of --backend ray; give --backend ray too")
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be >= 0 (Gymnasium's seeds are), got {args.first_seed}")
     if not (math.isfinite(args.noise) and args.noise >= 0):
@@ -223,7 +234,7 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
     given = {
         f.name
         for f in dataclasses.fields(EvaluateArgs)
-        if getattr(args, f.name) != f.default and f.name not in ("resume", "workers", "plots", "output")
+        if getattr(args, f.name) != f.default and f.name not in ("resume", "workers", "plots", "output", "backend", "address")
     }
     if given:
         raise ValueError(f"--resume reruns the run's own arguments; drop {sorted('--' + g.replace('_', '-') for g in given)}")
@@ -234,7 +245,13 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
     kind = MismatchArgs if stored["command"] == "mismatch" else EvaluateArgs
     fields = {f.name: f for f in dataclasses.fields(kind)}
     arguments: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
-    arguments.update(workers=args.workers, plots=args.plots and arguments.get("plots", True), resume=str(folder))
+    arguments.update(
+        workers=args.workers,
+        plots=args.plots and arguments.get("plots", True),
+        resume=str(folder),
+        backend=args.backend,
+        address=args.address,
+    )
     if not (folder / results.PARTIAL).is_file():
         raise ValueError(f"{folder} holds no interrupted run ({results.PARTIAL} is gone: the run finished); nothing to resume")
     return kind(**arguments), results.read_partial(folder / results.PARTIAL)
@@ -253,7 +270,13 @@ def run_sweep(
     rows, traces = list(kept.values()), []
     with results.PartialLog(folder / results.PARTIAL, append=bool(done)) as log:
         for row, episode in sweep.run_episodes(
-            todo, POLICIES, args.workers, progress="mismatch sweep" if mismatch else "episodes", label=display_name
+            todo,
+            POLICIES,
+            args.workers,
+            progress="mismatch sweep" if mismatch else "episodes",
+            label=display_name,
+            backend=args.backend,
+            address=args.address,
         ):
             if row_key(row) not in kept:
                 log.write(row)

@@ -320,8 +320,10 @@ def run_episodes(
     workers: int = 1,
     progress: str | None = None,
     label: Callable[[str], str] = str,
+    backend: str = "local",
+    address: str | None = None,
 ) -> Iterator[tuple[dict[str, Any], Episode | None]]:
-    """:func:`run_episode` for every job, here or in ``workers`` processes; yields each result as it finishes.
+    """:func:`run_episode` for every job, here, in ``workers`` processes or as Ray tasks; yields each result as it finishes.
 
     Parameters
     ----------
@@ -334,6 +336,11 @@ def run_episodes(
         Label of a progress bar on stderr; none if None.
     label : callable
         Display name of a controller spec, for the progress bar.
+    backend : {"local", "ray"}
+        ``"ray"``: one Ray task per episode (retried if its worker dies), on the
+        cluster at ``address`` or on a local one of ``workers`` CPUs.
+    address : str, optional
+        A running Ray cluster (``"auto"``, ``"HOST:PORT"``); None starts a local one for the sweep.
 
     Yields
     ------
@@ -346,6 +353,11 @@ def run_episodes(
         else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
     )
     try:
+        if backend == "ray":
+            for result in _ray_episodes(jobs, make_policy, workers, address):
+                _advance(bar, result[0], label)
+                yield result
+            return
         if workers == 1:
             for job in jobs:
                 result = run_episode(job, make_policy)
@@ -366,6 +378,44 @@ def run_episodes(
     finally:
         if bar is not None:
             bar.close()
+
+
+RAY_RETRIES = 3
+"""How often Ray runs an episode again whose worker died (the episode is seeded: the same row)."""
+
+
+def _ray_task(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Episode | None]:
+    limit_blas_threads()
+    return run_episode(job, make_policy)
+
+
+def _ray_episodes(
+    jobs: Sequence[Job], make_policy: PolicyFactory, workers: int, address: str | None
+) -> Iterator[tuple[dict[str, Any], Episode | None]]:
+    """The jobs as Ray tasks, yielded as they finish; the tasks still running are cancelled if the caller stops."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        # The workers find this checkout's packages (an uninstalled clone) as the driver does.
+        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}}
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
+        if address is None:
+            options["num_cpus"] = workers
+        ray.init(address=address, **options)
+    task = ray.remote(max_retries=RAY_RETRIES)(_ray_task)
+    pending = [task.remote(job, make_policy) for job in jobs]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    except BaseException:
+        for reference in pending:
+            ray.cancel(reference, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
