@@ -4,6 +4,7 @@
     python train.py --env DCMotor-v0 --algo sac --timesteps 200000 --n-envs 4 --output agents/DCMotor-v0/sac --overwrite
     python train.py --resume runs/PAM-v0-sac-0/checkpoints/model_50000_steps.zip
     python train.py --env DCMotor-v0 --algo sac --safety-filter   # the safety filter in the loop
+    python train.py --env PAM-v0 --algo sac --seeds 0 1 2 --backend ray   # three seeds as Ray Tune trials, learning curves
 
 Observations and rewards go through VecNormalize. Every ``--eval-freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
@@ -113,6 +114,14 @@ class TrainArgs:
     """train with the predictive safety filter in the loop (the agent learns on filtered actions; evaluations filter too)"""
     overwrite: bool = False
     """train into an output folder that already holds a run (its agent is replaced)"""
+    seeds: tuple[int, ...] = ()
+    """train one run per seed (--seeds 0 1 2), each in the folder --seed would give it (with --output: OUTPUT/seed-S), and draw their learning curves"""
+    backend: str = "local"
+    """with --seeds: local (one after another here) or ray (one Ray Tune trial per seed; pip install "pam-envs[ray]")"""
+    address: str | None = None
+    """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local one of --workers CPUs"""
+    workers: int = 2
+    """with --backend ray and no --address: the local cluster's CPUs (trials at once)"""
 
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
@@ -385,14 +394,140 @@ def train(args: TrainArgs) -> Path:
     return folder
 
 
+def seed_runs(args: TrainArgs) -> list[TrainArgs]:
+    """The runs of ``--seeds``: one per seed, each as ``train.py --seed S`` (into OUTPUT/seed-S with --output), checked.
+
+    Raises
+    ------
+    ValueError, FileNotFoundError
+        As :func:`request`, for any of the seeds' runs, or for ``--seeds`` with ``--resume``, repeated seeds or a bad backend.
+    """
+    if args.backend not in ("local", "ray"):
+        raise ValueError(f"--backend must be local or ray, got {args.backend!r}")
+    if args.backend == "ray" and (importlib.util.find_spec("ray") is None or importlib.util.find_spec("ray.tune") is None):
+        raise ValueError('--backend ray needs Ray Tune: `pip install "pam-envs[ray]"`')
+    if args.resume:
+        raise ValueError("--seeds starts new runs; resume each seed's run with its own --resume")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"--seeds must differ, got {list(args.seeds)}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    runs = []
+    for seed in args.seeds:
+        output = None if args.output is None else str(Path(args.output) / f"seed-{seed}")
+        single = replace(args, seed=seed, seeds=(), output=output, backend="local", address=None, workers=TrainArgs.workers)
+        runs.append(request(replace(single, progress=args.progress and args.backend == "local")))
+    return runs
+
+
+def train_seeds(runs: Sequence[TrainArgs], backend: str = "local", address: str | None = None, workers: int = 2) -> list[Path]:
+    """Train every run of :func:`seed_runs`, here one after another or as Ray Tune trials; return their folders."""
+    if backend == "local":
+        return [train(run) for run in runs]
+    import ray
+    from ray import tune
+
+    # Absolute folders: a Tune trial runs in its own working directory.
+    runs = [replace(run, output=str(Path(run.output).absolute())) for run in runs]  # type: ignore[arg-type]
+    started = not ray.is_initialized()
+    if started:
+        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1"}}
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
+        if address is None:
+            options["num_cpus"] = workers
+        ray.init(address=address, **options)
+    try:
+        storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
+        tuner = tune.Tuner(
+            tune.with_resources(_tune_trial, {"cpu": 1}),
+            param_space={"args": tune.grid_search([asdict(run) for run in runs])},
+            run_config=tune.RunConfig(name="seeds", storage_path=str(storage), verbose=0),
+        )
+        grid = tuner.fit()
+        failed = [str(result.error) for result in grid if result.error is not None]
+        if failed:
+            raise RuntimeError(f"{len(failed)} of {len(runs)} Tune trials failed; the first: {failed[0]}")
+        shutil.rmtree(storage, ignore_errors=True)
+    finally:
+        if started:
+            ray.shutdown()
+    return [Path(run.output) for run in runs]  # type: ignore[arg-type]
+
+
+def _tune_trial(config: dict[str, Any]) -> None:
+    """One Tune trial: ``train.train`` on its run's arguments; reports the run's best evaluated NRMSE."""
+    from ray import tune
+
+    import train as script  # in the worker: this file as a module (the driver may run it as __main__)
+
+    fields_ = {f.name for f in fields(script.TrainArgs)}
+    args = script.TrainArgs(**{k: tuple(v) if isinstance(v, list) else v for k, v in config["args"].items() if k in fields_})
+    folder = script.train(args)
+    best = script.previous_best(folder)
+    tune.report({"best_nrmse_pct": best if np.isfinite(best) else -1.0})
+
+
+def learning_curves(folders: Sequence[Path], path: Path, title: str) -> Path:
+    """Each run's evaluated NRMSE against training steps (``evaluations.csv``), their mean and range, into ``path``.
+
+    Parameters
+    ----------
+    folders : sequence of Path
+        Run folders (one per seed).
+    path : Path
+        The PNG to write.
+    title : str
+
+    Returns
+    -------
+    Path
+    """
+    from matplotlib.figure import Figure
+
+    from pam_envs.evaluation.plots import save_figure
+
+    figure = Figure(figsize=(8, 4.5), layout="constrained")
+    ax = figure.subplots()
+    curves = []
+    for folder in folders:
+        with open(folder / "evaluations.csv") as stream:
+            rows = list(csv.DictReader(stream))
+        steps = np.array([float(r["timesteps"]) for r in rows])
+        nrmse = np.array([float(r["nrmse_pct"]) for r in rows])
+        ax.plot(steps, nrmse, linewidth=1, alpha=0.6, label=f"seed {json.loads((folder / 'args.json').read_text())['seed']}")
+        curves.append((steps, nrmse))
+    common = min(len(s) for s, _ in curves) if curves else 0
+    if common and all(np.array_equal(s[:common], curves[0][0][:common]) for s, _ in curves):
+        stacked = np.stack([n[:common] for _, n in curves])
+        steps = curves[0][0][:common]
+        ax.plot(steps, stacked.mean(axis=0), color="black", linewidth=2, label=f"mean of {len(curves)}")
+        ax.fill_between(steps, stacked.min(axis=0), stacked.max(axis=0), color="grey", alpha=0.2, label="range")
+    ax.set_xlabel("training steps [env steps]")
+    ax.set_ylabel("evaluation NRMSE [%]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    save_figure(figure, path)
+    return path
+
+
 def cli(argv: Sequence[str] | None = None) -> int:
     """``python train.py``: train and return 0, or print a bad request's error and return 2 before anything runs."""
     try:
-        args = request(parse_args(argv))
+        parsed = parse_args(argv)
+        if not parsed.seeds and (parsed.backend != "local" or parsed.address is not None):
+            raise ValueError("--backend and --address run the seeds of --seeds; give --seeds too (or leave them out)")
+        runs = seed_runs(parsed) if parsed.seeds else [request(parsed)]
     except (ValueError, FileNotFoundError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
-    train(args)
+    if not parsed.seeds:
+        train(runs[0])
+        return 0
+    folders = train_seeds(runs, parsed.backend, parsed.address, parsed.workers)
+    parent = Path(parsed.output) if parsed.output else folders[0].parent
+    name = f"learning_curves_{parsed.env}-{parsed.algo}.png"
+    figure = learning_curves(folders, parent / name, f"{parsed.env}, {parsed.algo.upper()}: {len(folders)} training seeds")
+    print(f"learning curves in {figure}")
     return 0
 
 

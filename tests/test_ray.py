@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import evaluate
@@ -81,3 +82,47 @@ def test_ctrl_c_stops_a_ray_sweep_with_its_finished_episodes_kept(tmp_path):
     assert 3 <= len(kept) < 48 and "--resume" in err
     assert evaluate.main(["--resume", str(tmp_path / "cut")]) == 0
     assert len(rows(tmp_path / "cut" / "episodes.csv")) == 48
+
+
+def test_three_training_seeds_as_tune_trials_make_the_run_folders_of_three_train_py_calls(tmp_path):
+    pytest.importorskip("ray.tune", reason="Tune comes with ray[tune]")
+    import train
+    from controllers.sb3 import SB3Policy
+
+    budget = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
+    tuned = tmp_path / "tuned"
+    assert train.cli([*budget, "--seeds", "0", "1", "2", "--backend", "ray", "--output", str(tuned)]) == 0
+    for seed in (0, 1, 2):
+        alone = tmp_path / f"alone-{seed}"
+        assert train.cli([*budget, "--seed", str(seed), "--output", str(alone), "--no-progress"]) == 0
+        trial = tuned / f"seed-{seed}"
+        assert sorted(p.name for p in trial.iterdir()) == sorted(p.name for p in alone.iterdir())
+        saved, expected = json.loads((trial / "args.json").read_text()), json.loads((alone / "args.json").read_text())
+        assert {k: v for k, v in saved.items() if k not in ("output", "progress")} == {
+            k: v for k, v in expected.items() if k not in ("output", "progress")
+        }
+        # The same seed trains the same agent in a Tune trial as in train.py.
+        assert (trial / "evaluations.csv").read_text().split("\n")[1].split(",")[2] == (
+            alone / "evaluations.csv"
+        ).read_text().split("\n")[1].split(",")[2]
+        policy = SB3Policy.load(trial / "model.zip")
+        assert policy.predict(np.zeros(policy.observation_size, dtype=np.float32))[0].shape == (1,)
+    assert (tuned / "learning_curves_PAM-v0-sac.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--backend", "ray"], r"--backend and --address run the seeds of --seeds; give --seeds too"),
+        (["--seeds", "0", "0"], r"--seeds must differ, got \[0, 0\]"),
+        (["--seeds", "0", "1", "--backend", "slurm"], r"--backend must be local or ray, got 'slurm'"),
+    ],
+)
+def test_bad_seed_requests_exit_2(tmp_path, capsys, arguments, message):
+    import re
+
+    import train
+
+    assert train.cli([*arguments, "--output", str(tmp_path / "run")]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "run").exists()
