@@ -384,8 +384,13 @@ RAY_RETRIES = 3
 """How often Ray runs an episode again whose worker died (the episode is seeded: the same row)."""
 
 
+_LIMITED: list[bool] = []
+
+
 def _ray_task(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Episode | None]:
-    limit_blas_threads()
+    if not _LIMITED:  # once per worker process (threadpoolctl's scan of the loaded libraries costs milliseconds)
+        limit_blas_threads()
+        _LIMITED.append(True)
     return run_episode(job, make_policy)
 
 
