@@ -26,7 +26,7 @@ import train
 
 ROOT = Path(evaluate.__file__).resolve().parent
 SCRIPTS = ["evaluate.py", "train.py", "fit_koopman.py", *sorted(f"bench/{p.name}" for p in (ROOT / "bench").glob("*.py"))]
-PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/")
+PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/", "--address")  # --address: a running cluster
 
 
 def commands():
@@ -126,4 +126,7 @@ def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
         str(tmp_path / "run"),
     ]
     assert train.cli([*shlex.split(rest), *budget]) == 0, rest
-    assert (tmp_path / "run" / "model.zip").is_file()
+    if "--seeds" in rest:  # one run per seed under the output folder
+        assert len(list((tmp_path / "run").glob("seed-*/model.zip"))) == len(rest.split("--seeds")[1].split("--")[0].split())
+    else:
+        assert (tmp_path / "run" / "model.zip").is_file()
