@@ -30,6 +30,7 @@ from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
 
 __all__ = [
     "EMG_RATE",
+    "POOL_SECONDS",
     "EMGChain",
     "EMGProcessing",
     "EMGReference",
