@@ -5,6 +5,7 @@
     python train.py --resume runs/PAM-v0-sac-0/checkpoints/model_50000_steps.zip
     python train.py --env DCMotor-v0 --algo sac --safety-filter   # the safety filter in the loop
     python train.py --env PAM-v0 --algo sac --seeds 0 1 2 --backend ray   # three seeds as Ray Tune trials, learning curves
+    python train.py --env PAM-v0 --algo sac --search 20 --timesteps 30000 --backend ray   # Tune + Optuna search
 
 Observations and rewards go through VecNormalize. Every ``--eval-freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
@@ -122,6 +123,10 @@ class TrainArgs:
     """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local one of --workers CPUs"""
     workers: int = 2
     """with --backend ray and no --address: the local cluster's CPUs (trials at once)"""
+    hyperparameters: str | None = None
+    """JSON object of SB3 keyword arguments over the algorithm's table (net_width sets both hidden layers), e.g. '{"learning_rate": 3e-4}'"""
+    search: int = 0
+    """with --backend ray: a hyperparameter search of this many trials (Ray Tune, Optuna's sampler), each a run of --timesteps on its own seed (SEARCH_SEEDS); writes search.csv and best.json"""
 
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
@@ -130,6 +135,49 @@ class TrainArgs:
             timesteps=self.timesteps or TIMESTEPS.get(self.env, 100_000),
             output=self.output or f"runs/{self.env}-{self.algo}-{self.seed}",
         )
+
+
+SEARCH_SEEDS = 1000
+"""Trial i of a search trains with seed SEARCH_SEEDS + i (and evaluates on EVAL_SEEDS): none is an evaluation seed of evaluate.py."""
+SEARCH_SPACE = {
+    "sac": {
+        "learning_rate": (1e-4, 3e-3),
+        "gamma": [0.95, 0.98, 0.99],
+        "batch_size": [64, 128, 256],
+        "net_width": [64, 128, 256],
+    },
+    "td3": {
+        "learning_rate": (1e-4, 3e-3),
+        "gamma": [0.95, 0.98, 0.99],
+        "batch_size": [64, 128, 256],
+        "net_width": [64, 128, 256],
+    },
+    "ppo": {"learning_rate": (1e-4, 3e-3), "gamma": [0.95, 0.98, 0.99], "n_steps": [256, 512, 1024], "net_width": [64, 128, 256]},
+}
+"""What a search varies per algorithm: (low, high) log-uniform, or a list to choose from."""
+
+
+def hyperparameters(args: TrainArgs) -> dict[str, Any]:
+    """The SB3 keyword arguments of a run: the algorithm's table, with ``--hyperparameters`` over it.
+
+    Raises
+    ------
+    ValueError
+        For ``--hyperparameters`` that is not a JSON object.
+    """
+    options = json.loads(json.dumps(HYPERPARAMETERS[args.algo]))  # a deep copy
+    if args.hyperparameters:
+        try:
+            given = json.loads(args.hyperparameters)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--hyperparameters must be a JSON object, got {args.hyperparameters!r} ({err.msg})") from None
+        if not isinstance(given, dict):
+            raise ValueError(f"--hyperparameters must be a JSON object, got {args.hyperparameters!r}")
+        width = given.pop("net_width", None)
+        if width is not None:
+            options["policy_kwargs"] = {**options.get("policy_kwargs", {}), "net_arch": [int(width), int(width)]}
+        options.update(given)
+    return options
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainArgs:
@@ -165,6 +213,8 @@ def check(args: TrainArgs) -> None:
             raise ValueError(f"--{name} must be at least {least}, got {value}")
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
+    if args.algo in HYPERPARAMETERS:
+        hyperparameters(args)
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError(
             '--tensorboard needs the tensorboard package: `pip install "pam-envs[tensorboard]"` (or `pip install tensorboard`), '
@@ -367,8 +417,8 @@ def train(args: TrainArgs) -> Path:
             model.load_replay_buffer(buffer)
         remaining = max(0, args.timesteps - model.num_timesteps)
     else:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=HYPERPARAMETERS[args.algo]["gamma"])
-        options = dict(HYPERPARAMETERS[args.algo])
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=hyperparameters(args)["gamma"])
+        options = hyperparameters(args)
         if args.algo == "td3":
             from stable_baselines3.common.noise import NormalActionNoise
 
@@ -467,6 +517,105 @@ def _tune_trial(config: dict[str, Any]) -> None:
     tune.report({"best_nrmse_pct": best if np.isfinite(best) else -1.0})
 
 
+def search(args: TrainArgs) -> Path:
+    """A hyperparameter search on Ray Tune with Optuna's sampler; writes ``search.csv`` and ``best.json``.
+
+    Each trial trains a run of ``--timesteps`` with seed ``SEARCH_SEEDS + i`` into ``OUTPUT/trial-i`` and
+    reports its best evaluated NRMSE (on ``EVAL_SEEDS``); Optuna minimizes it over :data:`SEARCH_SPACE`.
+
+    Returns
+    -------
+    Path
+        ``best.json``: the best trial's values, its NRMSE, and the search's budget and seeds.
+    """
+    import ray
+    from ray import tune
+    from ray.tune.search.optuna import OptunaSearch
+
+    base = args.resolved()
+    root = Path(args.output or f"runs/{args.env}-{args.algo}-search").absolute()
+    space = {
+        name: tune.loguniform(*bounds) if isinstance(bounds, tuple) else tune.choice(bounds)
+        for name, bounds in SEARCH_SPACE[args.algo].items()
+    }
+    started = not ray.is_initialized()
+    if started:
+        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1"}}
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
+        if args.address is None:
+            options["num_cpus"] = args.workers
+        ray.init(address=args.address, **options)
+    template = replace(base, search=0, backend="local", address=None, progress=False, output=str(root))
+    try:
+        storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
+        tuner = tune.Tuner(
+            tune.with_resources(_search_trial, {"cpu": 1}),
+            param_space={**space, "base": asdict(template)},
+            tune_config=tune.TuneConfig(
+                search_alg=OptunaSearch(seed=0), metric="best_nrmse_pct", mode="min", num_samples=args.search
+            ),
+            run_config=tune.RunConfig(name="search", storage_path=str(storage), verbose=0),
+        )
+        grid = tuner.fit()
+        rows = []
+        for result in grid:
+            if result.error is not None or not result.metrics:
+                continue
+            values = {name: result.config[name] for name in space}
+            rows.append({"trial": result.metrics["trial"], **values, "best_nrmse_pct": result.metrics["best_nrmse_pct"]})
+        shutil.rmtree(storage, ignore_errors=True)
+    finally:
+        if started:
+            ray.shutdown()
+    if not rows:
+        raise RuntimeError("every search trial failed")
+    rows.sort(key=lambda row: row["trial"])
+    with open(root / "search.csv", "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    best = min(rows, key=lambda row: row["best_nrmse_pct"])
+    record = {
+        "env": args.env,
+        "algo": args.algo,
+        "best": {name: best[name] for name in space},
+        "best_nrmse_pct": best["best_nrmse_pct"],
+        "trial": best["trial"],
+        "trials": len(rows),
+        "timesteps_per_trial": base.timesteps,
+        "seeds": [SEARCH_SEEDS + row["trial"] for row in rows],
+        "evaluation_seeds": list(EVAL_SEEDS),
+        "space": {name: list(bounds) for name, bounds in SEARCH_SPACE[args.algo].items()},
+        "use": f"python train.py --env {args.env} --algo {args.algo} --hyperparameters '{json.dumps({n: best[n] for n in space})}'",
+    }
+    save_atomic(lambda path: path.write_text(json.dumps(record, indent=1)), root / "best.json")
+    return root / "best.json"
+
+
+def _search_trial(config: dict[str, Any]) -> None:
+    """One search trial: a run with the sampled hyperparameters on its own seed; reports its best NRMSE."""
+    from ray import tune
+
+    import train as script
+
+    context = tune.get_context()
+    # Tune numbers a run's trials 1, 2, ... in the trial folder's name: "<trainable>_<id>_<number>_<config>_<time>".
+    trial = int(Path(context.get_trial_dir()).name.split(f"{context.get_trial_id()}_", 1)[1].split("_", 1)[0]) - 1
+    base = dict(config["base"])
+    values = {k: v for k, v in config.items() if k != "base"}
+    fields_ = {f.name for f in fields(script.TrainArgs)}
+    args = script.TrainArgs(**{k: tuple(v) if isinstance(v, list) else v for k, v in base.items() if k in fields_})
+    args = replace(
+        args,
+        seed=script.SEARCH_SEEDS + trial,
+        output=str(Path(args.output) / f"trial-{trial}"),  # type: ignore[arg-type]
+        hyperparameters=json.dumps(values),
+    )
+    folder = script.train(args)
+    best = script.previous_best(folder)
+    tune.report({"best_nrmse_pct": best if np.isfinite(best) else 1e9, "trial": trial})
+
+
 def learning_curves(folders: Sequence[Path], path: Path, title: str) -> Path:
     """Each run's evaluated NRMSE against training steps (``evaluations.csv``), their mean and range, into ``path``.
 
@@ -514,12 +663,23 @@ def cli(argv: Sequence[str] | None = None) -> int:
     """``python train.py``: train and return 0, or print a bad request's error and return 2 before anything runs."""
     try:
         parsed = parse_args(argv)
-        if not parsed.seeds and (parsed.backend != "local" or parsed.address is not None):
-            raise ValueError("--backend and --address run the seeds of --seeds; give --seeds too (or leave them out)")
-        runs = seed_runs(parsed) if parsed.seeds else [request(parsed)]
+        if parsed.search:
+            if parsed.backend != "ray" or parsed.seeds or parsed.search < 1:
+                raise ValueError("--search N (N >= 1) runs on Ray Tune: give --backend ray, and no --seeds")
+            if importlib.util.find_spec("ray") is None or importlib.util.find_spec("optuna") is None:
+                raise ValueError('--search needs Ray Tune and Optuna: `pip install "pam-envs[ray]"`')
+            check(replace(parsed, search=0, output=parsed.output or f"runs/{parsed.env}-{parsed.algo}-search"))
+            runs = []
+        elif not parsed.seeds and (parsed.backend != "local" or parsed.address is not None):
+            raise ValueError("--backend and --address run the seeds of --seeds (or a --search); give them too")
+        else:
+            runs = seed_runs(parsed) if parsed.seeds else [request(parsed)]
     except (ValueError, FileNotFoundError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
+    if parsed.search:
+        print(f"best hyperparameters in {search(parsed)}")
+        return 0
     if not parsed.seeds:
         train(runs[0])
         return 0
