@@ -113,7 +113,7 @@ TRAININGS = sorted({rest for _, script, rest in COMMANDS if script == "train.py"
 
 @pytest.mark.parametrize("rest", TRAININGS)
 def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
-    # As written, then 200 steps into a temporary folder: the algorithm, env and options of it train and save.
+    # As written, then 200 steps (and two trials of a search) into a temporary folder: the algorithm, env and options train and save.
     budget = [
         "--timesteps",
         "200",
@@ -125,8 +125,12 @@ def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
         "--output",
         str(tmp_path / "run"),
     ]
+    if "--search" in rest:
+        budget += ["--search", "2"]  # two trials
     assert train.cli([*shlex.split(rest), *budget]) == 0, rest
-    if "--seeds" in rest:  # one run per seed under the output folder
+    if "--search" in rest:
+        assert (tmp_path / "run" / "best.json").is_file()
+    elif "--seeds" in rest:  # one run per seed under the output folder
         assert len(list((tmp_path / "run").glob("seed-*/model.zip"))) == len(rest.split("--seeds")[1].split("--")[0].split())
     else:
         assert (tmp_path / "run" / "model.zip").is_file()
