@@ -39,6 +39,7 @@ import pam_envs  # noqa: F401  (registers the ids)
 from controllers.mpc.safety import FilteredActions, SafetyFilter
 from controllers.sb3 import ALGORITHMS, ObservationStats, SB3Policy, algorithm_class
 from pam_envs.evaluation import rollout, score, worst_violation
+from pam_envs.evaluation.sweep import start_ray
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # One row per algorithm, shared by both envs; `timesteps` per env below.
@@ -479,13 +480,7 @@ def train_seeds(runs: Sequence[TrainArgs], backend: str = "local", address: str 
 
     # Absolute folders: a Tune trial runs in its own working directory.
     runs = [replace(run, output=str(Path(run.output).absolute())) for run in runs]  # type: ignore[arg-type]
-    started = not ray.is_initialized()
-    if started:
-        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1"}}
-        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
-        if address is None:
-            options["num_cpus"] = workers
-        ray.init(address=address, **options)
+    started = start_ray(address, workers)
     try:
         storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
         tuner = tune.Tuner(
@@ -538,13 +533,7 @@ def search(args: TrainArgs) -> Path:
         name: tune.loguniform(*bounds) if isinstance(bounds, tuple) else tune.choice(bounds)
         for name, bounds in SEARCH_SPACE[args.algo].items()
     }
-    started = not ray.is_initialized()
-    if started:
-        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1"}}
-        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
-        if args.address is None:
-            options["num_cpus"] = args.workers
-        ray.init(address=args.address, **options)
+    started = start_ray(args.address, args.workers)
     template = replace(base, search=0, backend="local", address=None, progress=False, output=str(root))
     try:
         storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))

@@ -1,3 +1,6 @@
+import signal
+import subprocess
+
 import gymnasium as gym
 import pytest
 
@@ -16,3 +19,19 @@ def env_id_preset(request):
 
 def make(env_id, **kwargs):
     return gym.make(env_id, **kwargs)
+
+
+def interruptible(script):
+    """``script`` started in its own process group, SIGINT at its default, output captured (for Ctrl-C tests).
+
+    A terminal's Ctrl-C signals its whole foreground group; a shell's background job (a CI runner's)
+    starts with SIGINT ignored, as nohup does, so the default is restored in the child.
+    """
+    return subprocess.Popen(
+        script,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )

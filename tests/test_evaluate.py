@@ -11,6 +11,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import interruptible
 
 import evaluate
 from controllers.registry import display_name, shipped_agents
@@ -448,16 +449,7 @@ def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, wor
     arguments += ["--controllers", "lqr", f"{tmp_path / 'slow.py'}:SlowOSQP", "--workers", str(workers), "--no-plots"]
     script = [sys.executable, str(ROOT / "evaluate.py"), *arguments, "--output", str(tmp_path), "--run", "cut"]
     partial = tmp_path / "cut" / "episodes.partial.jsonl"
-    # Its own process group, as a terminal's Ctrl-C signals the whole foreground group (the workers too).
-    # SIGINT restored to the default: a shell's background job (a CI runner's) starts with it ignored, as nohup does.
-    process = subprocess.Popen(
-        script,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    process = interruptible(script)
     deadline = time.monotonic() + 120
     while not (partial.exists() and partial.read_text().count("\n") >= 2) and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import interruptible
 
 import evaluate
 
@@ -63,14 +64,7 @@ def test_ctrl_c_stops_a_ray_sweep_with_its_finished_episodes_kept(tmp_path):
     script = [sys.executable, str(ROOT / "evaluate.py"), *FIXED, "--backend", "ray", "--workers", "2"]
     script += ["--output", str(tmp_path), "--run", "cut"]
     partial = tmp_path / "cut" / "episodes.partial.jsonl"
-    process = subprocess.Popen(
-        script,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    process = interruptible(script)
     deadline = time.monotonic() + 120
     while not (partial.exists() and partial.read_text().count("\n") >= 3) and time.monotonic() < deadline:
         time.sleep(0.05)

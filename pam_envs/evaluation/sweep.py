@@ -44,6 +44,7 @@ __all__ = [
     "paired_jobs",
     "run_episode",
     "run_episodes",
+    "start_ray",
     "start_worker",
     "sweep_cells",
 ]
@@ -394,20 +395,43 @@ def _ray_task(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Epi
     return run_episode(job, make_policy)
 
 
+def start_ray(address: str | None, cpus: int) -> bool:
+    """Connect to the Ray cluster at ``address``, or start a local one of ``cpus`` CPUs; False if Ray was running already.
+
+    Workers get this process's ``sys.path`` (so an uninstalled checkout's packages import there as here)
+    and one BLAS thread each.
+
+    Parameters
+    ----------
+    address : str, optional
+        ``"auto"``, ``"HOST:PORT"``, or None for a local cluster.
+    cpus : int
+        The local cluster's CPUs.
+
+    Returns
+    -------
+    bool
+        Whether this call started (or connected) Ray: the caller shuts it down when done.
+    """
+    import ray
+
+    if ray.is_initialized():
+        return False
+    variables = {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": {"env_vars": variables}}
+    if address is None:
+        options["num_cpus"] = cpus
+    ray.init(address=address, **options)
+    return True
+
+
 def _ray_episodes(
     jobs: Sequence[Job], make_policy: PolicyFactory, workers: int, address: str | None
 ) -> Iterator[tuple[dict[str, Any], Episode | None]]:
     """The jobs as Ray tasks, yielded as they finish; the tasks still running are cancelled if the caller stops."""
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        # The workers find this checkout's packages (an uninstalled clone) as the driver does.
-        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}}
-        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": runtime_env}
-        if address is None:
-            options["num_cpus"] = workers
-        ray.init(address=address, **options)
+    started = start_ray(address, workers)
     task = ray.remote(max_retries=RAY_RETRIES)(_ray_task)
     pending = [task.remote(job, make_policy) for job in jobs]
     try:
