@@ -258,11 +258,14 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
 
 
 def run_sweep(
-    args: EvaluateArgs, controllers: dict[str, list[str]], folder: Path, done: Sequence[dict[str, Any]] = ()
+    args: EvaluateArgs,
+    controllers: dict[str, list[str]],
+    jobs: Sequence[sweep.Job],
+    folder: Path,
+    done: Sequence[dict[str, Any]] = (),
 ) -> list[dict[str, Any]]:
-    """Run the jobs not ``done``, log each row as it finishes, then write the result files and figures."""
+    """Run the jobs (:func:`jobs_of`) not ``done``, log each row as it finishes, then write the result files and figures."""
     mismatch = isinstance(args, MismatchArgs)
-    jobs = jobs_of(args, controllers)
     order = {job_key(j): i for i, j in enumerate(jobs)}
     kept = {row_key(row): row for row in done}
     # A kept episode of the traced seed runs again for its trace only (its row stays the kept one).
@@ -305,8 +308,9 @@ def run_sweep(
             sweep.sweep_cells(rows), controllers, sweep.MISMATCH_AXES, sweep.MISMATCH_LEVELS, folder, label=display_name
         )
     elif args.plots:
+        options = env_options(args)
         chains = {
-            (env_id, name): emg_chain(args, env_id, name, args.first_seed)
+            (env_id, name): emg_chain(args, env_id, name, args.first_seed, options)
             for env_id in args.envs
             for name in args.scenarios
             if name in ("emg", "emg-file")
@@ -320,27 +324,32 @@ def columns_document(rows: Sequence[dict[str, Any]]) -> str:
     parts = ["# Columns of episodes.csv / sweep.csv\n"]
     for env_id in dict.fromkeys(r["env"] for r in rows):
         plant = cast(TrackingEnv, gym.make(env_id).unwrapped).plant
-        units = {
-            **dict(zip(plant.state_names, plant.state_units)),
-            **dict(zip(plant.input_names, plant.input_units)),
-            **dict(zip(plant.output_names, plant.output_units)),
-        }
         columns = list(dict.fromkeys(k for r in rows if r["env"] == env_id for k in r))
-        parts.append(f"\n## {env_id}\n\n" + results.columns_text(columns, units, plant.output_names[0], plant.input_names[0]))
+        parts.append(
+            f"\n## {env_id}\n\n" + results.columns_text(columns, plant.units, plant.output_names[0], plant.input_names[0])
+        )
     return "".join(parts)
 
 
-def _episode_env(args: EvaluateArgs, env_id: str, name: str, seed: int) -> tuple[TrackingEnv, ReferenceSpec]:
-    """The env of a scenario reset as the sweep's episode of ``seed``, and the spec its reference was drawn on."""
-    env = scenario(name).make_env(env_id, recording=recording_of(args), **env_options(args)[env_id])
+def _episode_env(
+    args: EvaluateArgs, env_id: str, name: str, seed: int, options: dict[str, dict[str, Any]] | None = None
+) -> tuple[TrackingEnv, ReferenceSpec]:
+    """The env of a scenario reset as the sweep's episode of ``seed``, and the spec its reference was drawn on.
+
+    ``options`` is :func:`env_options` of ``args``, made here if not given.
+    """
+    options = env_options(args) if options is None else options
+    env = scenario(name).make_env(env_id, recording=recording_of(args), **options[env_id])
     _, info = env.reset(seed=seed)
     core = cast(TrackingEnv, env.unwrapped)
     return core, core.reference_spec(info["output"])
 
 
-def emg_chain(args: EvaluateArgs, env_id: str, name: str, seed: int) -> tuple[EMGChain, str]:
+def emg_chain(
+    args: EvaluateArgs, env_id: str, name: str, seed: int, options: dict[str, dict[str, Any]] | None = None
+) -> tuple[EMGChain, str]:
     """The EMG chain of the sweep's episode of ``seed`` in an EMG scenario (its source, its reference), and its unit."""
-    core, spec = _episode_env(args, env_id, name, seed)
+    core, spec = _episode_env(args, env_id, name, seed, options)
     generator = cast(EMGReference, core.reference)
     return generator.chain(spec, np.random.default_rng(core.stream_seeds["reference"])), core.plant.output_units[0]
 
@@ -351,9 +360,10 @@ def recording_summary(args: EvaluateArgs) -> dict[str, Any]:
     source = recording.reference().source
     assert isinstance(source, EMGRecording)
     segments = []
+    options = env_options(args)
     for env_id in args.envs:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            core, spec = _episode_env(args, env_id, "emg-file", seed)
+            core, spec = _episode_env(args, env_id, "emg-file", seed, options)
             generator = cast(EMGReference, core.reference)
             start, end = cast(tuple[float, float], generator.segment(spec, np.random.default_rng(core.stream_seeds["reference"])))
             segments.append({"env": env_id, "seed": seed, "start_s": start, "end_s": end})
@@ -390,8 +400,9 @@ def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
         if isinstance(args, EvaluateArgs) and args.resume is not None:
             args, done = resume(args)
         controllers = plan(args) if isinstance(args, EvaluateArgs) else {}
+        jobs = jobs_of(args, controllers) if isinstance(args, EvaluateArgs) else []
         if isinstance(args, EvaluateArgs):
-            planned = {job_key(j) for j in jobs_of(args, controllers)}
+            planned = {job_key(j) for j in jobs}
             strays = [row_key(r) for r in done if row_key(r) not in planned]
             if strays:
                 raise ValueError(
@@ -415,7 +426,7 @@ def main(argv: Sequence[str] | EvaluateArgs | ReportArgs | None = None) -> int:
                 results.write_atomic(
                     folder / results.RUN_FILE, results.json_text({"command": command, "arguments": dataclasses.asdict(args)})
                 )
-            run_sweep(args, controllers, folder, done)
+            run_sweep(args, controllers, jobs, folder, done)
     except KeyboardInterrupt:
         kept = folder / results.PARTIAL
         hint = (

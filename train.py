@@ -129,6 +129,12 @@ class TrainArgs:
     search: int = 0
     """with --backend ray: a hyperparameter search of this many trials (Ray Tune, Optuna's sampler), each a run of --timesteps on its own seed (SEARCH_SEEDS); writes search.csv and best.json"""
 
+    @classmethod
+    def from_saved(cls, saved: dict[str, Any]) -> TrainArgs:
+        """Arguments saved as JSON (``args.json``, a Tune trial's config): lists back to tuples, unknown keys dropped."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items() if k in known})
+
     def resolved(self) -> TrainArgs:
         """These arguments with the budget and the output folder filled in."""
         return replace(
@@ -371,7 +377,7 @@ def resume_run(checkpoint: Path) -> tuple[TrainArgs, Path]:
         raise FileNotFoundError(f"no checkpoint at {checkpoint}")
     folder = checkpoint.parent.parent
     saved = json.loads((folder / "args.json").read_text())
-    return TrainArgs(**{k: v for k, v in saved.items() if k in {f.name for f in fields(TrainArgs)}}), folder
+    return TrainArgs.from_saved(saved), folder
 
 
 def request(args: TrainArgs) -> TrainArgs:
@@ -475,41 +481,66 @@ def train_seeds(runs: Sequence[TrainArgs], backend: str = "local", address: str 
     """Train every run of :func:`seed_runs`, here one after another or as Ray Tune trials; return their folders."""
     if backend == "local":
         return [train(run) for run in runs]
-    import ray
     from ray import tune
 
     # Absolute folders: a Tune trial runs in its own working directory.
     runs = [replace(run, output=str(Path(run.output).absolute())) for run in runs]  # type: ignore[arg-type]
-    started = start_ray(address, workers)
-    try:
-        storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
-        tuner = tune.Tuner(
-            tune.with_resources(_tune_trial, {"cpu": 1}),
-            param_space={"args": tune.grid_search([asdict(run) for run in runs])},
-            run_config=tune.RunConfig(name="seeds", storage_path=str(storage), verbose=0),
-        )
-        grid = tuner.fit()
-        failed = [str(result.error) for result in grid if result.error is not None]
-        if failed:
-            raise RuntimeError(f"{len(failed)} of {len(runs)} Tune trials failed; the first: {failed[0]}")
-        shutil.rmtree(storage, ignore_errors=True)
-    finally:
-        if started:
-            ray.shutdown()
+    results = _fit(
+        _seed_trial, "seeds", {"args": tune.grid_search([asdict(run) for run in runs])}, address, workers, tune_config=None
+    )
+    failed = [str(error) for _, _, error in results if error is not None]
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(runs)} Tune trials failed; the first: {failed[0]}")
     return [Path(run.output) for run in runs]  # type: ignore[arg-type]
 
 
-def _tune_trial(config: dict[str, Any]) -> None:
-    """One Tune trial: ``train.train`` on its run's arguments; reports the run's best evaluated NRMSE."""
+def _fit(
+    trainable: Any, name: str, param_space: dict[str, Any], address: str | None, workers: int, tune_config: Any
+) -> list[tuple[dict[str, Any], dict[str, Any], BaseException | None]]:
+    """Run Tune trials of one CPU each on the cluster (:func:`~pam_envs.evaluation.sweep.start_ray`); their configs,
+    last reported metrics and errors. Tune's own files go to a temporary folder, removed after."""
+    import ray
     from ray import tune
 
-    import train as script  # in the worker: this file as a module (the driver may run it as __main__)
+    started = start_ray(address, workers)
+    storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
+    try:
+        tuner = tune.Tuner(
+            tune.with_resources(trainable, {"cpu": 1}),
+            param_space=param_space,
+            tune_config=tune_config,
+            run_config=tune.RunConfig(name=name, storage_path=str(storage), verbose=0),
+        )
+        return [(result.config, result.metrics or {}, result.error) for result in tuner.fit()]
+    finally:
+        shutil.rmtree(storage, ignore_errors=True)
+        if started:
+            ray.shutdown()
 
-    fields_ = {f.name for f in fields(script.TrainArgs)}
-    args = script.TrainArgs(**{k: tuple(v) if isinstance(v, list) else v for k, v in config["args"].items() if k in fields_})
-    folder = script.train(args)
-    best = script.previous_best(folder)
-    tune.report({"best_nrmse_pct": best if np.isfinite(best) else -1.0})
+
+def train_and_report(args: TrainArgs, **extra: Any) -> None:
+    """In a Tune trial: :func:`train` on ``args``, then report the run's best evaluated NRMSE (1e9 without one).
+
+    Parameters
+    ----------
+    args : TrainArgs
+        A checked, resolved run.
+    **extra
+        Further metrics to report beside ``best_nrmse_pct``.
+    """
+    from ray import tune
+
+    best = previous_best(train(args))
+    tune.report({"best_nrmse_pct": best if np.isfinite(best) else 1e9, **extra})
+
+
+# Tune pickles a trial's function; the trials call into this file imported as a module in the worker
+# (the driver may run it as __main__, whose functions would travel by value).
+def _seed_trial(config: dict[str, Any]) -> None:
+    """One trial of :func:`train_seeds`: a run's saved arguments trained."""
+    import train as script
+
+    script.train_and_report(script.TrainArgs.from_saved(config["args"]))
 
 
 def search(args: TrainArgs) -> Path:
@@ -523,7 +554,6 @@ def search(args: TrainArgs) -> Path:
     Path
         ``best.json``: the best trial's values, its NRMSE, and the search's budget and seeds.
     """
-    import ray
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch
 
@@ -533,29 +563,14 @@ def search(args: TrainArgs) -> Path:
         name: tune.loguniform(*bounds) if isinstance(bounds, tuple) else tune.choice(bounds)
         for name, bounds in SEARCH_SPACE[args.algo].items()
     }
-    started = start_ray(args.address, args.workers)
     template = replace(base, search=0, backend="local", address=None, progress=False, output=str(root))
-    try:
-        storage = Path(tempfile.mkdtemp(prefix="pam-envs-tune-"))
-        tuner = tune.Tuner(
-            tune.with_resources(_search_trial, {"cpu": 1}),
-            param_space={**space, "base": asdict(template)},
-            tune_config=tune.TuneConfig(
-                search_alg=OptunaSearch(seed=0), metric="best_nrmse_pct", mode="min", num_samples=args.search
-            ),
-            run_config=tune.RunConfig(name="search", storage_path=str(storage), verbose=0),
-        )
-        grid = tuner.fit()
-        rows = []
-        for result in grid:
-            if result.error is not None or not result.metrics:
-                continue
-            values = {name: result.config[name] for name in space}
-            rows.append({"trial": result.metrics["trial"], **values, "best_nrmse_pct": result.metrics["best_nrmse_pct"]})
-        shutil.rmtree(storage, ignore_errors=True)
-    finally:
-        if started:
-            ray.shutdown()
+    optuna = tune.TuneConfig(search_alg=OptunaSearch(seed=0), metric="best_nrmse_pct", mode="min", num_samples=args.search)
+    results = _fit(_search_trial, "search", {**space, "base": asdict(template)}, args.address, args.workers, optuna)
+    rows = [
+        {"trial": metrics["trial"], **{name: config[name] for name in space}, "best_nrmse_pct": metrics["best_nrmse_pct"]}
+        for config, metrics, error in results
+        if error is None and "trial" in metrics
+    ]
     if not rows:
         raise RuntimeError("every search trial failed")
     rows.sort(key=lambda row: row["trial"])
@@ -582,7 +597,7 @@ def search(args: TrainArgs) -> Path:
 
 
 def _search_trial(config: dict[str, Any]) -> None:
-    """One search trial: a run with the sampled hyperparameters on its own seed; reports its best NRMSE."""
+    """One search trial: a run with the sampled hyperparameters on its own seed; reports its best NRMSE and number."""
     from ray import tune
 
     import train as script
@@ -590,19 +605,14 @@ def _search_trial(config: dict[str, Any]) -> None:
     context = tune.get_context()
     # Tune numbers a run's trials 1, 2, ... in the trial folder's name: "<trainable>_<id>_<number>_<config>_<time>".
     trial = int(Path(context.get_trial_dir()).name.split(f"{context.get_trial_id()}_", 1)[1].split("_", 1)[0]) - 1
-    base = dict(config["base"])
-    values = {k: v for k, v in config.items() if k != "base"}
-    fields_ = {f.name for f in fields(script.TrainArgs)}
-    args = script.TrainArgs(**{k: tuple(v) if isinstance(v, list) else v for k, v in base.items() if k in fields_})
+    args = script.TrainArgs.from_saved(config["base"])
     args = replace(
         args,
         seed=script.SEARCH_SEEDS + trial,
         output=str(Path(args.output) / f"trial-{trial}"),  # type: ignore[arg-type]
-        hyperparameters=json.dumps(values),
+        hyperparameters=json.dumps({k: v for k, v in config.items() if k != "base"}),
     )
-    folder = script.train(args)
-    best = script.previous_best(folder)
-    tune.report({"best_nrmse_pct": best if np.isfinite(best) else 1e9, "trial": trial})
+    script.train_and_report(args, trial=trial)
 
 
 def learning_curves(folders: Sequence[Path], path: Path, title: str) -> Path:

@@ -382,7 +382,7 @@ def _simulated_pool(channels: int, seconds: float, seed: int, key: _Hashable, ca
 
 @lru_cache(maxsize=16)
 def _pool_reference(
-    pool: _Pool, dt: float, low: tuple[float, ...], high: tuple[float, ...], max_rate: float, delay: float, warmup: float
+    pool: _Pool, dt: float, low: tuple[float, ...], high: tuple[float, ...], max_rate: float, delay: float
 ) -> NDArray[np.float64]:
     """A pool's whole reference on an env's time base: delayed, mapped onto the range, rate-limited (cached per env)."""
     times = np.arange(int((pool.normalized.shape[0] - 1) / EMG_RATE / dt) + 1) * dt
@@ -596,9 +596,7 @@ class EMGReference(ReferenceGenerator):
         signed = bool(spec.low[0] < 0 < spec.high[0])
         key = _Hashable(self.processing)
         pool = _simulated_pool(2 if signed else 1, cast(float, self.pool), self.pool_seed, key, self.causal)
-        base = _pool_reference(
-            pool, spec.dt, tuple(spec.low), tuple(spec.high), float(spec.max_rate[0]), self.processing.delay, self.warmup
-        )
+        base = _pool_reference(pool, spec.dt, tuple(spec.low), tuple(spec.high), float(spec.max_rate[0]), self.processing.delay)
         first = int(np.ceil(self.warmup / spec.dt))  # the pool's first warm-up is its filters' settling time
         if base.shape[0] - first < spec.n_samples:
             raise ValueError(

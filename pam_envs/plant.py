@@ -211,6 +211,15 @@ class LinearPlant:
         """Number of disturbance inputs nw."""
         return int(self.ed.shape[1])
 
+    @property
+    def units(self) -> dict[str, str]:
+        """The unit of every state, input and output, by name."""
+        return {
+            **dict(zip(self.state_names, self.state_units)),
+            **dict(zip(self.input_names, self.input_units)),
+            **dict(zip(self.output_names, self.output_units)),
+        }
+
     def with_dt(self, dt: float) -> LinearPlant:
         """The same plant sampled at another rate.
 

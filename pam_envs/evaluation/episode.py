@@ -232,11 +232,7 @@ def rollout(
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
         violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
         violation_tolerance=violation_tolerances(core.limits, core.dt),  # type: ignore[attr-defined]
-        units={
-            **dict(zip(plant.state_names, plant.state_units)),
-            **dict(zip(plant.input_names, plant.input_units)),
-            **dict(zip(plant.output_names, plant.output_units)),
-        },
+        units=plant.units,
         fallbacks=fallbacks,
         interventions=np.array([f[0] for f in filtered], dtype=bool) if filtered else None,
         action_change=np.array([f[1] for f in filtered]) if filtered else None,

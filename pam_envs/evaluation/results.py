@@ -249,7 +249,7 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
                     f"finish it with `python evaluate.py --resume {folder}`, choose another --run, "
                     "or move that file away to start over"
                 )
-            handle = os.open(folder / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            _claim(folder)
         except FileExistsError:
             if run is None:
                 continue  # another run took this second's name: the next suffix
@@ -259,9 +259,6 @@ def prepare_folder(output: str | Path, run: str | None = None) -> Path:
             ) from None
         except OSError as err:
             raise ValueError(f"cannot write results to {folder}: {err.strerror or err}; choose another --output") from err
-        # Written before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
-        with os.fdopen(handle, "w") as stream:
-            stream.write(f"{os.getpid()}\n")
         return folder
     raise ValueError(f"cannot find a free run folder for {stamp} under {output}; give --run a name")
 
@@ -295,12 +292,20 @@ def resume_folder(folder: str | Path) -> Path:
             raise ValueError(f"evaluate.py (PID {text}) is still writing {folder}; wait for it or stop it first")
         claim.unlink()  # the claim of a run that was killed
     try:
-        handle = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        _claim(folder)
     except FileExistsError:
         raise ValueError(f"another evaluate.py run claimed {folder} just now; wait for it") from None
+    return folder
+
+
+def _claim(folder: Path) -> None:
+    """Create ``folder``'s claim exclusively, holding this process's PID; FileExistsError if another run holds it.
+
+    Written before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
+    """
+    handle = os.open(folder / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
     with os.fdopen(handle, "w") as stream:
         stream.write(f"{os.getpid()}\n")
-    return folder
 
 
 def _alive(pid: int) -> bool:

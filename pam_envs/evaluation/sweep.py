@@ -8,6 +8,7 @@ they yield rows as they finish, so a caller can log each one at once.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import sys
@@ -385,13 +386,12 @@ RAY_RETRIES = 3
 """How often Ray runs an episode again whose worker died (the episode is seeded: the same row)."""
 
 
-_LIMITED: list[bool] = []
+# Once per worker process: threadpoolctl's scan of the loaded libraries costs milliseconds.
+_limit_blas_threads_once = functools.cache(limit_blas_threads)
 
 
 def _ray_task(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Episode | None]:
-    if not _LIMITED:  # once per worker process (threadpoolctl's scan of the loaded libraries costs milliseconds)
-        limit_blas_threads()
-        _LIMITED.append(True)
+    _limit_blas_threads_once()
     return run_episode(job, make_policy)
 
 
