@@ -16,6 +16,7 @@ from controllers.mpc import (
     MPCPolicy,
     MPCSettings,
     MPCSolveError,
+    NonlinearSafetyFilter,
     SafetyFilter,
     ScheduledMPCPolicy,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "MPCPolicy",
     "MPCSettings",
     "MPCSolveError",
+    "NonlinearSafetyFilter",
     "PIDPolicy",
     "SB3Policy",
     "SafetyFilter",

@@ -8,7 +8,8 @@ disturbance model; ``"mpc-of:output"`` names another of
 ``controllers.estimation.DISTURBANCE_MODELS``). ``"filtered:<spec>"`` puts
 any of them behind the predictive safety filter
 (:class:`~controllers.mpc.safety.SafetyFilter`, offset-free on the preset's
-disturbance model, on the env's nominal linear model). Agents and
+disturbance model, on the env's nominal linear model; on a nonlinear env,
+:class:`~controllers.mpc.safety.NonlinearSafetyFilter`, corrected by the env's own simulator). Agents and
 fitted models live beside the code, under a root folder: ``agents/<env>/*/``
 and ``models/<env>/koopman.npz``.
 """
@@ -29,7 +30,7 @@ import gymnasium as gym
 from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
-from controllers.mpc.safety import SafetyFilter
+from controllers.mpc.safety import NonlinearSafetyFilter, SafetyFilter
 from controllers.pid import PIDPolicy
 from controllers.sb3 import SB3Policy
 
@@ -375,8 +376,11 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     """
     if spec.startswith(FILTERED):
         inner = make_policy(spec.removeprefix(FILTERED), env, root=root)
-        # The nominal model with the load estimate, on the nonlinear muscle too: measured on its stress
-        # scenario, it kept the bounds better than the filter re-linearized every step (AdaptiveSafetyFilter).
+        if has_nonlinear_model(env):
+            # On the nonlinear muscle: the nominal QP corrected along a guess by the muscle's own model, solved
+            # twice a step. Measured on its stress scenario, the nominal filter left 0.13-0.35 % of steps outside
+            # the bounds and the one re-linearized every step (AdaptiveSafetyFilter) 0.33-4 %; this one none.
+            return NonlinearSafetyFilter.from_env(env, inner, offset_free=True, iterations=2)
         return SafetyFilter.from_env(env, inner, offset_free=True)
     if is_user_spec(spec):
         return user_policy(spec, env)

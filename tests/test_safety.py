@@ -5,9 +5,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from controllers import PIDPolicy, SafetyFilter, make_policy
+from controllers import LQRPolicy, NonlinearSafetyFilter, PIDPolicy, SafetyFilter, make_policy
+from controllers.estimation import DisturbanceEstimator
 from controllers.mpc import FilterSettings
-from controllers.mpc.safety import held_input_set
+from controllers.mpc.safety import build_filter_qp, held_input_set
 from pam_envs.evaluation import rollout, score
 
 
@@ -66,8 +67,11 @@ def test_holding_an_input_from_the_terminal_set_keeps_the_bounds(env_id):
         e = e @ plant.ad.T
 
 
-def cvxpy_filter(env, policy_action, x, u_prev, horizon, fix_first=False):
-    """The filter's problem written directly (physical deviations), solved by Clarabel: the first move, or None if infeasible."""
+def cvxpy_filter(env, policy_action, x, u_prev, horizon, fix_first=False, offsets=None):
+    """The filter's problem written directly (physical deviations), solved by Clarabel: the first move, or None if infeasible.
+
+    ``offsets`` (shape (horizon, nx)): a known term added to each step's prediction, the last one held after the horizon.
+    """
     plant, limits, bounded, lower, upper = bounded_box(env)
     nx, nu = plant.n_states, plant.n_inputs
     half = 0.5 * (limits.input_upper - limits.input_lower)
@@ -81,10 +85,11 @@ def cvxpy_filter(env, policy_action, x, u_prev, horizon, fix_first=False):
         v <= np.tile((limits.input_upper - plant.u_op) / half, (horizon, 1)),
     ]
     state = x - plant.x_op
+    offsets = np.zeros((horizon, nx)) if offsets is None else offsets
     for i in range(horizon):
-        state = plant.ad @ state + plant.bd @ du[i]
+        state = plant.ad @ state + plant.bd @ du[i] + offsets[i]
         constraints += [state[bounded] <= upper, state[bounded] >= lower]
-    xs = np.linalg.inv(np.eye(nx) - plant.ad) @ plant.bd @ du[horizon - 1]
+    xs = np.linalg.inv(np.eye(nx) - plant.ad) @ (plant.bd @ du[horizon - 1] + offsets[-1])
     constraints.append(f_matrix @ cp.hstack([state - xs, xs]) <= f_vector)
     if fix_first:
         constraints.append(v[0] == v_policy)
@@ -199,3 +204,97 @@ def test_the_adaptive_filter_runs_on_the_nonlinear_muscle_and_says_when_it_falls
     assert episode.fallbacks == sum(safe_filter.fallback_counts.values())
     with pytest.raises(TypeError, match=r"needs an env with a nonlinear model"):
         AdaptiveSafetyFilter.from_env(gym.make("PAM-v0"), RandomPolicy(env.action_space, 0))
+
+
+def test_offsets_that_are_a_constant_load_give_the_qp_with_that_load():
+    # build_filter_qp(offsets=True) with c_i = Ed d at every step is the QP with the load d entering through G = Ed.
+    env = make("PAM-v0")
+    plant, limits = env.unwrapped.plant, env.unwrapped.limits
+    settings = FilterSettings()
+    with_load = build_filter_qp(plant, limits, settings, plant.ed)
+    with_offsets = build_filter_qp(plant, limits, settings, offsets=True)
+    rng = np.random.default_rng(3)
+    nx, nu = plant.n_states, plant.n_inputs
+    for _ in range(20):
+        head = np.concatenate([rng.normal(0, 0.01, nx), rng.uniform(-1, 1, nu), rng.uniform(-1, 1, nu)])
+        load = rng.uniform(-100, 100, 1)
+        theta_load = np.concatenate([head, load])
+        theta_offsets = np.concatenate([head, np.tile(plant.ed @ load, settings.horizon)])
+        for part in ("lower", "upper", "linear"):
+            a = getattr(with_load, f"{part}0") + getattr(with_load, f"{part}_map") @ theta_load
+            b = getattr(with_offsets, f"{part}0") + getattr(with_offsets, f"{part}_map") @ theta_offsets
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    assert (with_load.constraint_matrix != with_offsets.constraint_matrix).nnz == 0
+    assert (with_load.hessian != with_offsets.hessian).nnz == 0
+
+
+def test_on_a_linear_env_the_nonlinear_filter_is_the_linear_one():
+    # On PAM-v0 the env's simulator is the nominal model, so its offsets are the load's effect alone: same actions.
+    from pam_envs.evaluation import SCENARIOS
+
+    env = SCENARIOS["stress"].make_env("PAM-v0")
+    nominal = SafetyFilter.from_env(env, LQRPolicy.from_env(env), offset_free=True)
+    corrected = NonlinearSafetyFilter.from_env(env, LQRPolicy.from_env(env), offset_free=True)
+    first, second = rollout(env, nominal, seed=0), rollout(env, corrected, seed=0)
+    assert nominal.interventions > 20
+    np.testing.assert_allclose(second.input, first.input, atol=1e-6 * 10)  # 1e-6 of the 0-10 V range
+    assert corrected.interventions == nominal.interventions
+
+
+def test_nonlinear_filter_passes_safe_actions_and_solves_its_qp_about_the_guess():
+    # On the nonlinear muscle: the filter's answer is cvxpy + Clarabel's on the linear model plus the offsets the
+    # muscle's simulator gives along the guess (the held previous input, on a first step).
+    env = make("PAMNonlinear-v0")
+    plant, limits, bounded, lower, upper = bounded_box(env)
+    layout = env.unwrapped.observation_layout
+    rng = np.random.default_rng(2)
+    horizon, passed, changed = 2, 0, 0
+    for _ in range(150):
+        x = plant.x_op.copy()
+        x[bounded] += rng.beta(0.3, 0.3, bounded.size) * (upper - lower) + lower
+        u_prev = rng.uniform(limits.input_lower, limits.input_upper)
+        action = rng.choice([-1.0, 1.0], plant.n_inputs) * rng.uniform(0.5, 1.0, plant.n_inputs)
+        observation = np.zeros(env.observation_space.shape)
+        observation[layout["state"]], observation[layout["u_prev"]] = x, u_prev
+        seen = observation.astype(np.float32).astype(np.float64)
+        x32, u32 = seen[layout["state"]], seen[layout["u_prev"]]
+        safe_filter = NonlinearSafetyFilter.from_env(env, FixedPolicy(action), horizon=horizon, disturbance_step=0.0)
+        offsets = safe_filter.offsets(x32, np.repeat(u32[None], horizon, axis=0), np.zeros(1)).reshape(horizon, -1)
+        if cvxpy_filter(env, action, x32, u32, horizon, offsets=offsets) is None:
+            continue
+        filtered = safe_filter.predict(observation.astype(np.float32))[0]
+        if cvxpy_filter(env, action, x32, u32, horizon, fix_first=True, offsets=offsets) is not None:
+            np.testing.assert_allclose(filtered, action.astype(np.float32), atol=2e-6)
+            assert not safe_filter.diagnostics[0]["intervened"]
+            passed += 1
+        else:
+            np.testing.assert_allclose(filtered, cvxpy_filter(env, action, x32, u32, horizon, offsets=offsets), atol=2e-4)
+            assert safe_filter.diagnostics[0]["intervened"]
+            changed += 1
+    assert passed >= 5 and changed >= 5, (passed, changed)
+
+
+@pytest.mark.parametrize("spec", ["filtered:lqr", "filtered:pid"])
+def test_filtered_specs_keep_the_nonlinear_muscles_stress_bounds(spec):
+    # The stress scenario on PAMNonlinear-v0, three seeds: the nominal filter left LQR and PID outside the range of motion.
+    from pam_envs.evaluation import SCENARIOS
+
+    env = SCENARIOS["stress"].make_env("PAMNonlinear-v0")
+    bare_policy, safe_filter = make_policy(spec.removeprefix("filtered:"), env), make_policy(spec, env)
+    assert isinstance(safe_filter, NonlinearSafetyFilter) and safe_filter.iterations == 2
+    for seed in range(3):
+        bare, filtered = score(rollout(env, bare_policy, seed=seed)), score(rollout(env, safe_filter, seed=seed))
+        assert bare["contraction.violating_steps"] + bare["pressure.violating_steps"] > 50
+        assert filtered["contraction.violating_steps"] == filtered["pressure.violating_steps"] == 0, seed
+    assert safe_filter.fallback_counts["shifted"] == safe_filter.fallback_counts["policy"] == 0
+
+
+def test_bad_nonlinear_filter_arguments_say_what_is_wrong():
+    env = gym.make("PAMNonlinear-v0")
+    plant, limits, layout = env.unwrapped.plant, env.unwrapped.limits, env.unwrapped.observation_layout
+    with pytest.raises(TypeError, match=r"`step` must be a callable \(x, u, d\) -> x\+, got int"):
+        NonlinearSafetyFilter(FixedPolicy([0.0]), plant, limits, layout, step=3)
+    with pytest.raises(ValueError, match=r"`iterations` must be an integer >= 1, got 0"):
+        NonlinearSafetyFilter.from_env(env, FixedPolicy([0.0]), iterations=0)
+    with pytest.raises(ValueError, match=r"must use the 'load' model, not 'output'"):
+        NonlinearSafetyFilter.from_env(env, FixedPolicy([0.0]), offset_free=DisturbanceEstimator(plant, "output"))

@@ -3,13 +3,14 @@
 ``qp`` (the parametric QP, :func:`~controllers.mpc.qp.build_qp`), ``solvers``
 (OSQP and DAQP adapters), ``settings`` (:class:`MPCSettings`), ``linear``
 (:class:`MPCPolicy`), ``adaptive``, ``scheduled``, ``koopman`` and ``safety``
-(:class:`SafetyFilter`, the predictive safety filter for any policy).
+(:class:`SafetyFilter`, the predictive safety filter for any policy, and
+:class:`NonlinearSafetyFilter` for a nonlinear model).
 """
 
 from controllers.mpc.adaptive import AdaptiveMPCPolicy
 from controllers.mpc.koopman import KoopmanMPCPolicy
 from controllers.mpc.linear import MPCDesign, MPCPolicy, MPCSolveError
-from controllers.mpc.safety import FilterSettings, SafetyFilter
+from controllers.mpc.safety import FilterSettings, NonlinearSafetyFilter, SafetyFilter
 from controllers.mpc.scheduled import ScheduledMPCPolicy
 from controllers.mpc.settings import MPCSettings
 
@@ -21,6 +22,7 @@ __all__ = [
     "MPCPolicy",
     "MPCSettings",
     "MPCSolveError",
+    "NonlinearSafetyFilter",
     "SafetyFilter",
     "ScheduledMPCPolicy",
 ]

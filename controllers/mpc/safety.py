@@ -36,6 +36,7 @@ from scipy.optimize import linprog
 from controllers._base import LinearPolicy, SolveInfo, env_model
 from controllers.estimation import (
     DisturbanceEstimator,
+    Predictor,
     StateObserver,
     disturbance_entry,
     linear_predictor,
@@ -56,11 +57,13 @@ __all__ = [
     "AdaptiveSafetyFilter",
     "FilterSettings",
     "FilteredActions",
+    "NonlinearSafetyFilter",
     "SafetyFilter",
     "build_filter_qp",
     "env_disturbance_step",
     "held_input_rows",
     "held_input_set",
+    "simulator_step",
     "tightened",
 ]
 
@@ -338,8 +341,9 @@ def build_filter_qp(
     g: NDArray[np.float64] | None = None,
     soft: bool = False,
     terminal_steps: int | None = None,
+    offsets: bool = False,
 ) -> QP:
-    """The safety filter's QP in normalized moves, affine in ``theta = [dx0, du_prev, v_policy, d]``.
+    """The safety filter's QP in normalized moves, affine in ``theta = [dx0, du_prev, v_policy, d, c]``.
 
     ``v = (u - u_op) / half range`` per input: the policy's action in the
     same units is ``v_policy``. With ``soft``, one slack (in units of each
@@ -361,6 +365,11 @@ def build_filter_qp(
         Check the held input over this many steps after the horizon instead
         of the exact held-input set (no LPs: for a model that changes every
         step; not invariant, so not recursively feasible).
+    offsets : bool
+        Add a known offset per step, ``x_{i+1} = Ad x_i + Bd u_i + G d + c_i``
+        (``c = [c_0; ...; c_{N-1}]`` at the end of ``theta``, ``c_{N-1}`` held
+        after the horizon): what a nonlinear model adds to the linear one
+        along a guessed trajectory (:class:`NonlinearSafetyFilter`).
 
     Returns
     -------
@@ -370,7 +379,8 @@ def build_filter_qp(
     ad, bd = plant.ad, plant.bd
     g = np.zeros((nx, 0)) if g is None else g
     nd = g.shape[1]
-    n_theta = nx + 2 * nu + nd
+    nc = n * nx if offsets else 0
+    n_theta = nx + 2 * nu + nd + nc
     half = 0.5 * (limits.input_upper - limits.input_lower)
     ds = np.diag(np.tile(half, n))
     moves = n * nu
@@ -408,6 +418,7 @@ def build_filter_qp(
         dx0: NDArray[np.float64] | None = None,
         du: NDArray[np.float64] | None = None,
         dd: NDArray[np.float64] | None = None,
+        dc: NDArray[np.float64] | None = None,
         count: int = 0,
     ) -> NDArray[np.float64]:
         out = np.zeros((count, n_theta))
@@ -416,7 +427,9 @@ def build_filter_qp(
         if du is not None:
             out[:, nx : nx + nu] = du
         if dd is not None and nd:
-            out[:, nx + 2 * nu :] = dd
+            out[:, nx + 2 * nu : nx + 2 * nu + nd] = dd
+        if dc is not None and nc:
+            out[:, nx + 2 * nu + nd :] = dc
         return out
 
     # Rate bounds on the moves, the first against the previous input.
@@ -433,6 +446,8 @@ def build_filter_qp(
     # Predicted states x_1..x_N (deviations): X = phi dx0 + gamma ds v + psi d.
     phi, gamma = prediction_matrices(ad, bd, n, n)
     psi = disturbance_predictions(phi, g, n) if nd else np.zeros((n * nx, 0))
+    # The offsets move x_{i+1} as inputs through B = I would: the same Toeplitz blocks Ad^(i-j).
+    omega = prediction_matrices(ad, np.eye(nx), n, n)[1] if offsets else np.zeros((n * nx, 0))
     bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
     lower = (limits.state_lower - plant.x_op)[bounded]
     upper = (limits.state_upper - plant.x_op)[bounded]
@@ -443,7 +458,7 @@ def build_filter_qp(
     general: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = []
     if bounded.size:
         select = np.concatenate([i * nx + bounded for i in range(n)])
-        state_v, state_x0, state_d = (gamma @ ds)[select], phi[select], psi[select]
+        state_v, state_x0, state_d, state_c = (gamma @ ds)[select], phi[select], psi[select], omega[select]
         low, high = np.tile(lower, n), np.tile(upper, n)
         for sign, bound in ((1.0, high), (-1.0, -low)):
             finite = np.isfinite(bound)
@@ -451,11 +466,11 @@ def build_filter_qp(
                 (
                     sign * state_v[finite],
                     bound[finite],
-                    -sign * theta(dx0=state_x0[finite], dd=state_d[finite], count=int(finite.sum())),
+                    -sign * theta(dx0=state_x0[finite], dd=state_d[finite], dc=state_c[finite], count=int(finite.sum())),
                     np.tile(span, n)[finite],
                 )
             )
-        # Terminal: (x_N - xs, xs) in the held-input set, xs = (I - Ad)^-1 (Bd ds_last v_{N-1} + G d).
+        # Terminal: (x_N - xs, xs) in the held-input set, xs = (I - Ad)^-1 (Bd ds_last v_{N-1} + G d + c_{N-1}).
         if terminal_steps is None:
             f_matrix, f_vector = held_input_set(ad, bounded, lower, upper, settings.margin)
         else:
@@ -464,16 +479,18 @@ def build_filter_qp(
         last = np.zeros((nu, moves))
         last[:, -nu:] = np.diag(half)
         xs_v, xs_d = inverse @ bd @ last, inverse @ g
-        x_n_v, x_n_x0, x_n_d = (gamma @ ds)[-nx:], phi[-nx:], psi[-nx:]
+        xs_c = inverse @ np.eye(nc, k=nc - nx)[:nx] if offsets else np.zeros((nx, 0))
+        x_n_v, x_n_x0, x_n_d, x_n_c = (gamma @ ds)[-nx:], phi[-nx:], psi[-nx:], omega[-nx:]
         f_e, f_s = f_matrix[:, :nx], f_matrix[:, nx:]
         # F_e (x_N - xs) + F_s xs = F_e x_N + (F_s - F_e) xs <= f.
         row_v = f_e @ x_n_v + (f_s - f_e) @ xs_v
         row_x0 = f_e @ x_n_x0
         row_d = f_e @ x_n_d + (f_s - f_e) @ xs_d
+        row_c = f_e @ x_n_c + (f_s - f_e) @ xs_c
         x_scale = np.ones(nx)
         x_scale[bounded] = span
         scale = np.abs(f_matrix) @ np.concatenate([x_scale, x_scale])
-        general.append((row_v, f_vector, -theta(dx0=row_x0, dd=row_d, count=f_vector.size), np.maximum(scale, 1e-12)))
+        general.append((row_v, f_vector, -theta(dx0=row_x0, dd=row_d, dc=row_c, count=f_vector.size), np.maximum(scale, 1e-12)))
     for matrix_v, bound, bound_map, scale in general:
         matrix = np.zeros((bound.size, n_var))
         matrix[:, :moves] = matrix_v
@@ -946,6 +963,253 @@ class AdaptiveSafetyFilter(SafetyFilter):
             index, observation, plant, qp,
             lambda: build_filter_qp(plant, self.constraint_limits, self.settings, g, soft=True, terminal_steps=self.terminal_steps),
         )  # fmt: skip
+
+
+class NonlinearSafetyFilter(SafetyFilter):
+    """The safety filter on a nonlinear model: the linear QP corrected, each step, by what the model adds along a guess.
+
+    The QP keeps the nominal linearization's matrices (and its exact
+    held-input terminal set), with a known offset per step
+    (``build_filter_qp(offsets=True)``)::
+
+        x_{i+1} = x_op + Ad (x_i - x_op) + Bd (u_i - u_op) + c_i,
+        c_i = f(x_i^g, u_i^g, d) - [x_op + Ad (x_i^g - x_op) + Bd (u_i^g - u_op)]
+
+    where ``f`` is the nonlinear one-step model (``step``), ``d`` the
+    estimated load, and ``(x^g, u^g)`` the guess: the last safe plan shifted
+    by one step (its last input held), simulated on ``f`` from the current
+    state. The offsets carry the nonlinearity and the load, so the
+    predictions are exact along the guess and first-order near it (a
+    real-time iteration with the nominal Jacobians). ``iterations`` > 1
+    simulates the new plan and solves again in the same step. The estimate,
+    when offset-free, predicts with ``f`` too, so ``d`` is the load alone.
+
+    What it guarantees, and what not: a plan keeps the bounds on the model
+    linearized about its guess; the plant's predictions differ from it to
+    second order in the distance between the plan and the guess, and the
+    terminal set is the nominal model's with the last offset held. Neither
+    the bounds nor recursive feasibility are guaranteed; an infeasible QP
+    falls back as the linear filter does, and the evaluator counts every excess.
+
+    Parameters
+    ----------
+    policy, plant, limits, observation_layout, settings, observer, disturbance_step
+        As :class:`SafetyFilter` (``plant``: the nominal linearization).
+    step : callable
+        ``step(x, u, d) -> x+``: the nonlinear one-step model in absolute units (``d``: the plant's disturbance input).
+    iterations : int
+        QP solves per step, each about the last one's plan (default 1).
+
+    Raises
+    ------
+    ValueError
+        As :class:`SafetyFilter`, or for ``iterations`` < 1.
+    TypeError
+        If ``step`` is not callable.
+    """
+
+    def __init__(
+        self,
+        policy: PolicyPredictor,
+        plant: LinearPlant,
+        limits: Limits,
+        observation_layout: Mapping[str, slice],
+        settings: FilterSettings | None = None,
+        *,
+        step: Predictor,
+        observer: StateObserver | None = None,
+        disturbance_step: ArrayLike | None = None,
+        iterations: int = 1,
+    ) -> None:
+        if not callable(step):
+            raise TypeError(f"`step` must be a callable (x, u, d) -> x+, got {type(step).__name__}")
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
+            raise ValueError(f"`iterations` must be an integer >= 1, got {iterations!r}")
+        if observer is not None and observer.estimator.model != "load":
+            raise ValueError(
+                f"the nonlinear filter's model takes the plant's load: its estimate must use the 'load' model, not {observer.estimator.model!r}"
+            )
+        super().__init__(
+            policy, plant, limits, observation_layout, settings, observer=observer, disturbance_step=disturbance_step
+        )
+        # The load enters through the offsets (the nonlinear model takes it), not through G d.
+        self._nd = 0
+        self.qp = build_filter_qp(plant, self.constraint_limits, self.settings, offsets=True)
+        self.soft_qp = build_filter_qp(plant, self.constraint_limits, self.settings, soft=True, offsets=True)
+        self.step_model = step
+        self.iterations = int(iterations)
+        self._guess: dict[int, NDArray[np.float64]] = {}
+
+    @classmethod
+    def from_env(
+        cls,
+        env: EnvLike,
+        policy: PolicyPredictor,
+        settings: FilterSettings | None = None,
+        *,
+        offset_free: bool | str | DisturbanceEstimator = False,
+        iterations: int = 1,
+        **overrides: Any,
+    ) -> NonlinearSafetyFilter:
+        """Wrap a policy with the filter on an env's own simulator (meant for ``PAMNonlinear-v0``).
+
+        The model is ``params.simulator()``, without the muscle's hysteresis
+        (an unmodelled disturbance to the filter). On a linear env the
+        simulator is the nominal model, and the filter is :class:`SafetyFilter`'s.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+        policy : PolicyPredictor
+        settings : FilterSettings, optional
+        offset_free : bool, str or DisturbanceEstimator
+            As :meth:`SafetyFilter.from_env` (the estimate must use the ``"load"`` model).
+        iterations : int
+            As the constructor.
+        **overrides
+            :class:`FilterSettings` fields.
+
+        Returns
+        -------
+        NonlinearSafetyFilter
+
+        Raises
+        ------
+        TypeError
+            If the env's params have no ``simulator``.
+        """
+        plant, limits, layout, params = env_model(env)
+        if not callable(getattr(params, "simulator", None)):
+            raise TypeError(f"the nonlinear safety filter simulates the env's model; {type(params).__name__} has no `simulator`")
+        settings, observer, step = _from_env_parts(plant, layout, params, settings, offset_free, overrides)
+        if hasattr(params, "hysteresis_force"):
+            params = replace(params, hysteresis_force=0.0)
+        return cls(
+            policy, plant, limits, layout, settings, step=simulator_step(params.simulator()), observer=observer,
+            disturbance_step=step, iterations=iterations,
+        )  # fmt: skip
+
+    def reset_memory(self, index: int) -> None:
+        """Forget env ``index``'s plan and guess.
+
+        Parameters
+        ----------
+        index : int
+        """
+        super().reset_memory(index)
+        self._guess.pop(index, None)
+
+    def offsets(self, x0: NDArray[np.float64], inputs: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The offsets ``c_0..c_{N-1}`` of a guess: the nonlinear model minus the linear one along it.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (nx,)
+            The state now (absolute).
+        inputs : ndarray, shape (N, nu)
+            The guessed inputs (absolute).
+        d : ndarray, shape (nw,)
+            The load, held.
+
+        Returns
+        -------
+        ndarray, shape (N nx,)
+        """
+        plant = self.plant
+        out = np.empty((inputs.shape[0], plant.n_states))
+        x = x0
+        for i, u in enumerate(inputs):
+            following = self.step_model(x, u, d)
+            out[i] = following - (plant.x_op + plant.ad @ (x - plant.x_op) + plant.bd @ (u - plant.u_op))
+            x = following
+        return out.reshape(-1)
+
+    def theta(self, index: int, observation: NDArray[np.float64], plant: LinearPlant | None = None) -> NDArray[np.float64]:
+        """The QP parameter ``[dx0, du_prev, v_policy, c]`` of env ``index``, about env ``index``'s guess.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+        plant : LinearPlant, optional
+            Unused (the nominal model).
+
+        Returns
+        -------
+        ndarray
+        """
+        base = super().theta(index, observation)
+        x, u_prev, _ = self.split(observation)
+        guess = self._guess.get(index)
+        if guess is None:
+            guess = np.repeat(u_prev[None], self.settings.horizon, axis=0)
+        load = observation[self.inner_layout["disturbance"]] if self.observer is not None else np.zeros(self.plant.n_disturbances)
+        return np.concatenate([base, self.offsets(x, guess, load)])
+
+    def act(self, index: int, observation: NDArray[np.float64]) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Filter env ``index``'s action about its guess, ``iterations`` times, then shift the plan into the next guess.
+
+        Parameters
+        ----------
+        index : int
+        observation : ndarray
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+        """
+        if self.observer is not None:
+            self.observer.use_model(index, self.step_model)
+        kept = self._plans.get(index)
+        if kept is not None:
+            shifted = np.concatenate([kept[0][kept[1] + 1 :], np.repeat(kept[0][-1:], kept[1] + 1, axis=0)])
+            self._guess[index] = self._inputs(shifted)
+        spent = 0.0
+        for iteration in range(self.iterations):
+            action, info = self.filter(index, observation, self.plant, self.qp, lambda: self.soft_qp)
+            spent += info["solve_time"]
+            if iteration == self.iterations - 1 or info["fallback"] in ("shifted", "policy"):
+                break
+            # Solve again about the plan just found (hard or soft); only the last solve counts as the step.
+            self._count_back(info)
+            self._guess[index] = self._inputs(self._plans[index][0])
+        info["solve_time"] = spent
+        return action, info
+
+    def _inputs(self, actions: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Absolute inputs of normalized actions."""
+        return self._u_low + (actions + 1.0) * self.u_half
+
+    def _count_back(self, info: SolveInfo) -> None:
+        """Undo an inner solve's counts: only the step's last solve counts as the step."""
+        self.steps -= 1
+        self.interventions -= int(info["intervened"])
+        if info["fallback"] is not None:
+            self.fallback_counts[info["fallback"]] -= 1
+
+
+def simulator_step(simulator: Any) -> Predictor:
+    """A simulator's control step as a :data:`~controllers.estimation.Predictor`: ``step(x, u, d) -> x+``.
+
+    Parameters
+    ----------
+    simulator : object
+        With ``step(z)``, ``z = [x, u, d, 1]`` -> ``[x+, y+]`` (the envs' simulators).
+
+    Returns
+    -------
+    Predictor
+    """
+
+    def step(x: NDArray[np.float64], u: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+        nx = x.shape[0]
+        return simulator.step(np.concatenate([x, u, d, _ONE]))[:nx]
+
+    return step
+
+
+_ONE = np.ones(1)
 
 
 class _Proposal:
