@@ -277,8 +277,9 @@ def make_vec_env(args: TrainArgs) -> Any:
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    # The module-qualified id: SubprocVecEnv's workers start fresh (forkserver) and register the ids by importing it.
     return sb3_make_vec_env(
-        args.env,
+        args.env if ":" in args.env else f"pam_envs:{args.env}",
         n_envs=args.n_envs,
         seed=args.seed,
         env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},

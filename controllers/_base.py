@@ -57,22 +57,60 @@ class SolveInfo(TypedDict):
     change: NotRequired[float]
 
 
+class _RemoteEnv:
+    """A vectorized env's first sub-env, read through ``get_attr`` (a ``SubprocVecEnv``'s envs live in other processes)."""
+
+    def __init__(self, venv: Any) -> None:
+        self._venv = venv
+        self.__name__ = type(venv).__name__
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._venv.get_attr(name, indices=[0])[0]
+        except AttributeError as error:
+            raise AttributeError(name) from error
+
+
 def env_core(env: EnvLike) -> Any:
     """The pam_envs env behind Gymnasium wrappers or a vectorized env.
 
     Parameters
     ----------
     env : object
-        A pam_envs env, a Gymnasium wrapper of one, or an SB3 ``DummyVecEnv`` (its first env).
+        A pam_envs env, a Gymnasium wrapper of one, or any SB3 ``VecEnv`` of them
+        (its first env: in this process for ``DummyVecEnv``, read through
+        ``get_attr`` for ``SubprocVecEnv`` and other VecEnvs).
 
     Returns
     -------
-    TrackingEnv
-        ``env.unwrapped`` (or the object itself when it has no ``unwrapped``).
+    object
+        ``env.unwrapped``, a proxy of a remote one, or the object itself when it has no ``unwrapped``.
+
+    Raises
+    ------
+    ValueError
+        If a ``VecNormalize`` with ``norm_obs`` wraps the env: the controllers here act on raw observations.
     """
-    if hasattr(env, "envs"):  # an SB3 DummyVecEnv
+    _refuse_normalized(env)
+    if hasattr(env, "envs"):  # an SB3 DummyVecEnv (or a VecEnvWrapper around one)
         env = env.envs[0]
+    elif hasattr(env, "get_attr") and hasattr(env, "num_envs"):
+        return _RemoteEnv(env)
     return getattr(env, "unwrapped", env)
+
+
+def _refuse_normalized(env: Any) -> None:
+    """Raise if a VecNormalize normalizes this VecEnv's observations (it would hand a linear controller scaled ones)."""
+    layer = env
+    while hasattr(layer, "venv"):  # VecEnvWrapper chain
+        if hasattr(layer, "obs_rms") and getattr(layer, "norm_obs", False):
+            raise ValueError(
+                f"{type(layer).__name__} normalizes this env's observations, and the controllers here read physical "
+                "states and references from raw ones (an MPC on normalized observations acts on nonsense). Build the "
+                "controller from, and evaluate it on, the env inside it (`vec_normalize.venv`), or use "
+                "VecNormalize(norm_obs=False)"
+            )
+        layer = layer.venv
 
 
 def env_model(env: EnvLike) -> tuple[LinearPlant, Limits, Mapping[str, slice], Any]:
@@ -185,6 +223,15 @@ class LinearPolicy(ABC):
         self._u_low, self._u_high = limits.input_lower, limits.input_upper
         self.u_half = 0.5 * (limits.input_upper - limits.input_lower)
         """Half the actuator range per input: one unit of normalized action."""
+        # A raw observation's u_prev is the applied, saturated input: outside the input range, the observation
+        # was scaled (VecNormalize) or is another env's. Checked every call on Python floats (a fraction of a us).
+        slack = 1e-6 * (limits.input_upper - limits.input_lower)
+        self._u_checks = [
+            (int(j), float(low - tol), float(high + tol))
+            for j, low, high, tol in zip(
+                range(u_prev.start, u_prev.stop), limits.input_lower, limits.input_upper, slack, strict=True
+            )
+        ]
         self.diagnostics: list[SolveInfo] = []
 
     @abstractmethod
@@ -277,6 +324,15 @@ class LinearPolicy(ABC):
         picks = np.concatenate([np.arange(self._internal_size)[part] for part in parts])
         return np.eye(self._internal_size)[picks]
 
+    def _refuse_u_prev(self, batch: NDArray[np.float64]) -> None:
+        u_prev = batch[:, [j for j, _, _ in self._u_checks]]
+        raise ValueError(
+            f"observation's u_prev {u_prev.tolist()} lies outside the input range "
+            f"[{self.limits.input_lower.tolist()}, {self.limits.input_upper.tolist()}], where a raw observation's applied "
+            "input always is: these observations look normalized (VecNormalize) or come from another env. Give the "
+            "controller the env's raw observations (`vec_normalize.venv`, or VecNormalize(norm_obs=False))"
+        )
+
     def predict(
         self,
         observation: ArrayLike | dict[str, NDArray[Any]],
@@ -307,7 +363,8 @@ class LinearPolicy(ABC):
         Raises
         ------
         ValueError
-            For an observation of the wrong size, an empty batch, one with NaN or inf, or an
+            For an observation of the wrong size, an empty batch, one with NaN or inf, one whose
+            ``u_prev`` lies outside the input range (a normalized observation), or an
             ``episode_start`` whose length differs from the batch.
         TypeError
             For a dict observation (pam_envs observations are a Box), or one that is not numbers.
@@ -324,6 +381,9 @@ class LinearPolicy(ABC):
             # One env, the evaluator's and a deployed controller's case: the least work that still checks.
             if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():  # a dot product overflows only past 1e154
                 raise ValueError(f"observation must be finite, got {obs.tolist()}")
+            for j, low, high in self._u_checks:
+                if not low <= obs[j] <= high:
+                    self._refuse_u_prev(obs[None])
             if episode_start is not None:
                 flags = np.asarray(episode_start, dtype=bool).reshape(-1)
                 if flags.size != 1:
@@ -344,6 +404,9 @@ class LinearPolicy(ABC):
         # A NaN reaching a QP gives a garbage action or a solver error far from its cause: refuse it here.
         if not np.isfinite(batch).all():
             raise ValueError(f"observation must be finite, got {obs.tolist()}")
+        for j, low, high in self._u_checks:
+            if not np.all((batch[:, j] >= low) & (batch[:, j] <= high)):
+                self._refuse_u_prev(batch)
         n = batch.shape[0]
         if n == 0:
             raise ValueError(f"observation batch is empty (shape {obs.shape}); pass at least one observation")

@@ -13,7 +13,7 @@ import functools
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
-from typing import Any, ClassVar, NamedTuple, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -25,6 +25,9 @@ from pam_envs._checks import number
 from pam_envs.plant import Limits, LinearPlant, Tuning
 from pam_envs.references import ReferenceGenerator, ReferenceSpec
 from pam_envs.signals import make_reference
+
+if TYPE_CHECKING:
+    from gymnasium.envs.registration import EnvSpec
 
 ParamsT = TypeVar("ParamsT")
 
@@ -666,6 +669,7 @@ class TrackingEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
+    _spec: EnvSpec | None = None
 
     def __init__(
         self,
@@ -1147,6 +1151,25 @@ class TrackingEnv(gym.Env):
         history = self._history
         for key in ("time", "output", "reference", "input", "state"):
             history[key].append(info[key])
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The env's spec, with ``max_episode_steps`` its own episode length (``duration / dt``).
+
+        Registered without ``max_episode_steps``, so ``gym.make`` adds no
+        TimeLimit: the env truncates itself, once, at the duration it was
+        made with. ``gym.make`` then sets this spec, and the setter fills the
+        length in, so wrappers that read it (Gymnasium's
+        ``TimeAwareObservation``, sb3-contrib's ``TimeFeatureWrapper``) see
+        the real episode length for any ``duration``.
+        """
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = replace(value, max_episode_steps=self.episode_steps)
+        self._spec = value
 
     def render(self) -> NDArray[np.uint8] | None:
         """Draw the episode so far (output vs reference, input, bounded states).
