@@ -332,6 +332,10 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
             metrics = evaluate_agent(self.model, normalizer, args)
             for key, value in metrics.items():
                 self.logger.record(f"eval/{key}", value)
+            # Written now, as SB3's EvalCallback does: off-policy algorithms dump every few episodes, and a record
+            # made between dumps is overwritten by the next one or, at the end of training, never written.
+            self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+            self.logger.dump(self.num_timesteps)
             new = not (folder / "evaluations.csv").exists()
             with open(folder / "evaluations.csv", "a", newline="") as stream:
                 writer = csv.DictWriter(stream, fieldnames=["timesteps", "seconds", *metrics])

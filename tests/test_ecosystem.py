@@ -27,7 +27,11 @@ def wrappers(env):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_the_spec_carries_the_episode_length_and_no_time_limit_is_added(env_id):
     default = gym.make(env_id)
-    assert default.spec.max_episode_steps == default.unwrapped.episode_steps == round(default.unwrapped.duration / default.unwrapped.dt)
+    assert (
+        default.spec.max_episode_steps
+        == default.unwrapped.episode_steps
+        == round(default.unwrapped.duration / default.unwrapped.dt)
+    )
     assert TimeLimit not in wrappers(default)
     short = gym.make(env_id, duration=50 * default.unwrapped.dt)
     assert short.spec.max_episode_steps == 50

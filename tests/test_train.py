@@ -220,3 +220,23 @@ def test_an_output_that_cannot_be_written_is_refused_before_anything_is_written(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"], "the probe leaves nothing behind"
     assert train.cli(["--output", "/proc/no-such/run", "--no-progress"]) == 2
     assert "cannot write the run to /proc/no-such/run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_tensorboard_keeps_every_periodic_evaluation(tmp_path, algo):
+    # 600 steps, shorter than one 1000-step episode: SAC dumps its logs only every few episodes, so before the fix
+    # its evaluation scalars were overwritten or never written. Read back with TensorBoard's own event reader.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    folder = train.main(tiny(tmp_path, algo, timesteps=600, eval_freq=200, tensorboard=True, n_envs=1))
+    (events,) = [path.parent for path in (folder / "tensorboard").rglob("events.out.tfevents.*")]
+    accumulator = EventAccumulator(str(events))
+    accumulator.Reload()
+    with open(folder / "evaluations.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    steps = [int(row["timesteps"]) for row in rows]
+    assert steps[:3] == [200, 400, 600]  # PPO trains whole rollouts, so it may run past 600
+    for tag, key in (("eval/nrmse_pct", "nrmse_pct"), ("eval/violation_fraction", "violation_fraction")):
+        scalars = accumulator.Scalars(tag)
+        assert [s.step for s in scalars] == steps, (tag, [s.step for s in scalars])
+        np.testing.assert_allclose([s.value for s in scalars], [float(row[key]) for row in rows], rtol=1e-6)
