@@ -13,7 +13,7 @@ import functools
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -668,7 +668,7 @@ class TrackingEnv(gym.Env):
         ``measurement_noise`` that is not a mapping (the message names it).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}  # noqa: RUF012  (Gymnasium's own convention)
     _spec: EnvSpec | None = None
 
     def __init__(
@@ -807,6 +807,9 @@ class TrackingEnv(gym.Env):
         self._no_disturbance = [0.0] * nw + [1.0]
         self._noise_rng: np.random.Generator | None = None
         self._history: dict[str, list[Any]] = {}
+        self._view: Any = None  # the EpisodeView render() draws into, made at the first frame
+        self._window: Any = None  # "human": (figure, image) of the window
+        self._next_frame = 0.0
         self.stream_seeds: dict[str, int] = {}
         """The seeds of this episode's random streams (``reference``, ``disturbance``, ``mismatch``, ``noise``), set at reset:
         ``generator.generate(spec, np.random.default_rng(stream_seeds["reference"]))`` draws its reference again."""
@@ -980,6 +983,9 @@ class TrackingEnv(gym.Env):
                 "input": [],
                 "state": [info["state"]],
             }
+            if self.render_mode == "human":
+                self._next_frame = 0.0
+                self._show()
         return self._observation(), info
 
     @property
@@ -1145,6 +1151,9 @@ class TrackingEnv(gym.Env):
         }
         if self.render_mode is not None:
             self._record(info)
+            # "human": a window drawn every 1/render_fps of simulated time (and at the end), as Gymnasium's envs draw per step.
+            if self.render_mode == "human" and (k * dt >= self._next_frame or terminated or truncated):
+                self._show()
         return self._observation(), reward, terminated, truncated, info
 
     def _record(self, info: dict[str, Any]) -> None:
@@ -1174,20 +1183,58 @@ class TrackingEnv(gym.Env):
     def render(self) -> NDArray[np.uint8] | None:
         """Draw the episode so far (output vs reference, input, bounded states).
 
+        The figure is laid out once per env and only its traces are redrawn
+        (:class:`~pam_envs.evaluation.plots.EpisodeView`): a few milliseconds a
+        frame, so a whole episode films in seconds. With ``render_mode="human"``
+        the env draws into a Matplotlib window by itself, every
+        ``1 / metadata["render_fps"]`` of simulated time, and ``render()`` returns None.
+
         Returns
         -------
         ndarray of uint8, shape (height, width, 3) or None
-            The picture, or None (with a warning) when the env was made without ``render_mode="rgb_array"``.
+            The picture, or None in ``"human"`` mode, or (with a warning) when the env was made without a render mode.
         """
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array' or 'human'")
             return None
-        from pam_envs.evaluation.plots import draw_episode
+        if self.render_mode == "human":
+            self._show()
+            return None
+        return self._frame()
 
-        return draw_episode(
-            self._history,
-            self.plant,
-            self.limits,
-            duration=self.duration,
-            title=f"{type(self).__name__}  t = {self._history['time'][-1]:.3f} s",
-        )
+    def _frame(self) -> NDArray[np.uint8]:
+        if self._view is None:
+            from pam_envs.evaluation.plots import EpisodeView
+
+            state = self.observation_layout.get("state")
+            space = cast(spaces.Box, self.observation_space)
+            state_range = None if state is None else (space.low[state], space.high[state])
+            self._view = EpisodeView(
+                self.plant, self.limits, duration=self.duration, output_range=self.reference_range, state_range=state_range
+            )
+        return self._view.update(self._history, title=f"{type(self).__name__}  t = {self._history['time'][-1]:.3f} s")
+
+    def _show(self) -> None:
+        frame = self._frame()
+        import matplotlib.pyplot as plt
+
+        if self._window is None or not plt.fignum_exists(self._window[0].number):
+            figure = plt.figure(type(self).__name__, figsize=(frame.shape[1] / 80, frame.shape[0] / 80), dpi=80)
+            axes = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+            axes.set_axis_off()
+            self._window = (figure, axes.imshow(frame))
+            plt.show(block=False)
+        else:
+            self._window[1].set_data(frame)
+        self._window[0].canvas.draw_idle()
+        self._window[0].canvas.flush_events()
+        self._next_frame = self._history["time"][-1] + 1.0 / self.metadata["render_fps"]
+
+    def close(self) -> None:
+        """Close the ``"human"`` window, if any."""
+        if self._window is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._window[0])
+            self._window = None
+        super().close()

@@ -277,9 +277,8 @@ def test_bad_env_options_raise_naming_them(kwargs, message):
 
 
 def test_unsupported_render_mode_raises():
-    # Built directly: gym.make would wrap "human" in HumanRendering first.
-    with pytest.raises(ValueError, match=r"`render_mode` must be None or one of \['rgb_array'\], got 'human'"):
-        PAMEnv(render_mode="human")
+    with pytest.raises(ValueError, match=r"`render_mode` must be None or one of \['rgb_array', 'human'\], got 'ansi'"):
+        PAMEnv(render_mode="ansi")
 
 
 def test_bad_reset_options_raise():
@@ -312,6 +311,52 @@ def test_render_draws_an_rgb_picture_of_the_episode(env_id):
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.shape == first.shape and not np.array_equal(frame, first), "the traces must have been drawn"
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_render_updates_in_place_give_the_picture_drawn_fresh(env_id):
+    # The env keeps one figure and redraws only its traces; a new figure of the same history must look the same,
+    # including after a trace left the first y-range (here: a reference step far beyond it widens the axes).
+    from pam_envs.evaluation.plots import EpisodeView
+
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    core = env.unwrapped
+    for k in range(120):
+        env.step(np.full(1, 0.9 if k < 60 else -0.9, dtype=np.float32))
+        if k % 40 == 0:
+            env.render()
+    core._history["output"][-1] = core._history["output"][-1] + 10 * (core.reference_range[1] - core.reference_range[0])
+    frame = env.render()
+    layout = core.observation_layout["state"]
+    fresh = EpisodeView(
+        core.plant, core.limits, duration=core.duration, output_range=core.reference_range,
+        state_range=(core.observation_space.low[layout], core.observation_space.high[layout]),
+    ).update(core._history, title=f"{type(core).__name__}  t = {core._history['time'][-1]:.3f} s")  # fmt: skip
+    np.testing.assert_array_equal(frame, fresh)
+
+
+def test_human_mode_draws_a_window_without_new_dependencies(monkeypatch):
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    matplotlib.use("Agg")  # no screen here: the window is drawn but not shown
+    env = gym.make("DCMotor-v0", render_mode="human", duration=0.2)
+    assert not isinstance(env, gym.wrappers.HumanRendering), "human mode must not need pygame's wrapper"
+    before = set(plt.get_fignums())
+    env.reset(seed=0)
+    frames = []
+    monkeypatch.setattr(env.unwrapped, "_frame", lambda real=env.unwrapped._frame: frames.append(1) or real())
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        done = terminated or truncated
+    assert env.render() is None
+    # After reset: one frame per 1/30 s of simulated time (6 in 0.2 s, the last at the final step), and render()'s.
+    assert len(frames) == 7
+    assert len(set(plt.get_fignums()) - before) == 1
+    env.close()
+    assert set(plt.get_fignums()) == before
 
 
 def test_disturbance_on_a_plant_without_one_is_rejected():
