@@ -19,6 +19,7 @@ violations) on fixed seeds and the best model is kept. The output folder gets
 from __future__ import annotations
 
 import csv
+import functools
 import importlib.util
 import json
 import os
@@ -41,41 +42,38 @@ from controllers.sb3 import ALGORITHMS, ObservationStats, SB3Policy, algorithm_c
 from pam_envs.evaluation import rollout, score, worst_violation
 from pam_envs.evaluation.sweep import start_ray
 
-HYPERPARAMETERS: dict[str, dict[str, Any]] = {
-    # One row per algorithm, shared by both envs; `timesteps` per env below.
-    "ppo": {
-        "n_steps": 1024,
-        "batch_size": 256,
-        "gamma": 0.99,
-        "gae_lambda": 0.95,
-        "learning_rate": 3e-4,
-        "ent_coef": 0.0,
-        "policy_kwargs": {"net_arch": [64, 64]},
-    },
-    "sac": {
-        "buffer_size": 200_000,
-        "batch_size": 256,
-        "gamma": 0.98,
-        "learning_rate": 1e-3,
-        "learning_starts": 2000,
-        "tau": 0.02,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "policy_kwargs": {"net_arch": [64, 64]},
-    },
-    "td3": {
-        "buffer_size": 200_000,
-        "batch_size": 256,
-        "gamma": 0.98,
-        "learning_rate": 1e-3,
-        "learning_starts": 2000,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "policy_kwargs": {"net_arch": [64, 64]},
-    },
-}
-TIMESTEPS = {"PAM-v0": 100_000, "PAMNonlinear-v0": 100_000, "DCMotor-v0": 100_000}
-"""Default training budget per env [env steps]."""
+HYPERPARAMETER_FILES = Path(__file__).resolve().parent / "hyperparams"
+"""rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, an entry per env): the single source of the settings."""
+ZOO_ONLY = ("n_timesteps", "policy", "normalize", "noise_type", "noise_std", "n_envs")
+"""Keys of a zoo entry that are not SB3 keyword arguments (train.py reads them itself)."""
+
+
+@functools.cache
+def zoo_file(algo: str) -> dict[str, dict[str, Any]]:
+    """The entries of ``hyperparams/<algo>.yml`` by env id (read once)."""
+    import yaml
+
+    path = HYPERPARAMETER_FILES / f"{algo}.yml"
+    if not path.is_file():
+        raise ValueError(f"no hyperparameter file {path} for --algo {algo}; valid algorithms are {list(ALGORITHMS)}")
+    with open(path) as stream:
+        return dict(yaml.safe_load(stream))
+
+
+def zoo_entry(env: str, algo: str) -> dict[str, Any]:
+    """The zoo entry of (env, algorithm), a deep copy.
+
+    Raises
+    ------
+    ValueError
+        If the file has no entry for the env.
+    """
+    entries = zoo_file(algo)
+    if env not in entries:
+        raise ValueError(f"{HYPERPARAMETER_FILES / f'{algo}.yml'} has no entry for {env}; it has {sorted(entries)}")
+    return json.loads(json.dumps(entries[env]))
+
+
 EVAL_SEEDS = (10_000, 10_001, 10_002)
 """Seeds of the periodic evaluation episodes (never used by evaluate.py's defaults)."""
 
@@ -139,7 +137,7 @@ class TrainArgs:
         """These arguments with the budget and the output folder filled in."""
         return replace(
             self,
-            timesteps=self.timesteps or TIMESTEPS.get(self.env, 100_000),
+            timesteps=self.timesteps or int(zoo_entry(self.env, self.algo)["n_timesteps"]),
             output=self.output or f"runs/{self.env}-{self.algo}-{self.seed}",
         )
 
@@ -165,14 +163,15 @@ SEARCH_SPACE = {
 
 
 def hyperparameters(args: TrainArgs) -> dict[str, Any]:
-    """The SB3 keyword arguments of a run: the algorithm's table, with ``--hyperparameters`` over it.
+    """The SB3 keyword arguments of a run: its zoo entry (``hyperparams/<algo>.yml``), with ``--hyperparameters`` over it.
 
     Raises
     ------
     ValueError
-        For ``--hyperparameters`` that is not a JSON object.
+        For ``--hyperparameters`` that is not a JSON object, or an env the file has no entry for.
     """
-    options = json.loads(json.dumps(HYPERPARAMETERS[args.algo]))  # a deep copy
+    entry = zoo_entry(args.env, args.algo)
+    options = {key: value for key, value in entry.items() if key not in ZOO_ONLY}
     if args.hyperparameters:
         try:
             given = json.loads(args.hyperparameters)
@@ -202,7 +201,7 @@ def check(args: TrainArgs) -> None:
         folder that already holds a run (without ``--overwrite`` or ``--resume``) or cannot be
         written, or ``--tensorboard`` without tensorboard installed; the message names the value and the fix.
     """
-    known = sorted(env_id for env_id in gym.registry if env_id in TIMESTEPS)
+    known = sorted(env_id for env_id in gym.registry if env_id in zoo_file("sac"))
     if args.env not in gym.registry:
         raise ValueError(f"unknown env {args.env!r}; pam_envs registers {known}")
     if args.algo not in ALGORITHMS:
@@ -220,8 +219,7 @@ def check(args: TrainArgs) -> None:
             raise ValueError(f"--{name} must be at least {least}, got {value}")
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
-    if args.algo in HYPERPARAMETERS:
-        hyperparameters(args)
+    hyperparameters(args)
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError(
             '--tensorboard needs the tensorboard package: `pip install "pam-envs[tensorboard]"` (or `pip install tensorboard`), '
@@ -429,13 +427,18 @@ def train(args: TrainArgs) -> Path:
             model.load_replay_buffer(buffer)
         remaining = max(0, args.timesteps - model.num_timesteps)
     else:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=hyperparameters(args)["gamma"])
         options = hyperparameters(args)
-        if args.algo == "td3":
+        entry = zoo_entry(args.env, args.algo)
+        # The zoo's normalization: its `normalize` entry (a dict, or true for VecNormalize's defaults), with the
+        # algorithm's discount for the returns it scales, as the zoo adds; none without the entry (an identity here).
+        normalize = entry.get("normalize", {"norm_obs": False, "norm_reward": False})
+        normalize = {} if normalize is True else normalize
+        venv = VecNormalize(venv, **{**normalize, **({"gamma": options["gamma"]} if "gamma" in options else {})})
+        if entry.get("noise_type") == "normal":
             from stable_baselines3.common.noise import NormalActionNoise
 
             n = venv.action_space.shape[0]
-            options["action_noise"] = NormalActionNoise(np.zeros(n), 0.1 * np.ones(n))
+            options["action_noise"] = NormalActionNoise(np.zeros(n), float(entry["noise_std"]) * np.ones(n))
         model = algorithm("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, tensorboard_log=tensorboard, **options)
         remaining = args.timesteps
     hooks = callbacks(args, folder)

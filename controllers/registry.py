@@ -19,7 +19,6 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.util
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +31,7 @@ from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
 from controllers.mpc.safety import NonlinearSafetyFilter, SafetyFilter
 from controllers.pid import PIDPolicy
-from controllers.sb3 import SB3Policy
+from controllers.sb3 import SB3Policy, locate_agent
 
 if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import PolicyPredictor
@@ -252,11 +251,13 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
             f"unknown controller {spec!r}; valid are {list(CONTROLLERS)} or sb3:PATH, or a policy class as module:Class or file.py:Class"
         )
     agent = Path(spec.removeprefix("sb3:"))
-    if not agent.is_file():
-        raise ValueError(f"agent file {agent} does not exist; train one with train.py or give the path of a model.zip")
-    trained = agent.parent / "args.json"
-    if trained.is_file():
-        saved = json.loads(trained.read_text())
+    try:
+        _, _, _, saved = locate_agent(agent)
+    except FileNotFoundError as error:
+        raise ValueError(
+            f"agent {agent} does not exist: {error}. Give a model.zip, a train.py run folder or an rl-zoo3 run folder"
+        ) from None
+    if saved:
         if saved.get("env", env_id) != env_id:
             raise ValueError(f"agent {agent} was trained on {saved['env']}, not {env_id}")
         if saved.get("preview", 1) != preview:
@@ -325,7 +326,7 @@ def load_agent(path: str | Path) -> SB3Policy:
     Parameters
     ----------
     path : str or Path
-        A ``model.zip`` or a train.py run folder.
+        A ``model.zip``, a train.py run folder or an rl-zoo3 run folder.
 
     Returns
     -------
@@ -337,10 +338,10 @@ def load_agent(path: str | Path) -> SB3Policy:
         As :meth:`SB3Policy.load`.
     """
     resolved = Path(path).resolve()
-    model = resolved / "model.zip" if resolved.is_dir() else resolved
     try:
+        model = locate_agent(resolved)[0]
         stat = model.stat()
-    except OSError:
+    except OSError:  # FileNotFoundError among them
         return SB3Policy.load(path)  # raises its own clear error
     return _cached_agent(str(resolved), stat.st_mtime_ns, stat.st_size)
 

@@ -308,6 +308,59 @@ _UNUSED_OBJECTS = {
 }
 
 
+def locate_agent(path: str | Path) -> tuple[Path, Path, Path, dict[str, Any]]:
+    """An agent's model file, its normalization files (plain, pickled; either may be missing) and what is known of it.
+
+    Parameters
+    ----------
+    path : str or Path
+        A train.py or rl-zoo3 run folder, or a model zip.
+
+    Returns
+    -------
+    model : Path
+    plain, pickled : Path
+        Where its ``vecnormalize.npz`` and ``vecnormalize.pkl`` are (if they exist).
+    info : dict
+        train.py's ``args.json``, or the env and algorithm an rl-zoo3 run's folders name.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no model file.
+
+    Notes
+    -----
+    A train.py run folder or zip: ``model.zip`` with ``vecnormalize.npz`` / ``.pkl`` and ``args.json`` beside it
+    (a checkpoint's or ``last_model.zip``'s own prefix). An rl-zoo3 run folder: its params subfolder (the one holding
+    ``config.yml``) names the env and holds ``vecnormalize.pkl``; the folder above the run names the algorithm.
+    """
+    path = Path(path)
+    if path.is_dir() and not (path / "model.zip").is_file():
+        params = sorted(child for child in path.iterdir() if (child / "config.yml").is_file())
+        if len(params) == 1:
+            env = params[0].name
+            best = path / "best_model.zip"
+            model_path = best if best.is_file() else path / f"{env}.zip"
+            if not model_path.is_file():
+                raise FileNotFoundError(f"the rl-zoo3 run {path} holds neither best_model.zip nor {env}.zip")
+            info: dict[str, Any] = {"env": env, "source": "rl-zoo3"}
+            if path.parent.name in ALGORITHMS:
+                info["algo"] = path.parent.name
+            pickled = params[0] / "vecnormalize.pkl"
+            return model_path, pickled.with_suffix(".npz"), pickled, info
+    model_path = path / "model.zip" if path.is_dir() else path
+    if not model_path.is_file():
+        raise FileNotFoundError(
+            f"no SB3 model at {model_path}; train one with `python train.py --env PAM-v0 --algo sac --output {path}`"
+            " (or point at an rl-zoo3 run folder, logs/<algo>/<env>_<n>)"
+        )
+    folder = model_path.parent
+    info = json.loads((folder / "args.json").read_text()) if (folder / "args.json").is_file() else {}
+    stem = model_path.stem.removesuffix("model")
+    return model_path, folder / f"{stem}vecnormalize.npz", folder / f"{stem}vecnormalize.pkl", info
+
+
 class SB3Policy:
     """An SB3 model plus the VecNormalize statistics it was trained with; takes raw env observations.
 
@@ -385,10 +438,15 @@ class SB3Policy:
     def load(cls, path: str | Path, *, device: str = "cpu", forward: str = "torch") -> SB3Policy:
         """Load an agent: ``model.zip`` and, beside it, ``vecnormalize.pkl`` and ``args.json`` when present.
 
+        An rl-zoo3 run folder (``logs/<algo>/<env>_<n>``) works too: its
+        ``best_model.zip`` (the final ``<env>.zip`` without one) and the
+        ``<env>/vecnormalize.pkl`` the zoo keeps beside its config, so the
+        agent sees observations normalized as it learned them.
+
         Parameters
         ----------
         path : str or Path
-            A run folder of train.py or a zip's path.
+            A run folder of train.py or rl-zoo3, or a zip's path.
         device : str
             Torch device.
         forward : {"torch", "numpy", "sb3"}
@@ -406,16 +464,7 @@ class SB3Policy:
             If a file cannot be read as what it should be (corrupt or from another program), or holds NaN or inf.
         """
         path = Path(path)
-        model_path = path / "model.zip" if path.is_dir() else path
-        if not model_path.is_file():
-            raise FileNotFoundError(
-                f"no SB3 model at {model_path}; train one with `python train.py --env PAM-v0 --algo sac --output {path}`"
-            )
-        folder = model_path.parent
-        info: dict[str, Any] = {}
-        if (folder / "args.json").is_file():
-            info = json.loads((folder / "args.json").read_text())
-        stem = model_path.stem.removesuffix("model")
+        model_path, plain, pickled, info = locate_agent(path)
         # train.py records the algorithm; a bare zip is tried with each (SB3's zips do not say).
         names = [info["algo"]] if info.get("algo") in ALGORITHMS else list(ALGORITHMS)
         errors = []
@@ -435,7 +484,6 @@ class SB3Policy:
                 f"{model_path} holds NaN or inf weights in {broken[:5]}; it cannot act (retrain or use another checkpoint)"
             )
         normalizer: VecNormalize | ObservationStats | None = None
-        plain, pickled = folder / f"{stem}vecnormalize.npz", folder / f"{stem}vecnormalize.pkl"
         if plain.is_file():  # plain arrays: nothing is unpickled
             normalizer = ObservationStats.load(plain)
         elif pickled.is_file():

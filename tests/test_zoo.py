@@ -1,0 +1,70 @@
+"""rl-zoo3 as a client: the project's hyperparameter files drive both the zoo and train.py, and zoo runs load with their normalization."""
+
+import csv
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import evaluate
+import train
+from controllers.sb3 import SB3Policy
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV_IDS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_train_py_reads_its_settings_from_the_zoo_files(algo):
+    with open(ROOT / "hyperparams" / f"{algo}.yml") as stream:
+        entries = yaml.safe_load(stream)
+    assert set(entries) == set(ENV_IDS)
+    for env_id in ENV_IDS:
+        args = train.TrainArgs(env=env_id, algo=algo)
+        options = train.hyperparameters(args)
+        assert options == {k: v for k, v in entries[env_id].items() if k not in train.ZOO_ONLY}
+        assert args.resolved().timesteps == int(entries[env_id]["n_timesteps"])
+        assert entries[env_id]["normalize"]["norm_obs"] is True
+    with_override = train.hyperparameters(train.TrainArgs(env="PAM-v0", algo=algo, hyperparameters='{"gamma": 0.9}'))
+    assert with_override["gamma"] == 0.9
+
+
+def test_an_env_without_an_entry_is_refused(monkeypatch):
+    monkeypatch.setattr(train, "zoo_file", lambda algo: {"PAM-v0": {"n_timesteps": 10}})
+    with pytest.raises(ValueError, match=r"sac.yml has no entry for DCMotor-v0; it has \['PAM-v0'\]"):
+        train.hyperparameters(train.TrainArgs(env="DCMotor-v0", algo="sac"))
+
+
+def test_a_zoo_run_trains_on_the_files_and_is_scored_with_its_normalization(tmp_path):
+    # The README's command, shortened: the zoo reads hyperparams/sac.yml and registers the envs through --gym-packages.
+    command = [
+        sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "PAM-v0", "--gym-packages", "pam_envs",
+        "-conf", str(ROOT / "hyperparams" / "sac.yml"), "-n", "400", "--log-folder", str(tmp_path / "logs"),
+        "--eval-freq", "-1", "--seed", "0", "-params", "learning_starts:100",
+    ]  # fmt: skip
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run = tmp_path / "logs" / "sac" / "PAM-v0_1"
+    with open(run / "PAM-v0" / "vecnormalize.pkl", "rb") as stream:
+        zoo = pickle.load(stream)
+    assert zoo.norm_obs and zoo.gamma == 0.98 and zoo.clip_obs == 10.0  # the file's settings reached the zoo
+    policy = SB3Policy.load(run)
+    assert policy.info == {"env": "PAM-v0", "source": "rl-zoo3", "algo": "sac"}
+    np.testing.assert_array_equal(policy.normalizer.obs_rms.mean, zoo.obs_rms.mean)
+    np.testing.assert_array_equal(policy.normalizer.obs_rms.var, zoo.obs_rms.var)
+    assert not np.allclose(zoo.obs_rms.mean, 0.0), "the statistics must have been learned, or the check proves nothing"
+    # The agent normalizes raw observations exactly as the zoo's VecNormalize does.
+    observation = np.array([0.03, 0.01, 3.2, 5.0, 0.025], dtype=np.float32)
+    np.testing.assert_allclose(policy.normalize(observation), zoo.normalize_obs(observation), rtol=1e-6)
+    output = tmp_path / "results"
+    evaluate.main(["--envs", "PAM-v0", "--scenarios", "step", "--controllers", f"sb3:{run}", "--seeds", "1", "--no-plots",
+                   "--output", str(output), "--no-agents"])  # fmt: skip
+    (path,) = output.rglob("episodes.csv")
+    with open(path, newline="") as stream:
+        (row,) = csv.DictReader(stream)
+    assert row["controller"] == f"sb3:{run}" or row["controller"].endswith(run.name), row["controller"]
+    assert np.isfinite(float(row["nrmse_pct"]))
