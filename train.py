@@ -27,7 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import tyro
+from numpy.typing import NDArray
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.mpc.safety import FilteredActions, SafetyFilter
@@ -124,6 +125,8 @@ class TrainArgs:
     """with --backend ray and no --address: the local cluster's CPUs (trials at once)"""
     hyperparameters: str | None = None
     """JSON object of SB3 keyword arguments over the algorithm's table (net_width sets both hidden layers), e.g. '{"learning_rate": 3e-4}'"""
+    curves: tuple[str, ...] = ()
+    """draw, without training, the learning curves of these --seeds output folders (each holding seed-*/ runs): one figure per env, every algorithm on it, with MPC's and LQR's scores; into --output (default: beside the first)"""
     search: int = 0
     """with --backend ray: a hyperparameter search of this many trials (Ray Tune, Optuna's sampler), each a run of --timesteps on its own seed (SEARCH_SEEDS); writes search.csv and best.json"""
 
@@ -623,16 +626,81 @@ def _search_trial(config: dict[str, Any]) -> None:
     script.train_and_report(args, trial=trial)
 
 
-def learning_curves(folders: Sequence[Path], path: Path, title: str) -> Path:
-    """Each run's evaluated NRMSE against training steps (``evaluations.csv``), their mean and range, into ``path``.
+def baseline_scores(env: str, preview: int = 1) -> dict[str, dict[str, float]]:
+    """MPC's and LQR's scores on the periodic evaluation's episodes (:data:`EVAL_SEEDS`), as :func:`evaluate_agent` scores an agent.
 
     Parameters
     ----------
-    folders : sequence of Path
-        Run folders (one per seed).
+    env : str
+    preview : int
+        The reference preview the agents see.
+
+    Returns
+    -------
+    dict
+        ``{"MPC": {"nrmse_pct": ..., "violation_fraction": ...}, "LQR": {...}}``.
+    """
+    from controllers.registry import make_policy
+
+    made = gym.make(env, reference_preview=preview)
+    out = {}
+    for name, spec in (("MPC", "mpc"), ("LQR", "lqr")):
+        scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]
+        out[name] = {
+            "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),
+            "violation_fraction": max(worst_violation(s) for s in scores),
+        }
+    return out
+
+
+def t_interval(values: NDArray[np.float64], confidence: float = 0.95) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Student's t interval of the mean over the first axis (training seeds): few seeds, so not a bootstrap.
+
+    Parameters
+    ----------
+    values : ndarray, shape (seeds, ...)
+    confidence : float
+
+    Returns
+    -------
+    low, high : ndarray
+        The mean itself with fewer than two seeds.
+    """
+    from scipy import stats
+
+    mean = values.mean(axis=0)
+    n = values.shape[0]
+    if n < 2:
+        return mean, mean
+    half = stats.t.ppf(0.5 + confidence / 2, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
+    return mean - half, mean + half
+
+
+def read_curve(folder: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """A run's periodic evaluations (``evaluations.csv``): env steps, NRMSE %, worst violation fraction."""
+    with open(folder / "evaluations.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    return tuple(np.array([float(r[key]) for r in rows]) for key in ("timesteps", "nrmse_pct", "violation_fraction"))  # type: ignore[return-value]
+
+
+def learning_curves(
+    groups: Mapping[str, Sequence[Path]], path: Path, title: str, baselines: Mapping[str, Mapping[str, float]] | None = None
+) -> Path:
+    """Learning curves of runs grouped by algorithm: NRMSE and violations against env steps, with MPC's and LQR's lines.
+
+    Each group's runs (one per training seed) are drawn thin, their mean
+    thick with its 95 % t interval across the seeds shaded, over the
+    evaluations all of them reached.
+
+    Parameters
+    ----------
+    groups : mapping of str to sequence of Path
+        Label (``"SAC"``) -> run folders (one per training seed).
     path : Path
         The PNG to write.
     title : str
+    baselines : mapping, optional
+        :func:`baseline_scores`: horizontal lines.
 
     Returns
     -------
@@ -642,34 +710,92 @@ def learning_curves(folders: Sequence[Path], path: Path, title: str) -> Path:
 
     from pam_envs.evaluation.plots import save_figure
 
-    figure = Figure(figsize=(8, 4.5), layout="constrained")
-    ax = figure.subplots()
-    curves = []
-    for folder in folders:
-        with open(folder / "evaluations.csv") as stream:
-            rows = list(csv.DictReader(stream))
-        steps = np.array([float(r["timesteps"]) for r in rows])
-        nrmse = np.array([float(r["nrmse_pct"]) for r in rows])
-        ax.plot(steps, nrmse, linewidth=1, alpha=0.6, label=f"seed {json.loads((folder / 'args.json').read_text())['seed']}")
-        curves.append((steps, nrmse))
-    common = min(len(s) for s, _ in curves) if curves else 0
-    if common and all(np.array_equal(s[:common], curves[0][0][:common]) for s, _ in curves):
-        stacked = np.stack([n[:common] for _, n in curves])
-        steps = curves[0][0][:common]
-        ax.plot(steps, stacked.mean(axis=0), color="black", linewidth=2, label=f"mean of {len(curves)}")
-        ax.fill_between(steps, stacked.min(axis=0), stacked.max(axis=0), color="grey", alpha=0.2, label="range")
-    ax.set_xlabel("training steps [env steps]")
-    ax.set_ylabel("evaluation NRMSE [%]")
-    ax.set_title(title)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    figure = Figure(figsize=(9, 6.5), layout="constrained")
+    axes = figure.subplots(2, 1, sharex=True)
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
+    tops = [0.0, 0.0]  # the runs' and the baselines' largest values: a wide interval of few seeds is cut at the top
+    for (label, folders), color in zip(groups.items(), colors * 4):
+        curves = [read_curve(folder) for folder in folders]
+        tops = [
+            max([tops[0], *(float(c[1].max()) for c in curves if c[1].size)]),
+            max([tops[1], *(100 * float(c[2].max()) for c in curves if c[2].size)]),
+        ]
+        common = min((len(steps) for steps, _, _ in curves), default=0)
+        for steps, nrmse, violation in curves:
+            axes[0].plot(steps, nrmse, color=color, linewidth=0.8, alpha=0.35)
+            axes[1].plot(steps, 100 * violation, color=color, linewidth=0.8, alpha=0.35)
+        aligned = common and all(np.array_equal(c[0][:common], curves[0][0][:common]) for c in curves)
+        if aligned:
+            steps = curves[0][0][:common]
+            for ax, index, scale in ((axes[0], 1, 1.0), (axes[1], 2, 100.0)):
+                stacked = scale * np.stack([c[index][:common] for c in curves])
+                low, high = t_interval(stacked)
+                ax.plot(steps, stacked.mean(axis=0), color=color, linewidth=2, label=f"{label}: mean of {len(curves)} seeds")
+                if len(curves) > 1:
+                    ax.fill_between(steps, low, high, color=color, alpha=0.2, label=f"{label}: 95 % interval")
+    for (name, scores), style in zip((baselines or {}).items(), ("-", "--")):
+        axes[0].axhline(scores["nrmse_pct"], color="black", linestyle=style, linewidth=1.2, label=name)
+        axes[1].axhline(100 * scores["violation_fraction"], color="black", linestyle=style, linewidth=1.2, label=name)
+    for ax, top, key, scale in ((axes[0], tops[0], "nrmse_pct", 1.0), (axes[1], tops[1], "violation_fraction", 100.0)):
+        top = max([top, *(scale * scores[key] for scores in (baselines or {}).values())])
+        ax.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
+    axes[0].set_ylabel("evaluation NRMSE [%]")
+    axes[1].set_ylabel("steps violating a bound [%]\n(worst evaluation episode)")
+    axes[1].set_xlabel("training steps [env steps]")
+    axes[0].set_title(title)
+    for ax in axes:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     save_figure(figure, path)
     return path
+
+
+def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
+    """``--curves``: one learning-curve figure per env over the runs of several ``--seeds`` folders.
+
+    Parameters
+    ----------
+    groups : sequence of str
+        ``--seeds`` output folders, each holding ``seed-*/`` runs of one env and algorithm.
+    output : str, optional
+        Where the figures go (default: the first folder's parent).
+
+    Returns
+    -------
+    list of Path
+        ``learning_curves_<env>.png`` per env.
+
+    Raises
+    ------
+    ValueError
+        For a folder without ``seed-*/`` runs that have evaluations.
+    """
+    by_env: dict[tuple[str, int], dict[str, list[Path]]] = {}
+    for group in groups:
+        runs = sorted(path.parent for path in Path(group).glob("seed-*/evaluations.csv"))
+        if not runs:
+            raise ValueError(f"{group} holds no seed-*/evaluations.csv; give train.py --seeds output folders")
+        saved = [json.loads((run / "args.json").read_text()) for run in runs]
+        for run, args in zip(runs, saved):
+            key = (args["env"], int(args.get("preview", 1)))
+            by_env.setdefault(key, {}).setdefault(args["algo"].upper(), []).append(run)
+    folder = Path(output) if output else Path(groups[0]).absolute().parent
+    folder.mkdir(parents=True, exist_ok=True)
+    figures = []
+    for (env, preview), algorithms in sorted(by_env.items()):
+        seeds = ", ".join(f"{name} {len(runs)}" for name, runs in algorithms.items())
+        title = f"{env}: training seeds {seeds}; evaluated on {len(EVAL_SEEDS)} fixed episodes"
+        figures.append(learning_curves(algorithms, folder / f"learning_curves_{env}.png", title, baseline_scores(env, preview)))
+    return figures
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
     """``python train.py``: train and return 0, or print a bad request's error and return 2 before anything runs."""
     try:
         parsed = parse_args(argv)
+        if parsed.curves:
+            for figure in draw_curves(parsed.curves, parsed.output):
+                print(f"learning curves in {figure}")
+            return 0
         if parsed.search:
             if parsed.backend != "ray" or parsed.seeds or parsed.search < 1:
                 raise ValueError("--search N (N >= 1) runs on Ray Tune: give --backend ray, and no --seeds")
@@ -693,7 +819,12 @@ def cli(argv: Sequence[str] | None = None) -> int:
     folders = train_seeds(runs, parsed.backend, parsed.address, parsed.workers)
     parent = Path(parsed.output) if parsed.output else folders[0].parent
     name = f"learning_curves_{parsed.env}-{parsed.algo}.png"
-    figure = learning_curves(folders, parent / name, f"{parsed.env}, {parsed.algo.upper()}: {len(folders)} training seeds")
+    figure = learning_curves(
+        {parsed.algo.upper(): folders},
+        parent / name,
+        f"{parsed.env}, {parsed.algo.upper()}: {len(folders)} training seeds, evaluated on {len(EVAL_SEEDS)} fixed episodes",
+        baseline_scores(parsed.env, parsed.preview),
+    )
     print(f"learning curves in {figure}")
     return 0
 

@@ -1176,6 +1176,12 @@ class TrackingEnv(gym.Env):
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
+        """Set the spec (``gym.make`` does), filling ``max_episode_steps`` in with the episode's length.
+
+        Parameters
+        ----------
+        value : EnvSpec or None
+        """
         if value is not None and value.max_episode_steps is None:
             value = replace(value, max_episode_steps=self.episode_steps)
         self._spec = value

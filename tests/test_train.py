@@ -240,3 +240,33 @@ def test_tensorboard_keeps_every_periodic_evaluation(tmp_path, algo):
         scalars = accumulator.Scalars(tag)
         assert [s.step for s in scalars] == steps, (tag, [s.step for s in scalars])
         np.testing.assert_allclose([s.value for s in scalars], [float(row[key]) for row in rows], rtol=1e-6)
+
+
+def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path, capsys):
+    for algo in ("sac", "ppo"):
+        arguments = ["--env", "PAM-v0", "--algo", algo, "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
+        assert train.cli([*arguments, "--no-progress", "--seeds", "0", "1", "--output", str(tmp_path / algo)]) == 0
+    figures = train.draw_curves([str(tmp_path / "sac"), str(tmp_path / "ppo")], str(tmp_path / "figures"))
+    assert figures == [tmp_path / "figures" / "learning_curves_PAM-v0.png"] and figures[0].stat().st_size > 10_000
+    # The lines drawn are MPC's and LQR's own scores on the evaluation episodes, as evaluate_agent scores an agent.
+    baselines = train.baseline_scores("PAM-v0")
+    env = gym.make("PAM-v0")
+    from controllers import MPCPolicy
+    from pam_envs.evaluation import rollout, score
+
+    nrmse = np.mean([score(rollout(env, MPCPolicy.from_env(env), seed))["nrmse_pct"] for seed in train.EVAL_SEEDS])
+    assert baselines["MPC"]["nrmse_pct"] == pytest.approx(nrmse, rel=1e-12)
+    with pytest.raises(ValueError, match=r"holds no seed-\*/evaluations.csv"):
+        train.draw_curves([str(tmp_path / "figures")])
+
+
+def test_the_t_interval_is_students():
+    from scipy import stats
+
+    values = np.array([[1.0, 10.0], [2.0, 10.0], [4.0, 10.0]])
+    low, high = train.t_interval(values)
+    mean, sem = values[:, 0].mean(), stats.sem(values[:, 0])
+    expected = stats.t.interval(0.95, 2, loc=mean, scale=sem)
+    np.testing.assert_allclose([low[0], high[0]], expected, rtol=1e-12)
+    np.testing.assert_allclose([low[1], high[1]], [10.0, 10.0])
+    np.testing.assert_array_equal(train.t_interval(values[:1])[0], values[0])
