@@ -41,6 +41,7 @@ import pam_envs  # noqa: F401  (registers the ids)
 from controllers.mpc.safety import FilteredActions, SafetyFilter
 from controllers.sb3 import ALGORITHMS, ObservationStats, SB3Policy, algorithm_class
 from pam_envs.evaluation import rollout, score, worst_violation
+from pam_envs.evaluation.metrics import t_interval
 from pam_envs.evaluation.sweep import start_ray
 
 HYPERPARAMETER_FILES = Path(__file__).resolve().parent / "hyperparams"
@@ -653,29 +654,6 @@ def baseline_scores(env: str, preview: int = 1) -> dict[str, dict[str, float]]:
     return out
 
 
-def t_interval(values: NDArray[np.float64], confidence: float = 0.95) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Student's t interval of the mean over the first axis (training seeds): few seeds, so not a bootstrap.
-
-    Parameters
-    ----------
-    values : ndarray, shape (seeds, ...)
-    confidence : float
-
-    Returns
-    -------
-    low, high : ndarray
-        The mean itself with fewer than two seeds.
-    """
-    from scipy import stats
-
-    mean = values.mean(axis=0)
-    n = values.shape[0]
-    if n < 2:
-        return mean, mean
-    half = stats.t.ppf(0.5 + confidence / 2, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
-    return mean - half, mean + half
-
-
 def read_curve(folder: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """A run's periodic evaluations (``evaluations.csv``): env steps, NRMSE %, worst violation fraction."""
     with open(folder / "evaluations.csv", newline="") as stream:
@@ -817,6 +795,9 @@ def cli(argv: Sequence[str] | None = None) -> int:
         train(runs[0])
         return 0
     folders = train_seeds(runs, parsed.backend, parsed.address, parsed.workers)
+    if not all((folder / "evaluations.csv").is_file() for folder in folders):
+        print("no learning curves: the runs have no evaluations (--eval-freq 0, or shorter than it)", file=sys.stderr)
+        return 0
     parent = Path(parsed.output) if parsed.output else folders[0].parent
     name = f"learning_curves_{parsed.env}-{parsed.algo}.png"
     figure = learning_curves(

@@ -32,6 +32,7 @@ from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, Sche
 from controllers.mpc.safety import NonlinearSafetyFilter, SafetyFilter
 from controllers.pid import PIDPolicy
 from controllers.sb3 import SB3Policy, locate_agent
+from pam_envs.evaluation.results import seed_group, seed_members
 
 if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import PolicyPredictor
@@ -193,13 +194,16 @@ def display_name(spec: str) -> str:
     Returns
     -------
     str
-        The spec itself, or for an agent ``sb3:<run folder>`` (``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``),
-        behind ``filtered:`` when filtered.
+        The spec itself, or for an agent ``sb3:<run folder>`` (``sb3:agents/PAM-v0/sac/model.zip`` -> ``sb3:sac``;
+        a seed of a ``--seeds`` folder ``sb3:runs/sac/seed-1`` -> ``sb3:sac/seed-1``), behind ``filtered:`` when filtered.
     """
     if spec.startswith(FILTERED):
         return FILTERED + display_name(spec.removeprefix(FILTERED))
     if not spec.startswith("sb3:"):
         return spec
+    group = seed_group(spec)
+    if group is not None:  # one seed of a train.py --seeds folder: the folder and the seed
+        return f"{display_name(group[0])}/seed-{group[1]}"
     path = Path(spec.removeprefix("sb3:"))
     return f"sb3:{path.parent.name if path.name == 'model.zip' else path.stem}"
 
@@ -309,6 +313,8 @@ def controllers_for(
         specs += list(NONLINEAR_CONTROLLERS)
     if agents:
         specs += shipped_agents(env_id, root)
+    # A train.py --seeds folder is its seeds' agents, scored one by one and summarized over the seeds.
+    specs = [member for spec in specs for member in seed_members(spec)]
     for spec in specs:
         _check(spec, env_id, nonlinear, preview, root)
     return list(dict.fromkeys(specs))

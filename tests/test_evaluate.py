@@ -564,3 +564,33 @@ def test_every_csv_column_is_documented_with_its_unit(tmp_path):
     assert all(f"| `{c}` |" in document for c in header) and "| `contraction.peak` | largest excess" in document
     assert "| `rmse` | root-mean-square tracking error | m |" in document
     assert set(COLUMNS) >= {"rmse", ".peak"}
+
+
+def test_agents_of_several_training_seeds_are_summarized_over_the_seeds(tmp_path, capsys):
+    import scipy.stats
+
+    import train
+
+    runs = tmp_path / "sac"
+    arguments = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "200", "--eval-freq", "0", "--checkpoint-freq", "0"]
+    assert train.cli([*arguments, "--no-progress", "--seeds", "0", "1", "2", "--output", str(runs)]) == 0
+    capsys.readouterr()
+    output = tmp_path / "results"
+    evaluate.main(["--envs", "PAM-v0", "--scenarios", "step", "--controllers", "lqr", f"sb3:{runs}", "--seeds", "2",
+                   "--no-plots", "--no-agents", "--output", str(output)])  # fmt: skip
+    table = capsys.readouterr().out
+    (folder,) = output.iterdir()
+    with open(folder / "episodes.csv", newline="") as stream:
+        episodes = list(csv.DictReader(stream))
+    members = sorted({row["controller"] for row in episodes} - {"lqr"})
+    assert members == [f"sb3:{(runs / f'seed-{s}').as_posix()}" for s in range(3)]
+    with open(folder / "summary.csv", newline="") as stream:
+        summary = list(csv.DictReader(stream))
+    (group,) = [r for r in summary if r["over"] == "training seeds" and r["metric"] == "nrmse_pct"]
+    assert group["controller"] == f"sb3:{runs.as_posix()}" and group["n"] == "3"
+    # Independently: each seed's mean over the two episodes, then Student's t over the three seeds.
+    per_seed = [np.mean([float(r["nrmse_pct"]) for r in episodes if r["controller"] == m]) for m in members]
+    low, high = scipy.stats.t.interval(0.95, 2, loc=np.mean(per_seed), scale=scipy.stats.sem(per_seed))
+    np.testing.assert_allclose([float(group["mean"]), float(group["ci_low"]), float(group["ci_high"])], [np.mean(per_seed), low, high], rtol=1e-9)
+    rows = [line for line in table.splitlines() if line.startswith("PAM-v0")]
+    assert [line.split()[2:5] for line in rows if "sb3" in line] == [["sb3:sac", "(3", "seeds)"]], rows

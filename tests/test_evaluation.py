@@ -294,3 +294,17 @@ def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver):
             old_count += int(np.count_nonzero(excess > VIOLATION_TOLERANCE * episode.violation_scale[name]))
     if solver == "osqp":
         assert old_count > 0, "the rate bound binds: OSQP exceeds it by its accuracy, which a 1e-6 tolerance counted"
+
+
+def test_the_t_interval_is_students():
+    from scipy import stats
+
+    from pam_envs.evaluation.metrics import t_interval
+
+    values = np.array([[1.0, 10.0], [2.0, 10.0], [4.0, 10.0]])
+    low, high = t_interval(values)
+    mean, sem = values[:, 0].mean(), stats.sem(values[:, 0])
+    expected = stats.t.interval(0.95, 2, loc=mean, scale=sem)
+    np.testing.assert_allclose([low[0], high[0]], expected, rtol=1e-12)
+    np.testing.assert_allclose([low[1], high[1]], [10.0, 10.0])
+    np.testing.assert_array_equal(t_interval(values[:1])[0], values[0])

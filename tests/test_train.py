@@ -259,14 +259,3 @@ def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path
     with pytest.raises(ValueError, match=r"holds no seed-\*/evaluations.csv"):
         train.draw_curves([str(tmp_path / "figures")])
 
-
-def test_the_t_interval_is_students():
-    from scipy import stats
-
-    values = np.array([[1.0, 10.0], [2.0, 10.0], [4.0, 10.0]])
-    low, high = train.t_interval(values)
-    mean, sem = values[:, 0].mean(), stats.sem(values[:, 0])
-    expected = stats.t.interval(0.95, 2, loc=mean, scale=sem)
-    np.testing.assert_allclose([low[0], high[0]], expected, rtol=1e-12)
-    np.testing.assert_allclose([low[1], high[1]], [10.0, 10.0])
-    np.testing.assert_array_equal(train.t_interval(values[:1])[0], values[0])

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 from pam_envs.evaluation.episode import SOLVER_ACCURACY, VIOLATION_TOLERANCE, Episode, violation_tolerances
@@ -19,6 +19,7 @@ __all__ = [
     "step_of",
     "step_response",
     "summarize",
+    "t_interval",
     "violation_tolerances",
     "worst_violation",
 ]
@@ -252,3 +253,27 @@ def summarize(values: Iterable[float], confidence: float = 0.95, seed: int = 0) 
         (data,), np.mean, confidence_level=confidence, n_resamples=2000, method="percentile", rng=np.random.default_rng(seed)
     )
     return (mean, float(result.confidence_interval.low), float(result.confidence_interval.high))
+
+
+def t_interval(values: ArrayLike, confidence: float = 0.95) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Student's t interval of the mean over the first axis: for a few training seeds, where a bootstrap has too few values.
+
+    Parameters
+    ----------
+    values : array_like, shape (seeds, ...)
+        One value (or curve) per training seed.
+    confidence : float
+        Confidence level.
+
+    Returns
+    -------
+    low, high : ndarray, shape (...)
+        The mean itself with fewer than two seeds.
+    """
+    data = np.asarray(values, dtype=np.float64)
+    mean = data.mean(axis=0)
+    n = data.shape[0]
+    if n < 2:
+        return mean, mean
+    half = stats.t.ppf(0.5 + confidence / 2, n - 1) * data.std(axis=0, ddof=1) / np.sqrt(n)
+    return mean - half, mean + half

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import platform
+import re
 import subprocess
 import tempfile
 import time
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from pam_envs.evaluation.metrics import summarize, worst_violation
+from pam_envs.evaluation.metrics import summarize, t_interval, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
 __all__ = [
@@ -39,6 +40,8 @@ __all__ = [
     "release_folder",
     "resume_folder",
     "run_metadata",
+    "seed_group",
+    "seed_members",
     "summary_rows",
     "write_atomic",
 ]
@@ -410,8 +413,72 @@ def _drop_cut_line(path: Path) -> None:
             stream.truncate(data.rfind(b"\n") + 1)
 
 
+_SEED_RUN = re.compile(r"seed-(\d+)")
+
+
+def seed_group(spec: str) -> tuple[str, int] | None:
+    """The training-seed group of an agent spec: ``sb3:DIR/seed-S`` (``/model.zip`` optional) -> ``("sb3:DIR", S)``.
+
+    ``train.py --seeds 0 1 2 --output DIR`` writes one run per seed into
+    ``DIR/seed-S``; a spec naming one of them belongs to the group ``sb3:DIR``
+    (behind ``filtered:`` too).
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    (str, int) or None
+        None for any other spec.
+    """
+    prefix = "filtered:" if spec.startswith("filtered:") else ""
+    inner = spec.removeprefix(prefix)
+    if not inner.startswith("sb3:"):
+        return None
+    path = Path(inner.removeprefix("sb3:"))
+    run = path.parent if path.name == "model.zip" else path
+    match = _SEED_RUN.fullmatch(run.name)
+    return None if match is None else (f"{prefix}sb3:{run.parent.as_posix()}", int(match.group(1)))
+
+
+def seed_members(spec: str) -> list[str]:
+    """A group spec's member specs: ``sb3:DIR`` whose folder holds ``seed-*/model.zip`` (and no model of its own).
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    list of str
+        ``sb3:DIR/seed-S`` per seed, by seed; ``[spec]`` for any other spec.
+    """
+    prefix = "filtered:" if spec.startswith("filtered:") else ""
+    inner = spec.removeprefix(prefix)
+    if not inner.startswith("sb3:"):
+        return [spec]
+    folder = Path(inner.removeprefix("sb3:"))
+    if not folder.is_dir() or (folder / "model.zip").is_file():
+        return [spec]
+    seeds = sorted(
+        int(match.group(1))
+        for path in folder.glob("seed-*/model.zip")
+        if (match := _SEED_RUN.fullmatch(path.parent.name)) is not None
+    )
+    return [f"{prefix}sb3:{(folder / f'seed-{seed}').as_posix()}" for seed in seeds] or [spec]
+
+
 def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("preview",)) -> list[dict[str, Any]]:
-    """Mean and 95 % bootstrap interval of every metric per env, scenario and controller.
+    """Mean and 95 % interval of every metric per env, scenario and controller, and per group of training seeds.
+
+    Over episodes: the mean and its percentile bootstrap interval
+    (:func:`~pam_envs.evaluation.metrics.summarize`). Over the training
+    seeds of a group (:func:`seed_group`: agents of one ``train.py --seeds``
+    folder): each seed's mean over its episodes, then their mean and
+    Student's t interval (:func:`~pam_envs.evaluation.metrics.t_interval`),
+    so the interval is the spread of training, with every seed scored on the
+    same episodes.
 
     Parameters
     ----------
@@ -423,7 +490,8 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
     Returns
     -------
     list of dict
-        Long format: ``env, scenario, controller, metric, n, mean, ci_low, ci_high``.
+        Long format: ``env, scenario, controller, metric, n, mean, ci_low, ci_high, over``; ``over`` is
+        ``"episodes"`` or ``"training seeds"`` (then ``controller`` is the group, ``n`` its seeds).
     """
     groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = defaultdict(list)
     for row in rows:
@@ -444,6 +512,42 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
                     "mean": mean,
                     "ci_low": low,
                     "ci_high": high,
+                    "over": "episodes",
+                }
+            )
+    return out + _seed_group_rows(groups, skip)
+
+
+def _seed_group_rows(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], skip: set[str]) -> list[dict[str, Any]]:
+    """The rows of :func:`summary_rows` over training seeds."""
+    by_group: dict[tuple[str, str, str], dict[int, list[Mapping[str, Any]]]] = defaultdict(dict)
+    for (env_id, scenario, controller), members in groups.items():
+        member = seed_group(controller)
+        if member is not None:
+            by_group[(env_id, scenario, member[0])][member[1]] = members
+    out = []
+    for (env_id, scenario, group), seeds in by_group.items():
+        metrics = [k for k in next(iter(seeds.values()))[0] if k not in skip]
+        for metric in metrics:
+            means = []
+            for episodes in seeds.values():
+                values = [float(m[metric]) for m in episodes if m.get(metric, "") != "" and math.isfinite(float(m[metric]))]
+                if values:
+                    means.append(float(np.mean(values)))
+            if not means:
+                continue
+            low, high = t_interval(np.array(means))
+            out.append(
+                {
+                    "env": env_id,
+                    "scenario": scenario,
+                    "controller": group,
+                    "metric": metric,
+                    "n": len(means),
+                    "mean": float(np.mean(means)),
+                    "ci_low": float(low),
+                    "ci_high": float(high),
+                    "over": "training seeds",
                 }
             )
     return out
@@ -452,11 +556,32 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
 def _cells(
     summary: Sequence[Mapping[str, Any]],
 ) -> tuple[dict[tuple[str, str, str, str], Mapping[str, Any]], list[tuple[str, str, str]]]:
-    """The summary indexed by (env, scenario, controller, metric), and its cells in table order (scenarios as listed)."""
+    """The summary indexed by (env, scenario, controller, metric), and its cells in table order (scenarios as listed).
+
+    A group of training seeds (rows ``over == "training seeds"``) stands for its members: the tables show the
+    group and leave the single seeds to ``summary.csv``.
+    """
     index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
+    grouped = {(r["env"], r["scenario"], r["controller"]) for r in summary if r.get("over") == "training seeds"}
+
+    def shown(key: tuple[str, str, str]) -> bool:
+        group = seed_group(key[2])
+        return group is None or (key[0], key[1], group[0]) not in grouped
+
     order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
-    keys = sorted({(r["env"], r["scenario"], r["controller"]) for r in summary}, key=lambda k: (k[0], order.get(k[1], 99), k[2]))
+    keys = sorted(
+        {(r["env"], r["scenario"], r["controller"]) for r in summary if shown((r["env"], r["scenario"], r["controller"]))},
+        key=lambda k: (k[0], order.get(k[1], 99), k[2]),
+    )
     return index, keys
+
+
+def _label(
+    label: Callable[[str], str], index: Mapping[tuple[str, str, str, str], Mapping[str, Any]], key: tuple[str, str, str]
+) -> str:
+    """A cell's controller label; a group of training seeds says how many."""
+    row = index[(*key, "nrmse_pct")]
+    return f"{label(key[2])} ({row['n']} seeds)" if row.get("over") == "training seeds" else label(key[2])
 
 
 def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
@@ -491,7 +616,7 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         changed = index.get((env_id, scenario, controller, "intervention_rate"))
         changed_text = f"{100 * changed['mean']:.2f}" if changed is not None else "-"
         lines.append(
-            f"{env_id:12s} {scenario:9s} {label(controller):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f} {changed_text:>17s}"
+            f"{env_id:12s} {scenario:9s} {_label(label, index, (env_id, scenario, controller)):28s} {ci:>24s} {worst:18.2f} {predict:11.1f} {fallback:11.2f} {changed_text:>17s}"
         )
     return "\n".join(lines)
 
@@ -523,7 +648,7 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
         cells = [
             env_id,
             scenario,
-            label(controller),
+            _label(label, index, (env_id, scenario, controller)),
             str(nrmse["n"]),
             f"{nrmse['mean']:.2f} [{nrmse['ci_low']:.2f}, {nrmse['ci_high']:.2f}]",
         ]
