@@ -39,7 +39,7 @@ def main() -> None:
             in_place.append(time.perf_counter() - began)
             if frame % 25 == 0:
                 began = time.perf_counter()
-                draw_episode(core._history, core.plant, core.limits, duration=core.duration, output_range=core.reference_range)
+                draw_episode(core.history, core.plant, core.limits, duration=core.duration, output_range=core.reference_range)
                 fresh.append(time.perf_counter() - began)
         print(
             f"{env_id:12s} {len(in_place):6d} {1e3 * np.median(in_place):12.2f} {1e3 * np.median(fresh):14.1f} {sum(in_place):17.2f}"

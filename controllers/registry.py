@@ -257,9 +257,10 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
     agent = Path(spec.removeprefix("sb3:"))
     try:
         _, _, _, saved = locate_agent(agent)
-    except FileNotFoundError as error:
+    except FileNotFoundError:
         raise ValueError(
-            f"agent {agent} does not exist: {error}. Give a model.zip, a train.py run folder or an rl-zoo3 run folder"
+            f"agent file {agent} does not exist; train one with train.py or give the path of a model.zip, "
+            "a train.py run folder or an rl-zoo3 run folder (logs/<algo>/<env>_<n>)"
         ) from None
     if saved:
         if saved.get("env", env_id) != env_id:

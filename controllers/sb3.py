@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["ALGORITHMS", "MLPActor", "ObservationStats", "SB3Policy", "algorithm_class"]
+__all__ = ["ALGORITHMS", "MLPActor", "ObservationStats", "SB3Policy", "algorithm_class", "locate_agent"]
 
 ALGORITHMS = ("ppo", "sac", "td3")
 

@@ -1162,6 +1162,14 @@ class TrackingEnv(gym.Env):
             history[key].append(info[key])
 
     @property
+    def history(self) -> Mapping[str, Sequence[Any]]:
+        """What a render mode records of the episode so far: ``time``, ``output``, ``reference``, ``state``, ``input``.
+
+        Empty without a render mode; one entry per sample from reset (``input``: one per step).
+        """
+        return self._history
+
+    @property
     def spec(self) -> EnvSpec | None:
         """The env's spec, with ``max_episode_steps`` its own episode length (``duration / dt``).
 

@@ -591,6 +591,8 @@ def test_agents_of_several_training_seeds_are_summarized_over_the_seeds(tmp_path
     # Independently: each seed's mean over the two episodes, then Student's t over the three seeds.
     per_seed = [np.mean([float(r["nrmse_pct"]) for r in episodes if r["controller"] == m]) for m in members]
     low, high = scipy.stats.t.interval(0.95, 2, loc=np.mean(per_seed), scale=scipy.stats.sem(per_seed))
-    np.testing.assert_allclose([float(group["mean"]), float(group["ci_low"]), float(group["ci_high"])], [np.mean(per_seed), low, high], rtol=1e-9)
+    np.testing.assert_allclose(
+        [float(group["mean"]), float(group["ci_low"]), float(group["ci_high"])], [np.mean(per_seed), low, high], rtol=1e-9
+    )
     rows = [line for line in table.splitlines() if line.startswith("PAM-v0")]
     assert [line.split()[2:5] for line in rows if "sb3" in line] == [["sb3:sac", "(3", "seeds)"]], rows

@@ -26,7 +26,8 @@ import train
 
 ROOT = Path(evaluate.__file__).resolve().parent
 SCRIPTS = ["evaluate.py", "train.py", "fit_koopman.py", *sorted(f"bench/{p.name}" for p in (ROOT / "bench").glob("*.py"))]
-PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/", "--address")  # --address: a running cluster
+# Outputs of the example before it (a train.py run, its --seeds folders, an rl-zoo3 run) and --address (a running cluster).
+PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/", "runs/sac", "logs/sac/", "--address")
 
 
 def commands():

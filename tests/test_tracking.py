@@ -326,13 +326,13 @@ def test_render_updates_in_place_give_the_picture_drawn_fresh(env_id):
         env.step(np.full(1, 0.9 if k < 60 else -0.9, dtype=np.float32))
         if k % 40 == 0:
             env.render()
-    core._history["output"][-1] = core._history["output"][-1] + 10 * (core.reference_range[1] - core.reference_range[0])
+    core.history["output"][-1] = core.history["output"][-1] + 10 * (core.reference_range[1] - core.reference_range[0])
     frame = env.render()
     layout = core.observation_layout["state"]
     fresh = EpisodeView(
         core.plant, core.limits, duration=core.duration, output_range=core.reference_range,
         state_range=(core.observation_space.low[layout], core.observation_space.high[layout]),
-    ).update(core._history, title=f"{type(core).__name__}  t = {core._history['time'][-1]:.3f} s")  # fmt: skip
+    ).update(core.history, title=f"{type(core).__name__}  t = {core.history['time'][-1]:.3f} s")  # fmt: skip
     np.testing.assert_array_equal(frame, fresh)
 
 

@@ -258,4 +258,3 @@ def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path
     assert baselines["MPC"]["nrmse_pct"] == pytest.approx(nrmse, rel=1e-12)
     with pytest.raises(ValueError, match=r"holds no seed-\*/evaluations.csv"):
         train.draw_curves([str(tmp_path / "figures")])
-

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The RL side's runs, in order: hyperparameter searches (Ray Tune + Optuna), then three training seeds per
+# (env, algorithm) from the hyperparameter files, then the learning curves. Run from the repository root with
+# `pip install -e ".[dev]"`; two cores. What each step chose is recorded in hyperparams/search/.
+set -euo pipefail
+export OMP_NUM_THREADS=1
+
+search() {  # env algo trials timesteps
+    python train.py --env "$1" --algo "$2" --search "$3" --timesteps "$4" --eval-freq 5000 --checkpoint-freq 0 \
+        --backend ray --workers 2 --output "runs/search/$1-$2"
+    mkdir -p "hyperparams/search/$1-$2"
+    cp "runs/search/$1-$2/best.json" "runs/search/$1-$2/search.csv" "hyperparams/search/$1-$2/"
+}
+
+if [ "${1:-search}" = search ]; then
+    search DCMotor-v0 sac 6 25000
+    search PAM-v0 sac 6 25000
+    search DCMotor-v0 ppo 6 50000
+    search PAM-v0 ppo 6 50000
+fi
+
+if [ "${1:-seeds}" = seeds ]; then
+    # Three seeds each, from hyperparams/*.yml (the searches' choices written into them).
+    for run in "PAM-v0 sac" "DCMotor-v0 sac" "PAMNonlinear-v0 sac" "PAM-v0 ppo" "DCMotor-v0 ppo"; do
+        set -- $run
+        python train.py --env "$1" --algo "$2" --seeds 0 1 2 --backend ray --workers 2 --checkpoint-freq 0 \
+            --no-progress --output "agents/$1/$2-seeds" --overwrite
+    done
+    python train.py --curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs/figures
+    python train.py --curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs/figures
+    python train.py --curves agents/PAMNonlinear-v0/sac-seeds --output docs/figures
+fi
