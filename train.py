@@ -149,19 +149,26 @@ class TrainArgs:
 SEARCH_SEEDS = 1000
 """Trial i of a search trains with seed SEARCH_SEEDS + i (and evaluates on EVAL_SEEDS): none is an evaluation seed of evaluate.py."""
 SEARCH_SPACE = {
+    # gamma up to 0.999: its horizon 1 / (1 - gamma) must span the plant's slow mode, 77 steps on the DC motor
+    # (1 ms steps) and 8 on the muscle (10 ms); 0.98, the hand-set value, sees 50.
     "sac": {
         "learning_rate": (1e-4, 3e-3),
-        "gamma": [0.95, 0.98, 0.99],
+        "gamma": [0.98, 0.99, 0.995, 0.999],
         "batch_size": [64, 128, 256],
         "net_width": [64, 128, 256],
     },
     "td3": {
         "learning_rate": (1e-4, 3e-3),
-        "gamma": [0.95, 0.98, 0.99],
+        "gamma": [0.98, 0.99, 0.995, 0.999],
         "batch_size": [64, 128, 256],
         "net_width": [64, 128, 256],
     },
-    "ppo": {"learning_rate": (1e-4, 3e-3), "gamma": [0.95, 0.98, 0.99], "n_steps": [256, 512, 1024], "net_width": [64, 128, 256]},
+    "ppo": {
+        "learning_rate": (1e-4, 3e-3),
+        "gamma": [0.98, 0.99, 0.995, 0.999],
+        "n_steps": [256, 512, 1024],
+        "net_width": [64, 128, 256],
+    },
 }
 """What a search varies per algorithm: (low, high) log-uniform, or a list to choose from."""
 
