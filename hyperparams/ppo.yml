@@ -1,43 +1,46 @@
-# rl-zoo3 hyperparameters for pam_envs (ppo): the single source of the tuned settings.
+# rl-zoo3 hyperparameters for pam_envs (ppo): the single source of the settings.
 #
 #   python -m rl_zoo3.train --algo ppo --env PAM-v0 --gym-packages pam_envs -conf hyperparams/ppo.yml
 #   python train.py --algo ppo --env PAM-v0        # reads this file too
 #
 # One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).
-# Chosen by hand (not searched yet): the usual MuJoCo-scale PPO settings with 1024-step rollouts.
+# Written by docs/write_hyperparams.py from its base values and the searches' choices.
 
 DCMotor-v0:
-  n_timesteps: !!float 1e5
+  # Searched on DCMotor-v0: 6 trials of 50000 steps on seeds 1000-1005, best evaluation NRMSE 5.34 % (hyperparams/search/DCMotor-v0-ppo/)
+  n_timesteps: !!float 300000
   policy: 'MlpPolicy'
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 1024
+  n_steps: 512
   batch_size: 256
-  gamma: 0.99
-  gae_lambda: 0.95
-  learning_rate: !!float 3e-4
-  ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64]}
+  gamma: !!float 0.99
+  gae_lambda: !!float 0.95
+  learning_rate: !!float 0.000604285
+  ent_coef: !!float 0
+  policy_kwargs: {net_arch: [128, 128]}
 
 PAM-v0:
-  n_timesteps: !!float 1e5
+  # Searched on PAM-v0: 6 trials of 50000 steps on seeds 1000-1005, best evaluation NRMSE 3.07 % (hyperparams/search/PAM-v0-ppo/)
+  n_timesteps: !!float 300000
   policy: 'MlpPolicy'
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 1024
+  n_steps: 512
   batch_size: 256
-  gamma: 0.99
-  gae_lambda: 0.95
-  learning_rate: !!float 3e-4
-  ent_coef: 0.0
+  gamma: !!float 0.98
+  gae_lambda: !!float 0.95
+  learning_rate: !!float 0.000965818
+  ent_coef: !!float 0
   policy_kwargs: {net_arch: [64, 64]}
 
 PAMNonlinear-v0:
-  n_timesteps: !!float 1e5
+  # Searched on PAM-v0: 6 trials of 50000 steps on seeds 1000-1005, best evaluation NRMSE 3.07 % (hyperparams/search/PAM-v0-ppo/)
+  n_timesteps: !!float 300000
   policy: 'MlpPolicy'
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 1024
+  n_steps: 512
   batch_size: 256
-  gamma: 0.99
-  gae_lambda: 0.95
-  learning_rate: !!float 3e-4
-  ent_coef: 0.0
+  gamma: !!float 0.98
+  gae_lambda: !!float 0.95
+  learning_rate: !!float 0.000965818
+  ent_coef: !!float 0
   policy_kwargs: {net_arch: [64, 64]}

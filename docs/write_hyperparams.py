@@ -1,0 +1,75 @@
+"""Write hyperparams/{ppo,sac,td3}.yml: the hand-set base of each algorithm, with what the searches chose.
+
+    python docs/write_hyperparams.py
+
+A search's choice (``hyperparams/search/<env>-<algo>/best.json``, written by
+``docs/rl_runs.sh search``) replaces the base values it searched for that env;
+PAMNonlinear-v0 takes PAM-v0's (the same orthosis, not searched on its own).
+Each entry's comment says where its values came from. TD3 was not searched.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
+SEARCHED_FOR = {"PAMNonlinear-v0": "PAM-v0"}
+BASE = {
+    "ppo": {"n_timesteps": 300000, "n_steps": 1024, "batch_size": 256, "gamma": 0.99, "gae_lambda": 0.95,
+            "learning_rate": 3e-4, "ent_coef": 0.0, "net_width": 64},
+    "sac": {"n_timesteps": 100000, "buffer_size": 200000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3,
+            "learning_starts": 2000, "tau": 0.02, "train_freq": 1, "gradient_steps": 1, "net_width": 64},
+    "td3": {"n_timesteps": 100000, "buffer_size": 200000, "batch_size": 256, "gamma": 0.98, "learning_rate": 1e-3,
+            "learning_starts": 2000, "train_freq": 1, "gradient_steps": 1, "noise_type": "normal", "noise_std": 0.1,
+            "net_width": 64},
+}  # fmt: skip
+
+
+def value(v: object) -> str:
+    if isinstance(v, float):
+        return f"!!float {v:.6g}" if (v != int(v) or abs(v) >= 1e5) else f"!!float {v:g}"
+    if isinstance(v, str):
+        return f"'{v}'"
+    return str(v)
+
+
+def entry(algo: str, env: str) -> str:
+    values = dict(BASE[algo])
+    source = SEARCHED_FOR.get(env, env)
+    record_path = ROOT / "hyperparams" / "search" / f"{source}-{algo}" / "best.json"
+    if record_path.is_file():
+        record = json.loads(record_path.read_text())
+        values.update(record["best"])
+        note = (
+            f"  # Searched on {source}: {record['trials']} trials of {record['timesteps_per_trial']} steps on seeds "
+            f"{min(record['seeds'])}-{max(record['seeds'])}, best evaluation NRMSE {record['best_nrmse_pct']:.2f} % "
+            f"(hyperparams/search/{source}-{algo}/)\n"
+        )
+    else:
+        note = "  # Hand-set (not searched).\n"
+    width = int(values.pop("net_width"))
+    lines = [f"{env}:\n", note, f"  n_timesteps: {value(float(values.pop('n_timesteps')))}\n", "  policy: 'MlpPolicy'\n",
+             "  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}\n"]  # fmt: skip
+    lines += [f"  {key}: {value(v)}\n" for key, v in values.items()]
+    lines.append(f"  policy_kwargs: {{net_arch: [{width}, {width}]}}\n")
+    return "".join(lines)
+
+
+def main() -> None:
+    for algo in BASE:
+        head = (
+            f"# rl-zoo3 hyperparameters for pam_envs ({algo}): the single source of the settings.\n#\n"
+            f"#   python -m rl_zoo3.train --algo {algo} --env PAM-v0 --gym-packages pam_envs -conf hyperparams/{algo}.yml\n"
+            f"#   python train.py --algo {algo} --env PAM-v0        # reads this file too\n#\n"
+            "# One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).\n"
+            "# Written by docs/write_hyperparams.py from its base values and the searches' choices.\n"
+        )
+        text = head + "".join("\n" + entry(algo, env) for env in ENVS)
+        (ROOT / "hyperparams" / f"{algo}.yml").write_text(text)
+        print(f"wrote hyperparams/{algo}.yml")
+
+
+if __name__ == "__main__":
+    main()
