@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The RL side's runs, in order: hyperparameter searches (Ray Tune + Optuna), then three training seeds per
 # (env, algorithm) from the hyperparameter files, then the learning curves. Run from the repository root with
-# `pip install -e ".[dev]"`; two cores. What each step chose is recorded in hyperparams/search/.
+# `pip install -e ".[dev]"`; two cores. What each step chose is recorded in hyperparams/search/. The search
+# samples the same six configurations in every search (OptunaSearch(seed=0)); a trial trains on seed 1000 + i.
 set -euo pipefail
 export OMP_NUM_THREADS=1
 
@@ -17,6 +18,7 @@ if [ "${1:-search}" = search ]; then
     search PAM-v0 sac 6 25000
     search DCMotor-v0 ppo 6 50000
     search PAM-v0 ppo 6 50000
+    python docs/write_hyperparams.py   # the searches' choices into hyperparams/*.yml
 fi
 
 if [ "${1:-seeds}" = seeds ]; then
