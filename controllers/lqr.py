@@ -166,6 +166,17 @@ class LQRPolicy(LinearPolicy):
         observer = make_observer(plant, layout, offset_free, preset_disturbance_model(params))
         return cls(plant, limits, layout, q=q, r=r, observer=observer)
 
+    @property
+    def affine_law(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The law as ``action = offset + gain @ observation`` on the observation :meth:`act` sees (before clipping).
+
+        Returns
+        -------
+        offset : ndarray, shape (nu,)
+        gain : ndarray, shape (nu, observation size)
+        """
+        return self._action_offset.copy(), self._action_gain.copy()
+
     def action(self, observation: NDArray[np.float64]) -> NDArray[np.float64]:
         """The law's normalized action for one observation.
 

@@ -338,6 +338,11 @@ class MPCPolicy(LinearPolicy):
             design.observation_soft_qp = design.soft_qp.reparametrized(self._selection, design.theta_offset)
         return design.soft_qp
 
+    @property
+    def setup_observation(self) -> NDArray[np.float64]:
+        """The observation the solvers' workspaces are set up at (any would do; the operating point's is well scaled)."""
+        return self._setup_observation.copy()
+
     def reset_memory(self, index: int) -> None:
         """Forget env ``index``'s last plan (its solver's warm start stays: it only speeds the next solve).
 

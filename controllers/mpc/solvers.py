@@ -210,6 +210,11 @@ class DAQPSolver:
         for key, value in self._settings.items():
             self._model.settings[key] = value
 
+    @property
+    def settings(self) -> dict[str, float]:
+        """Every DAQP setting this workspace runs with (DAQP's defaults with the overrides), by name."""
+        return {key: float(value) for key, value in self._model.settings.items()}
+
     def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
         """Solve at a parameter value, warm-started from the last active set.
 

@@ -1,0 +1,625 @@
+"""The linear controllers as generated C for a microcontroller: :func:`export_c` writes a library, :class:`CPolicy` runs it.
+
+:func:`export_c` writes a self-contained C folder for an :class:`~controllers.lqr.LQRPolicy`
+or an :class:`~controllers.mpc.MPCPolicy` (hard or soft constraints, any
+horizons, reference preview): the controller's data as ``static const``
+arrays, the observation-to-QP maps, DAQP 0.11.0's own C sources (the solver
+``MPCPolicy`` runs by default, so the compiled MPC solves the same QP with
+the same code), the fallbacks (soft retry, shifted plan, saturated LQR) and
+one entry point::
+
+    int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_U]);
+
+It returns which answer it gave (``PAM_SOLVED``, ``PAM_SOFT``, ``PAM_SHIFTED``,
+``PAM_LQR``). Nothing in the step allocates, opens a file or prints; DAQP's
+workspace is allocated once by ``pam_init``, from a static arena in the
+embedded build (``-DPAM_STATIC_ARENA``). :class:`CPolicy` compiles the folder
+with the system C compiler into a shared library and calls it through
+``ctypes`` behind SB3's ``predict``, so the evaluator can score the compiled
+controller beside the Python one on the same episodes.
+
+Why DAQP and not OSQP's code generation: at these sizes (a few to a few
+dozen variables, dense condensed QPs) DAQP's dual active set solves exactly
+in a few iterations, and its C answers MPCPolicy's DAQP path to rounding;
+OSQP's ADMM would need its iterations and tolerances reproduced to answer
+the same, and is the slower method here (``bench/mpc_solve.py``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controllers.lqr import LQRPolicy
+from controllers.mpc.linear import MPCPolicy
+from controllers.mpc.solvers import DAQPSolver
+
+__all__ = ["EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "export_c"]
+
+EXPORTABLE = "LQRPolicy and MPCPolicy (linear MPC: hard or soft constraints, control horizon, preview)"
+"""What :func:`export_c` exports."""
+STATUS = {0: "solved", 1: "soft", 2: "shifted", 3: "lqr"}
+"""``pam_step``'s return values: which answer it gave (the Python policies' ``fallback``: None, soft, shifted, lqr)."""
+DAQP_SOURCES = Path(__file__).resolve().parent / "csrc" / "daqp"
+Precision = Literal["double", "single"]
+
+
+def _array(name: str, values: ArrayLike, kind: str = "pam_real") -> str:
+    """A ``static const`` C array of the values (row-major), exact in double precision (17 significant digits)."""
+    flat = np.asarray(values, dtype=np.float64 if kind == "pam_real" else np.int64).reshape(-1)
+    if flat.size == 0:
+        return f"static const {kind} {name}[1] = {{0}};\n"
+    if kind == "pam_real":
+        items = ["PAM_INF" if v == np.inf else "-PAM_INF" if v == -np.inf else f"(pam_real){v!r}" for v in flat.tolist()]
+    else:
+        items = [str(int(v)) for v in flat.tolist()]
+    lines = [", ".join(items[i : i + 6]) for i in range(0, len(items), 6)]
+    return f"static const {kind} {name}[{flat.size}] = {{\n    " + ",\n    ".join(lines) + "\n};\n"
+
+
+def _daqp_settings(qp: Any, settings: Mapping[str, Any], setup: NDArray[np.float64]) -> dict[str, float]:
+    """DAQP's settings as MPCPolicy's solver holds them (its defaults and the policy's overrides), read from a solver."""
+    return DAQPSolver(qp, settings, setup).settings
+
+
+def export_c(
+    policy: LQRPolicy | MPCPolicy,
+    folder: str | Path,
+    *,
+    precision: Precision = "double",
+    overwrite: bool = False,
+) -> Path:
+    """Write a controller as a self-contained C library (see the module docstring).
+
+    Parameters
+    ----------
+    policy : LQRPolicy or MPCPolicy
+        The designed controller (its current settings and model).
+    folder : str or Path
+        Where to write ``pam_controller.h``, ``pam_controller.c``, ``daqp/`` (for MPC),
+        ``Makefile`` and ``CMakeLists.txt``.
+    precision : {"double", "single"}
+        ``pam_real`` (and DAQP's ``c_float``) as double or float.
+    overwrite : bool
+        Write into a folder that exists and is not empty.
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    TypeError
+        For a policy that cannot be exported (the message names what can).
+    ValueError
+        For an unknown precision.
+    FileExistsError
+        For a folder that exists and is not empty, without ``overwrite``.
+    """
+    if type(policy) not in (LQRPolicy, MPCPolicy):
+        raise TypeError(f"export_c exports {EXPORTABLE}; got {type(policy).__name__}")
+    if policy.observer is not None:
+        raise TypeError(
+            f"export_c exports {EXPORTABLE} without an offset-free estimator for now; this {type(policy).__name__} has one"
+        )
+    if precision not in ("double", "single"):
+        raise ValueError(f"`precision` must be 'double' or 'single', got {precision!r}")
+    folder = Path(folder)
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())) and not overwrite:
+        raise FileExistsError(f"{folder} exists and is not empty; pass overwrite=True to write into it, or another folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    mpc = isinstance(policy, MPCPolicy)
+    header, source = _mpc_code(policy) if mpc else _lqr_code(policy)
+    single = precision == "single"
+    config = (
+        "#ifndef PAM_CONFIG_H\n#define PAM_CONFIG_H\n"
+        + ("#ifndef DAQP_SINGLE_PRECISION\n#define DAQP_SINGLE_PRECISION\n#endif\n" if single else "")
+        + f"typedef {'float' if single else 'double'} pam_real;\n#endif\n"
+    )
+    (folder / "pam_config.h").write_text(config)
+    (folder / "pam_controller.h").write_text(header)
+    (folder / "pam_controller.c").write_text(source)
+    sources = ["pam_controller.c"]
+    if mpc:
+        target = folder / "daqp"
+        if target.exists():
+            shutil.rmtree(target)
+        shutil.copytree(DAQP_SOURCES, target)
+        sources += [f"daqp/src/{p.name}" for p in sorted((DAQP_SOURCES / "src").glob("*.c"))]
+    flags = "-DDAQP_SINGLE_PRECISION" if single else ""
+    (folder / "Makefile").write_text(
+        "# The controller as a static library: make (CC, CFLAGS as usual; -DPAM_STATIC_ARENA for no heap).\n"
+        f"CFLAGS ?= -O2\nSOURCES = {' '.join(sources)}\n"
+        "libpam_controller.a: $(SOURCES:.c=.o)\n\t$(AR) rcs $@ $^\n"
+        f"%.o: %.c\n\t$(CC) $(CFLAGS) {flags} -I. -Idaqp/include -c $< -o $@\n"
+    )
+    (folder / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\nproject(pam_controller C)\n"
+        f"add_library(pam_controller STATIC {' '.join(sources)})\n"
+        "target_include_directories(pam_controller PUBLIC . daqp/include)\n"
+        + (f"target_compile_definitions(pam_controller PUBLIC {flags.removeprefix('-D')})\n" if single else "")
+        + "target_link_libraries(pam_controller PUBLIC m)\n"
+    )
+    return folder
+
+
+def _common_header(policy: LQRPolicy | MPCPolicy, extra_state: str) -> str:
+    nu, n_obs = policy.plant.n_inputs, policy.observation_size
+    return f"""/* Generated by controllers.codegen.export_c from {type(policy).__name__}: do not edit. */
+#ifndef PAM_CONTROLLER_H
+#define PAM_CONTROLLER_H
+#include "pam_config.h"
+
+#define PAM_N_OBS {n_obs}
+#define PAM_N_U {nu}
+/* What pam_step answered with. */
+#define PAM_SOLVED 0
+#define PAM_SOFT 1
+#define PAM_SHIFTED 2
+#define PAM_LQR 3
+
+typedef struct {{
+{extra_state}    int initialized;
+}} pam_state;
+
+/* Set a state up (once, before the first step): DAQP's workspaces. Returns 0, or < 0 if DAQP refused the QP. */
+int pam_init(pam_state *s);
+/* A new episode: forget the last plan (the solver's warm start stays, as in Python). */
+void pam_reset(pam_state *s);
+/* One step: the normalized action in [-1, 1] for an observation; returns PAM_SOLVED, PAM_SOFT, PAM_SHIFTED or PAM_LQR. */
+int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_U]);
+/* Release what pam_init allocated (a no-op with PAM_STATIC_ARENA). */
+void pam_free(pam_state *s);
+/* The iterations of the last step's QP solves. */
+int pam_iterations(const pam_state *s);
+/* sizeof(pam_state), for hosts that allocate the state themselves. */
+unsigned long pam_state_size(void);
+#endif
+"""
+
+
+def _lqr_code(policy: LQRPolicy) -> tuple[str, str]:
+    nu, n_obs = policy.plant.n_inputs, policy.observation_size
+    header = _common_header(policy, "    int unused;\n")
+    source = f"""/* Generated by controllers.codegen.export_c from LQRPolicy: do not edit. */
+#include <math.h>
+#include "pam_controller.h"
+#define PAM_INF ((pam_real)INFINITY)
+
+{_array("LQR_OFFSET", policy.affine_law[0])}{_array("LQR_GAIN", policy.affine_law[1])}
+int pam_init(pam_state *s) {{ s->initialized = 1; return 0; }}
+void pam_reset(pam_state *s) {{ (void)s; }}
+void pam_free(pam_state *s) {{ s->initialized = 0; }}
+int pam_iterations(const pam_state *s) {{ (void)s; return 0; }}
+unsigned long pam_state_size(void) {{ return sizeof(pam_state); }}
+
+int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_U]) {{
+    (void)s;
+    for (int i = 0; i < {nu}; i++) {{
+        pam_real a = LQR_OFFSET[i];
+        for (int j = 0; j < {n_obs}; j++) a += LQR_GAIN[i * {n_obs} + j] * obs[j];
+        action[i] = a < -1 ? -1 : a > 1 ? 1 : a;
+    }}
+    return PAM_SOLVED;
+}}
+"""
+    return header, source
+
+
+def _qp_data(prefix: str, qp: Any, settings: Mapping[str, Any], setup: NDArray[np.float64]) -> tuple[str, dict[str, int]]:
+    """The C arrays of one observation QP (DAQP's dense form) and its sizes."""
+    n = qp.n_variables
+    matrix = qp.constraint_matrix.toarray()
+    m = matrix.shape[0]
+    if not np.array_equal(matrix[:n], np.eye(n)):
+        raise TypeError("export_c expects the QP's first rows to be the variables' own bounds (as build_qp writes them)")
+    sense = np.where(qp.equality, 5, 0)
+    daqp = _daqp_settings(qp, settings, setup)
+    text = (
+        _array(f"{prefix}_H", qp.hessian.toarray())
+        + _array(f"{prefix}_A", matrix[n:])
+        + _array(f"{prefix}_F0", qp.linear0)
+        + _array(f"{prefix}_FMAP", qp.linear_map)
+        + _array(f"{prefix}_L0", qp.lower0)
+        + _array(f"{prefix}_LMAP", qp.lower_map)
+        + _array(f"{prefix}_U0", qp.upper0)
+        + _array(f"{prefix}_UMAP", qp.upper_map)
+        + _array(f"{prefix}_SENSE", sense, "int")
+        + _array(f"{prefix}_SETUP", setup)
+    )
+    assignments = "".join(
+        f"    settings->{key} = ({'int' if key in _INT_SETTINGS else 'c_float'}){value!r};\n" for key, value in daqp.items()
+    )
+    text += f"static void {prefix.lower()}_settings(DAQPSettings *settings) {{\n    daqp_default_settings(settings);\n{assignments}}}\n"
+    return text, {"n": n, "m": m, "input_index": qp.input_index}
+
+
+_INT_SETTINGS = {"cycle_tol", "iter_limit", "eq_reduction", "presolve"}
+
+
+def _mpc_code(policy: MPCPolicy) -> tuple[str, str]:
+    design = policy.nominal
+    nu, horizon = policy.plant.n_inputs, policy.settings.control_horizon
+    settings = policy.settings.solver_settings
+    if policy.settings.solver != "daqp":
+        raise TypeError(
+            f"export_c compiles MPC on DAQP (its C sources ship with it); this MPCPolicy solves with {policy.settings.solver!r}: "
+            "build it with solver='daqp' (the default)"
+        )
+    setup = policy.setup_observation
+    hard, sizes = _qp_data("HARD", design.observation_qp, settings, setup)
+    soft_qp = design.observation_soft_qp if policy.soft(design) is not None else None
+    # The soft retry runs on DAQP with the policy's settings when it is DAQP, else DAQP's own (as MPCPolicy does).
+    soft_settings = settings if policy.settings.solver == "daqp" else {}
+    soft, soft_sizes = (
+        _qp_data("SOFT", soft_qp, soft_settings, setup) if soft_qp is not None else ("", {"n": 1, "m": 1, "input_index": 0})
+    )
+    n, m = sizes["n"], sizes["m"]
+    sn, sm = soft_sizes["n"], soft_sizes["m"]
+    plan = horizon * nu
+    qp_state = (
+        "    DAQPWorkspace work;\n    DAQPSettings settings;\n    DAQPProblem qp;\n"
+        f"    c_float f[{n}], bupper[{m}], blower[{m}], x[{n}], lam[{m}];\n    int sense[{m}];\n"
+    )
+    state = (
+        f"    struct {{\n{qp_state}    }} hard;\n"
+        + (
+            f"    struct {{\n    DAQPWorkspace work;\n    DAQPSettings settings;\n    DAQPProblem qp;\n"
+            f"    c_float f[{sn}], bupper[{sm}], blower[{sm}], x[{sn}], lam[{sm}];\n    int sense[{sm}];\n    }} soft;\n"
+            if soft_qp is not None
+            else ""
+        )
+        + f"    pam_real plan[{plan}];\n    int has_plan, plan_age, iterations;\n"
+    )
+    header = _common_header(policy, state).replace(
+        '#include "pam_config.h"\n', '#include "pam_config.h"\n#include "api.h"\n#include "utils.h"\n'
+    )
+    lqr = policy.lqr
+    setups = _qp_setup_code("hard", "HARD", n, m) + (_qp_setup_code("soft", "SOFT", sn, sm) if soft_qp is not None else "")
+    soft_call = (
+        f"""    status = solve_qp(&s->soft.work, &s->soft.qp, s->soft.f, s->soft.bupper, s->soft.blower, s->soft.x, s->soft.lam,
+                      SOFT_F0, SOFT_FMAP, SOFT_L0, SOFT_LMAP, SOFT_U0, SOFT_UMAP, {sn}, {sm}, obs, &its);
+    s->iterations += its;
+    if (status > 0) {{
+        for (int k = 0; k < {plan}; k++) s->plan[k] = (pam_real)s->soft.x[{soft_sizes["input_index"]} + k];
+        s->has_plan = 1; s->plan_age = 0;
+        answer = PAM_SOFT;
+    }}
+"""
+        if soft_qp is not None
+        else ""
+    )
+    source = f"""/* Generated by controllers.codegen.export_c from MPCPolicy: do not edit.
+ * The QP min 0.5 z'Hz + f'z s.t. lower <= [z; A z] <= upper, with f, lower and upper affine in the
+ * observation (MPCPolicy's observation QP), solved by DAQP with the Python policy's settings. */
+#include <math.h>
+#include <string.h>
+#include "pam_controller.h"
+#define PAM_INF ((pam_real)INFINITY)
+
+{hard}{soft}{_array("ACTION_OP", design.action_op)}{_array("LQR_OFFSET", lqr.affine_law[0])}{_array("LQR_GAIN", lqr.affine_law[1])}
+#ifdef PAM_STATIC_ARENA
+/* No heap: DAQP's set-up allocates from this arena once (pam_init), and frees nothing. */
+#ifndef PAM_ARENA_BYTES
+#define PAM_ARENA_BYTES 8192
+#endif
+static unsigned char pam_arena[PAM_ARENA_BYTES];
+static size_t pam_arena_used;
+void *pam_arena_malloc(size_t bytes) {{
+    size_t start = (pam_arena_used + 7u) & ~(size_t)7u;
+    if (start + bytes > PAM_ARENA_BYTES) return NULL;
+    pam_arena_used = start + bytes;
+    return pam_arena + start;
+}}
+void *pam_arena_calloc(size_t count, size_t size) {{
+    void *p = pam_arena_malloc(count * size);
+    if (p != NULL) memset(p, 0, count * size);
+    return p;
+}}
+void pam_arena_free(void *p) {{ (void)p; }}
+#endif
+
+/* f, bounds = offset + map obs; then DAQP's update of its LDP and a warm-started solve. Returns DAQP's exit flag. */
+static int solve_qp(DAQPWorkspace *work, DAQPProblem *qp, c_float *f, c_float *bupper, c_float *blower, c_float *x,
+                    c_float *lam, const pam_real *f0, const pam_real *fmap, const pam_real *l0, const pam_real *lmap,
+                    const pam_real *u0, const pam_real *umap, int n, int m, const pam_real *obs, int *iterations) {{
+    for (int i = 0; i < n; i++) {{
+        pam_real v = f0[i];
+        for (int j = 0; j < PAM_N_OBS; j++) v += fmap[i * PAM_N_OBS + j] * obs[j];
+        f[i] = (c_float)v;
+    }}
+    for (int i = 0; i < m; i++) {{
+        pam_real lo = l0[i], hi = u0[i];
+        for (int j = 0; j < PAM_N_OBS; j++) {{
+            lo += lmap[i * PAM_N_OBS + j] * obs[j];
+            hi += umap[i * PAM_N_OBS + j] * obs[j];
+        }}
+        blower[i] = (c_float)lo;
+        bupper[i] = (c_float)hi;
+    }}
+    qp->f = f; qp->bupper = bupper; qp->blower = blower;
+    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, work, qp);
+    if (flag < 0) {{ *iterations = 0; return flag; }}
+    DAQPResult res;
+    memset(&res, 0, sizeof(res));
+    res.x = x; res.lam = lam;
+    daqp_solve(&res, work);
+    *iterations = res.iter;
+    return res.exitflag;
+}}
+
+{setups}
+int pam_init(pam_state *s) {{
+    memset(s, 0, sizeof(*s));
+    int flag = setup_hard(s);
+{"    if (flag >= 0) flag = setup_soft(s);" if soft_qp is not None else ""}
+    s->initialized = flag >= 0;
+    return flag < 0 ? flag : 0;
+}}
+
+void pam_reset(pam_state *s) {{ s->has_plan = 0; }}
+
+int pam_iterations(const pam_state *s) {{ return s->iterations; }}
+unsigned long pam_state_size(void) {{ return sizeof(pam_state); }}
+
+void pam_free(pam_state *s) {{
+#ifndef PAM_STATIC_ARENA
+    /* The settings live in the state, not on the heap: DAQP must not free them. */
+    s->hard.work.settings = NULL;
+    free_daqp_workspace(&s->hard.work);
+    free_daqp_ldp(&s->hard.work);
+{"    s->soft.work.settings = NULL;" + chr(10) + "    free_daqp_workspace(&s->soft.work);" + chr(10) + "    free_daqp_ldp(&s->soft.work);" if soft_qp is not None else ""}
+#endif
+    s->initialized = 0;
+}}
+
+int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_U]) {{
+    int its = 0, answer = -1;
+    int status = solve_qp(&s->hard.work, &s->hard.qp, s->hard.f, s->hard.bupper, s->hard.blower, s->hard.x, s->hard.lam,
+                          HARD_F0, HARD_FMAP, HARD_L0, HARD_LMAP, HARD_U0, HARD_UMAP, {n}, {m}, obs, &its);
+    s->iterations = its;
+    if (status > 0) {{
+        for (int k = 0; k < {plan}; k++) s->plan[k] = (pam_real)s->hard.x[{sizes["input_index"]} + k];
+        s->has_plan = 1; s->plan_age = 0;
+        answer = PAM_SOLVED;
+    }} else {{
+{soft_call}        if (answer < 0 && s->has_plan && s->plan_age + 1 < {horizon}) {{
+            /* The last plan's next move: shift it by one move, its last move held. */
+            for (int k = 0; k < {plan - nu}; k++) s->plan[k] = s->plan[k + {nu}];
+            s->plan_age += 1;
+            answer = PAM_SHIFTED;
+        }}
+        if (answer < 0) {{
+            s->has_plan = 0;
+            for (int i = 0; i < PAM_N_U; i++) {{
+                pam_real a = LQR_OFFSET[i];
+                for (int j = 0; j < PAM_N_OBS; j++) a += LQR_GAIN[i * PAM_N_OBS + j] * obs[j];
+                action[i] = a < -1 ? -1 : a > 1 ? 1 : a;
+            }}
+            return PAM_LQR;
+        }}
+    }}
+    for (int i = 0; i < PAM_N_U; i++) {{
+        pam_real a = ACTION_OP[i] + s->plan[i];
+        action[i] = a < -1 ? -1 : a > 1 ? 1 : a;
+    }}
+    return answer;
+}}
+"""
+    return header, source
+
+
+def _qp_setup_code(member: str, prefix: str, n: int, m: int) -> str:
+    """``setup_<member>``: DAQP set up on the QP at the setup observation, as the Python solver is."""
+    return f"""static int setup_{member}(pam_state *s) {{
+    int its;
+    (void)its;
+    {prefix.lower()}_settings(&s->{member}.settings);
+    s->{member}.work.settings = &s->{member}.settings;
+    for (int i = 0; i < {m}; i++) s->{member}.sense[i] = {prefix}_SENSE[i];
+    /* Vectors at the setup observation, then DAQP's set-up of the dense QP (first {n} rows: the variables' bounds). */
+    static c_float h[{n * n}], a[{max((m - n) * n, 1)}];
+    for (int i = 0; i < {n * n}; i++) h[i] = (c_float){prefix}_H[i];
+    for (int i = 0; i < {(m - n) * n}; i++) a[i] = (c_float){prefix}_A[i];
+    for (int i = 0; i < {n}; i++) {{
+        pam_real v = {prefix}_F0[i];
+        for (int j = 0; j < PAM_N_OBS; j++) v += {prefix}_FMAP[i * PAM_N_OBS + j] * {prefix}_SETUP[j];
+        s->{member}.f[i] = (c_float)v;
+    }}
+    for (int i = 0; i < {m}; i++) {{
+        pam_real lo = {prefix}_L0[i], hi = {prefix}_U0[i];
+        for (int j = 0; j < PAM_N_OBS; j++) {{
+            lo += {prefix}_LMAP[i * PAM_N_OBS + j] * {prefix}_SETUP[j];
+            hi += {prefix}_UMAP[i * PAM_N_OBS + j] * {prefix}_SETUP[j];
+        }}
+        s->{member}.blower[i] = (c_float)lo;
+        s->{member}.bupper[i] = (c_float)hi;
+    }}
+    DAQPProblem qp = {{{n}, {m}, {n}, h, s->{member}.f, a, s->{member}.bupper, s->{member}.blower, s->{member}.sense, NULL, 0, 0}};
+    s->{member}.qp = qp;
+    return setup_daqp_main(&s->{member}.qp, &s->{member}.work, NULL, 0);
+}}
+"""
+
+
+def compile_controller(folder: str | Path, output: str | Path | None = None, *, compiler: str = "cc") -> Path:
+    """Compile an exported folder into a shared library (for :class:`CPolicy` and the tests).
+
+    Parameters
+    ----------
+    folder : str or Path
+        An :func:`export_c` folder.
+    output : str or Path, optional
+        The library's path (default: ``folder/libpam_controller.so``).
+    compiler : str
+        The C compiler.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    RuntimeError
+        If the compiler fails: the message holds its output.
+    """
+    folder = Path(folder)
+    output = Path(output) if output is not None else folder / "libpam_controller.so"
+    single = "DAQP_SINGLE_PRECISION" in (folder / "pam_config.h").read_text()
+    sources = [folder / "pam_controller.c", *sorted((folder / "daqp" / "src").glob("*.c"))]
+    command = [
+        compiler, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Werror=implicit-function-declaration",
+        *(["-DDAQP_SINGLE_PRECISION"] if single else []), f"-I{folder}", f"-I{folder / 'daqp' / 'include'}",
+        *map(str, sources), "-o", str(output), "-lm",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"compiling {folder} failed ({' '.join(command[:3])} ...):\n{done.stderr.strip()}")
+    return output
+
+
+class CPolicy:
+    """An exported controller, compiled and called through ``ctypes``, behind SB3's ``predict``.
+
+    Parameters
+    ----------
+    folder : str or Path
+        An :func:`export_c` folder (compiled here into a temporary library unless ``library`` is given).
+    library : str or Path, optional
+        A library :func:`compile_controller` already built from it.
+
+    Attributes
+    ----------
+    diagnostics : list of dict
+        Per env of the last call: ``status`` (``solved``, ``soft``, ``shifted``, ``lqr``), ``fallback``
+        (None when solved) and ``iterations``, as the Python policies report them.
+    """
+
+    def __init__(self, folder: str | Path, library: str | Path | None = None) -> None:
+        self.folder = Path(folder)
+        header = (self.folder / "pam_controller.h").read_text()
+        self.n_obs = int(header.split("#define PAM_N_OBS ")[1].split()[0])
+        self.n_u = int(header.split("#define PAM_N_U ")[1].split()[0])
+        self.single = "DAQP_SINGLE_PRECISION" in (self.folder / "pam_config.h").read_text()
+        if library is None:
+            self._build = Path(tempfile.mkdtemp(prefix="pam-cpolicy-"))
+            library = compile_controller(self.folder, self._build / "libpam_controller.so")
+        self._lib = ctypes.CDLL(str(library))
+        real = ctypes.c_float if self.single else ctypes.c_double
+        self._real = np.float32 if self.single else np.float64
+        self._lib.pam_state_size.restype = ctypes.c_ulong
+        self._state_size = int(self._lib.pam_state_size())
+        pointer = ctypes.c_void_p
+        for name, args, result in (
+            ("pam_init", [pointer], ctypes.c_int),
+            ("pam_reset", [pointer], None),
+            ("pam_free", [pointer], None),
+            ("pam_iterations", [pointer], ctypes.c_int),
+            ("pam_step", [pointer, ctypes.POINTER(real), ctypes.POINTER(real)], ctypes.c_int),
+        ):
+            function = getattr(self._lib, name)
+            function.argtypes, function.restype = args, result
+        self._states: list[Any] = []
+        self._action = np.zeros(self.n_u, dtype=self._real)
+        self._pointer_type = ctypes.POINTER(real)
+        self.diagnostics: list[dict[str, Any]] = []
+
+    def _state(self, index: int) -> Any:
+        while len(self._states) <= index:
+            state = ctypes.create_string_buffer(self._state_size)
+            flag = self._lib.pam_init(state)
+            if flag < 0:
+                raise RuntimeError(f"pam_init refused the controller's QP (DAQP exit flag {flag})")
+            self._states.append(state)
+        return self._states[index]
+
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """SB3's ``predict``: the compiled controller's actions for one observation or a batch.
+
+        Parameters
+        ----------
+        observation : array_like, shape (n_obs,) or (n_envs, n_obs)
+            The env's raw observation(s).
+        state : object, optional
+            Passed through.
+        episode_start : array_like of bool, optional
+            Resets those envs' plans (``pam_reset``).
+        deterministic : bool
+            Accepted for SB3 compatibility.
+
+        Returns
+        -------
+        action : ndarray of float32
+        state : object
+
+        Raises
+        ------
+        ValueError
+            For an observation of the wrong size or with NaN or inf.
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        batch = obs.reshape(1, -1) if obs.ndim == 1 else obs
+        if obs.ndim not in (1, 2) or batch.shape[1] != self.n_obs:
+            raise ValueError(f"observation must have shape ({self.n_obs},) or (n_envs, {self.n_obs}), got {obs.shape}")
+        if not np.isfinite(batch).all():
+            raise ValueError(f"observation must be finite, got {obs.tolist()}")
+        starts = (
+            np.zeros(batch.shape[0], dtype=bool)
+            if episode_start is None
+            else np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (batch.shape[0],))
+        )
+        actions = np.empty((batch.shape[0], self.n_u), dtype=np.float32)
+        diagnostics = []
+        for index, row in enumerate(batch):
+            handle = self._state(index)
+            if starts[index]:
+                self._lib.pam_reset(handle)
+            values = np.ascontiguousarray(row, dtype=self._real)
+            answer = self._lib.pam_step(
+                handle, values.ctypes.data_as(self._pointer_type), self._action.ctypes.data_as(self._pointer_type)
+            )
+            actions[index] = self._action
+            name = STATUS.get(answer, f"unknown {answer}")
+            diagnostics.append(
+                {"status": name, "fallback": None if answer == 0 else name, "iterations": self._lib.pam_iterations(handle)}
+            )
+        self.diagnostics = diagnostics
+        return (actions[0] if obs.ndim == 1 else actions), state
+
+    def close(self) -> None:
+        """Free the C states' workspaces."""
+        for state in self._states:
+            self._lib.pam_free(state)
+        self._states = []
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass
+
+
+def _main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - a convenience, not an API
+    del argv
+    print(__doc__)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_main())
