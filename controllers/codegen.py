@@ -43,7 +43,7 @@ from controllers.lqr import LQRPolicy
 from controllers.mpc.linear import MPCPolicy
 from controllers.mpc.solvers import DAQPSolver
 
-__all__ = ["EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "export_c"]
+__all__ = ["ARENA_FLAGS", "EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "export_c"]
 
 EXPORTABLE = "LQRPolicy and MPCPolicy (linear MPC: hard or soft constraints, control horizon, preview)"
 """What :func:`export_c` exports."""
@@ -139,7 +139,8 @@ def export_c(
         sources += [f"daqp/src/{p.name}" for p in sorted((DAQP_SOURCES / "src").glob("*.c"))]
     flags = "-DDAQP_SINGLE_PRECISION" if single else ""
     (folder / "Makefile").write_text(
-        "# The controller as a static library: make (CC, CFLAGS as usual; -DPAM_STATIC_ARENA for no heap).\n"
+        '# The controller as a static library: make (CC, CFLAGS as usual). No heap: make CFLAGS="-Os $(ARENA)".\n'
+        f"ARENA = {' '.join(ARENA_FLAGS)}\n"
         f"CFLAGS ?= -O2\nSOURCES = {' '.join(sources)}\n"
         "libpam_controller.a: $(SOURCES:.c=.o)\n\t$(AR) rcs $@ $^\n"
         f"%.o: %.c\n\t$(CC) $(CFLAGS) {flags} -I. -Idaqp/include -c $< -o $@\n"
@@ -405,6 +406,7 @@ void *pam_arena_calloc(size_t count, size_t size) {{
     return p;
 }}
 void pam_arena_free(void *p) {{ (void)p; }}
+unsigned long pam_arena_bytes_used(void) {{ return (unsigned long)pam_arena_used; }}
 #endif
 
 /* f, bounds = offset + map obs; then DAQP's update of its LDP and a warm-started solve. Returns DAQP's exit flag. */
@@ -532,7 +534,18 @@ def _qp_setup_code(member: str, prefix: str, n: int, m: int) -> str:
 """
 
 
-def compile_controller(folder: str | Path, output: str | Path | None = None, *, compiler: str = "cc") -> Path:
+ARENA_FLAGS = ("-DPAM_STATIC_ARENA", "-Dmalloc=pam_arena_malloc", "-Dcalloc=pam_arena_calloc", "-Dfree=pam_arena_free")
+"""The embedded build's flags: DAQP's allocations (all in ``pam_init``) come from a static arena, and nothing links the heap."""
+
+
+def compile_controller(
+    folder: str | Path,
+    output: str | Path | None = None,
+    *,
+    compiler: str = "cc",
+    static_arena: bool = False,
+    arena_bytes: int | None = None,
+) -> Path:
     """Compile an exported folder into a shared library (for :class:`CPolicy` and the tests).
 
     Parameters
@@ -543,6 +556,10 @@ def compile_controller(folder: str | Path, output: str | Path | None = None, *, 
         The library's path (default: ``folder/libpam_controller.so``).
     compiler : str
         The C compiler.
+    static_arena : bool
+        The embedded build (:data:`ARENA_FLAGS`): one state, no heap.
+    arena_bytes : int, optional
+        The arena's size (``PAM_ARENA_BYTES``, default 8192).
 
     Returns
     -------
@@ -559,7 +576,9 @@ def compile_controller(folder: str | Path, output: str | Path | None = None, *, 
     sources = [folder / "pam_controller.c", *sorted((folder / "daqp" / "src").glob("*.c"))]
     command = [
         compiler, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Werror=implicit-function-declaration",
-        *(["-DDAQP_SINGLE_PRECISION"] if single else []), f"-I{folder}", f"-I{folder / 'daqp' / 'include'}",
+        *(["-DDAQP_SINGLE_PRECISION"] if single else []), *(ARENA_FLAGS if static_arena else ()),
+        *([f"-DPAM_ARENA_BYTES={int(arena_bytes)}"] if arena_bytes is not None else []),
+        f"-I{folder}", f"-I{folder / 'daqp' / 'include'}",
         *map(str, sources), "-o", str(output), "-lm",
     ]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, check=False)

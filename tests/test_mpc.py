@@ -382,3 +382,13 @@ class _Wrapped:
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
+
+
+def test_daqp_settings_reach_the_solver():
+    # DAQP's settings getter returns a copy: they must be applied through its setter, and read back changed.
+    from controllers.mpc.solvers import DAQPSolver
+
+    env = gym.make("PAM-v0")
+    policy = MPCPolicy.from_env(env, solver="daqp", solver_settings={"iter_limit": 3, "primal_tol": 1e-7})
+    solver = DAQPSolver(policy.nominal.observation_qp, policy.settings.solver_settings, policy.setup_observation)
+    assert solver.settings["iter_limit"] == 3 and solver.settings["primal_tol"] == 1e-7

@@ -207,8 +207,8 @@ class DAQPSolver:
             raise ValueError(
                 f"unknown DAQP setting(s) {unknown} in `solver_settings`; DAQP's settings are {sorted(self._model.settings)}"
             )
-        for key, value in self._settings.items():
-            self._model.settings[key] = value
+        # The setter applies the given keys (item assignment would change a copy: DAQP's getter builds a new dict).
+        self._model.settings = dict(self._settings)
 
     @property
     def settings(self) -> dict[str, float]:

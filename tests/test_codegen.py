@@ -1,0 +1,143 @@
+"""The exported C controllers against the Python ones they were generated from, in closed loop, compiled by the system's cc."""
+
+import shutil
+import subprocess
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers import LQRPolicy, MPCPolicy, SB3Policy
+from controllers.codegen import ARENA_FLAGS, CPolicy, compile_controller, export_c
+from controllers.mpc import AdaptiveMPCPolicy
+from pam_envs.evaluation import SCENARIOS, rollout, score
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc) on this machine")
+
+CONTROLLERS = {
+    "lqr": lambda env: LQRPolicy.from_env(env),
+    "mpc": lambda env: MPCPolicy.from_env(env),
+    "lqr-of": lambda env: LQRPolicy.from_env(env, offset_free=True),
+    "mpc-of": lambda env: MPCPolicy.from_env(env, offset_free=True),
+}
+TOLERANCE = {"double": 1e-6, "single": 1e-3}
+"""The compiled action's largest difference from Python's, as a fraction of the input range."""
+
+
+def compiled(policy, folder, precision="double"):
+    export_c(policy, folder, precision=precision)
+    return CPolicy(folder)
+
+
+def compare(env, python, c_policy, seed=0):
+    """Both policies' episodes from the same seed: the largest action difference over the range, and both scores."""
+    first, second = rollout(env, python, seed), rollout(env, c_policy, seed)
+    limits = env.unwrapped.limits
+    difference = np.abs(first.input - second.input).max() / (limits.input_upper - limits.input_lower).max()
+    return difference, score(first), score(second), first, second
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_the_compiled_controller_acts_as_the_python_one_with_bounds_active(env_id, name, precision, tmp_path):
+    # The stress scenarios: loads push the states onto their bounds, so the QP's constraints are active.
+    env = SCENARIOS["stress"].make_env(env_id)
+    difference, python, c, first, second = compare(
+        env, CONTROLLERS[name](env), compiled(CONTROLLERS[name](env), tmp_path, precision)
+    )
+    assert difference <= TOLERANCE[precision], difference
+    assert first.fallbacks == second.fallbacks
+    if precision == "double":
+        for metric in ("rmse", "nrmse_pct", *(k for k in python if k.endswith(".violating_steps"))):
+            assert c[metric] == pytest.approx(python[metric], rel=1e-6, abs=1e-12), metric
+
+
+def test_bounds_are_active_on_these_episodes():
+    # What the equivalence above runs on: on both envs MPC holds a state or its input at a bound for part of the episode.
+    for env_id in ("DCMotor-v0", "PAM-v0"):
+        env = SCENARIOS["stress"].make_env(env_id)
+        episode = rollout(env, MPCPolicy.from_env(env, offset_free=True), 0)
+        limits = env.unwrapped.limits
+        bounded = np.isfinite(limits.state_lower) & np.isfinite(limits.state_upper)
+        low, high = limits.state_lower[bounded], limits.state_upper[bounded]
+        states = episode.state[:, bounded]
+        near = (states >= high - 0.01 * (high - low)) | (states <= low + 0.01 * (high - low))
+        saturated = np.isclose(episode.input, limits.input_lower) | np.isclose(episode.input, limits.input_upper)
+        active = near.any(axis=1) | saturated.any(axis=1)
+        assert active.mean() > 0.05, (env_id, active.mean())
+
+
+def test_a_start_far_outside_the_bounds_gets_the_soft_answer_in_c_as_in_python(tmp_path):
+    env = gym.make("PAM-v0", limits={"contraction": (0.003, 0.057)})
+    options = {"x0": [0.09, 0.0, 6.0]}  # 33 mm past the range of motion: the hard QP is infeasible
+    python = MPCPolicy.from_env(env)
+    c_policy = compiled(MPCPolicy.from_env(env), tmp_path)
+    obs, _ = env.reset(seed=0, options=options)
+    expected, _ = python.predict(obs, episode_start=np.array([True]))
+    got, _ = c_policy.predict(obs, episode_start=np.array([True]))
+    assert python.diagnostics[0]["fallback"] == "soft" and c_policy.diagnostics[0]["fallback"] == "soft"
+    np.testing.assert_allclose(got, expected, atol=2e-6)  # 1e-6 of the range (2 normalized units)
+
+
+def test_the_iteration_cap_gives_the_shifted_plan_in_c_as_in_python(tmp_path):
+    # DAQP capped at 3 iterations: the hard and soft QPs fail on busy steps; the last plan's next move, or LQR, answers.
+    env = SCENARIOS["stress"].make_env("DCMotor-v0")
+    settings = {"solver_settings": {"iter_limit": 3}}
+    python = MPCPolicy.from_env(env, **settings)
+    c_policy = compiled(MPCPolicy.from_env(env, **settings), tmp_path)
+    answers = {"python": [], "c": []}
+    for key, policy in (("python", python), ("c", c_policy)):
+        obs, _ = env.reset(seed=0)
+        start, done, actions = True, False, []
+        while not done:
+            action, _ = policy.predict(obs, episode_start=np.array([start]))
+            start = False
+            answers[key].append(policy.diagnostics[0]["fallback"])
+            actions.append(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+        answers[f"{key} actions"] = np.array(actions)
+    assert answers["python"] == answers["c"]
+    assert answers["c"].count("shifted") > 0, {name: answers["c"].count(name) for name in ("soft", "shifted", "lqr")}
+    np.testing.assert_allclose(answers["c actions"], answers["python actions"], atol=2e-6)
+
+
+def test_the_embedded_build_links_no_heap_and_acts_the_same(tmp_path):
+    env = SCENARIOS["stress"].make_env("PAM-v0")
+    folder = export_c(MPCPolicy.from_env(env, offset_free=True), tmp_path / "export", precision="single")
+    library = compile_controller(folder, tmp_path / "libarena.so", static_arena=True, arena_bytes=1 << 16)
+    undefined = subprocess.run(["nm", "-u", str(library)], capture_output=True, text=True, check=True).stdout.split()
+    for symbol in ("malloc", "calloc", "realloc", "free", "printf", "fprintf", "fopen", "puts"):
+        assert not any(s.split("@")[0] == symbol for s in undefined), symbol
+    difference, *_ = compare(env, MPCPolicy.from_env(env, offset_free=True), CPolicy(folder, library=library))
+    assert difference <= TOLERANCE["single"]
+    assert all(flag in (folder / "Makefile").read_text() for flag in ARENA_FLAGS)
+
+
+def test_what_cannot_be_exported_is_refused_with_what_can(tmp_path):
+    muscle = gym.make("PAMNonlinear-v0")
+    with pytest.raises(TypeError, match=r"exports LQRPolicy and MPCPolicy .*got AdaptiveMPCPolicy"):
+        export_c(AdaptiveMPCPolicy.from_env(muscle), tmp_path / "a")
+    with pytest.raises(TypeError, match=r"exports LQRPolicy and MPCPolicy .*got SB3Policy"):
+        export_c(SB3Policy.load("agents/PAM-v0/sac"), tmp_path / "b")
+    env = gym.make("PAM-v0")
+    with pytest.raises(TypeError, match=r"solves with 'osqp': build it with solver='daqp'"):
+        export_c(MPCPolicy.from_env(env, solver="osqp"), tmp_path / "c")
+    with pytest.raises(TypeError, match=r"from the outputs alone \(observe='output'\)"):
+        export_c(MPCPolicy.from_env(gym.make("PAM-v0", observe="output"), offset_free=True), tmp_path / "d")
+    with pytest.raises(ValueError, match=r"`precision` must be 'double' or 'single', got 'half'"):
+        export_c(LQRPolicy.from_env(env), tmp_path / "e", precision="half")
+
+
+def test_a_folder_in_use_is_refused_unless_overwrite_and_compile_errors_show_the_compiler(tmp_path):
+    env = gym.make("PAM-v0")
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("someone's file")
+    with pytest.raises(FileExistsError, match=r"exists and is not empty; pass overwrite=True"):
+        export_c(LQRPolicy.from_env(env), folder)
+    export_c(LQRPolicy.from_env(env), folder, overwrite=True)
+    (folder / "pam_controller.c").write_text((folder / "pam_controller.c").read_text() + "\nthis is not C;\n")
+    with pytest.raises(RuntimeError, match=r"compiling .* failed[\s\S]*error"):
+        compile_controller(folder)
