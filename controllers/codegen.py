@@ -120,7 +120,7 @@ def export_c(
         raise FileExistsError(f"{folder} exists and is not empty; pass overwrite=True to write into it, or another folder")
     folder.mkdir(parents=True, exist_ok=True)
     mpc = isinstance(policy, MPCPolicy)
-    header, source = _mpc_code(policy) if mpc else _lqr_code(policy)
+    header, source = _mpc_code(policy) if isinstance(policy, MPCPolicy) else _lqr_code(policy)
     single = precision == "single"
     config = (
         "#ifndef PAM_CONFIG_H\n#define PAM_CONFIG_H\n"

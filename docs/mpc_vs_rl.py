@@ -1,0 +1,77 @@
+"""The README's MPC-vs-RL table: MPC, LQR and every trained algorithm's training seeds, on the same EMG episodes.
+
+    python docs/mpc_vs_rl.py [--seeds 10] [--workers 2]
+
+Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` and each ``agents/<env>/<algo>-seeds``
+folder (``docs/rl_runs.sh seeds``) on the ``emg`` and ``emg-file`` scenarios
+with 10 episode seeds. An algorithm's row is the mean over its training
+seeds of each seed's mean over the 10 episodes, with the 95 % t interval
+across training seeds; MPC's and LQR's intervals are over the episodes
+(bootstrap). Prints the Markdown table and writes the runs to
+``runs/mpc_vs_rl/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
+SCENARIOS = ("emg", "emg-file")
+
+
+def groups(env_id: str) -> dict[str, str]:
+    """Algorithm label -> its training-seed folder's spec, for the folders that hold seeds."""
+    out = {}
+    for folder in sorted((ROOT / "agents" / env_id).glob("*-seeds")):
+        if any(folder.glob("seed-*/model.zip")):
+            out[folder.name.removesuffix("-seeds").upper()] = f"sb3:{folder.relative_to(ROOT).as_posix()}"
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    lines = [
+        "| env, scenario | policy | NRMSE % [95 % interval] | / MPC's | steps violating a bound % | predict us |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in ENVS:
+        agents = groups(env_id)
+        if not agents:
+            continue
+        output = ROOT / "runs" / "mpc_vs_rl" / env_id
+        evaluate.main([
+            "--envs", env_id, "--scenarios", *SCENARIOS, "--controllers", "mpc", "lqr", *agents.values(),
+            "--seeds", str(args.seeds), "--workers", str(args.workers), "--no-agents", "--no-plots", "--output", str(output),
+        ])  # fmt: skip
+        folder = max(output.iterdir(), key=lambda p: p.stat().st_mtime)
+        with open(folder / "summary.csv", newline="") as stream:
+            summary = {(r["scenario"], r["controller"], r["metric"]): r for r in csv.DictReader(stream)}
+        for scenario in SCENARIOS:
+            mpc = float(summary[(scenario, "mpc", "nrmse_pct")]["mean"])
+            for label, spec in (("MPC", "mpc"), ("LQR", "lqr"), *((f"{k} ({v})", v) for k, v in agents.items())):
+                row = summary[(scenario, spec, "nrmse_pct")]
+                n = f", {row['n']} training seeds" if row["over"] == "training seeds" else ""
+                fractions = [
+                    float(r["mean"])
+                    for (s, c, m), r in summary.items()
+                    if (s, c) == (scenario, spec) and m.endswith(".violation_fraction")
+                ]
+                predict = float(summary[(scenario, spec, "predict_mean")]["mean"]) * 1e6
+                name = label.split(" (")[0] + n
+                lines.append(
+                    f"| {env_id}, {scenario} | {name} | {float(row['mean']):.2f} [{float(row['ci_low']):.2f}, {float(row['ci_high']):.2f}] "
+                    f"| {float(row['mean']) / mpc:.2f} | {100 * max(fractions, default=0.0):.2f} | {predict:.0f} |"
+                )
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
