@@ -28,6 +28,7 @@ the same, and is the slower method here (``bench/mpc_solve.py``).
 from __future__ import annotations
 
 import ctypes
+import math
 import shutil
 import subprocess
 import sys
@@ -629,8 +630,12 @@ class CPolicy:
             function = getattr(self._lib, name)
             function.argtypes, function.restype = args, result
         self._states: list[Any] = []
+        # One observation and one action buffer, and their pointers, made once: a call copies into them.
+        pointer_type = ctypes.POINTER(real)
+        self._obs = np.zeros(self.n_obs, dtype=self._real)
         self._action = np.zeros(self.n_u, dtype=self._real)
-        self._pointer_type = ctypes.POINTER(real)
+        self._obs_pointer = self._obs.ctypes.data_as(pointer_type)
+        self._action_pointer = self._action.ctypes.data_as(pointer_type)
         self.diagnostics: list[dict[str, Any]] = []
 
     def _state(self, index: int) -> Any:
@@ -673,6 +678,18 @@ class CPolicy:
             For an observation of the wrong size or with NaN or inf.
         """
         obs = np.asarray(observation, dtype=np.float64)
+        single_flag = episode_start is None or np.size(np.asarray(episode_start)) == 1
+        if obs.ndim == 1 and obs.shape[0] == self.n_obs and single_flag:
+            # One env, the evaluator's case: preallocated buffers and pointers, one C call.
+            if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():
+                raise ValueError(f"observation must be finite, got {obs.tolist()}")
+            handle = self._states[0] if self._states else self._state(0)
+            if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+                self._lib.pam_reset(handle)
+            self._obs[:] = obs
+            answer = self._lib.pam_step(handle, self._obs_pointer, self._action_pointer)
+            self.diagnostics = [self._diagnostic(handle, answer)]
+            return self._action.astype(np.float32), state
         batch = obs.reshape(1, -1) if obs.ndim == 1 else obs
         if obs.ndim not in (1, 2) or batch.shape[1] != self.n_obs:
             raise ValueError(f"observation must have shape ({self.n_obs},) or (n_envs, {self.n_obs}), got {obs.shape}")
@@ -689,17 +706,16 @@ class CPolicy:
             handle = self._state(index)
             if starts[index]:
                 self._lib.pam_reset(handle)
-            values = np.ascontiguousarray(row, dtype=self._real)
-            answer = self._lib.pam_step(
-                handle, values.ctypes.data_as(self._pointer_type), self._action.ctypes.data_as(self._pointer_type)
-            )
+            self._obs[:] = row
+            answer = self._lib.pam_step(handle, self._obs_pointer, self._action_pointer)
             actions[index] = self._action
-            name = STATUS.get(answer, f"unknown {answer}")
-            diagnostics.append(
-                {"status": name, "fallback": None if answer == 0 else name, "iterations": self._lib.pam_iterations(handle)}
-            )
+            diagnostics.append(self._diagnostic(handle, answer))
         self.diagnostics = diagnostics
         return (actions[0] if obs.ndim == 1 else actions), state
+
+    def _diagnostic(self, handle: Any, answer: int) -> dict[str, Any]:
+        name = STATUS.get(answer, f"unknown {answer}")
+        return {"status": name, "fallback": None if answer == 0 else name, "iterations": self._lib.pam_iterations(handle)}
 
     def close(self) -> None:
         """Free the C states' workspaces."""
