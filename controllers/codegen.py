@@ -28,7 +28,9 @@ the same, and is the slower method here (``bench/mpc_solve.py``).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -44,7 +46,7 @@ from controllers.lqr import LQRPolicy
 from controllers.mpc.linear import MPCPolicy
 from controllers.mpc.solvers import DAQPSolver
 
-__all__ = ["ARENA_FLAGS", "EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "export_c"]
+__all__ = ["ARENA_FLAGS", "EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "compiled_policy", "export_c"]
 
 EXPORTABLE = "LQRPolicy and MPCPolicy (linear MPC: hard or soft constraints, control horizon, preview)"
 """What :func:`export_c` exports."""
@@ -728,6 +730,41 @@ class CPolicy:
             self.close()
         except Exception:  # interpreter shutdown
             pass
+
+
+_LIBRARIES: dict[str, Path] = {}
+"""Compiled libraries of this process by their source's digest: an episode's controller is compiled once per design."""
+
+
+def compiled_policy(policy: LQRPolicy | MPCPolicy, precision: Precision = "double") -> CPolicy:
+    """A Python controller exported, compiled (once per distinct design in this process) and loaded as a :class:`CPolicy`.
+
+    Parameters
+    ----------
+    policy : LQRPolicy or MPCPolicy
+    precision : {"double", "single"}
+
+    Returns
+    -------
+    CPolicy
+        Fresh states (a new episode's), on the shared library of this design.
+
+    Raises
+    ------
+    TypeError, RuntimeError
+        As :func:`export_c` and :func:`compile_controller`.
+    """
+    with tempfile.TemporaryDirectory(prefix="pam-export-") as directory:
+        folder = export_c(policy, Path(directory) / "export", precision=precision)
+        digest = hashlib.sha256(
+            b"".join((folder / name).read_bytes() for name in ("pam_config.h", "pam_controller.c"))
+        ).hexdigest()
+        library = _LIBRARIES.get(digest)
+        if library is None or not library.is_file():
+            build = Path(tempfile.gettempdir()) / f"pam-controllers-{os.getpid()}"
+            build.mkdir(exist_ok=True)
+            library = _LIBRARIES[digest] = compile_controller(folder, build / f"{digest[:16]}.so")
+        return CPolicy(folder, library=library)
 
 
 def _main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - a convenience, not an API

@@ -20,6 +20,7 @@ import functools
 import importlib
 import importlib.util
 import os
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -93,7 +94,7 @@ def is_user_spec(spec: str) -> bool:
     -------
     bool
     """
-    if spec.startswith(("sb3:", FILTERED)) or ":" not in spec:
+    if spec.startswith(("sb3:", FILTERED, COMPILED)) or ":" not in spec:
         return False
     return spec.rpartition(":")[0] not in CONTROLLERS
 
@@ -224,11 +225,22 @@ def has_nonlinear_model(env: gym.Env) -> bool:
 
 FILTERED = "filtered:"
 """The prefix that puts a controller behind the safety filter."""
+COMPILED = "c:"
+"""The prefix that runs a controller as exported, compiled C (:func:`~controllers.codegen.compiled_policy`)."""
+COMPILABLE = ("lqr", "mpc", "lqr-of", "mpc-of")
+"""What ``c:`` takes: the linear controllers :func:`~controllers.codegen.export_c` exports."""
 
 
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
     if is_user_spec(spec):
         user_policy(spec, gym.make(env_id, reference_preview=preview))  # built once here: its errors come before any episode
+        return
+    if spec.startswith(COMPILED):
+        inner = spec.removeprefix(COMPILED)
+        if inner not in COMPILABLE:
+            raise ValueError(f"{spec!r}: c: compiles one of {list(COMPILABLE)} (export_c's linear controllers), not {inner!r}")
+        if shutil.which("cc") is None:
+            raise ValueError(f"{spec!r} needs a C compiler (cc) on this machine")
         return
     if spec.startswith(FILTERED):
         inner = spec.removeprefix(FILTERED)
@@ -382,6 +394,10 @@ def make_policy(spec: str, env: gym.Env, *, root: str | Path = ".") -> PolicyPre
     FileNotFoundError
         For a missing agent or model file.
     """
+    if spec.startswith(COMPILED):
+        from controllers.codegen import compiled_policy  # ctypes and a compiler only when asked for
+
+        return compiled_policy(make_policy(spec.removeprefix(COMPILED), env, root=root))  # type: ignore[arg-type, return-value]
     if spec.startswith(FILTERED):
         inner = make_policy(spec.removeprefix(FILTERED), env, root=root)
         if has_nonlinear_model(env):

@@ -141,3 +141,28 @@ def test_a_folder_in_use_is_refused_unless_overwrite_and_compile_errors_show_the
     (folder / "pam_controller.c").write_text((folder / "pam_controller.c").read_text() + "\nthis is not C;\n")
     with pytest.raises(RuntimeError, match=r"compiling .* failed[\s\S]*error"):
         compile_controller(folder)
+
+
+def test_the_evaluator_scores_c_specs_beside_python_ones_with_equal_rows(tmp_path, capsys):
+    import csv
+
+    import evaluate
+
+    evaluate.main(["--envs", "PAM-v0", "--scenarios", "stress", "--controllers", "mpc-of", "c:mpc-of", "--seeds", "2",
+                   "--no-agents", "--no-plots", "--output", str(tmp_path)])  # fmt: skip
+    (path,) = tmp_path.rglob("episodes.csv")
+    with open(path, newline="") as stream:
+        rows = {(r["controller"], r["seed"]): r for r in csv.DictReader(stream)}
+    timing = {k for k in next(iter(rows.values())) if k.startswith(("predict", "solve"))}
+    for seed in ("0", "1"):
+        python, c = rows[("mpc-of", seed)], rows[("c:mpc-of", seed)]
+        for key in python:
+            if key in timing or key in ("env", "scenario", "controller", "seed"):
+                continue
+            if python[key] in ("", "nan"):
+                assert c[key] == python[key], key
+            else:
+                assert float(c[key]) == pytest.approx(float(python[key]), rel=1e-6, abs=1e-12), key
+    capsys.readouterr()
+    assert evaluate.main(["--envs", "PAM-v0", "--controllers", "c:pid", "--no-agents", "--output", str(tmp_path / "bad")]) == 2
+    assert "c: compiles one of ['lqr', 'mpc', 'lqr-of', 'mpc-of']" in capsys.readouterr().err
