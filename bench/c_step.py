@@ -102,7 +102,17 @@ def main() -> None:
         binary = work / "bench"
         sources = [folder / "bench_main.c", *sorted((folder / "daqp" / "src").glob("*.c"))]
         subprocess.run(
-            ["cc", "-O2", "-std=c99", f"-I{folder}", f"-I{folder / 'daqp' / 'include'}", *map(str, sources), "-o", str(binary), "-lm"],
+            [
+                "cc",
+                "-O2",
+                "-std=c99",
+                f"-I{folder}",
+                f"-I{folder / 'daqp' / 'include'}",
+                *map(str, sources),
+                "-o",
+                str(binary),
+                "-lm",
+            ],
             check=True,
         )
         trajectory.astype(np.float64).tofile(work / "obs.bin")
@@ -114,7 +124,9 @@ def main() -> None:
         times: dict[str, list[float]] = {"pam_step (C main)": [], "DAQP C API floor (C main)": []}
         times.update({name: [] for name in python_policies})
         for _ in range(args.rounds):
-            out = subprocess.run([str(binary), str(work / "obs.bin"), str(steps), "1"], capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [str(binary), str(work / "obs.bin"), str(steps), "1"], capture_output=True, text=True, check=True
+            )
             pairs = np.array([line.split() for line in out.stdout.splitlines()], dtype=float)
             times["pam_step (C main)"] += pairs[:, 0].tolist()
             times["DAQP C API floor (C main)"] += pairs[:, 1].tolist()

@@ -44,14 +44,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from controllers.lqr import LQRPolicy
 from controllers.mpc.linear import MPCPolicy
+from controllers.mpc.safety import SafetyFilter
 from controllers.mpc.solvers import DAQPSolver
 
 __all__ = ["ARENA_FLAGS", "EXPORTABLE", "STATUS", "CPolicy", "compile_controller", "compiled_policy", "export_c"]
 
-EXPORTABLE = "LQRPolicy and MPCPolicy (linear MPC: hard or soft constraints, control horizon, preview)"
+EXPORTABLE = (
+    "LQRPolicy, MPCPolicy (linear MPC: hard or soft constraints, control horizon, preview) and SafetyFilter "
+    "(the linear predictive safety filter; its wrapped policy stays in Python)"
+)
 """What :func:`export_c` exports."""
-STATUS = {0: "solved", 1: "soft", 2: "shifted", 3: "lqr"}
-"""``pam_step``'s return values: which answer it gave (the Python policies' ``fallback``: None, soft, shifted, lqr)."""
+STATUS = {0: "solved", 1: "soft", 2: "shifted", 3: "lqr", 4: "policy"}
+"""``pam_step``'s and ``pam_filter``'s return values: which answer they gave (the Python policies' ``fallback``)."""
 DAQP_SOURCES = Path(__file__).resolve().parent / "csrc" / "daqp"
 Precision = Literal["double", "single"]
 
@@ -75,7 +79,7 @@ def _daqp_settings(qp: Any, settings: Mapping[str, Any], setup: NDArray[np.float
 
 
 def export_c(
-    policy: LQRPolicy | MPCPolicy,
+    policy: LQRPolicy | MPCPolicy | SafetyFilter,
     folder: str | Path,
     *,
     precision: Precision = "double",
@@ -109,7 +113,7 @@ def export_c(
     FileExistsError
         For a folder that exists and is not empty, without ``overwrite``.
     """
-    if type(policy) not in (LQRPolicy, MPCPolicy):
+    if type(policy) not in (LQRPolicy, MPCPolicy, SafetyFilter):
         raise TypeError(f"export_c exports {EXPORTABLE}; got {type(policy).__name__}")
     if policy.observer is not None and policy.observer.outputs_only:
         raise TypeError(
@@ -118,12 +122,23 @@ def export_c(
         )
     if precision not in ("double", "single"):
         raise ValueError(f"`precision` must be 'double' or 'single', got {precision!r}")
+    if precision == "single" and isinstance(policy, SafetyFilter):
+        raise ValueError(
+            "the safety filter exports in double precision only: in single, DAQP's float arithmetic finds the held-input "
+            "terminal set's rows infeasible on some steps (measured on DCMotor-v0's stress scenario: 12 fallbacks, actions "
+            "0.12 of the input range from Python's); use precision='double'"
+        )
     folder = Path(folder)
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())) and not overwrite:
         raise FileExistsError(f"{folder} exists and is not empty; pass overwrite=True to write into it, or another folder")
     folder.mkdir(parents=True, exist_ok=True)
-    mpc = isinstance(policy, MPCPolicy)
-    header, source = _mpc_code(policy) if isinstance(policy, MPCPolicy) else _lqr_code(policy)
+    mpc = isinstance(policy, (MPCPolicy, SafetyFilter))
+    if isinstance(policy, SafetyFilter):
+        header, source = _filter_code(policy)
+    elif isinstance(policy, MPCPolicy):
+        header, source = _mpc_code(policy)
+    else:
+        header, source = _lqr_code(policy)
     single = precision == "single"
     config = (
         "#ifndef PAM_CONFIG_H\n#define PAM_CONFIG_H\n"
@@ -158,7 +173,7 @@ def export_c(
     return folder
 
 
-def _common_header(policy: LQRPolicy | MPCPolicy, extra_state: str) -> str:
+def _common_header(policy: LQRPolicy | MPCPolicy | SafetyFilter, extra_state: str) -> str:
     nu, n_obs = policy.plant.n_inputs, policy.observation_size
     inner = _inner_size(policy)
     if policy.observer is not None:
@@ -199,14 +214,14 @@ unsigned long pam_state_size(void);
 """
 
 
-def _inner_size(policy: LQRPolicy | MPCPolicy) -> int:
+def _inner_size(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> int:
     """The size of the observation the controller's law acts on (the estimator's layout with one)."""
     if policy.observer is None:
         return policy.observation_size
     return max(part.stop for part in policy.observer.layout.values())
 
 
-def _observer_code(policy: LQRPolicy | MPCPolicy) -> str:
+def _observer_code(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> str:
     """``observe``: the env's observation -> what the law acts on; with an offset-free estimator, its Kalman step.
 
     As :class:`~controllers.estimation.StateObserver` on a state observation: an episode's first
@@ -388,60 +403,10 @@ def _mpc_code(policy: MPCPolicy) -> tuple[str, str]:
 #include <string.h>
 #include "pam_controller.h"
 #define PAM_INF ((pam_real)INFINITY)
+#define PAM_N_PARAM PAM_N_INNER  /* the QP's vectors are affine in the law's observation */
 
 {_observer_code(policy)}{hard}{soft}{_array("ACTION_OP", design.action_op)}{_array("LQR_OFFSET", lqr.affine_law[0])}{_array("LQR_GAIN", lqr.affine_law[1])}
-#ifdef PAM_STATIC_ARENA
-/* No heap: DAQP's set-up allocates from this arena once (pam_init), and frees nothing. */
-#ifndef PAM_ARENA_BYTES
-#define PAM_ARENA_BYTES 8192
-#endif
-static unsigned char pam_arena[PAM_ARENA_BYTES];
-static size_t pam_arena_used;
-void *pam_arena_malloc(size_t bytes) {{
-    size_t start = (pam_arena_used + 7u) & ~(size_t)7u;
-    if (start + bytes > PAM_ARENA_BYTES) return NULL;
-    pam_arena_used = start + bytes;
-    return pam_arena + start;
-}}
-void *pam_arena_calloc(size_t count, size_t size) {{
-    void *p = pam_arena_malloc(count * size);
-    if (p != NULL) memset(p, 0, count * size);
-    return p;
-}}
-void pam_arena_free(void *p) {{ (void)p; }}
-unsigned long pam_arena_bytes_used(void) {{ return (unsigned long)pam_arena_used; }}
-#endif
-
-/* f, bounds = offset + map obs; then DAQP's update of its LDP and a warm-started solve. Returns DAQP's exit flag. */
-static int solve_qp(DAQPWorkspace *work, DAQPProblem *qp, c_float *f, c_float *bupper, c_float *blower, c_float *x,
-                    c_float *lam, const pam_real *f0, const pam_real *fmap, const pam_real *l0, const pam_real *lmap,
-                    const pam_real *u0, const pam_real *umap, int n, int m, const pam_real *obs, int *iterations) {{
-    for (int i = 0; i < n; i++) {{
-        pam_real v = f0[i];
-        for (int j = 0; j < PAM_N_INNER; j++) v += fmap[i * PAM_N_INNER + j] * obs[j];
-        f[i] = (c_float)v;
-    }}
-    for (int i = 0; i < m; i++) {{
-        pam_real lo = l0[i], hi = u0[i];
-        for (int j = 0; j < PAM_N_INNER; j++) {{
-            lo += lmap[i * PAM_N_INNER + j] * obs[j];
-            hi += umap[i * PAM_N_INNER + j] * obs[j];
-        }}
-        blower[i] = (c_float)lo;
-        bupper[i] = (c_float)hi;
-    }}
-    qp->f = f; qp->bupper = bupper; qp->blower = blower;
-    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, work, qp);
-    if (flag < 0) {{ *iterations = 0; return flag; }}
-    DAQPResult res;
-    memset(&res, 0, sizeof(res));
-    res.x = x; res.lam = lam;
-    daqp_solve(&res, work);
-    *iterations = res.iter;
-    return res.exitflag;
-}}
-
-{setups}
+{_qp_prelude()}{setups}
 int pam_init(pam_state *s) {{
     memset(s, 0, sizeof(*s));
     int flag = setup_hard(s);
@@ -504,6 +469,186 @@ int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_
     return header, source
 
 
+def _filter_code(policy: SafetyFilter) -> tuple[str, str]:
+    """The safety filter's C: its QP in ``theta = [x - x_op, u_prev - u_op, v_policy, d]``, the fallbacks, the pass-through rule."""
+    if type(policy) is not SafetyFilter or policy.settings.solver != "daqp":
+        raise TypeError(f"export_c exports {EXPORTABLE}, on DAQP; got a {type(policy).__name__} on {policy.settings.solver!r}")
+    plant, layout = policy.plant, policy.inner_layout
+    nx, nu = plant.n_states, plant.n_inputs
+    nd = 0 if policy.observer is None else policy.observer.estimator.n_disturbances
+    qp, soft_qp = policy.qp, policy.soft_qp
+    n_theta = qp.linear_map.shape[1]
+    setup = np.zeros(n_theta)  # the nominal operating point with the policy's action at it
+    hard, sizes = _qp_data("HARD", qp, policy.settings.solver_settings, setup)
+    soft, soft_sizes = _qp_data("SOFT", soft_qp, {}, setup)
+    n, m, sn, sm = sizes["n"], sizes["m"], soft_sizes["n"], soft_sizes["m"]
+    moves = qp.n_moves
+    plan = moves * nu
+    member = "    struct {{\n    DAQPWorkspace work;\n    DAQPSettings settings;\n    DAQPProblem qp;\n    c_float f[{0}], bupper[{1}], blower[{1}], x[{0}], lam[{1}];\n    int sense[{1}];\n    }} {2};\n"
+    state = (
+        member.format(n, m, "hard")
+        + member.format(sn, sm, "soft")
+        + f"    pam_real plan[{plan}];\n    int has_plan, plan_age, iterations, intervened;\n"
+    )
+    header = _common_header(policy, state).replace(
+        '#include "pam_config.h"\n', '#include "pam_config.h"\n#include "api.h"\n#include "utils.h"\n'
+    )
+    header = header.replace(
+        "/* One step: the normalized action in [-1, 1] for an observation; returns PAM_SOLVED, PAM_SOFT, PAM_SHIFTED or PAM_LQR. */\n"
+        "int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_U]);\n",
+        "#define PAM_FILTER 1\n#define PAM_POLICY 4\n"
+        "/* One step of the filter: the policy's proposed action (normalized) made safe; returns PAM_SOLVED (passed or\n"
+        "   changed: see pam_intervened), PAM_SOFT, PAM_SHIFTED or PAM_POLICY (no plan: the proposal itself). */\n"
+        "int pam_filter(pam_state *s, const pam_real obs[PAM_N_OBS], const pam_real proposal[PAM_N_U], pam_real action[PAM_N_U]);\n"
+        "/* Whether the last pam_filter changed the proposal (by more than the tolerance). */\n"
+        "int pam_intervened(const pam_state *s);\n",
+    )
+    action_op = policy.to_action(plant.u_op)
+    state_at, u_at = layout["state"].start, layout["u_prev"].start
+    d_at = layout["disturbance"].start if nd else 0
+    source = f"""/* Generated by controllers.codegen.export_c from SafetyFilter: do not edit.
+ * min |v_0 - v_policy|^2 + ... over the moves, under the model, the bounds and the held-input terminal set
+ * (build_filter_qp), solved by DAQP; vectors affine in theta = [x - x_op, u_prev - u_op, v_policy, d]. */
+#include <math.h>
+#include <string.h>
+#include "pam_controller.h"
+#define PAM_INF ((pam_real)INFINITY)
+#define PAM_N_PARAM {n_theta}
+
+{_observer_code(policy)}{hard}{soft}{_array("X_OP", plant.x_op)}{_array("U_OP", plant.u_op)}{_array("ACTION_OP", action_op)}
+{_qp_prelude()}
+{_qp_setup_code("hard", "HARD", n, m)}{_qp_setup_code("soft", "SOFT", sn, sm)}
+int pam_init(pam_state *s) {{
+    memset(s, 0, sizeof(*s));
+    int flag = setup_hard(s);
+    if (flag >= 0) flag = setup_soft(s);
+    s->initialized = flag >= 0;
+    return flag < 0 ? flag : 0;
+}}
+
+void pam_reset(pam_state *s) {{ s->has_plan = 0;{" s->has_estimate = 0;" if policy.observer is not None else ""} }}
+int pam_iterations(const pam_state *s) {{ return s->iterations; }}
+int pam_intervened(const pam_state *s) {{ return s->intervened; }}
+unsigned long pam_state_size(void) {{ return sizeof(pam_state); }}
+
+void pam_free(pam_state *s) {{
+#ifndef PAM_STATIC_ARENA
+    s->hard.work.settings = NULL;
+    free_daqp_workspace(&s->hard.work);
+    free_daqp_ldp(&s->hard.work);
+    s->soft.work.settings = NULL;
+    free_daqp_workspace(&s->soft.work);
+    free_daqp_ldp(&s->soft.work);
+#endif
+    s->initialized = 0;
+}}
+
+int pam_filter(pam_state *s, const pam_real obs[PAM_N_OBS], const pam_real proposal[PAM_N_U], pam_real action[PAM_N_U]) {{
+    pam_real inner[PAM_N_INNER], theta[PAM_N_PARAM], proposed[PAM_N_U], chosen[PAM_N_U];
+    int its = 0, answer = PAM_SOLVED;
+    observe(s, obs, inner);
+    for (int i = 0; i < PAM_N_U; i++) proposed[i] = proposal[i] < -1 ? -1 : proposal[i] > 1 ? 1 : proposal[i];
+    for (int i = 0; i < {nx}; i++) theta[i] = inner[{state_at} + i] - X_OP[i];
+    for (int i = 0; i < PAM_N_U; i++) {{
+        theta[{nx} + i] = inner[{u_at} + i] - U_OP[i];
+        theta[{nx + nu} + i] = proposed[i] - ACTION_OP[i];
+    }}
+    for (int i = 0; i < {nd}; i++) theta[{nx + 2 * nu} + i] = inner[{d_at} + i];
+    int status = solve_qp(&s->hard.work, &s->hard.qp, s->hard.f, s->hard.bupper, s->hard.blower, s->hard.x, s->hard.lam,
+                          HARD_F0, HARD_FMAP, HARD_L0, HARD_LMAP, HARD_U0, HARD_UMAP, {n}, {m}, theta, &its);
+    s->iterations = its;
+    const c_float *solution = s->hard.x;
+    if (status <= 0) {{
+        status = solve_qp(&s->soft.work, &s->soft.qp, s->soft.f, s->soft.bupper, s->soft.blower, s->soft.x, s->soft.lam,
+                          SOFT_F0, SOFT_FMAP, SOFT_L0, SOFT_LMAP, SOFT_U0, SOFT_UMAP, {sn}, {sm}, theta, &its);
+        s->iterations += its;
+        solution = s->soft.x;
+        answer = PAM_SOFT;
+    }}
+    if (status > 0) {{
+        for (int k = 0; k < {plan}; k++) s->plan[k] = (pam_real)solution[k] + ACTION_OP[k % PAM_N_U];
+        s->has_plan = 1; s->plan_age = 0;
+        for (int i = 0; i < PAM_N_U; i++) chosen[i] = s->plan[i];
+    }} else if (s->has_plan && s->plan_age + 1 < {moves}) {{
+        s->plan_age += 1;
+        for (int i = 0; i < PAM_N_U; i++) chosen[i] = s->plan[s->plan_age * PAM_N_U + i];
+        answer = PAM_SHIFTED;
+    }} else {{
+        for (int i = 0; i < PAM_N_U; i++) chosen[i] = proposed[i];
+        answer = PAM_POLICY;
+    }}
+    pam_real change = 0;
+    for (int i = 0; i < PAM_N_U; i++) {{
+        pam_real d = chosen[i] > proposed[i] ? chosen[i] - proposed[i] : proposed[i] - chosen[i];
+        if (d > change) change = d;
+    }}
+    s->intervened = change > (pam_real){policy.settings.tolerance!r};
+    for (int i = 0; i < PAM_N_U; i++) {{
+        pam_real a = s->intervened ? chosen[i] : proposed[i];
+        action[i] = a < -1 ? -1 : a > 1 ? 1 : a;
+    }}
+    return answer;
+}}
+"""
+    return header, source
+
+
+def _qp_prelude() -> str:
+    """The C every QP controller shares: the static arena of the embedded build and ``solve_qp`` (vectors, DAQP update, solve)."""
+    return r"""#ifdef PAM_STATIC_ARENA
+/* No heap: DAQP's set-up allocates from this arena once (pam_init), and frees nothing. */
+#ifndef PAM_ARENA_BYTES
+#define PAM_ARENA_BYTES 8192
+#endif
+static unsigned char pam_arena[PAM_ARENA_BYTES];
+static size_t pam_arena_used;
+void *pam_arena_malloc(size_t bytes) {
+    size_t start = (pam_arena_used + 7u) & ~(size_t)7u;
+    if (start + bytes > PAM_ARENA_BYTES) return NULL;
+    pam_arena_used = start + bytes;
+    return pam_arena + start;
+}
+void *pam_arena_calloc(size_t count, size_t size) {
+    void *p = pam_arena_malloc(count * size);
+    if (p != NULL) memset(p, 0, count * size);
+    return p;
+}
+void pam_arena_free(void *p) { (void)p; }
+unsigned long pam_arena_bytes_used(void) { return (unsigned long)pam_arena_used; }
+#endif
+
+/* f, bounds = offset + map obs; then DAQP's update of its LDP and a warm-started solve. Returns DAQP's exit flag. */
+static int solve_qp(DAQPWorkspace *work, DAQPProblem *qp, c_float *f, c_float *bupper, c_float *blower, c_float *x,
+                    c_float *lam, const pam_real *f0, const pam_real *fmap, const pam_real *l0, const pam_real *lmap,
+                    const pam_real *u0, const pam_real *umap, int n, int m, const pam_real *obs, int *iterations) {
+    for (int i = 0; i < n; i++) {
+        pam_real v = f0[i];
+        for (int j = 0; j < PAM_N_PARAM; j++) v += fmap[i * PAM_N_PARAM + j] * obs[j];
+        f[i] = (c_float)v;
+    }
+    for (int i = 0; i < m; i++) {
+        pam_real lo = l0[i], hi = u0[i];
+        for (int j = 0; j < PAM_N_PARAM; j++) {
+            lo += lmap[i * PAM_N_PARAM + j] * obs[j];
+            hi += umap[i * PAM_N_PARAM + j] * obs[j];
+        }
+        blower[i] = (c_float)lo;
+        bupper[i] = (c_float)hi;
+    }
+    qp->f = f; qp->bupper = bupper; qp->blower = blower;
+    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, work, qp);
+    if (flag < 0) { *iterations = 0; return flag; }
+    DAQPResult res;
+    memset(&res, 0, sizeof(res));
+    res.x = x; res.lam = lam;
+    daqp_solve(&res, work);
+    *iterations = res.iter;
+    return res.exitflag;
+}
+
+"""
+
+
 def _qp_setup_code(member: str, prefix: str, n: int, m: int) -> str:
     """``setup_<member>``: DAQP set up on the QP at the setup observation, as the Python solver is."""
     return f"""static int setup_{member}(pam_state *s) {{
@@ -518,14 +663,14 @@ def _qp_setup_code(member: str, prefix: str, n: int, m: int) -> str:
     for (int i = 0; i < {(m - n) * n}; i++) a[i] = (c_float){prefix}_A[i];
     for (int i = 0; i < {n}; i++) {{
         pam_real v = {prefix}_F0[i];
-        for (int j = 0; j < PAM_N_INNER; j++) v += {prefix}_FMAP[i * PAM_N_INNER + j] * {prefix}_SETUP[j];
+        for (int j = 0; j < PAM_N_PARAM; j++) v += {prefix}_FMAP[i * PAM_N_PARAM + j] * {prefix}_SETUP[j];
         s->{member}.f[i] = (c_float)v;
     }}
     for (int i = 0; i < {m}; i++) {{
         pam_real lo = {prefix}_L0[i], hi = {prefix}_U0[i];
-        for (int j = 0; j < PAM_N_INNER; j++) {{
-            lo += {prefix}_LMAP[i * PAM_N_INNER + j] * {prefix}_SETUP[j];
-            hi += {prefix}_UMAP[i * PAM_N_INNER + j] * {prefix}_SETUP[j];
+        for (int j = 0; j < PAM_N_PARAM; j++) {{
+            lo += {prefix}_LMAP[i * PAM_N_PARAM + j] * {prefix}_SETUP[j];
+            hi += {prefix}_UMAP[i * PAM_N_PARAM + j] * {prefix}_SETUP[j];
         }}
         s->{member}.blower[i] = (c_float)lo;
         s->{member}.bupper[i] = (c_float)hi;
@@ -599,6 +744,8 @@ class CPolicy:
         An :func:`export_c` folder (compiled here into a temporary library unless ``library`` is given).
     library : str or Path, optional
         A library :func:`compile_controller` already built from it.
+    proposer : PolicyPredictor, optional
+        For an exported safety filter: the policy whose actions it filters (it runs in Python).
 
     Attributes
     ----------
@@ -607,9 +754,13 @@ class CPolicy:
         (None when solved) and ``iterations``, as the Python policies report them.
     """
 
-    def __init__(self, folder: str | Path, library: str | Path | None = None) -> None:
+    def __init__(self, folder: str | Path, library: str | Path | None = None, *, proposer: Any = None) -> None:
         self.folder = Path(folder)
         header = (self.folder / "pam_controller.h").read_text()
+        self.is_filter = "#define PAM_FILTER 1" in header
+        if self.is_filter and proposer is None:
+            raise TypeError("an exported safety filter needs the policy it filters: CPolicy(folder, proposer=policy)")
+        self.proposer = proposer
         self.n_obs = int(header.split("#define PAM_N_OBS ")[1].split()[0])
         self.n_u = int(header.split("#define PAM_N_U ")[1].split()[0])
         self.single = "DAQP_SINGLE_PRECISION" in (self.folder / "pam_config.h").read_text()
@@ -627,7 +778,14 @@ class CPolicy:
             ("pam_reset", [pointer], None),
             ("pam_free", [pointer], None),
             ("pam_iterations", [pointer], ctypes.c_int),
-            ("pam_step", [pointer, ctypes.POINTER(real), ctypes.POINTER(real)], ctypes.c_int),
+            *(
+                (
+                    ("pam_filter", [pointer, ctypes.POINTER(real), ctypes.POINTER(real), ctypes.POINTER(real)], ctypes.c_int),
+                    ("pam_intervened", [pointer], ctypes.c_int),
+                )
+                if self.is_filter
+                else (("pam_step", [pointer, ctypes.POINTER(real), ctypes.POINTER(real)], ctypes.c_int),)
+            ),
         ):
             function = getattr(self._lib, name)
             function.argtypes, function.restype = args, result
@@ -636,8 +794,10 @@ class CPolicy:
         pointer_type = ctypes.POINTER(real)
         self._obs = np.zeros(self.n_obs, dtype=self._real)
         self._action = np.zeros(self.n_u, dtype=self._real)
+        self._proposal = np.zeros(self.n_u, dtype=self._real)
         self._obs_pointer = self._obs.ctypes.data_as(pointer_type)
         self._action_pointer = self._action.ctypes.data_as(pointer_type)
+        self._proposal_pointer = self._proposal.ctypes.data_as(pointer_type)
         self.diagnostics: list[dict[str, Any]] = []
 
     def _state(self, index: int) -> Any:
@@ -679,6 +839,12 @@ class CPolicy:
         ValueError
             For an observation of the wrong size or with NaN or inf.
         """
+        proposals = None
+        if self.is_filter:
+            proposed, state = self.proposer.predict(
+                observation, state=state, episode_start=episode_start, deterministic=deterministic
+            )
+            proposals = np.asarray(proposed, dtype=np.float64).reshape(-1, self.n_u)
         obs = np.asarray(observation, dtype=np.float64)
         single_flag = episode_start is None or np.size(np.asarray(episode_start)) == 1
         if obs.ndim == 1 and obs.shape[0] == self.n_obs and single_flag:
@@ -689,7 +855,7 @@ class CPolicy:
             if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
                 self._lib.pam_reset(handle)
             self._obs[:] = obs
-            answer = self._lib.pam_step(handle, self._obs_pointer, self._action_pointer)
+            answer = self._call(handle, None if proposals is None else proposals[0])
             self.diagnostics = [self._diagnostic(handle, answer)]
             return self._action.astype(np.float32), state
         batch = obs.reshape(1, -1) if obs.ndim == 1 else obs
@@ -709,15 +875,31 @@ class CPolicy:
             if starts[index]:
                 self._lib.pam_reset(handle)
             self._obs[:] = row
-            answer = self._lib.pam_step(handle, self._obs_pointer, self._action_pointer)
+            answer = self._call(handle, None if proposals is None else proposals[index if proposals.shape[0] > 1 else 0])
             actions[index] = self._action
             diagnostics.append(self._diagnostic(handle, answer))
         self.diagnostics = diagnostics
         return (actions[0] if obs.ndim == 1 else actions), state
 
+    def _call(self, handle: Any, proposal: NDArray[np.float64] | None) -> int:
+        """One C step on the observation buffer: ``pam_step``, or ``pam_filter`` of a proposal."""
+        if proposal is None:
+            return int(self._lib.pam_step(handle, self._obs_pointer, self._action_pointer))
+        self._proposal[:] = proposal
+        return int(self._lib.pam_filter(handle, self._obs_pointer, self._proposal_pointer, self._action_pointer))
+
     def _diagnostic(self, handle: Any, answer: int) -> dict[str, Any]:
         name = STATUS.get(answer, f"unknown {answer}")
-        return {"status": name, "fallback": None if answer == 0 else name, "iterations": self._lib.pam_iterations(handle)}
+        info: dict[str, Any] = {
+            "status": name,
+            "fallback": None if answer == 0 else name,
+            "iterations": self._lib.pam_iterations(handle),
+        }
+        if self.is_filter:
+            info["intervened"] = bool(self._lib.pam_intervened(handle))
+            change = float(np.abs(self._action - np.clip(self._proposal, -1.0, 1.0)).max())
+            info["change"] = change if info["intervened"] else 0.0
+        return info
 
     def close(self) -> None:
         """Free the C states' workspaces."""
@@ -736,7 +918,7 @@ _LIBRARIES: dict[str, Path] = {}
 """Compiled libraries of this process by their source's digest: an episode's controller is compiled once per design."""
 
 
-def compiled_policy(policy: LQRPolicy | MPCPolicy, precision: Precision = "double") -> CPolicy:
+def compiled_policy(policy: LQRPolicy | MPCPolicy | SafetyFilter, precision: Precision = "double") -> CPolicy:
     """A Python controller exported, compiled (once per distinct design in this process) and loaded as a :class:`CPolicy`.
 
     Parameters
@@ -764,7 +946,7 @@ def compiled_policy(policy: LQRPolicy | MPCPolicy, precision: Precision = "doubl
             build = Path(tempfile.gettempdir()) / f"pam-controllers-{os.getpid()}"
             build.mkdir(exist_ok=True)
             library = _LIBRARIES[digest] = compile_controller(folder, build / f"{digest[:16]}.so")
-        return CPolicy(folder, library=library)
+        return CPolicy(folder, library=library, proposer=policy.policy if isinstance(policy, SafetyFilter) else None)
 
 
 def _main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - a convenience, not an API

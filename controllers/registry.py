@@ -200,6 +200,8 @@ def display_name(spec: str) -> str:
     """
     if spec.startswith(FILTERED):
         return FILTERED + display_name(spec.removeprefix(FILTERED))
+    if spec.startswith(COMPILED):
+        return COMPILED + display_name(spec.removeprefix(COMPILED))
     if not spec.startswith("sb3:"):
         return spec
     group = seed_group(spec)
@@ -228,7 +230,7 @@ FILTERED = "filtered:"
 COMPILED = "c:"
 """The prefix that runs a controller as exported, compiled C (:func:`~controllers.codegen.compiled_policy`)."""
 COMPILABLE = ("lqr", "mpc", "lqr-of", "mpc-of")
-"""What ``c:`` takes: the linear controllers :func:`~controllers.codegen.export_c` exports."""
+"""What ``c:`` takes, besides ``filtered:<spec>`` on a linear env (the filter compiled, the policy in Python)."""
 
 
 def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Path) -> None:
@@ -237,10 +239,15 @@ def _check(spec: str, env_id: str, nonlinear: bool, preview: int, root: str | Pa
         return
     if spec.startswith(COMPILED):
         inner = spec.removeprefix(COMPILED)
-        if inner not in COMPILABLE:
-            raise ValueError(f"{spec!r}: c: compiles one of {list(COMPILABLE)} (export_c's linear controllers), not {inner!r}")
+        filtered = inner.startswith(FILTERED) and not nonlinear
+        if inner not in COMPILABLE and not filtered:
+            raise ValueError(
+                f"{spec!r}: c: compiles one of {list(COMPILABLE)} or filtered:<spec> on a linear env (what export_c exports), not {inner!r}"
+            )
         if shutil.which("cc") is None:
             raise ValueError(f"{spec!r} needs a C compiler (cc) on this machine")
+        if filtered:
+            _check(inner, env_id, nonlinear, preview, root)
         return
     if spec.startswith(FILTERED):
         inner = spec.removeprefix(FILTERED)

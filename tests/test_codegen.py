@@ -117,9 +117,9 @@ def test_the_embedded_build_links_no_heap_and_acts_the_same(tmp_path):
 
 def test_what_cannot_be_exported_is_refused_with_what_can(tmp_path):
     muscle = gym.make("PAMNonlinear-v0")
-    with pytest.raises(TypeError, match=r"exports LQRPolicy and MPCPolicy .*got AdaptiveMPCPolicy"):
+    with pytest.raises(TypeError, match=r"exports LQRPolicy, MPCPolicy .* and SafetyFilter .*got AdaptiveMPCPolicy"):
         export_c(AdaptiveMPCPolicy.from_env(muscle), tmp_path / "a")
-    with pytest.raises(TypeError, match=r"exports LQRPolicy and MPCPolicy .*got SB3Policy"):
+    with pytest.raises(TypeError, match=r"exports LQRPolicy, MPCPolicy .*got SB3Policy"):
         export_c(SB3Policy.load("agents/PAM-v0/sac"), tmp_path / "b")
     env = gym.make("PAM-v0")
     with pytest.raises(TypeError, match=r"solves with 'osqp': build it with solver='daqp'"):
@@ -165,4 +165,30 @@ def test_the_evaluator_scores_c_specs_beside_python_ones_with_equal_rows(tmp_pat
                 assert float(c[key]) == pytest.approx(float(python[key]), rel=1e-6, abs=1e-12), key
     capsys.readouterr()
     assert evaluate.main(["--envs", "PAM-v0", "--controllers", "c:pid", "--no-agents", "--output", str(tmp_path / "bad")]) == 2
-    assert "c: compiles one of ['lqr', 'mpc', 'lqr-of', 'mpc-of']" in capsys.readouterr().err
+    assert "c: compiles one of ['lqr', 'mpc', 'lqr-of', 'mpc-of'] or filtered:<spec>" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("env_id", "inner"), [("DCMotor-v0", "lqr"), ("PAM-v0", "pid")])
+def test_the_compiled_safety_filter_filters_as_the_python_one(env_id, inner, tmp_path):
+    from controllers import PIDPolicy, SafetyFilter
+
+    env = SCENARIOS["stress"].make_env(env_id)
+    make_inner = LQRPolicy.from_env if inner == "lqr" else PIDPolicy.from_env
+
+    def python():
+        return SafetyFilter.from_env(env, make_inner(env), offset_free=True)
+
+    export_c(python(), tmp_path)
+    c_filter = CPolicy(tmp_path, proposer=make_inner(env))
+    difference, first_score, second_score, first, second = compare(env, python(), c_filter)
+    assert difference <= 1e-6, difference
+    np.testing.assert_array_equal(first.interventions, second.interventions)
+    assert first.interventions.sum() > 100  # the filter had work to do
+    for metric in (k for k in first_score if k.endswith(".violating_steps")):
+        assert second_score[metric] == first_score[metric] == 0
+    # A near-infeasible step may be answered by the soft retry in one and the hard QP in the other, with the same action.
+    assert abs(first.fallbacks - second.fallbacks) <= 5
+    with pytest.raises(ValueError, match=r"exports in double precision only"):
+        export_c(python(), tmp_path / "single", precision="single")
+    with pytest.raises(TypeError, match=r"needs the policy it filters"):
+        CPolicy(tmp_path)
