@@ -15,6 +15,7 @@ cross compiler (``apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi``) i
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import shutil
 import subprocess
@@ -66,6 +67,7 @@ def arena_needed(folder: Path, work: Path) -> int:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     compiler = shutil.which("arm-none-eabi-gcc")
     if compiler is None:
         print("arm-none-eabi-gcc is not installed: no Cortex-M sizes (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)")

@@ -747,6 +747,13 @@ class CPolicy:
     proposer : PolicyPredictor, optional
         For an exported safety filter: the policy whose actions it filters (it runs in Python).
 
+    Raises
+    ------
+    TypeError
+        For an exported safety filter without a ``proposer``.
+    RuntimeError
+        If the folder does not compile (the compiler's message).
+
     Attributes
     ----------
     diagnostics : list of dict
