@@ -724,6 +724,11 @@ def learning_curves(
     for ax, top, key, scale in ((axes[0], tops[0], "nrmse_pct", 1.0), (axes[1], tops[1], "violation_fraction", 100.0)):
         top = max([top, *(scale * scores[key] for scores in (baselines or {}).values())])
         ax.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
+    # NRMSE over more than a decade (an algorithm far from MPC's line): a log axis keeps the close ones readable.
+    least = min([*(scores["nrmse_pct"] for scores in (baselines or {}).values()), tops[0]], default=0.0)
+    if least > 0 and tops[0] / least > 20:
+        axes[0].set_yscale("log")
+        axes[0].set_ylim(0.5 * least, 1.5 * tops[0])
     axes[0].set_ylabel("evaluation NRMSE [%]")
     axes[1].set_ylabel("steps violating a bound [%]\n(worst evaluation episode)")
     axes[1].set_xlabel("training steps [env steps]")
