@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 from pathlib import Path
 
-import evaluate
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # evaluate.py is a script at the root, not a module of the package
+
+import evaluate  # noqa: E402
+
 ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
 SCENARIOS = ("emg", "emg-file")
 
