@@ -192,3 +192,15 @@ def test_the_compiled_safety_filter_filters_as_the_python_one(env_id, inner, tmp
         export_c(python(), tmp_path / "single", precision="single")
     with pytest.raises(TypeError, match=r"needs the policy it filters"):
         CPolicy(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "options", [{"state_constraints": "soft"}, {"horizon": 20, "control_horizon": 5}], ids=["soft constraints", "p 20, m 5"]
+)
+def test_soft_constraints_horizons_and_preview_export_too(options, tmp_path):
+    # A five-sample reference preview in the observation, and the MPC variants the Build names.
+    env = SCENARIOS["stress"].make_env("PAM-v0", reference_preview=5)
+    difference, python, c, first, second = compare(
+        env, MPCPolicy.from_env(env, **options), compiled(MPCPolicy.from_env(env, **options), tmp_path)
+    )
+    assert difference <= TOLERANCE["double"] and first.fallbacks == second.fallbacks
