@@ -200,7 +200,7 @@ def test_the_compiled_safety_filter_filters_as_the_python_one(env_id, inner, tmp
 def test_soft_constraints_horizons_and_preview_export_too(options, tmp_path):
     # A five-sample reference preview in the observation, and the MPC variants the Build names.
     env = SCENARIOS["stress"].make_env("PAM-v0", reference_preview=5)
-    difference, python, c, first, second = compare(
+    difference, _, _, first, second = compare(
         env, MPCPolicy.from_env(env, **options), compiled(MPCPolicy.from_env(env, **options), tmp_path)
     )
     assert difference <= TOLERANCE["double"] and first.fallbacks == second.fallbacks
