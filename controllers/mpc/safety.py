@@ -570,6 +570,9 @@ class SafetyFilter(LinearPolicy):
         For an unstable model or invalid settings.
     """
 
+    per_step_offsets: bool = False
+    """Whether the QP takes a known offset per step (``build_filter_qp(offsets=True)``; :class:`NonlinearSafetyFilter`)."""
+
     def __init__(
         self,
         policy: PolicyPredictor,
@@ -585,9 +588,11 @@ class SafetyFilter(LinearPolicy):
         self.policy = policy
         self.settings = settings = FilterSettings() if settings is None else settings
         self.constraint_limits = tightened(plant, limits, disturbance_step)
-        g = None if observer is None else disturbance_entry(observer.estimator.model, plant, observer.h.shape[1])
-        self.qp = build_filter_qp(plant, self.constraint_limits, settings, g)
-        self.soft_qp = build_filter_qp(plant, self.constraint_limits, settings, g, soft=True)
+        offsets = self.per_step_offsets
+        # With per-step offsets the load enters through them (a subclass's model takes it), not through G d.
+        g = None if observer is None or offsets else disturbance_entry(observer.estimator.model, plant, observer.h.shape[1])
+        self.qp = build_filter_qp(plant, self.constraint_limits, settings, g, offsets=offsets)
+        self.soft_qp = build_filter_qp(plant, self.constraint_limits, settings, g, soft=True, offsets=offsets)
         self._nd = 0 if g is None else g.shape[1]
         self._solvers: dict[int, OSQPSolver | DAQPSolver] = {}
         self._soft_solvers: dict[int, OSQPSolver | DAQPSolver] = {}
@@ -1008,6 +1013,8 @@ class NonlinearSafetyFilter(SafetyFilter):
         If ``step`` is not callable.
     """
 
+    per_step_offsets = True
+
     def __init__(
         self,
         policy: PolicyPredictor,
@@ -1032,10 +1039,6 @@ class NonlinearSafetyFilter(SafetyFilter):
         super().__init__(
             policy, plant, limits, observation_layout, settings, observer=observer, disturbance_step=disturbance_step
         )
-        # The load enters through the offsets (the nonlinear model takes it), not through G d.
-        self._nd = 0
-        self.qp = build_filter_qp(plant, self.constraint_limits, self.settings, offsets=True)
-        self.soft_qp = build_filter_qp(plant, self.constraint_limits, self.settings, soft=True, offsets=True)
         self.step_model = step
         self.iterations = int(iterations)
         self._guess: dict[int, NDArray[np.float64]] = {}
