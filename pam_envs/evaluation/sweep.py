@@ -439,8 +439,13 @@ def _ray_episodes(
             done, pending = ray.wait(pending, num_returns=1)
             yield ray.get(done[0])
     except BaseException:
-        for reference in pending:
-            ray.cancel(reference, force=True)
+        # A cluster this sweep started goes down whole in ``ray.shutdown()``. Cancelling its tasks
+        # first, with ``force=True``, races with their replies in flight: Ray 2.x's core worker then
+        # aborts the driver ("Tried to complete task that was not pending", task_manager.cc).
+        # On someone else's cluster the queued tasks are dropped and the running ones interrupted.
+        if not started:
+            for reference in pending:
+                ray.cancel(reference, force=False)
         raise
     finally:
         if started:
