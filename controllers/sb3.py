@@ -489,13 +489,14 @@ class SB3Policy:
         elif pickled.is_file():
             try:
                 with open(pickled, "rb") as stream:
-                    normalizer = pickle.load(stream)  # code: the README says which files of an agent run it
+                    loaded: VecNormalize = pickle.load(stream)  # code: the README says which files of an agent run it
             except Exception as err:
                 raise ValueError(f"cannot read the VecNormalize statistics {pickled}: {err}") from err
             # Frozen statistics: evaluation must not move the normalization the agent was trained with.
-            normalizer.training = False  # type: ignore[union-attr]
+            loaded.training = False
+            normalizer = loaded
             # Dict statistics pass here: SB3Policy refuses them with its own message.
-            if not isinstance(getattr(normalizer, "obs_rms", {}), dict) and not ObservationStats.of(normalizer).finite:  # type: ignore[arg-type]
+            if not isinstance(getattr(loaded, "obs_rms", {}), dict) and not ObservationStats.of(loaded).finite:
                 raise ValueError(
                     f"the VecNormalize statistics {pickled} hold NaN or inf; the agent's observations cannot be normalized"
                 )
