@@ -115,11 +115,6 @@ def export_c(
     """
     if type(policy) not in (LQRPolicy, MPCPolicy, SafetyFilter):
         raise TypeError(f"export_c exports {EXPORTABLE}; got {type(policy).__name__}")
-    if policy.observer is not None and policy.observer.outputs_only:
-        raise TypeError(
-            f"export_c exports {EXPORTABLE}, with their offset-free estimator on state observations; this "
-            f"{type(policy).__name__} estimates from the outputs alone (observe='output'), which is not exported yet"
-        )
     if precision not in ("double", "single"):
         raise ValueError(f"`precision` must be 'double' or 'single', got {precision!r}")
     if precision == "single" and isinstance(policy, SafetyFilter):
@@ -225,10 +220,12 @@ def _inner_size(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> int:
 def _observer_code(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> str:
     """``observe``: the env's observation -> what the law acts on; with an offset-free estimator, its Kalman step.
 
-    As :class:`~controllers.estimation.StateObserver` on a state observation: an episode's first
-    estimate is the measured state with no disturbance; each later one predicts with the nominal model
-    and the applied input, ``x+ = x_op + Ad (x - x_op) + Bd (u - u_op) + G d``, ``d+ = d``, and
-    corrects with the steady-state gain, ``[x; d] += L (y - C [x; d])``, ``y = C_m x_measured``.
+    As :class:`~controllers.estimation.StateObserver`: an episode's first estimate is the measured
+    state with no disturbance (on an outputs-only observation, the equilibrium that shows the measured
+    outputs, ``x = x_op + Nx (y - y_op)``); each later one predicts with the nominal model and the
+    applied input, ``x+ = x_op + Ad (x - x_op) + Bd (u - u_op) + G d``, ``d+ = d``, and corrects with
+    the steady-state gain, ``[x; d] += L (y - C [x; d])``, where ``y = C_m x_measured`` on a state
+    observation and the observed outputs themselves on an outputs-only one.
     """
     if policy.observer is None:
         return (
@@ -239,19 +236,34 @@ def _observer_code(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> str:
     estimator = observer.estimator
     nx, nd, nm = estimator.n_states, estimator.n_disturbances, estimator.c.shape[0]
     layout, inner = policy.observation_layout, observer.layout
-    state, u_prev, reference = layout["state"], layout["u_prev"], layout["reference"]
+    u_prev, reference = layout["u_prev"], layout["reference"]
     width = reference.stop - reference.start
-    measure = estimator.c[:, :nx]
+    if observer.outputs_only:
+        # The observed outputs are the measurement; the first estimate is the equilibrium that shows them.
+        measured = layout["output"]
+        ny = measured.stop - measured.start
+        start_gain = plant.steady_state_gains()[0]
+        data = _array("EST_Y_OP", plant.y_op) + _array("EST_NX", start_gain)
+        first = (
+            f"        for (int i = 0; i < {nx}; i++) {{\n            pam_real v = EST_X_OP[i];\n"
+            f"            for (int j = 0; j < {ny}; j++) v += EST_NX[i * {ny} + j] * (meas[j] - EST_Y_OP[j]);\n"
+            "            e[i] = v;\n        }\n"
+        )
+        measurement = "pam_real v = meas[i];"
+    else:
+        measured = layout["state"]
+        data = _array("EST_CM", estimator.c[:, :nx])
+        first = f"        for (int i = 0; i < {nx}; i++) e[i] = meas[i];\n"
+        measurement = f"pam_real v = 0;\n            for (int j = 0; j < {nx}; j++) v += EST_CM[i * {nx} + j] * meas[j];"
     return (
         _array("EST_X_OP", plant.x_op) + _array("EST_U_OP", plant.u_op) + _array("EST_AD", plant.ad)
         + _array("EST_BD", plant.bd) + _array("EST_G", estimator.g) + _array("EST_C", estimator.c)
-        + _array("EST_CM", measure) + _array("EST_L", estimator.gain)
+        + _array("EST_L", estimator.gain) + data
         + f"""static void observe(pam_state *s, const pam_real *obs, pam_real *inner) {{
-    const pam_real *x_meas = obs + {state.start}, *u = obs + {u_prev.start};
+    const pam_real *meas = obs + {measured.start}, *u = obs + {u_prev.start};
     pam_real *e = s->estimate;
     if (!s->has_estimate) {{
-        for (int i = 0; i < {nx}; i++) e[i] = x_meas[i];
-        for (int i = 0; i < {nd}; i++) e[{nx} + i] = 0;
+{first}        for (int i = 0; i < {nd}; i++) e[{nx} + i] = 0;
         s->has_estimate = 1;
     }} else {{
         pam_real prior[{nx + nd}], y[{nm}];
@@ -264,8 +276,7 @@ def _observer_code(policy: LQRPolicy | MPCPolicy | SafetyFilter) -> str:
         }}
         for (int i = 0; i < {nd}; i++) prior[{nx} + i] = e[{nx} + i];
         for (int i = 0; i < {nm}; i++) {{
-            pam_real v = 0;
-            for (int j = 0; j < {nx}; j++) v += EST_CM[i * {nx} + j] * x_meas[j];
+            {measurement}
             for (int j = 0; j < {nx + nd}; j++) v -= EST_C[i * {nx + nd} + j] * prior[j];
             y[i] = v;  /* the innovation */
         }}

@@ -103,6 +103,23 @@ def test_the_iteration_cap_gives_the_shifted_plan_in_c_as_in_python(tmp_path):
     np.testing.assert_allclose(answers["c actions"], answers["python actions"], atol=2e-6)
 
 
+@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("name", ["lqr-of", "mpc-of"])
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_the_outputs_only_estimator_runs_in_c_as_in_python(env_id, name, precision, tmp_path):
+    # observe="output": the estimator sees the outputs alone, and its first estimate is the equilibrium that shows them.
+    env = SCENARIOS["stress"].make_env(env_id, observe="output")
+    assert CONTROLLERS[name](env).observer.outputs_only
+    difference, python, c, first, second = compare(
+        env, CONTROLLERS[name](env), compiled(CONTROLLERS[name](env), tmp_path, precision)
+    )
+    assert difference <= TOLERANCE[precision], difference
+    assert first.fallbacks == second.fallbacks
+    if precision == "double":
+        for metric in ("rmse", "nrmse_pct", *(k for k in python if k.endswith(".violating_steps"))):
+            assert c[metric] == pytest.approx(python[metric], rel=1e-6, abs=1e-12), metric
+
+
 def test_the_embedded_build_links_no_heap_and_acts_the_same(tmp_path):
     env = SCENARIOS["stress"].make_env("PAM-v0")
     folder = export_c(MPCPolicy.from_env(env, offset_free=True), tmp_path / "export", precision="single")
@@ -124,8 +141,6 @@ def test_what_cannot_be_exported_is_refused_with_what_can(tmp_path):
     env = gym.make("PAM-v0")
     with pytest.raises(TypeError, match=r"solves with 'osqp': build it with solver='daqp'"):
         export_c(MPCPolicy.from_env(env, solver="osqp"), tmp_path / "c")
-    with pytest.raises(TypeError, match=r"from the outputs alone \(observe='output'\)"):
-        export_c(MPCPolicy.from_env(gym.make("PAM-v0", observe="output"), offset_free=True), tmp_path / "d")
     with pytest.raises(ValueError, match=r"`precision` must be 'double' or 'single', got 'half'"):
         export_c(LQRPolicy.from_env(env), tmp_path / "e", precision="half")
 
