@@ -1,6 +1,6 @@
 """The README's MPC-vs-RL table: MPC, LQR and every trained algorithm's training seeds, on the same EMG episodes.
 
-    python docs/mpc_vs_rl.py [--seeds 10] [--workers 2]
+    python docs/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0]
 
 Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` and each ``agents/<env>/<algo>-seeds``
 folder (``docs/rl_runs.sh seeds``) on the ``emg`` and ``emg-file`` scenarios
@@ -40,12 +40,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS), help="envs to score (default: all three)")
     args = parser.parse_args()
     lines = [
         "| env, scenario | policy | NRMSE % [95 % interval] | / MPC's | steps violating a bound % | predict us |",
         "|---|---|---|---|---|---|",
     ]
-    for env_id in ENVS:
+    for env_id in args.envs:
         agents = groups(env_id)
         if not agents:
             continue

@@ -28,7 +28,7 @@ if [ "${1:-seeds}" = seeds ]; then
         python train.py --env "$1" --algo "$2" --seeds 0 1 2 --backend ray --workers 2 --checkpoint-freq 0 \
             --no-progress --output "agents/$1/$2-seeds" --overwrite
     done
-    python train.py --curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs/figures
-    python train.py --curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs/figures
-    python train.py --curves agents/PAMNonlinear-v0/sac-seeds --output docs/figures
+    python train.py --curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs
+    python train.py --curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs
+    python train.py --curves agents/PAMNonlinear-v0/sac-seeds --output docs
 fi
