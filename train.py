@@ -773,7 +773,7 @@ def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
     figures = []
     for (env, preview), algorithms in sorted(by_env.items()):
         seeds = ", ".join(f"{name} {len(runs)}" for name, runs in algorithms.items())
-        title = f"{env}: training seeds {seeds}; evaluated on {len(EVAL_SEEDS)} fixed episodes"
+        title = f"{env}: {seeds} training seeds, each evaluated on {len(EVAL_SEEDS)} fixed episodes"
         figures.append(learning_curves(algorithms, folder / f"learning_curves_{env}.png", title, baseline_scores(env, preview)))
     return figures
 

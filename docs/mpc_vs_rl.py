@@ -2,7 +2,8 @@
 
     python docs/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0]
 
-Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` and each ``agents/<env>/<algo>-seeds``
+Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` (on ``PAMNonlinear-v0`` also
+``mpc-of``, ``adaptive-mpc`` and ``koopman-mpc``) and each ``agents/<env>/<algo>-seeds``
 folder (``docs/rl_runs.sh seeds``) on the ``emg`` and ``emg-file`` scenarios
 with 10 episode seeds. An algorithm's row is the mean over its training
 seeds of each seed's mean over the 10 episodes, with the 95 % t interval
@@ -25,6 +26,8 @@ import evaluate  # noqa: E402
 
 ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
 SCENARIOS = ("emg", "emg-file")
+NONLINEAR_MPC = {"mpc-of": "offset-free MPC", "adaptive-mpc": "adaptive MPC", "koopman-mpc": "Koopman MPC"}
+"""On the nonlinear muscle the 3 bar MPC is not the best MPC: the nonlinear section's variants are scored beside it."""
 
 
 def groups(env_id: str) -> dict[str, str]:
@@ -50,9 +53,10 @@ def main() -> None:
         agents = groups(env_id)
         if not agents:
             continue
+        extra = NONLINEAR_MPC if env_id == "PAMNonlinear-v0" else {}
         output = ROOT / "runs" / "mpc_vs_rl" / env_id
         evaluate.main([
-            "--envs", env_id, "--scenarios", *SCENARIOS, "--controllers", "mpc", "lqr", *agents.values(),
+            "--envs", env_id, "--scenarios", *SCENARIOS, "--controllers", "mpc", "lqr", *extra, *agents.values(),
             "--seeds", str(args.seeds), "--workers", str(args.workers), "--no-agents", "--no-plots", "--output", str(output),
         ])  # fmt: skip
         folder = max(output.iterdir(), key=lambda p: p.stat().st_mtime)
@@ -60,7 +64,13 @@ def main() -> None:
             summary = {(r["scenario"], r["controller"], r["metric"]): r for r in csv.DictReader(stream)}
         for scenario in SCENARIOS:
             mpc = float(summary[(scenario, "mpc", "nrmse_pct")]["mean"])
-            for label, spec in (("MPC", "mpc"), ("LQR", "lqr"), *((f"{k} ({v})", v) for k, v in agents.items())):
+            named = (
+                ("MPC", "mpc"),
+                *((v, k) for k, v in extra.items()),
+                ("LQR", "lqr"),
+                *((f"{k} ({v})", v) for k, v in agents.items()),
+            )
+            for label, spec in named:
                 row = summary[(scenario, spec, "nrmse_pct")]
                 n = f", {row['n']} training seeds" if row["over"] == "training seeds" else ""
                 fractions = [
