@@ -1,3 +1,4 @@
+import kernels  # noqa: F401, I001  (first: pins the BLAS kernels before numpy and torch load)
 import signal
 import subprocess
 

@@ -29,12 +29,32 @@ It is regenerated only when a change means to move these numbers
   nonlinear muscle's rows and every metric above 1e-6 stayed within 2e-13
   relative; the DC motor's steady-state errors, about -1.8e-7 rad/s, moved by
   1.7e-14 rad/s (9.5e-7 relative).
+- 2026-12-21: the file was written on an Intel machine, whose kernels (OpenBLAS's
+  SkylakeX, MKL's Intel path) an AMD EPYC does not take: there 58 metrics
+  differed by 1e-9 to 1.1e-3 relative (agents most, float32 networks in closed
+  loop), with no code changed. The tests now pin the kernels (``tests/kernels.py``:
+  OpenBLAS Haswell, ``MKL_CBWR=COMPATIBLE``, torch AVX2) and the file was
+  rewritten under them: against the Intel file, LQR within 6.2e-9 relative (a
+  steady-state error at rounding level), PID, adaptive, scheduled and Koopman MPC
+  within 2.1e-13, MPC and mpc-of within 2.7e-9, lqr-of within 2.0e-5, the agents within 3.4e-3 (TD3 on the
+  muscle's EMG, mean |du/dt|). With numpy's AVX-512 loops switched off
+  (``NPY_DISABLE_CPU_FEATURES``) the pinned run was equal to the bit.
+
+It must be run with those kernels: ``python -m pytest`` loads them from
+``conftest.py``, and ``python tests/test_fixed_run.py`` (regenerating) imports ``kernels`` first.
 """
+
+import kernels  # noqa: F401, I001  (first: the pinned BLAS kernels, also when run as a script)
 
 import csv
 import math
+import sys
+from pathlib import Path
 
 import pytest
+
+if __name__ == "__main__":  # run as a script (regenerating): the repository root holds evaluate.py
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import evaluate
 from controllers.registry import display_name
@@ -106,7 +126,6 @@ def test_every_metric_of_the_fixed_run_equals_the_stored_one(fresh):
 def regenerate(path=STORED):
     """Write the stored file from this checkout (after a change meant to move the numbers)."""
     import tempfile
-    from pathlib import Path
 
     rows, columns = [], []
     with tempfile.TemporaryDirectory() as folder:
