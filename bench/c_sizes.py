@@ -3,7 +3,7 @@
     python bench/c_sizes.py
 
 Each controller is exported (``export_c(precision="single")``), linked into a
-minimal firmware (``pam_init`` once, ``pam_step`` in a loop) with Debian's
+minimal firmware (``pam_init`` once, ``pam_step``, or the filter's ``pam_filter``, in a loop) with Debian's
 ``arm-none-eabi-gcc -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -mthumb -Os``,
 ``-ffunction-sections -fdata-sections -Wl,--gc-sections``, newlib-nano, and
 the static-arena build (DAQP's set-up allocates from a static array sized to
@@ -25,7 +25,7 @@ from pathlib import Path
 import gymnasium as gym
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers import LQRPolicy, MPCPolicy
+from controllers import LQRPolicy, MPCPolicy, SafetyFilter
 from controllers.codegen import ARENA_FLAGS, compile_controller, export_c
 
 CASES = {
@@ -35,6 +35,12 @@ CASES = {
     "PAM-v0 mpc (p 10, m 3)": ("PAM-v0", lambda env: MPCPolicy.from_env(env)),
     "PAM-v0 mpc-of (p 10, m 3)": ("PAM-v0", lambda env: MPCPolicy.from_env(env, offset_free=True)),
     "PAM-v0 lqr": ("PAM-v0", lambda env: LQRPolicy.from_env(env)),
+    # The filter alone (pam_filter): the policy it filters runs elsewhere and hands in its proposal.
+    "DCMotor-v0 safety filter (N 10)": (
+        "DCMotor-v0",
+        lambda env: SafetyFilter.from_env(env, LQRPolicy.from_env(env), offset_free=True),
+    ),
+    "PAM-v0 safety filter (N 10)": ("PAM-v0", lambda env: SafetyFilter.from_env(env, LQRPolicy.from_env(env), offset_free=True)),
 }
 FIRMWARE = """#include "pam_controller.h"
 static pam_state state;
@@ -50,6 +56,9 @@ int main(void) {
     }
 }
 """
+FILTER_FIRMWARE = FIRMWARE.replace("pam_real action[PAM_N_U];", "pam_real action[PAM_N_U], proposal[PAM_N_U] = {0};").replace(
+    "pam_step(&state, obs, action);", "proposal[0] = sink;\n        pam_filter(&state, obs, proposal, action);"
+)
 CROSS = ["-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
 
 
@@ -78,9 +87,10 @@ def main() -> None:
     for name, (env_id, build) in CASES.items():
         with tempfile.TemporaryDirectory() as directory:
             work = Path(directory)
-            folder = export_c(build(gym.make(env_id)), work / "export", precision="single")
+            policy = build(gym.make(env_id))
+            folder = export_c(policy, work / "export", precision="single")
             arena = -(-arena_needed(folder, work) // 64) * 64
-            (work / "main.c").write_text(FIRMWARE)
+            (work / "main.c").write_text(FILTER_FIRMWARE if isinstance(policy, SafetyFilter) else FIRMWARE)
             sources = [work / "main.c", folder / "pam_controller.c", *sorted((folder / "daqp" / "src").glob("*.c"))]
             elf = work / "firmware.elf"
             command = [

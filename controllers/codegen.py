@@ -117,24 +117,18 @@ def export_c(
         raise TypeError(f"export_c exports {EXPORTABLE}; got {type(policy).__name__}")
     if precision not in ("double", "single"):
         raise ValueError(f"`precision` must be 'double' or 'single', got {precision!r}")
-    if precision == "single" and isinstance(policy, SafetyFilter):
-        raise ValueError(
-            "the safety filter exports in double precision only: in single, DAQP's float arithmetic finds the held-input "
-            "terminal set's rows infeasible on some steps (measured on DCMotor-v0's stress scenario: 12 fallbacks, actions "
-            "0.12 of the input range from Python's); use precision='double'"
-        )
     folder = Path(folder)
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())) and not overwrite:
         raise FileExistsError(f"{folder} exists and is not empty; pass overwrite=True to write into it, or another folder")
     folder.mkdir(parents=True, exist_ok=True)
     uses_daqp = isinstance(policy, (MPCPolicy, SafetyFilter))
+    single = precision == "single"
     if isinstance(policy, SafetyFilter):
-        header, source = _filter_code(policy)
+        header, source = _filter_code(policy, single)
     elif isinstance(policy, MPCPolicy):
         header, source = _mpc_code(policy)
     else:
         header, source = _lqr_code(policy)
-    single = precision == "single"
     config = (
         "#ifndef PAM_CONFIG_H\n#define PAM_CONFIG_H\n"
         + ("#ifndef DAQP_SINGLE_PRECISION\n#define DAQP_SINGLE_PRECISION\n#endif\n" if single else "")
@@ -483,7 +477,24 @@ int pam_step(pam_state *s, const pam_real obs[PAM_N_OBS], pam_real action[PAM_N_
     return header, source
 
 
-def _filter_code(policy: SafetyFilter) -> tuple[str, str]:
+FLOAT_FILTER_SETTINGS: dict[str, float] = {
+    "primal_tol": 1e-5,
+    "dual_tol": 1e-6,
+    "zero_tol": 1e-6,
+    "progress_tol": 1e-7,
+    "pivot_tol": 1e-4,
+}
+"""DAQP's tolerances for the safety filter in single precision, under the filter's own ``solver_settings``.
+
+DAQP's defaults (``dual_tol`` 1e-12, ``zero_tol`` 1e-11, ``pivot_tol`` 1e-8, ...)
+are below float's resolution (1.2e-7). MPC's QPs solve in float with them;
+the filter's, whose held-input terminal set adds hundreds of rows that the
+shifted plan touches, did not (DCMotor-v0's stress scenario: 12 steps where
+the hard QP was declared infeasible, actions 0.12 of the range from Python's).
+With these, none."""
+
+
+def _filter_code(policy: SafetyFilter, single: bool) -> tuple[str, str]:
     """The safety filter's C: its QP in ``theta = [x - x_op, u_prev - u_op, v_policy, d]``, the fallbacks, the pass-through rule."""
     if type(policy) is not SafetyFilter or policy.settings.solver != "daqp":
         raise TypeError(f"export_c exports {EXPORTABLE}, on DAQP; got a {type(policy).__name__} on {policy.settings.solver!r}")
@@ -493,8 +504,9 @@ def _filter_code(policy: SafetyFilter) -> tuple[str, str]:
     qp, soft_qp = policy.qp, policy.soft_qp
     n_theta = qp.linear_map.shape[1]
     setup = np.zeros(n_theta)  # the nominal operating point with the policy's action at it
-    hard, sizes = _qp_data("HARD", qp, policy.settings.solver_settings, setup)
-    soft, soft_sizes = _qp_data("SOFT", soft_qp, {}, setup)
+    floats = FLOAT_FILTER_SETTINGS if single else {}
+    hard, sizes = _qp_data("HARD", qp, {**floats, **policy.settings.solver_settings}, setup)
+    soft, soft_sizes = _qp_data("SOFT", soft_qp, floats, setup)
     n, m, sn, sm = sizes["n"], sizes["m"], soft_sizes["n"], soft_sizes["m"]
     moves = qp.n_moves
     plan = moves * nu

@@ -203,10 +203,50 @@ def test_the_compiled_safety_filter_filters_as_the_python_one(env_id, inner, tmp
         assert second_score[metric] == first_score[metric] == 0
     # A near-infeasible step may be answered by the soft retry in one and the hard QP in the other, with the same action.
     assert abs(first.fallbacks - second.fallbacks) <= 5
-    with pytest.raises(ValueError, match=r"exports in double precision only"):
-        export_c(python(), tmp_path / "single", precision="single")
     with pytest.raises(TypeError, match=r"needs the policy it filters"):
         CPolicy(tmp_path)
+
+
+@pytest.mark.parametrize(("env_id", "inner"), [("DCMotor-v0", "lqr"), ("DCMotor-v0", "pid"), ("PAM-v0", "lqr")])
+def test_the_single_precision_filter_filters_as_the_python_one(env_id, inner, tmp_path):
+    # Float-sized DAQP tolerances (codegen.FLOAT_FILTER_SETTINGS): on these episodes (seeds 0 and 1) the double
+    # filter never needs its soft retry, and the float one answers every step from the hard QP as Python does.
+    # (On seed 2 of PAM-v0 with LQR the double filter takes the soft retry once: the next test's case.)
+    from controllers import PIDPolicy, SafetyFilter
+
+    env = SCENARIOS["stress"].make_env(env_id)
+    make_inner = LQRPolicy.from_env if inner == "lqr" else PIDPolicy.from_env
+    export_c(SafetyFilter.from_env(env, make_inner(env), offset_free=True), tmp_path, precision="single")
+    c_filter = CPolicy(tmp_path, proposer=make_inner(env))
+    assert c_filter.single
+    for seed in (0, 1):
+        difference, first_score, second_score, first, second = compare(
+            env, SafetyFilter.from_env(env, make_inner(env), offset_free=True), c_filter, seed
+        )
+        assert difference <= TOLERANCE["single"], (seed, difference)
+        assert first.fallbacks == second.fallbacks == 0
+        np.testing.assert_array_equal(first.interventions, second.interventions)
+        for metric in (k for k in first_score if k.endswith(".violating_steps")):
+            assert second_score[metric] == 0, metric
+
+
+def test_where_the_double_filter_needs_its_soft_retry_the_single_one_still_keeps_the_bounds(tmp_path):
+    # PID on the muscle's stress scenario drives the filter's QP to the edge of feasibility: Python answers
+    # about 20 steps per episode from the soft retry, and there the float QPs can fail too (the shifted plan
+    # answers). The actions then part, but every bound holds and the tracking stays Python's to 0.1 %.
+    from controllers import PIDPolicy, SafetyFilter
+
+    env = SCENARIOS["stress"].make_env("PAM-v0")
+    export_c(SafetyFilter.from_env(env, PIDPolicy.from_env(env), offset_free=True), tmp_path, precision="single")
+    _, first_score, second_score, first, second = compare(
+        env,
+        SafetyFilter.from_env(env, PIDPolicy.from_env(env), offset_free=True),
+        CPolicy(tmp_path, proposer=PIDPolicy.from_env(env)),
+    )
+    assert first.fallbacks > 10 and second.fallbacks > 10
+    for metric in (k for k in first_score if k.endswith(".violating_steps")):
+        assert first_score[metric] == second_score[metric] == 0, metric
+    assert second_score["nrmse_pct"] == pytest.approx(first_score["nrmse_pct"], rel=1e-3)
 
 
 @pytest.mark.parametrize(
