@@ -37,20 +37,25 @@ def compare(env, python, c_policy, seed=0):
     return difference, score(first), score(second), first, second
 
 
-@pytest.mark.parametrize("precision", ["double", "single"])
-@pytest.mark.parametrize("name", list(CONTROLLERS))
-@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
-def test_the_compiled_controller_acts_as_the_python_one_with_bounds_active(env_id, name, precision, tmp_path):
-    # The stress scenarios: loads push the states onto their bounds, so the QP's constraints are active.
-    env = SCENARIOS["stress"].make_env(env_id)
+def assert_acts_as_python(env, name, precision, folder):
+    """The compiled controller ``name``'s episode equals Python's: actions to TOLERANCE, the same fallbacks, the metrics in double."""
     difference, python, c, first, second = compare(
-        env, CONTROLLERS[name](env), compiled(CONTROLLERS[name](env), tmp_path, precision)
+        env, CONTROLLERS[name](env), compiled(CONTROLLERS[name](env), folder, precision)
     )
     assert difference <= TOLERANCE[precision], difference
     assert first.fallbacks == second.fallbacks
     if precision == "double":
         for metric in ("rmse", "nrmse_pct", *(k for k in python if k.endswith(".violating_steps"))):
             assert c[metric] == pytest.approx(python[metric], rel=1e-6, abs=1e-12), metric
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_the_compiled_controller_acts_as_the_python_one_with_bounds_active(env_id, name, precision, tmp_path):
+    # The stress scenarios: loads push the states onto their bounds, so the QP's constraints are active.
+    env = SCENARIOS["stress"].make_env(env_id)
+    assert_acts_as_python(env, name, precision, tmp_path)
 
 
 def test_bounds_are_active_on_these_episodes():
@@ -110,14 +115,7 @@ def test_the_outputs_only_estimator_runs_in_c_as_in_python(env_id, name, precisi
     # observe="output": the estimator sees the outputs alone, and its first estimate is the equilibrium that shows them.
     env = SCENARIOS["stress"].make_env(env_id, observe="output")
     assert CONTROLLERS[name](env).observer.outputs_only
-    difference, python, c, first, second = compare(
-        env, CONTROLLERS[name](env), compiled(CONTROLLERS[name](env), tmp_path, precision)
-    )
-    assert difference <= TOLERANCE[precision], difference
-    assert first.fallbacks == second.fallbacks
-    if precision == "double":
-        for metric in ("rmse", "nrmse_pct", *(k for k in python if k.endswith(".violating_steps"))):
-            assert c[metric] == pytest.approx(python[metric], rel=1e-6, abs=1e-12), metric
+    assert_acts_as_python(env, name, precision, tmp_path)
 
 
 def test_the_embedded_build_links_no_heap_and_acts_the_same(tmp_path):
