@@ -21,6 +21,7 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import MPCPolicy
+from pam_envs.evaluation.sweep import limit_blas_threads
 
 SCENARIOS = {
     "DCMotor-v0": dict(reference="steps", duration=1.0),
@@ -65,6 +66,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
+    limit_blas_threads()  # one BLAS thread, as in the evaluator's workers
     results: dict[tuple[str, str], tuple[list[float], list[int], list[float]]] = {
         (e, v): ([], [], []) for e in SCENARIOS for v in VARIANTS
     }
