@@ -496,6 +496,27 @@ def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[st
     raise TypeError(f"`params` must be a {cls.__name__} or a preset name {sorted(presets)}, got {type(value).__name__}")
 
 
+@functools.lru_cache(maxsize=64)
+def _peak_gain(ad: bytes, ad_shape: tuple[int, ...], drive: bytes, drive_shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``sum_j |Ad^j [Bd Ed]|`` until the terms fall below 1e-12 of the first, for a stable ``Ad`` (read-only).
+
+    Cached per model: on the motor's slow mode the sum takes about 2000
+    terms, 9 ms, which every env's construction paid (the evaluator makes an
+    env per episode). The arrays come as bytes so that the key hashes.
+    """
+    a = np.frombuffer(ad, dtype=np.float64).reshape(ad_shape)
+    power = np.frombuffer(drive, dtype=np.float64).reshape(drive_shape).copy()
+    gain = np.zeros(drive_shape)
+    scale = np.abs(power).max()
+    for _ in range(1_000_000):
+        gain += np.abs(power)
+        power = a @ power
+        if np.abs(power).max() <= 1e-12 * scale:
+            break
+    gain.setflags(write=False)
+    return gain
+
+
 def observation_bounds(
     plant: LinearPlant, limits: Limits, disturbance_range: tuple[float, float] | None = None, margin: float = 2.0
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -548,15 +569,7 @@ def observation_bounds(
     highs = [limits.state_upper, plant.x_op]
     if np.max(np.abs(np.linalg.eigvals(ad))) < 1.0:
         centre = plant.x_op + np.linalg.solve(np.eye(plant.n_states) - ad, drive @ (centre_in - offset))
-        gain = np.zeros(drive.shape)
-        power = drive.copy()
-        scale = np.abs(drive).max()
-        for _ in range(1_000_000):
-            gain += np.abs(power)
-            power = ad @ power
-            if np.abs(power).max() <= 1e-12 * scale:
-                break
-        reach = gain @ half_in
+        reach = _peak_gain(ad.tobytes(), ad.shape, drive.tobytes(), drive.shape) @ half_in
         lows.append(centre - reach)
         highs.append(centre + reach)
     low = np.min([np.where(np.isfinite(v), v, np.inf) for v in lows], axis=0)
