@@ -18,15 +18,12 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from mpc_solve import SCENARIOS  # bench/mpc_solve.py's closed loops (this script's folder is on sys.path)
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import MPCPolicy
 from pam_envs.evaluation.sweep import limit_blas_threads
 
-SCENARIOS = {
-    "DCMotor-v0": dict(reference="steps", duration=1.0),
-    "PAM-v0": dict(reference="steps", limits={"voltage_rate": 20.0}, duration=5.0),
-}
 VARIANTS: dict[str, dict[str, object]] = {
     "defaults (rho 0.1)": {},
     "rho 1": {"rho": 1.0},
