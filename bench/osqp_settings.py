@@ -14,15 +14,19 @@ range). Rounds are interleaved, the order rotated. Not a test: times depend on t
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from mpc_solve import SCENARIOS  # bench/mpc_solve.py's closed loops (this script's folder is on sys.path)
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import MPCPolicy
 from pam_envs.evaluation.sweep import limit_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, however this script was started
+from mpc_solve import SCENARIOS  # bench/mpc_solve.py's closed loops
 
 VARIANTS: dict[str, dict[str, object]] = {
     "defaults (rho 0.1)": {},
