@@ -28,6 +28,8 @@ import pam_envs  # noqa: F401  (registers the ids)
 from controllers import LinearPolicy, MPCPolicy, SolveInfo
 from controllers.mpc.solvers import OSQP_SETTINGS
 
+# The condensed QPs' OSQP settings before polishing: ADMM to 1e-6 with OSQP's own rho (adaptive).
+ADMM_AT_1E6 = {"eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 0.1, "adaptive_rho": True, "polishing": False}
 NO_INFO: SolveInfo = {"solve_time": 0.0, "status": "", "iterations": 0, "fallback": None}
 SCENARIOS = {
     "DCMotor-v0": dict(reference="steps", duration=1.0),
@@ -161,6 +163,10 @@ def main() -> None:
         osqp_mpc = MPCPolicy.from_env(env, horizon=10, control_horizon=3, solver="osqp")
         variants: list[tuple[str, Callable[[], LinearPolicy]]] = [
             ("MPCPolicy osqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="osqp")),
+            (
+                "MPCPolicy osqp, ADMM at 1e-6",
+                lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="osqp", solver_settings=ADMM_AT_1E6),
+            ),
             ("MPCPolicy daqp (condensed)", lambda e=env: MPCPolicy.from_env(e, horizon=10, control_horizon=3, solver="daqp")),
             ("cvxpy DPP + OSQP, warm start", lambda m=osqp_mpc: CvxpyDPP(m)),
             ("naive OSQP rebuilt every step", lambda m=osqp_mpc: NaiveOSQP(m)),

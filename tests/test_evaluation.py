@@ -255,17 +255,25 @@ def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
 
     from controllers import MPCPolicy
     from controllers.mpc import MPCSettings
-    from controllers.mpc.solvers import OSQP_SETTINGS
+    from controllers.mpc.solvers import OSQP_ACCURACY, OSQP_SETTINGS
     from pam_envs.evaluation import SOLVER_ACCURACY
 
+    # Condensed QPs stop ADMM at 1e-4, then polish, and solve again at OSQP_ACCURACY above it.
     assert OSQP_SETTINGS["eps_abs"] <= SOLVER_ACCURACY and OSQP_SETTINGS["eps_rel"] <= SOLVER_ACCURACY
+    assert OSQP_ACCURACY <= SOLVER_ACCURACY
     assert daqp.Model().settings["primal_tol"] <= SOLVER_ACCURACY
     # A policy's own settings go over these; the project's presets add none.
     policy = MPCPolicy.from_env(gym.make("PAM-v0"), settings=MPCSettings(solver="daqp"))
     assert not policy.settings.solver_settings
 
 
-@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+# OSQP without polishing, ADMM stopped at 1e-6 with OSQP's own rho (the condensed QPs' settings before polishing).
+ADMM_AT_ACCURACY = {"polishing": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 0.1, "adaptive_rho": True}
+
+
+@pytest.mark.parametrize(
+    ("solver", "solver_settings"), [("osqp", {}), ("osqp", ADMM_AT_ACCURACY), ("daqp", {})], ids=["osqp", "admm", "daqp"]
+)
 @pytest.mark.parametrize(
     ("env_id", "limits"),
     [
@@ -273,7 +281,7 @@ def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
         ("PAM-v0", {"contraction": (0.0, 0.045), "voltage_rate": 30.0}),
     ],
 )
-def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver):
+def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver, solver_settings):
     """Hard-constrained MPC on the exact model, its bounds binding: what it exceeds is solver accuracy, inside the tolerance."""
     from controllers import MPCPolicy
     from controllers.mpc import MPCSettings
@@ -281,7 +289,7 @@ def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver):
     from pam_envs.evaluation import scenario as lookup
 
     env = lookup("steps").make_env(env_id, limits=limits)
-    policy = MPCPolicy.from_env(env, settings=MPCSettings(solver=solver))
+    policy = MPCPolicy.from_env(env, settings=MPCSettings(solver=solver, solver_settings=solver_settings))
     old_count = 0
     for seed in range(2):
         episode = rollout(env, policy, seed=seed)
@@ -292,8 +300,8 @@ def test_mpc_excesses_lie_within_the_counting_tolerance(env_id, limits, solver):
             assert excess.max() <= tolerance, (name, excess.max(), tolerance)
             assert metrics[f"{name}.violating_steps"] == 0 and metrics[f"{name}.peak"] == excess.max()
             old_count += int(np.count_nonzero(excess > VIOLATION_TOLERANCE * episode.violation_scale[name]))
-    if solver == "osqp":
-        assert old_count > 0, "the rate bound binds: OSQP exceeds it by its accuracy, which a 1e-6 tolerance counted"
+    if solver_settings.get("polishing") is False:
+        assert old_count > 0, "the rate bound binds: ADMM exceeds it by its accuracy, which a 1e-6 tolerance counted"
 
 
 def test_the_t_interval_is_students():

@@ -1,7 +1,7 @@
 """QP solver adapters with one interface: ``load(qp)``, ``solve(parameters) -> (solution or None, status, iterations)``.
 
-:class:`OSQPSolver` (ADMM, sparse, the default) and :class:`DAQPSolver` (dual
-active set, dense; fastest at these sizes). The OSQP extension fast path is
+:class:`OSQPSolver` (ADMM, sparse) and :class:`DAQPSolver` (dual active set,
+dense; the default, fastest at these sizes). The OSQP extension fast path is
 isolated here: it is the only place that reaches past a library's public API.
 """
 
@@ -19,12 +19,31 @@ from scipy import sparse
 
 from controllers.mpc.qp import QP
 
-__all__ = ["OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "make_solver"]
+__all__ = ["OSQP_ACCURACY", "OSQP_CONDENSED_SETTINGS", "OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "make_solver"]
 
-# No polishing: osqp 1.x prints "Polishing not needed" on every solve whatever `verbose`
-# says (osqp/osqp#785); these tolerances give 1e-4 of the input range without it.
+OSQP_ACCURACY = 1e-6
+"""The residual every OSQP answer here meets: one above it is solved again at ``eps_abs = eps_rel`` = this."""
+
 OSQP_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
-"""OSQP settings of every MPC here (a policy's ``solver_settings`` override them)."""
+"""OSQP settings of every MPC QP here (a policy's ``solver_settings`` override them)."""
+
+OSQP_CONDENSED_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "rho": 0.3,
+    "adaptive_rho": False,
+    "polishing": True,
+}
+"""Over :data:`OSQP_SETTINGS` for QPs with no equality rows (the condensed formulation).
+
+ADMM stops at 1e-4 and polishing (one KKT solve on the active set ADMM
+found) makes the answer exact; :class:`OSQPSolver` solves again at
+:data:`OSQP_ACCURACY` when a residual is still above it. A fixed ``rho`` of
+0.3 without adaptation: on the condensed MPC QPs (``bench/osqp_settings.py``)
+adaptive ``rho`` took more iterations and hit the iteration limit on some
+steps. On the sparse formulation's QPs it is the other way round (fixed
+``rho`` needed thousands of iterations), so they keep OSQP's defaults.
+"""
 
 
 class OSQPSolver:
@@ -36,6 +55,8 @@ class OSQPSolver:
     every info field on each call, which costs more than the solve itself on
     QPs this small. Infinite bounds become OSQP_INFTY once, here, as the
     wrapper would do every step (their rows do not depend on the parameter).
+    With polishing on, the QP OSQP sees has one decoupled variable more
+    (:meth:`_anchored`); answers and ``source`` are the caller's QP's.
 
     Parameters
     ----------
@@ -49,7 +70,7 @@ class OSQPSolver:
     Attributes
     ----------
     source : QP
-        The QP as given (``qp`` holds it with infinite bounds clamped).
+        The QP as given (``qp`` holds what OSQP solves: infinite bounds clamped, and anchored when polishing).
     resetups : int
         How often :meth:`load` had to set the workspace up again.
     """
@@ -61,6 +82,8 @@ class OSQPSolver:
 
     def _setup(self, qp: QP) -> None:
         self._osqp = osqp.OSQP()
+        self._n, source = qp.n_variables, qp
+        qp = self._anchored(qp)
         q, low, high = qp.vectors(self._parameters)
         hessian, matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
         # Where the upper triangle's entries sit in the full Hessian's data (numbered from 1: triu drops zeros).
@@ -71,9 +94,41 @@ class OSQPSolver:
         self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
         self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
         self._clamp(qp)
+        self.source = source
+        self._loose = {key: self._settings[key] for key in ("eps_abs", "eps_rel", "polishing") if key in self._settings}
+        # Answers at eps <= OSQP_ACCURACY already meet OSQP's own test at it: only looser ones are checked.
+        self._check = max(self._settings.get("eps_abs", 1e-3), self._settings.get("eps_rel", 1e-3)) > OSQP_ACCURACY
         self._ext = getattr(self._osqp, "_solver", None)
         if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
             self._ext = None  # another osqp release: use the public API
+
+    def _anchored(self, qp: QP) -> QP:
+        """The QP with one more variable ``s``, cost ``s**2 / 2 + s``, held at 0 by an equality row, when polishing.
+
+        Its row is active at every solution (multiplier -1), so polishing
+        always has an active set: with none, osqp 1.x prints "Polishing not
+        needed" to stdout on every such solve whatever ``verbose`` says. ``s``
+        is decoupled from the other variables and dropped from the answer.
+        """
+        if not self._settings.get("polishing", False):
+            return qp
+        n, n_theta = qp.n_variables, qp.n_parameters
+        zero = np.zeros((1, n_theta))
+        identity, general = qp.constraint_matrix[:n], qp.constraint_matrix[n:]
+        one = sparse.csc_matrix(np.ones((1, 1)))
+        return QP(
+            hessian=sparse.block_diag([qp.hessian, one], format="csc"),
+            constraint_matrix=sparse.bmat([[identity, None], [None, one], [general, None]], format="csc"),
+            linear0=np.append(qp.linear0, 1.0),
+            linear_map=np.vstack([qp.linear_map, zero]),
+            lower0=np.insert(qp.lower0, n, 0.0),
+            lower_map=np.insert(qp.lower_map, n, 0.0, axis=0),
+            upper0=np.insert(qp.upper0, n, 0.0),
+            upper_map=np.insert(qp.upper_map, n, 0.0, axis=0),
+            equality=np.insert(qp.equality, n, True),
+            input_index=qp.input_index,
+            n_moves=qp.n_moves,
+        )
 
     def _clamp(self, qp: QP) -> None:
         self.source = qp
@@ -90,6 +145,7 @@ class OSQPSolver:
         ----------
         qp : QP
         """
+        source, qp = qp, self._anchored(qp)
         hessian, matrix = qp.hessian, qp.constraint_matrix
         same = all(
             new is old or np.array_equal(new, old)
@@ -98,12 +154,17 @@ class OSQPSolver:
         if same:
             self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
             self._clamp(qp)
+            self.source = source
         else:
             self.resetups += 1
-            self._setup(qp)
+            self._setup(source)
 
     def solve(self, parameters: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, str, int]:
         """Solve at a parameter value, warm-started from the last solution.
+
+        When ADMM runs at a tolerance looser than :data:`OSQP_ACCURACY` and the
+        answer's primal or dual residual is above it (polishing failed or is
+        off), ADMM goes on from it at that tolerance.
 
         Parameters
         ----------
@@ -116,6 +177,7 @@ class OSQPSolver:
         status : str
             OSQP's status text.
         iterations : int
+            ADMM iterations, both solves' when there were two.
 
         Raises
         ------
@@ -123,12 +185,29 @@ class OSQPSolver:
             When Ctrl-C arrived during the solve (OSQP's own handler caught it).
         """
         q, low, high = self.qp.vectors(parameters)
+        status, text, iterations, residual, x = self._run(q, low, high)
+        if self._check and status in _OSQP_SUCCESS and residual > OSQP_ACCURACY:
+            # Polishing failed (or is off) and ADMM stopped above the accuracy the counting assumes: go on from here.
+            self._osqp.update_settings(eps_abs=OSQP_ACCURACY, eps_rel=OSQP_ACCURACY, polishing=False)
+            try:
+                status, text, more, residual, x = self._run(None, None, None)
+            finally:
+                self._osqp.update_settings(**self._loose)
+            iterations += more
+        return (x[: self._n] if status in _OSQP_SUCCESS else None), text, iterations
+
+    def _run(
+        self, q: NDArray | None, low: NDArray | None, high: NDArray | None
+    ) -> tuple[int, str, int, float, NDArray[np.float64]]:
+        """One OSQP solve (after updating the vectors, unless None): status value and text, iterations, largest residual, x."""
         if self._ext is None:
-            self._osqp.update(q=q, l=low, u=high)
+            if q is not None:
+                self._osqp.update(q=q, l=low, u=high)
             result = self._osqp.solve(raise_error=False)
             info, x = result.info, result.x
         else:
-            self._ext.update_data_vec(q=q, l=low, u=high)
+            if q is not None:
+                self._ext.update_data_vec(q=q, l=low, u=high)
             self._ext.solve()
             info, x = self._ext.info, np.array(self._ext.solution.x)
         if info.status_val == osqp.SolverStatus.OSQP_SIGINT or (_OSQP_INTERRUPTED is not None and _OSQP_INTERRUPTED()):
@@ -137,7 +216,7 @@ class OSQPSolver:
             # forgets it. Its flag says either way; without this the interrupt would be swallowed (the
             # episode going on, an interrupted solve counted as a failure and a fallback).
             raise KeyboardInterrupt("OSQP's solve was interrupted (Ctrl-C)")
-        return (x if info.status_val in _OSQP_SUCCESS else None), info.status, info.iter
+        return info.status_val, info.status, info.iter, max(info.prim_res, info.dual_res), x
 
 
 _OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
@@ -256,7 +335,8 @@ def make_solver(name: str, qp: QP, settings: Mapping[str, Any], parameters: NDAr
     name : {"osqp", "daqp"}
     qp : QP
     settings : mapping
-        The solver's settings, over its defaults (:data:`OSQP_SETTINGS` for OSQP).
+        The solver's settings, over its defaults (for OSQP :data:`OSQP_SETTINGS`, and
+        :data:`OSQP_CONDENSED_SETTINGS` over them for a QP with no equality rows).
     parameters : ndarray, shape (n_theta,)
         A parameter value to set the vectors up at.
 
@@ -270,7 +350,8 @@ def make_solver(name: str, qp: QP, settings: Mapping[str, Any], parameters: NDAr
         For an unknown name.
     """
     if name == "osqp":
-        return OSQPSolver(qp, {**OSQP_SETTINGS, **settings}, parameters)
+        condensed = {} if qp.equality.any() else OSQP_CONDENSED_SETTINGS
+        return OSQPSolver(qp, {**OSQP_SETTINGS, **condensed, **settings}, parameters)
     if name == "daqp":
         return DAQPSolver(qp, dict(settings), parameters)
     raise ValueError(f"`solver` must be one of ['osqp', 'daqp'], got {name!r}")
