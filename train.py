@@ -79,6 +79,14 @@ def zoo_entry(env: str, algo: str) -> dict[str, Any]:
 EVAL_SEEDS = (10_000, 10_001, 10_002)
 """Seeds of the periodic evaluation episodes (never used by evaluate.py's defaults)."""
 
+TRAINING_REFERENCE = "emg-fresh"
+"""The reference agents train and are periodically evaluated on: simulated EMG made afresh every episode.
+
+The envs' default (``"emg"``) draws each episode from one 300 s pool per
+process, the one ``evaluate.py`` scores on; training on it would show the
+agent the very segments it is scored on.
+"""
+
 
 @dataclass(frozen=True)
 class TrainArgs:
@@ -291,7 +299,7 @@ def make_vec_env(args: TrainArgs) -> Any:
         args.env if ":" in args.env else f"pam_envs:{args.env}",
         n_envs=args.n_envs,
         seed=args.seed,
-        env_kwargs={"reference_preview": args.preview, "parameter_spread": args.spread},
+        env_kwargs={"reference": TRAINING_REFERENCE, "reference_preview": args.preview, "parameter_spread": args.spread},
         vec_env_cls=SubprocVecEnv if args.subprocess else DummyVecEnv,
         wrapper_class=FilteredActions if args.safety_filter else None,
     )
@@ -299,7 +307,7 @@ def make_vec_env(args: TrainArgs) -> Any:
 
 def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, float]:
     """The project's metrics of the current agent on :data:`EVAL_SEEDS`: mean NRMSE % and worst violating fraction."""
-    env = gym.make(args.env, reference_preview=args.preview)
+    env = gym.make(args.env, reference=TRAINING_REFERENCE, reference_preview=args.preview)
     policy: Any = SB3Policy(model, normalizer)
     if args.safety_filter:
         policy = SafetyFilter.from_env(env, policy, offset_free=True)
@@ -650,7 +658,7 @@ def baseline_scores(env: str, preview: int = 1) -> dict[str, dict[str, float]]:
     """
     from controllers.registry import make_policy
 
-    made = gym.make(env, reference_preview=preview)
+    made = gym.make(env, reference=TRAINING_REFERENCE, reference_preview=preview)
     out = {}
     for name, spec in (("MPC", "mpc"), ("LQR", "lqr")):
         scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]

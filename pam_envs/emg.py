@@ -329,7 +329,7 @@ def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArra
 
 
 POOL_SECONDS = 300.0
-"""A pool size for ``EMGReference(pool=...)``: 300 s of simulated EMG (30 PAM episodes), about 0.4 s to make, 17 MB a channel."""
+"""The default ``EMGReference(pool=...)``: 300 s of simulated EMG (30 PAM episodes), about 0.4 s to make, 17 MB a channel."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -416,11 +416,12 @@ class EMGReference(ReferenceGenerator):
         filters have settled [s].
     pool : float or None
         Simulated EMG only: seconds of EMG simulated and processed once per
-        process (from ``pool_seed``; :data:`POOL_SECONDS` is a good size), from
+        process (from ``pool_seed``; the default, :data:`POOL_SECONDS`), from
         which each episode draws its segment as it would from a recording, its
         reference on the env's time base cached; a reset then costs the time of
-        10-42 steps instead of about 340. None (the default, for now: the
-        published numbers use it) simulates every episode afresh.
+        about 25-35 steps instead of 1300-1500. None simulates every episode
+        afresh (``"emg-fresh"``): what ``train.py`` trains on, so that an agent
+        never sees the segments the evaluator scores it on.
     pool_seed : int
         Seed of the pool (the same pool in every process: paired episodes stay paired across workers).
 
@@ -434,7 +435,7 @@ class EMGReference(ReferenceGenerator):
     processing: EMGProcessing = field(default_factory=EMGProcessing)
     causal: bool = True
     warmup: float = 1.0
-    pool: float | None = None
+    pool: float | None = POOL_SECONDS
     pool_seed: int = 0
 
     def __post_init__(self) -> None:

@@ -8,6 +8,7 @@ one list of names for both.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from functools import partial
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,12 +24,16 @@ REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
     "sine": Sine,
     "random": RandomReference,
     "emg": EMGReference,
+    "emg-fresh": partial(EMGReference, pool=None),
     "emg-file": EMGReference.from_file,
 }
 """Signal names, each with the generator of its default settings.
 
-``"emg"`` is simulated EMG through the processing chain; ``"emg-file"`` the
-shipped 12 s NinaPro-style recording through the same chain.
+``"emg"`` is simulated EMG through the processing chain, each episode a
+segment of a 300 s pool made once per process (:data:`~pam_envs.emg.POOL_SECONDS`);
+``"emg-fresh"`` simulates every episode afresh (RL training: the agent never
+sees the pool the evaluator scores on); ``"emg-file"`` the shipped 12 s
+NinaPro-style recording through the same chain.
 """
 
 

@@ -8,6 +8,7 @@ from pam_envs import EMGProcessing, EMGReference
 from pam_envs.emg import EMG_RATE, POOL_SECONDS, process, simulate_activation, simulate_emg
 from pam_envs.evaluation.plots import plot_emg_chain
 from pam_envs.recordings import SAMPLE_RECORDING, load_recording
+from pam_envs.signals import make_reference
 
 MEAN_ABS = np.sqrt(2 / np.pi)  # envelope of unit-variance EMG at full activation
 
@@ -264,7 +265,8 @@ def test_a_pooled_episode_is_the_chain_the_figure_draws_and_its_own_segment(env_
 
 
 def test_the_pool_is_the_same_in_every_process_and_pool_none_simulates_afresh():
-    assert EMGReference().pool is None, "the default simulates every episode (the published numbers use it)"
+    assert EMGReference().pool == POOL_SECONDS, "the default draws from the pool"
+    assert make_reference("emg-fresh").pool is None and make_reference("emg").pool == POOL_SECONDS
     import subprocess
     import sys
 

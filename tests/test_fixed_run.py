@@ -39,6 +39,10 @@ It is regenerated only when a change means to move these numbers
   within 2.1e-13, MPC and mpc-of within 2.7e-9, lqr-of within 2.0e-5, the agents within 3.4e-3 (TD3 on the
   muscle's EMG, mean |du/dt|). With numpy's AVX-512 loops switched off
   (``NPY_DISABLE_CPU_FEATURES``) the pinned run was equal to the bit.
+- Issue 18: the ``emg`` reference draws each episode from a 300 s pool of
+  simulated EMG made once per process (``EMGReference(pool=POOL_SECONDS)``,
+  the default now) instead of simulating it afresh (``emg-fresh``): every
+  ``emg`` row moved, every ``step`` row stayed exact (timing columns aside).
 
 It must be run with those kernels: ``python -m pytest`` loads them from
 ``conftest.py``, and ``python tests/test_fixed_run.py`` (regenerating) imports ``kernels`` first.

@@ -250,7 +250,7 @@ def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path
     assert figures == [tmp_path / "figures" / "learning_curves_PAM-v0.png"] and figures[0].stat().st_size > 10_000
     # The lines drawn are MPC's and LQR's own scores on the evaluation episodes, as evaluate_agent scores an agent.
     baselines = train.baseline_scores("PAM-v0")
-    env = gym.make("PAM-v0")
+    env = gym.make("PAM-v0", reference=train.TRAINING_REFERENCE)
     from controllers import MPCPolicy
     from pam_envs.evaluation import rollout, score
 
