@@ -1,10 +1,13 @@
 """How the muscle presets' input-rate weight was chosen: mean |du/dt| against tracking, on tuning seeds only.
 
     python docs/tune_input_rate.py            # prints the table, draws docs/input_rate_tuning.png
+    python docs/tune_input_rate.py --before-after   # the chosen weight against none on the evaluation seeds 0-9
 
 Each weight ``R_delta`` (on ``(u_k - u_{k-1})^2``, 1/V^2) runs MPC on
 PAM-v0 and Koopman MPC on PAMNonlinear-v0 over EMG references of seeds
-100-104, which no evaluation uses (the evaluator's seeds start at 0). The
+100-104, which no evaluation uses (the evaluator's seeds start at 0),
+simulated afresh (``"emg-fresh"``, as agents train): not segments of the
+pool the evaluator's ``"emg"`` episodes come from. The
 rule: the largest weight whose mean NRMSE stays within 20 % of the
 least weighted one (no weight for MPC, 0.001 for Koopman MPC, which needs one). PAMParams' ``tuning.mpc.input_rate`` and Koopman MPC's
 ``MOVE_WEIGHT`` hold the chosen values.
@@ -12,13 +15,14 @@ least weighted one (no weight for MPC, 0.001 for Koopman MPC, which needs one). 
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the envs)
-from controllers import KoopmanMPCPolicy, MPCPolicy
+from controllers import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
 from controllers.registry import koopman_model_path
 from pam_envs.evaluation import rollout, score
 
@@ -38,13 +42,43 @@ CASES = {
 
 def measure(env_id: str, build, weight: float) -> tuple[float, float]:
     """Mean NRMSE [%] and mean |du/dt| [V/s] over the tuning seeds."""
-    env = gym.make(env_id, reference="emg")
+    env = gym.make(env_id, reference="emg-fresh")
     policy = build(env, weight)
     scores = [score(rollout(env, policy, seed=seed)) for seed in SEEDS]
     return float(np.mean([s["nrmse_pct"] for s in scores])), float(np.mean([s["mean_abs_input_rate"] for s in scores]))
 
 
+# README's before-and-after table: the evaluator's own "emg" episodes, seeds 0-9.
+EVALUATION_SEEDS = range(10)
+BEFORE_AFTER = {
+    "PAM-v0, `mpc`": ("PAM-v0", lambda env, **w: MPCPolicy.from_env(env, **w)),
+    "PAMNonlinear-v0, `mpc-of`": ("PAMNonlinear-v0", lambda env, **w: MPCPolicy.from_env(env, offset_free=True, **w)),
+    "PAMNonlinear-v0, `adaptive-mpc`": ("PAMNonlinear-v0", lambda env, **w: AdaptiveMPCPolicy.from_env(env, **w)),
+    "PAMNonlinear-v0, `scheduled-mpc`": ("PAMNonlinear-v0", lambda env, **w: ScheduledMPCPolicy.from_env(env, **w)),
+}
+
+
+def before_after() -> None:
+    """NRMSE and mean |du/dt| with R_delta = 0 and with the preset's, on the evaluator's EMG episodes 0-9."""
+    print("| EMG, 10 seeds | NRMSE %, R_delta = 0 | NRMSE %, preset | mean |du/dt|, R_delta = 0 | mean |du/dt|, preset |")
+    print("|---|---|---|---|---|")
+    for label, (env_id, build) in BEFORE_AFTER.items():
+        env = gym.make(env_id, reference="emg")
+        cells = []
+        for overrides in ({"r_delta": 0.0}, {}):
+            policy = build(env, **overrides)
+            scores = [score(rollout(env, policy, seed=seed)) for seed in EVALUATION_SEEDS]
+            cells.append((np.mean([s["nrmse_pct"] for s in scores]), np.mean([s["mean_abs_input_rate"] for s in scores])))
+        (n0, r0), (n1, r1) = cells
+        print(f"| {label} | {n0:.2f} | {n1:.2f} | {r0:.0f} V/s | {r1:.0f} V/s |")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--before-after", action="store_true", help="print README's table on the evaluation seeds instead")
+    if parser.parse_args().before_after:
+        before_after()
+        return
     import matplotlib
 
     matplotlib.use("Agg")
