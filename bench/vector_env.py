@@ -129,7 +129,7 @@ def emg_reset() -> None:
     print(f"  {'env':16s} {'step us':>8s} {'fresh: ms':>10s} {'steps':>6s} {'pooled: ms':>11s} {'steps':>6s}")
     for env_id in ENV_IDS:
         row = []
-        for reference in (EMGReference(), EMGReference(pool=POOL_SECONDS)):
+        for reference in (EMGReference(pool=None), EMGReference(pool=POOL_SECONDS)):
             env = gym.make(env_id, reference=reference).unwrapped
             env.reset(seed=0)  # a pool is made here, once per process
             resets, steps = [], []

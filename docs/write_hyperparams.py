@@ -61,7 +61,8 @@ def main() -> None:
     for algo in BASE:
         head = (
             f"# rl-zoo3 hyperparameters for pam_envs ({algo}): the single source of the settings.\n#\n"
-            f"#   python -m rl_zoo3.train --algo {algo} --env PAM-v0 --gym-packages pam_envs -conf hyperparams/{algo}.yml\n"
+            f"#   python -m rl_zoo3.train --algo {algo} --env PAM-v0 --gym-packages pam_envs -conf hyperparams/{algo}.yml \\\n"
+            "#       --env-kwargs reference:\"'emg-fresh'\"   # EMG simulated afresh, as train.py trains (not the evaluator's pool)\n"
             f"#   python train.py --algo {algo} --env PAM-v0        # reads this file too\n#\n"
             "# One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).\n"
             "# Written by docs/write_hyperparams.py from its base values and the searches' choices.\n"

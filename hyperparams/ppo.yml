@@ -1,6 +1,7 @@
 # rl-zoo3 hyperparameters for pam_envs (ppo): the single source of the settings.
 #
-#   python -m rl_zoo3.train --algo ppo --env PAM-v0 --gym-packages pam_envs -conf hyperparams/ppo.yml
+#   python -m rl_zoo3.train --algo ppo --env PAM-v0 --gym-packages pam_envs -conf hyperparams/ppo.yml \
+#       --env-kwargs reference:"'emg-fresh'"   # EMG simulated afresh, as train.py trains (not the evaluator's pool)
 #   python train.py --algo ppo --env PAM-v0        # reads this file too
 #
 # One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).

@@ -1,6 +1,7 @@
 # rl-zoo3 hyperparameters for pam_envs (sac): the single source of the settings.
 #
-#   python -m rl_zoo3.train --algo sac --env PAM-v0 --gym-packages pam_envs -conf hyperparams/sac.yml
+#   python -m rl_zoo3.train --algo sac --env PAM-v0 --gym-packages pam_envs -conf hyperparams/sac.yml \
+#       --env-kwargs reference:"'emg-fresh'"   # EMG simulated afresh, as train.py trains (not the evaluator's pool)
 #   python train.py --algo sac --env PAM-v0        # reads this file too
 #
 # One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).

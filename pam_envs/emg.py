@@ -348,12 +348,16 @@ class _Hashable:
     """An EMGProcessing as a cache key (its ``mvc`` may be a list)."""
 
     processing: EMGProcessing
+    text: str = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "text", repr(self.processing))  # once: an episode's reset looks the pool up by it
 
     def __hash__(self) -> int:
-        return hash(repr(self.processing))
+        return hash(self.text)
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, _Hashable) and repr(other.processing) == repr(self.processing)
+        return isinstance(other, _Hashable) and other.text == self.text
 
 
 @lru_cache(maxsize=4)
@@ -419,7 +423,7 @@ class EMGReference(ReferenceGenerator):
         process (from ``pool_seed``; the default, :data:`POOL_SECONDS`), from
         which each episode draws its segment as it would from a recording, its
         reference on the env's time base cached; a reset then costs the time of
-        about 25-35 steps instead of 1300-1500. None simulates every episode
+        about 20-25 steps instead of 400-490. None simulates every episode
         afresh (``"emg-fresh"``): what ``train.py`` trains on, so that an agent
         never sees the segments the evaluator scores it on.
     pool_seed : int
@@ -437,6 +441,7 @@ class EMGReference(ReferenceGenerator):
     warmup: float = 1.0
     pool: float | None = POOL_SECONDS
     pool_seed: int = 0
+    _pool_key: _Hashable = field(init=False, repr=False, compare=False)  # the pool's cache key, set once in __post_init__
 
     def __post_init__(self) -> None:
         if isinstance(self.source, str) and self.source not in ("simulated", "report"):
@@ -448,6 +453,7 @@ class EMGReference(ReferenceGenerator):
         if self.pool is not None:
             number("EMGReference `pool`", self.pool, low=0.0, low_open=True, unit="s")
         number("EMGReference `pool_seed`", self.pool_seed, low=0, integer=True)
+        object.__setattr__(self, "_pool_key", _Hashable(self.processing))
         if isinstance(self.source, EMGRecording) and self.source.emg.shape[1] > 2:
             raise ValueError(
                 f"EMG recording {self.source.source} has {self.source.emg.shape[1]} channels; the reference uses one "
@@ -595,7 +601,7 @@ class EMGReference(ReferenceGenerator):
         value (a ramp until it meets the segment, which it then follows).
         """
         signed = bool(spec.low[0] < 0 < spec.high[0])
-        key = _Hashable(self.processing)
+        key = self._pool_key
         pool = _simulated_pool(2 if signed else 1, cast(float, self.pool), self.pool_seed, key, self.causal)
         base = _pool_reference(pool, spec.dt, tuple(spec.low), tuple(spec.high), float(spec.max_rate[0]), self.processing.delay)
         first = int(np.ceil(self.warmup / spec.dt))  # the pool's first warm-up is its filters' settling time

@@ -145,9 +145,11 @@ def _rate_limit(target: NDArray[np.float64], step: float, current: float) -> NDA
     """
     out = np.empty_like(target)
     n = target.size
-    values = target.tolist()
     # Where the target moves faster than the limit (beyond rounding: a rate-limited target's ramps step by step +- 1 ulp).
     jumps = (np.flatnonzero(np.abs(np.diff(target)) > step * (1 + 1e-9)) + 1).tolist()
+    # Samples are read one by one only where the output lags: Python floats when that is often, else
+    # the array itself (a list of all n samples costs more than the few reads of a target that rarely jumps).
+    values: Any = target.tolist() if len(jumps) > n // 64 else target
     jumps.append(n)
     next_jump = 0
     i = 0
@@ -157,7 +159,7 @@ def _rate_limit(target: NDArray[np.float64], step: float, current: float) -> NDA
                 next_jump += 1
             following = jumps[next_jump]
             out[i:following] = target[i:following]
-            current = values[following - 1]
+            current = float(values[following - 1])
             i = following
             continue
         # Lagging: one step per sample toward the target. Short lags on Python floats,

@@ -44,11 +44,13 @@ def test_a_zoo_run_trains_on_the_files_and_is_scored_with_its_normalization(tmp_
     command = [
         sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "PAM-v0", "--gym-packages", "pam_envs",
         "-conf", str(ROOT / "hyperparams" / "sac.yml"), "-n", "400", "--log-folder", str(tmp_path / "logs"),
-        "--eval-freq", "-1", "--seed", "0", "-params", "learning_starts:100",
+        "--eval-freq", "-1", "--seed", "0", "-params", "learning_starts:100", "--env-kwargs", "reference:'emg-fresh'",
     ]  # fmt: skip
     done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-3000:]
     run = tmp_path / "logs" / "sac" / "PAM-v0_1"
+    # The zoo trained on references simulated afresh, as train.py does, not on the evaluator's pool.
+    assert "emg-fresh" in (run / "PAM-v0" / "args.yml").read_text()
     with open(run / "PAM-v0" / "vecnormalize.pkl", "rb") as stream:
         zoo = pickle.load(stream)
     assert zoo.norm_obs and zoo.gamma == 0.98 and zoo.clip_obs == 10.0  # the file's settings reached the zoo
