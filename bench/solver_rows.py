@@ -1,0 +1,92 @@
+"""MPC's rows on DAQP (the default) beside the same MPC on OSQP: how much the solver moves the main job's numbers.
+
+    python bench/solver_rows.py [--seeds 5] [--workers 2] [-- EXTRA EVALUATE ARGS]
+
+Runs ``evaluate.py`` once on its default envs and scenarios with ``mpc`` and
+``mpc-of`` (DAQP) and the same two on OSQP (``bench/solver_rows.py:OSQPMPC``
+and ``:OSQPMPCOffsetFree``, user policies), paired seeds, then compares
+each DAQP episode's row with its OSQP twin: per env and scenario, the
+largest relative difference of any metric (timing columns aside) and its
+column, and the fraction of steps each solver answered by a fallback. Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import gymnasium as gym
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the user policies below are imported by path, in every worker
+
+from controllers import MPCPolicy  # noqa: E402
+
+PAIRS = {"mpc": "bench/solver_rows.py:OSQPMPC", "mpc-of": "bench/solver_rows.py:OSQPMPCOffsetFree"}
+
+
+class OSQPMPC:
+    """``mpc`` with OSQP as its solver."""
+
+    @classmethod
+    def from_env(cls, env: gym.Env) -> MPCPolicy:
+        return MPCPolicy.from_env(env, solver="osqp")
+
+
+class OSQPMPCOffsetFree:
+    """``mpc-of`` with OSQP as its solver."""
+
+    @classmethod
+    def from_env(cls, env: gym.Env) -> MPCPolicy:
+        return MPCPolicy.from_env(env, offset_free=True, solver="osqp")
+
+
+def relative(a: float, b: float) -> float:
+    if a == b or (math.isnan(a) and math.isnan(b)):
+        return 0.0
+    return abs(a - b) / max(abs(a), abs(b))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("extra", nargs="*", help="more evaluate.py arguments (after --)")
+    args = parser.parse_args()
+    if args.seeds < 1 or args.workers < 1:
+        parser.error(f"--seeds and --workers must be at least 1, got {args.seeds} and {args.workers}")
+    with tempfile.TemporaryDirectory() as folder:
+        controllers = [*PAIRS, *PAIRS.values()]
+        command = [sys.executable, "evaluate.py", "--controllers", *controllers, "--no-agents", "--no-plots",
+                   "--seeds", str(args.seeds), "--workers", str(args.workers), "--output", folder, "--run", "run", *args.extra]  # fmt: skip
+        subprocess.run(command, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        with open(Path(folder) / "run" / "episodes.csv", newline="") as stream:
+            rows = {(r["env"], r["scenario"], r["controller"], r["seed"]): r for r in csv.DictReader(stream)}
+    print(
+        f"{'env':11s} {'scenario':9s} {'MPC':7s} {'largest relative difference':>28s}  {'column (seed): DAQP / OSQP':58s} {'fallback % DAQP / OSQP':>22s}"
+    )
+    for env, scenario, controller, seed in sorted(rows):
+        if controller not in PAIRS or seed != "0":
+            continue
+        worst, where, fallbacks = 0.0, "-", [0.0, 0.0]
+        for episode in range(args.seeds):
+            daqp, osqp = rows[(env, scenario, controller, str(episode))], rows[(env, scenario, PAIRS[controller], str(episode))]
+            fallbacks[0] += 100.0 * float(daqp["fallback_fraction"]) / args.seeds
+            fallbacks[1] += 100.0 * float(osqp["fallback_fraction"]) / args.seeds
+            for column, value in daqp.items():
+                if column in ("env", "scenario", "controller", "seed") or column.startswith("predict_") or value == "":
+                    continue
+                difference = relative(float(value), float(osqp[column]))
+                if difference > worst:
+                    worst, where = difference, f"{column} (seed {episode}): {float(value):.4g} / {float(osqp[column]):.4g}"
+        shown = f"{fallbacks[0]:.2f} / {fallbacks[1]:.2f}"
+        print(f"{env:11s} {scenario:9s} {controller:7s} {worst:28.2e}  {where:58s} {shown:>22s}")
+
+
+if __name__ == "__main__":
+    main()
