@@ -29,7 +29,7 @@ from controllers import LinearPolicy, MPCPolicy, SolveInfo
 from controllers.mpc.solvers import OSQP_SETTINGS
 
 # The condensed QPs' OSQP settings before polishing: ADMM to 1e-6 with OSQP's own rho (adaptive).
-ADMM_AT_1E6 = {"eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 0.1, "adaptive_rho": True, "polishing": False}
+ADMM_AT_1E6 = {"eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 0.1, "adaptive_rho": True, "polishing": False, "check_termination": 25}
 NO_INFO: SolveInfo = {"solve_time": 0.0, "status": "", "iterations": 0, "fallback": None}
 SCENARIOS = {
     "DCMotor-v0": dict(reference="steps", duration=1.0),

@@ -38,12 +38,12 @@ VARIANTS: dict[str, dict[str, object]] = {
         "rho": 0.1,
         "adaptive_rho": True,
         "polishing": False,
+        "check_termination": 25,
     },
-    "defaults: eps 1e-4, rho 0.3 fixed, polishing": {},
+    "defaults: eps 1e-3, check 10, rho 0.3 fixed, polishing": {},
+    "defaults, eps 1e-4, check 25": {"eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 25},
     "defaults, rho 0.1 adaptive": {"rho": 0.1, "adaptive_rho": True},
     "defaults, no polishing (then ADMM on to 1e-6)": {"polishing": False},
-    "defaults, check_termination 10": {"check_termination": 10},
-    "defaults, eps 1e-3": {"eps_abs": 1e-3, "eps_rel": 1e-3},
 }
 
 

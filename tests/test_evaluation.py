@@ -268,7 +268,14 @@ def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
 
 
 # OSQP without polishing, ADMM stopped at 1e-6 with OSQP's own rho (the condensed QPs' settings before polishing).
-ADMM_AT_ACCURACY = {"polishing": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 0.1, "adaptive_rho": True}
+ADMM_AT_ACCURACY = {
+    "polishing": False,
+    "eps_abs": 1e-6,
+    "eps_rel": 1e-6,
+    "rho": 0.1,
+    "adaptive_rho": True,
+    "check_termination": 25,
+}
 
 
 @pytest.mark.parametrize(

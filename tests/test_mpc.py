@@ -222,7 +222,8 @@ def test_infeasible_start_runs_the_episode_through_the_soft_fallback(solver):
 
 def test_failed_solves_fall_back_to_the_shifted_plan_then_lqr():
     env = gym.make("PAM-v0")
-    mpc = MPCPolicy.from_env(env, state_constraints="none", solver="osqp")  # no soft retry: straight to the plan
+    # No soft retry (straight to the plan), and adaptive rho: no rescue workspace either.
+    mpc = MPCPolicy.from_env(env, state_constraints="none", solver="osqp", solver_settings={"adaptive_rho": True})
     lqr = LQRPolicy.from_env(env, q=mpc.q, r=mpc.r)
     obs, _ = env.reset(seed=0)
     first = mpc.predict(obs)[0]
@@ -242,6 +243,21 @@ def test_failed_solves_fall_back_to_the_shifted_plan_then_lqr():
     assert mpc.diagnostics[0]["fallback"] == "lqr"
     np.testing.assert_allclose(action, lqr.predict(moved)[0], atol=1e-6)
     assert mpc.fallback_counts["shifted"] == mpc.control_horizon - 1 and mpc.fallback_counts["lqr"] >= 1
+
+
+def test_a_failed_fixed_rho_solve_is_rescued_by_adaptive_rho():
+    env = gym.make("PAM-v0")
+    mpc = MPCPolicy.from_env(env, state_constraints="none", solver="osqp")
+    exact = MPCPolicy.from_env(env, state_constraints="none", solver="daqp")
+    obs, _ = env.reset(seed=0)
+    mpc.predict(obs)
+    solver = mpc._solvers[0]
+    solver._osqp.update_settings(max_iter=1)  # the fixed-rho workspace cannot converge any more
+    moved = obs.copy()
+    moved[0] += 0.01
+    action = mpc.predict(moved)[0]
+    assert mpc.diagnostics[0]["fallback"] is None and solver.rescues == 1, mpc.diagnostics
+    np.testing.assert_allclose(action, exact.predict(moved)[0], atol=1e-5)
 
 
 @pytest.mark.parametrize("solver, status", [("osqp", "primal infeasible"), ("daqp", "infeasible")])

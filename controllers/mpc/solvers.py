@@ -19,7 +19,15 @@ from scipy import sparse
 
 from controllers.mpc.qp import QP
 
-__all__ = ["OSQP_ACCURACY", "OSQP_CONDENSED_SETTINGS", "OSQP_SETTINGS", "DAQPSolver", "OSQPSolver", "make_solver"]
+__all__ = [
+    "OSQP_ACCURACY",
+    "OSQP_CONDENSED_SETTINGS",
+    "OSQP_RESCUE_SETTINGS",
+    "OSQP_SETTINGS",
+    "DAQPSolver",
+    "OSQPSolver",
+    "make_solver",
+]
 
 OSQP_ACCURACY = 1e-6
 """The residual every OSQP answer here meets: one above it is solved again at ``eps_abs = eps_rel`` = this."""
@@ -28,21 +36,39 @@ OSQP_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1
 """OSQP settings of every MPC QP here (a policy's ``solver_settings`` override them)."""
 
 OSQP_CONDENSED_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-4,
-    "eps_rel": 1e-4,
+    "eps_abs": 1e-3,
+    "eps_rel": 1e-3,
+    "check_termination": 10,
     "rho": 0.3,
     "adaptive_rho": False,
     "polishing": True,
 }
 """Over :data:`OSQP_SETTINGS` for QPs with no equality rows (the condensed formulation).
 
-ADMM stops at 1e-4 and polishing (one KKT solve on the active set ADMM
-found) makes the answer exact; :class:`OSQPSolver` solves again at
+A QP this fails on (the iteration limit, near infeasibility) is solved once
+more by a second workspace with :data:`OSQP_RESCUE_SETTINGS`.
+
+ADMM stops at 1e-3 (checked every 10 iterations) and polishing (one KKT
+solve on the active set ADMM found) makes the answer exact; :class:`OSQPSolver` solves again at
 :data:`OSQP_ACCURACY` when a residual is still above it. A fixed ``rho`` of
 0.3 without adaptation: on the condensed MPC QPs (``bench/osqp_settings.py``)
 adaptive ``rho`` took more iterations and hit the iteration limit on some
 steps. On the sparse formulation's QPs it is the other way round (fixed
 ``rho`` needed thousands of iterations), so they keep OSQP's defaults.
+"""
+
+
+OSQP_RESCUE_SETTINGS: dict[str, Any] = {
+    "rho": 0.1,
+    "adaptive_rho": True,
+    "eps_abs": OSQP_ACCURACY,
+    "eps_rel": OSQP_ACCURACY,
+    "polishing": False,
+}
+"""OSQP's own ``rho`` and adaptation, ADMM to :data:`OSQP_ACCURACY`: where a fixed ``rho`` failed.
+
+On near-infeasible QPs (the muscle's stress scenario) fixed-``rho`` ADMM can
+run out of iterations where adaptive ``rho`` converges.
 """
 
 
@@ -73,11 +99,14 @@ class OSQPSolver:
         The QP as given (``qp`` holds what OSQP solves: infinite bounds clamped, and anchored when polishing).
     resetups : int
         How often :meth:`load` had to set the workspace up again.
+    rescues : int
+        How often a failed solve was tried again with :data:`OSQP_RESCUE_SETTINGS` (fixed ``rho`` only).
     """
 
     def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
         self._settings, self._parameters = settings, parameters
-        self.resetups = 0
+        self.resetups = self.rescues = 0
+        self._rescue: OSQPSolver | None = None
         self._setup(qp)
 
     def _setup(self, qp: QP) -> None:
@@ -98,6 +127,8 @@ class OSQPSolver:
         self._loose = {key: self._settings[key] for key in ("eps_abs", "eps_rel", "polishing") if key in self._settings}
         # Answers at eps <= OSQP_ACCURACY already meet OSQP's own test at it: only looser ones are checked.
         self._check = max(self._settings.get("eps_abs", 1e-3), self._settings.get("eps_rel", 1e-3)) > OSQP_ACCURACY
+        self._rescuable = self._check and not self._settings.get("adaptive_rho", True)
+        self._rescue = None
         self._ext = getattr(self._osqp, "_solver", None)
         if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
             self._ext = None  # another osqp release: use the public API
@@ -155,6 +186,8 @@ class OSQPSolver:
             self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
             self._clamp(qp)
             self.source = source
+            if self._rescue is not None:
+                self._rescue.load(source)
         else:
             self.resetups += 1
             self._setup(source)
@@ -164,7 +197,8 @@ class OSQPSolver:
 
         When ADMM runs at a tolerance looser than :data:`OSQP_ACCURACY` and the
         answer's primal or dual residual is above it (polishing failed or is
-        off), ADMM goes on from it at that tolerance.
+        off), ADMM goes on from it at that tolerance. With a fixed ``rho``, a
+        solve that still fails is tried again with :data:`OSQP_RESCUE_SETTINGS`.
 
         Parameters
         ----------
@@ -177,7 +211,7 @@ class OSQPSolver:
         status : str
             OSQP's status text.
         iterations : int
-            ADMM iterations, both solves' when there were two.
+            ADMM iterations, of every solve it took.
 
         Raises
         ------
@@ -194,7 +228,15 @@ class OSQPSolver:
             finally:
                 self._osqp.update_settings(**self._loose)
             iterations += more
-        return (x[: self._n] if status in _OSQP_SUCCESS else None), text, iterations
+        if status in _OSQP_SUCCESS:
+            return x[: self._n], text, iterations
+        if not self._rescuable:
+            return None, text, iterations
+        if self._rescue is None:
+            self._rescue = OSQPSolver(self.source, {**self._settings, **OSQP_RESCUE_SETTINGS}, self._parameters)
+        self.rescues += 1
+        solution, text, more = self._rescue.solve(parameters)
+        return solution, text, iterations + more
 
     def _run(
         self, q: NDArray | None, low: NDArray | None, high: NDArray | None
