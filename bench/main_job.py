@@ -47,6 +47,13 @@ def read(path: Path) -> dict[tuple[str, ...], dict[str, str]]:
         return {tuple(row[k] for k in KEYS): row for row in csv.DictReader(stream)}
 
 
+def relative(x: float, y: float) -> float:
+    """|x - y| relative to the larger magnitude (0 when equal, NaN against NaN included)."""
+    if x == y or (math.isnan(x) and math.isnan(y)):
+        return 0.0
+    return abs(x - y) / max(abs(x), abs(y), 1e-300)
+
+
 def differences(this: Path, base: Path) -> dict[str, list[tuple[float, str]]]:
     """Per controller, the three largest relative differences of a metric between two ``episodes.csv``, with their columns."""
     new, old = read(this), read(base)
@@ -58,10 +65,7 @@ def differences(this: Path, base: Path) -> dict[str, list[tuple[float, str]]]:
         for column, value in before.items():
             if column in KEYS or column.startswith("predict_") or value == "" or after.get(column, "") == "":
                 continue
-            x, y = float(value), float(after[column])
-            if math.isnan(x) and math.isnan(y):
-                continue
-            error = 0.0 if x == y else abs(x - y) / max(abs(x), abs(y), 1e-300)
+            error = relative(float(value), float(after[column]))
             columns = worst.setdefault(key[2], {})
             columns[column] = max(columns.get(column, 0.0), error)
     return {c: sorted(((e, col) for col, e in cols.items()), reverse=True)[:3] for c, cols in worst.items()}

@@ -29,17 +29,10 @@ from controllers import MPCPolicy
 from pam_envs.evaluation.sweep import limit_blas_threads
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, however this script was started
-from mpc_solve import SCENARIOS  # bench/mpc_solve.py's closed loops
+from mpc_solve import ADMM_AT_1E6, SCENARIOS  # bench/mpc_solve.py's closed loops and the settings before
 
 VARIANTS: dict[str, dict[str, object]] = {
-    "before: eps 1e-6, rho 0.1 adaptive, no polishing": {
-        "eps_abs": 1e-6,
-        "eps_rel": 1e-6,
-        "rho": 0.1,
-        "adaptive_rho": True,
-        "polishing": False,
-        "check_termination": 25,
-    },
+    "before: eps 1e-6, rho 0.1 adaptive, no polishing": ADMM_AT_1E6,
     "defaults: eps 1e-3, check 10, rho 0.3 fixed, polishing": {},
     "defaults, eps 1e-4, check 25": {"eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 25},
     "defaults, rho 0.1 adaptive": {"rho": 0.1, "adaptive_rho": True},

@@ -13,8 +13,6 @@ column, and the fraction of steps each solver answered by a fallback. Not a test
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 import subprocess
 import sys
 import tempfile
@@ -26,6 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the user policies below are imported by path, in every worker
 
 from controllers import MPCPolicy  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "bench"))  # bench/, however this script was started
+from main_job import KEYS, read, relative  # noqa: E402  (bench/main_job.py's row comparison)
 
 PAIRS = {"mpc": "bench/solver_rows.py:OSQPMPC", "mpc-of": "bench/solver_rows.py:OSQPMPCOffsetFree"}
 
@@ -46,12 +47,6 @@ class OSQPMPCOffsetFree:
         return MPCPolicy.from_env(env, offset_free=True, solver="osqp")
 
 
-def relative(a: float, b: float) -> float:
-    if a == b or (math.isnan(a) and math.isnan(b)):
-        return 0.0
-    return abs(a - b) / max(abs(a), abs(b))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -65,8 +60,7 @@ def main() -> None:
         command = [sys.executable, "evaluate.py", "--controllers", *controllers, "--no-agents", "--no-plots",
                    "--seeds", str(args.seeds), "--workers", str(args.workers), "--output", folder, "--run", "run", *args.extra]  # fmt: skip
         subprocess.run(command, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-        with open(Path(folder) / "run" / "episodes.csv", newline="") as stream:
-            rows = {(r["env"], r["scenario"], r["controller"], r["seed"]): r for r in csv.DictReader(stream)}
+        rows = read(Path(folder) / "run" / "episodes.csv")
     print(
         f"{'env':11s} {'scenario':9s} {'MPC':7s} {'largest relative difference':>28s}  {'column (seed): DAQP / OSQP':58s} {'fallback % DAQP / OSQP':>22s}"
     )
@@ -79,7 +73,7 @@ def main() -> None:
             fallbacks[0] += 100.0 * float(daqp["fallback_fraction"]) / args.seeds
             fallbacks[1] += 100.0 * float(osqp["fallback_fraction"]) / args.seeds
             for column, value in daqp.items():
-                if column in ("env", "scenario", "controller", "seed") or column.startswith("predict_") or value == "":
+                if column in KEYS or column.startswith("predict_") or value == "":
                     continue
                 difference = relative(float(value), float(osqp[column]))
                 if difference > worst:

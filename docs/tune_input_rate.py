@@ -40,12 +40,16 @@ CASES = {
 }
 
 
+def means(env: gym.Env, policy, seeds: range) -> tuple[float, float]:
+    """Mean NRMSE [%] and mean |du/dt| [V/s] of a policy over episodes."""
+    scores = [score(rollout(env, policy, seed=seed)) for seed in seeds]
+    return float(np.mean([s["nrmse_pct"] for s in scores])), float(np.mean([s["mean_abs_input_rate"] for s in scores]))
+
+
 def measure(env_id: str, build, weight: float) -> tuple[float, float]:
     """Mean NRMSE [%] and mean |du/dt| [V/s] over the tuning seeds."""
     env = gym.make(env_id, reference="emg-fresh")
-    policy = build(env, weight)
-    scores = [score(rollout(env, policy, seed=seed)) for seed in SEEDS]
-    return float(np.mean([s["nrmse_pct"] for s in scores])), float(np.mean([s["mean_abs_input_rate"] for s in scores]))
+    return means(env, build(env, weight), SEEDS)
 
 
 # README's before-and-after table: the evaluator's own "emg" episodes, seeds 0-9.
@@ -64,12 +68,7 @@ def before_after() -> None:
     print("|---|---|---|---|---|")
     for label, (env_id, build) in BEFORE_AFTER.items():
         env = gym.make(env_id, reference="emg")
-        cells = []
-        for overrides in ({"r_delta": 0.0}, {}):
-            policy = build(env, **overrides)
-            scores = [score(rollout(env, policy, seed=seed)) for seed in EVALUATION_SEEDS]
-            cells.append((np.mean([s["nrmse_pct"] for s in scores]), np.mean([s["mean_abs_input_rate"] for s in scores])))
-        (n0, r0), (n1, r1) = cells
+        (n0, r0), (n1, r1) = (means(env, build(env, **overrides), EVALUATION_SEEDS) for overrides in ({"r_delta": 0.0}, {}))
         print(f"| {label} | {n0:.2f} | {n1:.2f} | {r0:.0f} V/s | {r1:.0f} V/s |")
 
 

@@ -45,9 +45,6 @@ OSQP_CONDENSED_SETTINGS: dict[str, Any] = {
 }
 """Over :data:`OSQP_SETTINGS` for QPs with no equality rows (the condensed formulation).
 
-A QP this fails on (the iteration limit, near infeasibility) is solved once
-more by a second workspace with :data:`OSQP_RESCUE_SETTINGS`.
-
 ADMM stops at 1e-3 (checked every 10 iterations) and polishing (one KKT
 solve on the active set ADMM found) makes the answer exact; :class:`OSQPSolver` solves again at
 :data:`OSQP_ACCURACY` when a residual is still above it. A fixed ``rho`` of
@@ -55,6 +52,8 @@ solve on the active set ADMM found) makes the answer exact; :class:`OSQPSolver` 
 adaptive ``rho`` took more iterations and hit the iteration limit on some
 steps. On the sparse formulation's QPs it is the other way round (fixed
 ``rho`` needed thousands of iterations), so they keep OSQP's defaults.
+A QP these settings fail on (the iteration limit, near infeasibility) is
+solved once more by a second workspace with :data:`OSQP_RESCUE_SETTINGS`.
 """
 
 
@@ -106,7 +105,6 @@ class OSQPSolver:
     def __init__(self, qp: QP, settings: Mapping[str, Any], parameters: NDArray[np.float64]) -> None:
         self._settings, self._parameters = settings, parameters
         self.resetups = self.rescues = 0
-        self._rescue: OSQPSolver | None = None
         self._setup(qp)
 
     def _setup(self, qp: QP) -> None:
@@ -122,13 +120,12 @@ class OSQPSolver:
         self._upper = sparse.triu(numbered, format="csc").data.astype(np.int64) - 1
         self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
         self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
-        self._clamp(qp)
-        self.source = source
+        self._clamp(qp, source)
         self._loose = {key: self._settings[key] for key in ("eps_abs", "eps_rel", "polishing") if key in self._settings}
         # Answers at eps <= OSQP_ACCURACY already meet OSQP's own test at it: only looser ones are checked.
         self._check = max(self._settings.get("eps_abs", 1e-3), self._settings.get("eps_rel", 1e-3)) > OSQP_ACCURACY
         self._rescuable = self._check and not self._settings.get("adaptive_rho", True)
-        self._rescue = None
+        self._rescue: OSQPSolver | None = None  # made at the first failed solve that may be rescued
         self._ext = getattr(self._osqp, "_solver", None)
         if not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solution")):
             self._ext = None  # another osqp release: use the public API
@@ -161,8 +158,9 @@ class OSQPSolver:
             n_moves=qp.n_moves,
         )
 
-    def _clamp(self, qp: QP) -> None:
-        self.source = qp
+    def _clamp(self, qp: QP, source: QP) -> None:
+        """Hold ``qp`` (what OSQP solves) with infinite bounds clamped, and ``source`` (the caller's QP)."""
+        self.source = source
         infinity = float(self._osqp.constant("OSQP_INFTY"))
         self.qp = replace(qp, lower0=np.maximum(qp.lower0, -infinity), upper0=np.minimum(qp.upper0, infinity))
 
@@ -184,8 +182,7 @@ class OSQPSolver:
         )
         if same:
             self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
-            self._clamp(qp)
-            self.source = source
+            self._clamp(qp, source)
             if self._rescue is not None:
                 self._rescue.load(source)
         else:
