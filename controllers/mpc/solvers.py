@@ -110,6 +110,12 @@ class OSQPSolver:
     def _setup(self, qp: QP) -> None:
         self._osqp = osqp.OSQP()
         self._n, source = qp.n_variables, qp
+        self._polishing = bool(self._settings.get("polishing", False))
+        given_hessian, given_matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
+        # The caller's sparsity: load() updates values in place while it stays the same.
+        self._patterns = (given_hessian.indptr, given_hessian.indices, given_matrix.indptr, given_matrix.indices)
+        if self._polishing:
+            self._anchor = _anchor_structure(given_hessian, given_matrix, self._n)
         qp = self._anchored(qp)
         q, low, high = qp.vectors(self._parameters)
         hessian, matrix = qp.hessian.tocsc(), qp.constraint_matrix.tocsc()
@@ -119,7 +125,6 @@ class OSQPSolver:
         )
         self._upper = sparse.triu(numbered, format="csc").data.astype(np.int64) - 1
         self._osqp.setup(sparse.triu(hessian, format="csc"), q, matrix, low, high, **self._settings)
-        self._patterns = (hessian.indptr, hessian.indices, matrix.indptr, matrix.indices)
         self._clamp(qp, source)
         self._loose = {key: self._settings[key] for key in ("eps_abs", "eps_rel", "polishing") if key in self._settings}
         # Answers at eps <= OSQP_ACCURACY already meet OSQP's own test at it: only looser ones are checked.
@@ -131,29 +136,38 @@ class OSQPSolver:
             self._ext = None  # another osqp release: use the public API
 
     def _anchored(self, qp: QP) -> QP:
-        """The QP with one more variable ``s``, cost ``s**2 / 2 + s``, held at 0 by an equality row, when polishing.
+        """What OSQP solves: ``qp``, or when polishing ``qp`` with one more variable ``s``, cost ``s**2 / 2 + s``, held at 0.
 
-        Its row is active at every solution (multiplier -1), so polishing
-        always has an active set: with none, osqp 1.x prints "Polishing not
-        needed" to stdout on every such solve whatever ``verbose`` says. ``s``
-        is decoupled from the other variables and dropped from the answer.
+        ``s``'s equality row is active at every solution (multiplier -1), so
+        polishing always has an active set: with none, osqp 1.x prints
+        "Polishing not needed" to stdout on every such solve whatever
+        ``verbose`` says. ``s`` is decoupled from the other variables and
+        dropped from the answer. ``qp`` must have the set-up QP's sparsity:
+        its matrices are placed by the index maps of :func:`_anchor_structure`
+        (no sparse algebra per call; the adaptive MPC loads a QP every step).
         """
-        if not self._settings.get("polishing", False):
+        if not self._polishing:
             return qp
-        n, n_theta = qp.n_variables, qp.n_parameters
-        zero = np.zeros((1, n_theta))
-        identity, general = qp.constraint_matrix[:n], qp.constraint_matrix[n:]
-        one = sparse.csc_matrix(np.ones((1, 1)))
+        n, zero = qp.n_variables, np.zeros((1, qp.n_parameters))
+        (h_from, h_indices, h_indptr, h_shape), (a_from, a_indices, a_indptr, a_shape) = self._anchor
+        hessian = sparse.csc_matrix((np.append(qp.hessian.tocsc().data, 1.0)[h_from], h_indices, h_indptr), shape=h_shape)
+        matrix = sparse.csc_matrix(
+            (np.append(qp.constraint_matrix.tocsc().data, 1.0)[a_from], a_indices, a_indptr), shape=a_shape
+        )
+
+        def row_n(rows: NDArray[Any], value: Any) -> NDArray[Any]:  # the anchor's row inserted at n (np.insert costs 5x)
+            return np.concatenate([rows[:n], value, rows[n:]])
+
         return QP(
-            hessian=sparse.block_diag([qp.hessian, one], format="csc"),
-            constraint_matrix=sparse.bmat([[identity, None], [None, one], [general, None]], format="csc"),
+            hessian=hessian,
+            constraint_matrix=matrix,
             linear0=np.append(qp.linear0, 1.0),
             linear_map=np.vstack([qp.linear_map, zero]),
-            lower0=np.insert(qp.lower0, n, 0.0),
-            lower_map=np.insert(qp.lower_map, n, 0.0, axis=0),
-            upper0=np.insert(qp.upper0, n, 0.0),
-            upper_map=np.insert(qp.upper_map, n, 0.0, axis=0),
-            equality=np.insert(qp.equality, n, True),
+            lower0=row_n(qp.lower0, [0.0]),
+            lower_map=row_n(qp.lower_map, zero),
+            upper0=row_n(qp.upper0, [0.0]),
+            upper_map=row_n(qp.upper_map, zero),
+            equality=row_n(qp.equality, [True]),
             input_index=qp.input_index,
             n_moves=qp.n_moves,
         )
@@ -174,14 +188,14 @@ class OSQPSolver:
         ----------
         qp : QP
         """
-        source, qp = qp, self._anchored(qp)
-        hessian, matrix = qp.hessian, qp.constraint_matrix
+        source, hessian, matrix = qp, qp.hessian, qp.constraint_matrix
         same = all(
             new is old or np.array_equal(new, old)
             for new, old in zip((hessian.indptr, hessian.indices, matrix.indptr, matrix.indices), self._patterns)
         )
         if same:
-            self._osqp.update(Px=hessian.data[self._upper], Ax=matrix.data)
+            qp = self._anchored(source)
+            self._osqp.update(Px=qp.hessian.data[self._upper], Ax=qp.constraint_matrix.data)
             self._clamp(qp, source)
             if self._rescue is not None:
                 self._rescue.load(source)
@@ -256,6 +270,37 @@ class OSQPSolver:
             # episode going on, an interrupted solve counted as a failure and a fallback).
             raise KeyboardInterrupt("OSQP's solve was interrupted (Ctrl-C)")
         return info.status_val, info.status, info.iter, max(info.prim_res, info.dual_res), x
+
+
+_AnchorMap = tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int32], tuple[int, int]]
+
+
+def _anchor_structure(hessian: sparse.csc_matrix, matrix: sparse.csc_matrix, n: int) -> tuple[_AnchorMap, _AnchorMap]:
+    """Where each entry of the anchored Hessian and constraint matrix comes from, once per sparsity.
+
+    The anchored matrices (:meth:`OSQPSolver._anchored`) are built here with
+    sparse algebra from copies numbered 1..nnz, the anchor's entry numbered
+    nnz + 1; their data, minus 1, index ``[data, 1.0]`` of any QP with this sparsity.
+
+    Returns
+    -------
+    (hessian map, constraint map)
+        Each ``(source index per entry, indices, indptr, shape)`` of the anchored CSC matrix.
+    """
+
+    def numbered(matrix: sparse.csc_matrix) -> sparse.csc_matrix:
+        return sparse.csc_matrix(
+            (np.arange(1, matrix.nnz + 1, dtype=np.float64), matrix.indices, matrix.indptr), shape=matrix.shape
+        )
+
+    h, a = numbered(hessian), numbered(matrix)
+    anchored_h = sparse.block_diag([h, sparse.csc_matrix([[hessian.nnz + 1.0]])], format="csc")
+    anchored_a = sparse.bmat([[a[:n], None], [None, sparse.csc_matrix([[matrix.nnz + 1.0]])], [a[n:], None]], format="csc")
+
+    def entry(anchored: sparse.csc_matrix) -> _AnchorMap:
+        return anchored.data.astype(np.int64) - 1, anchored.indices, anchored.indptr, anchored.shape
+
+    return entry(anchored_h), entry(anchored_a)
 
 
 _OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
