@@ -85,8 +85,10 @@ class EvaluateArgs:
     """name of this run's subfolder (default: a timestamp)"""
     workers: int = 1
     """parallel worker processes (with --backend ray: the local cluster's CPUs)"""
+    batch: int = 1
+    """run up to this many seeds of an env x scenario x controller as one batched rollout (the native batched env, one predict for all seeds where a policy's batched predict is exact): the same rows, faster from about 16 seeds (README); predict times are then per observation"""
     backend: str = "local"
-    """where episodes run: local (this process, or a process pool with --workers) or ray (one Ray task per episode; pip install "pam-envs[ray]")"""
+    """where episodes run: local (this process, or a process pool with --workers) or ray (one Ray task per episode, or per batch; pip install "pam-envs[ray]")"""
     address: str | None = None
     """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local cluster for this run"""
     agents: bool = True
@@ -94,7 +96,7 @@ class EvaluateArgs:
     plots: bool = True
     """draw the figures"""
     resume: str | None = None
-    """finish the interrupted run in this folder (or this run name under --output) with its own arguments; only --workers, --no-plots and --output may be given with it"""
+    """finish the interrupted run in this folder (or this run name under --output) with its own arguments; only --workers, --batch, --backend, --address, --no-plots and --output may be given with it"""
 
 
 @dataclass(frozen=True)
@@ -160,7 +162,7 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
             raise ValueError(f"unknown env {env_id!r}; valid envs are {known}")
     for name in args.scenarios:
         scenario(name)
-    for name, value in [("seeds", args.seeds), ("workers", args.workers), ("preview", args.preview)]:
+    for name, value in [("seeds", args.seeds), ("workers", args.workers), ("batch", args.batch), ("preview", args.preview)]:
         if value < 1:
             raise ValueError(f"--{name} must be >= 1, got {value}")
     if args.backend not in ("local", "ray"):
@@ -234,7 +236,8 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
     given = {
         f.name
         for f in dataclasses.fields(EvaluateArgs)
-        if getattr(args, f.name) != f.default and f.name not in ("resume", "workers", "plots", "output", "backend", "address")
+        if getattr(args, f.name) != f.default
+        and f.name not in ("resume", "workers", "batch", "plots", "output", "backend", "address")
     }
     if given:
         raise ValueError(f"--resume reruns the run's own arguments; drop {sorted('--' + g.replace('_', '-') for g in given)}")
@@ -247,6 +250,7 @@ def resume(args: EvaluateArgs) -> tuple[EvaluateArgs, list[dict[str, Any]]]:
     arguments: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
     arguments.update(
         workers=args.workers,
+        batch=args.batch,
         plots=args.plots and arguments.get("plots", True),
         resume=str(folder),
         backend=args.backend,
@@ -280,6 +284,7 @@ def run_sweep(
             label=display_name,
             backend=args.backend,
             address=args.address,
+            batch=args.batch,
         ):
             if row_key(row) not in kept:
                 log.write(row)
@@ -289,7 +294,7 @@ def run_sweep(
         meta = results.run_metadata(dataclasses.asdict(args), ROOT)
         if "emg-file" in args.scenarios:
             meta["recording"] = recording_summary(args)
-        results.write_atomic(folder / "columns.md", columns_document(rows))
+        results.write_atomic(folder / "columns.md", columns_document(rows, args.batch))
         if mismatch:
             cells = sweep.sweep_cells(rows)
             results.write_atomic(folder / "sweep.csv", results.csv_text(rows))
@@ -319,9 +324,16 @@ def run_sweep(
     return rows
 
 
-def columns_document(rows: Sequence[dict[str, Any]]) -> str:
-    """``columns.md``: what every column of the run's CSV means, in each env's units."""
+def columns_document(rows: Sequence[dict[str, Any]], batch: int = 1) -> str:
+    """``columns.md``: what every column of the run's CSV means, in each env's units (and how a batched run timed ``predict``)."""
     parts = ["# Columns of episodes.csv / sweep.csv\n"]
+    if batch > 1:
+        parts.append(
+            f"\nThis run batched up to {batch} seeds per rollout (`--batch {batch}`): a controller whose batched predict "
+            "is exact (LQR, MPC, PID and the filters around them) predicted every seed in one call, and its `predict_*` "
+            "columns are that call's wall time over the seeds, per step (the cost per observation, not one call's latency). "
+            "Other policies (agents, your own) predicted one seed per call, as in an unbatched run.\n"
+        )
     for env_id in dict.fromkeys(r["env"] for r in rows):
         plant = cast(TrackingEnv, gym.make(env_id).unwrapped).plant
         columns = list(dict.fromkeys(k for r in rows if r["env"] == env_id for k in r))

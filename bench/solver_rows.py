@@ -7,7 +7,13 @@ Runs ``evaluate.py`` once on its default envs and scenarios with ``mpc`` and
 and ``:OSQPMPCOffsetFree``, user policies), paired seeds, then compares
 each DAQP episode's row with its OSQP twin: per env and scenario, the
 largest relative difference of any metric (timing columns aside) and its
-column, and the fraction of steps each solver answered by a fallback. Not a test.
+column, and the fraction of steps each solver answered by a fallback.
+A constraint's peak excess and excess integral are compared relative to
+the larger of their values and the counting tolerance (times the episode's
+duration for the integral; ``pam_envs.evaluation.violation_tolerances``):
+below it an excess is the solvers' accuracy, not a violation, and two such
+excesses agree at the accuracy they were solved to, not in their digits.
+Not a test.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the user policies below are imported by path, in every worker
 
 from controllers import MPCPolicy  # noqa: E402
+from pam_envs.evaluation import scenario as lookup  # noqa: E402
+from pam_envs.evaluation import violation_tolerances  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "bench"))  # bench/, however this script was started
 from main_job import KEYS, read, relative  # noqa: E402  (bench/main_job.py's row comparison)
@@ -47,6 +55,17 @@ class OSQPMPCOffsetFree:
         return MPCPolicy.from_env(env, offset_free=True, solver="osqp")
 
 
+def excess_floors(env_id: str, scenario_name: str) -> dict[str, float]:
+    """``<constraint>.peak`` -> its counting tolerance and ``<constraint>.integral`` -> that over the episode, in a scenario's env."""
+    core = lookup(scenario_name).make_env(env_id).unwrapped
+    tolerances = violation_tolerances(core.limits, core.dt)
+    duration = core.episode_steps * core.dt
+    return {
+        **{f"{name}.peak": tolerance for name, tolerance in tolerances.items()},
+        **{f"{name}.integral": tolerance * duration for name, tolerance in tolerances.items()},
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -68,6 +87,7 @@ def main() -> None:
         if controller not in PAIRS or seed != "0":
             continue
         worst, where, fallbacks = 0.0, "-", [0.0, 0.0]
+        floors = excess_floors(env, scenario)
         for episode in range(args.seeds):
             daqp, osqp = rows[(env, scenario, controller, str(episode))], rows[(env, scenario, PAIRS[controller], str(episode))]
             fallbacks[0] += 100.0 * float(daqp["fallback_fraction"]) / args.seeds
@@ -75,7 +95,10 @@ def main() -> None:
             for column, value in daqp.items():
                 if column in KEYS or column.startswith("predict_") or value == "":
                     continue
-                difference = relative(float(value), float(osqp[column]))
+                x, y = float(value), float(osqp[column])
+                difference = (
+                    relative(x, y) if x == y or column not in floors else abs(x - y) / max(abs(x), abs(y), floors[column])
+                )
                 if difference > worst:
                     worst, where = difference, f"{column} (seed {episode}): {float(value):.4g} / {float(osqp[column]):.4g}"
         shown = f"{fallbacks[0]:.2f} / {fallbacks[1]:.2f}"

@@ -190,6 +190,16 @@ class LinearPolicy(ABC):
     needs_state: bool = True
     """Whether :meth:`act` needs the state: an outputs-only observation then needs an observer (PID does not)."""
 
+    @property
+    def batch_exact(self) -> bool:
+        """Whether :meth:`predict` on a batch gives every row the action it gives that row alone, to the bit.
+
+        True: :meth:`act` runs row by row, with memory per row. The evaluator's
+        batched rollouts (``evaluate.py --batch``) then use one policy for all
+        seeds; any policy without this attribute gets one instance per seed.
+        """
+        return True
+
     def __init__(
         self, plant: LinearPlant, limits: Limits, observation_layout: Mapping[str, slice], observer: StateObserver | None = None
     ) -> None:

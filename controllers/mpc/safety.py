@@ -664,6 +664,11 @@ class SafetyFilter(LinearPolicy):
         action, _ = super().predict(observation, None, episode_start, deterministic)
         return action, state
 
+    @property
+    def batch_exact(self) -> bool:
+        """Whether a batched :meth:`predict` is exact row by row: the filter is, so its policy decides."""
+        return bool(getattr(self.policy, "batch_exact", False))
+
     def reset_memory(self, index: int) -> None:
         """Forget env ``index``'s last safe plan.
 

@@ -8,12 +8,13 @@ protocol): the controllers of this project, SB3 models, or a hand-written policy
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
@@ -21,7 +22,7 @@ if TYPE_CHECKING:
 
     from pam_envs.plant import Limits
 
-__all__ = ["SOLVER_ACCURACY", "VIOLATION_TOLERANCE", "Episode", "rollout", "violation_tolerances"]
+__all__ = ["SOLVER_ACCURACY", "VIOLATION_TOLERANCE", "Episode", "rollout", "rollout_batch", "violation_tolerances"]
 
 VIOLATION_TOLERANCE = 1e-6
 """The smallest counting tolerance, as a fraction of a bound's magnitude: float rounding, not a violation.
@@ -221,22 +222,175 @@ def rollout(
             violations.setdefault(name, []).append(value)
         done = terminated or truncated
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items()}
-    plant = core.plant  # type: ignore[attr-defined]
+    return _episode(
+        core,
+        arrays,
+        {k: np.asarray(v, dtype=np.float64) for k, v in violations.items()},
+        (initial_output, initial_reference),
+        fallbacks,
+        filtered,
+        metadata,
+    )
+
+
+def rollout_batch(
+    env: VectorEnv,
+    policy: PolicyPredictor | Sequence[PolicyPredictor],
+    seeds: Sequence[int],
+    options: Mapping[str, Any] | None = None,
+    metadata: Sequence[Mapping[str, Any]] | None = None,
+) -> list[Episode]:
+    """:func:`rollout` of N paired seeds at once, on a batched env that steps them together.
+
+    ``env`` is a pam_envs batched env of N sub-envs (``gym.make_vec(id, N,
+    vectorization_mode="vector_entry_point", autoreset_mode="Disabled")``,
+    full infos), whose sub-env ``i`` equals the single env seeded
+    ``seeds[i]`` bit for bit. ``policy`` is one policy that predicts for all
+    N rows at once, or N policies that each predict their own row (as their
+    rollouts would). Episode ``i`` is :func:`rollout`'s of ``seeds[i]``
+    wherever each row gets the action that policy's single ``predict`` would
+    give it: N policies always do; one batched policy does when its batched
+    ``predict`` is exact (the controllers here solve row by row and are; an
+    SB3 actor's batched forward is not, in its last float32 bits).
+
+    ``predict_time``: with N policies, each call's wall time; with one, the
+    batch's wall time over N, the cost per observation rather than the
+    latency of one call.
+
+    Parameters
+    ----------
+    env : gymnasium.vector.VectorEnv
+        A :class:`~pam_envs.vector.TrackingVectorEnv` with ``infos="full"`` and ``autoreset_mode="Disabled"``.
+    policy : PolicyPredictor or sequence of N PolicyPredictor
+        One taking ``(N, obs_dim)`` observations and an ``episode_start`` per
+        row (``diagnostics``, if any, one per row), or one per sub-env.
+    seeds : sequence of int
+        One per sub-env.
+    options : mapping, optional
+        ``reset`` options for every sub-env.
+    metadata : sequence of mapping, optional
+        One per sub-env, attached to its episode.
+
+    Returns
+    -------
+    list of Episode
+        One per seed, in order.
+
+    Raises
+    ------
+    ValueError
+        For an env that is not a pam_envs batched env with full infos and
+        disabled autoreset; seeds, policies or metadata of another length than
+        the sub-envs; or an env whose episodes may end apart (``terminate_on_violation``).
+    RuntimeError
+        If some sub-envs end before the others all the same (an env class that terminates on its own).
+    """
+    vector: Any = env.unwrapped
+    # pam_envs.vector's TrackingVectorEnv, recognized by what this reads (importing it here would close an import circle).
+    if not all(hasattr(vector, name) for name in ("envs", "infos", "autoreset_mode", "plant")):
+        raise ValueError(f"rollout_batch needs a pam_envs batched env (gym.make_vec(id, N)), got {type(vector).__name__}")
+    n = vector.num_envs
+    if vector.infos != "full" or vector.autoreset_mode != AutoresetMode.DISABLED:
+        raise ValueError(
+            f"rollout_batch needs infos='full' and autoreset_mode='Disabled', got {vector.infos!r} and "
+            f"{vector.autoreset_mode.value!r}: pass infos='full', autoreset_mode='Disabled' to gym.make_vec"
+        )
+    rows = list(policy) if isinstance(policy, Sequence) else None
+    for name, given in (("seeds", seeds), ("policies", rows), ("metadata", metadata)):
+        if given is not None and len(given) != n:
+            raise ValueError(f"rollout_batch needs one of its {name} per sub-env ({n}), got {len(given)}")
+    if vector.envs[0].terminate_on_violation:
+        raise ValueError("rollout_batch runs episodes of equal length; terminate_on_violation ends them apart: use rollout")
+    seed_list: Any = [int(s) for s in seeds]  # a seed per sub-env (VectorEnv's annotation says an int)
+    obs, info = env.reset(seed=seed_list, options=dict(options) if options is not None else None)
+    reset_output, reset_reference = np.asarray(info["output"], dtype=float), np.asarray(info["reference"], dtype=float)
+    keys = ("time", "state", "output", "reference", "input", "input_requested")
+    steps: dict[str, list[Any]] = {k: [] for k in (*keys, "reward", "predict_time")}
+    violations: dict[str, list[NDArray[np.float64]]] = {}
+    fallbacks = np.zeros(n, dtype=int)
+    filtered: list[list[tuple[bool, float]]] = [[] for _ in range(n)]
+    states: list[Any] = [None] * n
+    action = np.empty((n, vector.plant.n_inputs), dtype=np.float32)
+    start, done = True, False
+    while not done:
+        if rows is None:
+            began = time.perf_counter()
+            action, states[0] = policy.predict(  # type: ignore[union-attr]
+                obs, state=states[0], episode_start=np.ones(n, dtype=bool) if start else None, deterministic=True
+            )
+            steps["predict_time"].append(np.full(n, (time.perf_counter() - began) / n))
+            records = getattr(policy, "diagnostics", None) or []
+        else:
+            times, records = np.empty(n), []
+            for i, one in enumerate(rows):
+                began = time.perf_counter()
+                action[i], states[i] = one.predict(
+                    obs[i], state=states[i], episode_start=_STARTED if start else None, deterministic=True
+                )
+                times[i] = time.perf_counter() - began
+                diagnostics = getattr(one, "diagnostics", None)
+                records.append(diagnostics[0] if diagnostics else {})
+            steps["predict_time"].append(times)
+        start = False
+        for i, record in enumerate(records):
+            if record.get("fallback") is not None:
+                fallbacks[i] += 1
+            if "intervened" in record:
+                filtered[i].append((bool(record["intervened"]), float(record.get("change", 0.0))))
+        obs, reward, terminated, truncated, info = env.step(action)
+        for key in keys:
+            steps[key].append(info[key])
+        steps["reward"].append(reward)
+        for name, value in info["violations"].items():
+            if not name.startswith("_"):  # Gymnasium's masks of the batched dict, not constraints
+                violations.setdefault(name, []).append(value)
+        ended = terminated | truncated
+        done = bool(ended.all())
+        if not done and ended.any():
+            raise RuntimeError(f"sub-envs {np.flatnonzero(ended).tolist()} ended before the others")
+    # Each episode's arrays contiguous, as rollout's are: numpy's sums then add in the same order.
+    stacked = {k: np.asarray(v, dtype=np.float64) for k, v in steps.items()}
+    stacked_violations = {k: np.asarray(v, dtype=np.float64) for k, v in violations.items()}
+    return [
+        _episode(
+            vector.envs[i],
+            {k: np.ascontiguousarray(v[:, i]) for k, v in stacked.items()},
+            {k: np.ascontiguousarray(v[:, i]) for k, v in stacked_violations.items()},
+            (reset_output[i].copy(), reset_reference[i].copy()),
+            int(fallbacks[i]),
+            filtered[i],
+            None if metadata is None else metadata[i],
+        )
+        for i in range(n)
+    ]
+
+
+def _episode(
+    core: Any,
+    arrays: Mapping[str, NDArray[np.float64]],
+    violations: dict[str, NDArray[np.float64]],
+    initial: tuple[NDArray[np.float64], NDArray[np.float64]],
+    fallbacks: int,
+    filtered: Sequence[tuple[bool, float]],
+    metadata: Mapping[str, Any] | None,
+) -> Episode:
+    """The :class:`Episode` of one recorded rollout on the single env ``core``."""
+    plant = core.plant
     return Episode(
-        dt=core.dt,  # type: ignore[attr-defined]
-        violations={k: np.asarray(v, dtype=np.float64) for k, v in violations.items()},
-        initial_output=initial_output,
-        initial_reference=initial_reference,
-        reference_range=core.reference_range,  # type: ignore[attr-defined]
+        dt=core.dt,
+        violations=violations,
+        initial_output=initial[0],
+        initial_reference=initial[1],
+        reference_range=core.reference_range,
         output_names=tuple(plant.output_names),
         input_operating_point=np.asarray(plant.u_op, dtype=np.float64),
-        violation_scale=_violation_scale(core.limits),  # type: ignore[attr-defined]
-        violation_tolerance=violation_tolerances(core.limits, core.dt),  # type: ignore[attr-defined]
+        violation_scale=_violation_scale(core.limits),
+        violation_tolerance=violation_tolerances(core.limits, core.dt),
         units=plant.units,
         fallbacks=fallbacks,
         interventions=np.array([f[0] for f in filtered], dtype=bool) if filtered else None,
         action_change=np.array([f[1] for f in filtered]) if filtered else None,
-        limits=core.limits,  # type: ignore[attr-defined]
+        limits=core.limits,
         metadata=dict(metadata or {}),
         **arrays,
     )

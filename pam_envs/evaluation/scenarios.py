@@ -8,6 +8,7 @@ from functools import lru_cache, partial
 from typing import Any
 
 import gymnasium as gym
+from gymnasium.vector import VectorEnv
 
 from pam_envs.emg import EMGReference
 from pam_envs.recordings import SAMPLE_RECORDING
@@ -161,12 +162,40 @@ class Scenario:
         -------
         gymnasium.Env
         """
+        return gym.make(env_id, **self._env_kwargs(env_id, recording, options))
+
+    def make_vec_env(self, env_id: str, num_envs: int, recording: Recording | None = None, **options: Any) -> VectorEnv:
+        """The batched env of :meth:`make_env`'s: ``num_envs`` sub-envs, full infos, no autoreset (for :func:`~pam_envs.evaluation.episode.rollout_batch`).
+
+        Parameters
+        ----------
+        env_id : str
+        num_envs : int
+        recording : Recording, optional
+        **options
+            As :meth:`make_env` takes them.
+
+        Returns
+        -------
+        gymnasium.vector.VectorEnv
+            ``gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", ...)``.
+        """
+        return gym.make_vec(
+            env_id,
+            num_envs,
+            vectorization_mode="vector_entry_point",
+            infos="full",
+            autoreset_mode="Disabled",
+            **self._env_kwargs(env_id, recording, options),
+        )
+
+    def _env_kwargs(self, env_id: str, recording: Recording | None, options: dict[str, Any]) -> dict[str, Any]:
         if self.disturbance is not None and options.get("disturbance") is None:
             options["disturbance"] = self.disturbance(env_id)
         if self.limits is not None:
             options["limits"] = {**self.limits(env_id), **(options.get("limits") or {})}
         reference = (recording or Recording()).reference() if self.recorded else self.reference(env_id)
-        return gym.make(env_id, reference=reference, **options)
+        return {"reference": reference, **options}
 
 
 SCENARIOS: dict[str, Scenario] = {

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from pam_envs.evaluation.episode import Episode, rollout
+from pam_envs.evaluation.episode import Episode, rollout, rollout_batch
 from pam_envs.evaluation.metrics import score, step_of, worst_violation
 from pam_envs.evaluation.scenarios import Recording
 from pam_envs.evaluation.scenarios import scenario as lookup_scenario
@@ -38,11 +38,13 @@ __all__ = [
     "MISMATCH_LEVELS",
     "Job",
     "PolicyFactory",
+    "batch_jobs",
     "env_options",
     "limit_blas_threads",
     "mismatch_jobs",
     "mismatch_options",
     "paired_jobs",
+    "run_batch",
     "run_episode",
     "run_episodes",
     "start_ray",
@@ -271,11 +273,106 @@ def run_episode(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], E
     # A fresh env and policy per episode: nothing carries over between jobs, so workers need no shared state.
     env = chosen.make_env(job.env_id, recording=job.recording, **job.options)
     policy = make_policy(job.controller, env)
-    metadata = {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
-    episode = rollout(env, policy, job.seed, metadata=metadata)
+    episode = rollout(env, policy, job.seed, metadata=_metadata(job))
+    return _result(job, episode, env.unwrapped.reference_preview)  # type: ignore[attr-defined]
+
+
+def batch_jobs(jobs: Sequence[Job], size: int) -> list[list[Job]]:
+    """The jobs in runs of at most ``size`` consecutive ones that differ only in their seed (and trace): :func:`run_batch`'s.
+
+    Jobs share a cell when they share env, scenario, controller, extra
+    columns, recording and the very same ``options`` object (as
+    :func:`paired_jobs` and :func:`mismatch_jobs` make them).
+
+    Parameters
+    ----------
+    jobs : sequence of Job
+    size : int
+        Largest batch (1: every job alone).
+
+    Returns
+    -------
+    list of list of Job
+        In the jobs' order.
+
+    Raises
+    ------
+    ValueError
+        For ``size < 1``.
+    """
+    if size < 1:
+        raise ValueError(f"batch size must be >= 1, got {size}")
+    batches: list[list[Job]] = []
+    for job in jobs:
+        last = batches[-1][-1] if batches else None
+        same = (
+            last is not None
+            and len(batches[-1]) < size
+            and (job.env_id, job.scenario, job.controller, job.recording)
+            == (last.env_id, last.scenario, last.controller, last.recording)
+            and job.options is last.options
+            and dict(job.extra) == dict(last.extra)
+        )
+        if same:
+            batches[-1].append(job)
+        else:
+            batches.append([job])
+    return batches
+
+
+def run_batch(jobs: Sequence[Job], make_policy: PolicyFactory) -> list[tuple[dict[str, Any], Episode | None]]:
+    """Run jobs of one cell (:func:`batch_jobs`) at once on the native batched env: rows equal to :func:`run_episode`'s.
+
+    One policy predicts for every seed at once when its batched ``predict``
+    is exact (``policy.batch_exact``: the controllers here); any other policy
+    (SB3 agents, whose batched forward changes the last float32 bits, and
+    your own) gets one instance per seed, each predicting its row alone. The
+    envs step together either way (sub-env ``i`` equals the single env seeded
+    ``seeds[i]`` bit for bit), so every row but its ``predict_*`` times is
+    :func:`run_episode`'s. A batched policy's ``predict_*`` times are the
+    batch's wall time over N per step: the cost per observation, not one
+    call's latency. An env whose episodes may end apart
+    (``terminate_on_violation``) runs its jobs one by one.
+
+    Parameters
+    ----------
+    jobs : sequence of Job
+        Of one cell (as :func:`batch_jobs` groups them).
+    make_policy : PolicyFactory
+
+    Returns
+    -------
+    list of (row, episode or None)
+        One per job, in order.
+    """
+    if len(jobs) == 1:
+        return [run_episode(jobs[0], make_policy)]
+    first = jobs[0]
+    chosen = lookup_scenario(first.scenario)
+    env = chosen.make_env(first.env_id, recording=first.recording, **first.options)
+    if env.unwrapped.terminate_on_violation:  # type: ignore[attr-defined]
+        return [run_episode(job, make_policy) for job in jobs]
+    policy = make_policy(first.controller, env)
+    policies: PolicyPredictor | list[PolicyPredictor] = policy
+    if not getattr(policy, "batch_exact", False):
+        others = [make_policy(first.controller, chosen.make_env(j.env_id, recording=j.recording, **j.options)) for j in jobs[1:]]
+        policies = [policy, *others]
+    vector = chosen.make_vec_env(first.env_id, len(jobs), recording=first.recording, **first.options)
+    episodes = rollout_batch(vector, policies, [job.seed for job in jobs], metadata=[_metadata(job) for job in jobs])
+    preview = env.unwrapped.reference_preview  # type: ignore[attr-defined]
+    return [_result(job, episode, preview) for job, episode in zip(jobs, episodes)]
+
+
+def _metadata(job: Job) -> dict[str, Any]:
+    return {"env": job.env_id, "scenario": job.scenario, "controller": job.controller, "seed": job.seed}
+
+
+def _result(job: Job, episode: Episode, preview: int) -> tuple[dict[str, Any], Episode | None]:
+    """A job's row (:func:`run_episode`) and its episode, if it keeps its trace."""
+    chosen = lookup_scenario(job.scenario)
     metrics = score(episode, step=step_of(episode) if chosen.step_metrics else None, holds=chosen.hold_metrics)
-    settings = {"preview": env.unwrapped.reference_preview, **job.extra}  # type: ignore[attr-defined]
-    return {**metadata, **settings, **metrics}, (episode if job.keep_trace else None)
+    settings = {"preview": preview, **job.extra}
+    return {**_metadata(job), **settings, **metrics}, (episode if job.keep_trace else None)
 
 
 def limit_blas_threads() -> None:
@@ -324,6 +421,7 @@ def run_episodes(
     label: Callable[[str], str] = str,
     backend: str = "local",
     address: str | None = None,
+    batch: int = 1,
 ) -> Iterator[tuple[dict[str, Any], Episode | None]]:
     """:func:`run_episode` for every job, here, in ``workers`` processes or as Ray tasks; yields each result as it finishes.
 
@@ -339,10 +437,14 @@ def run_episodes(
     label : callable
         Display name of a controller spec, for the progress bar.
     backend : {"local", "ray"}
-        ``"ray"``: one Ray task per episode (retried if its worker dies), on the
+        ``"ray"``: one Ray task per batch of ``batch`` episodes (retried if its worker dies), on the
         cluster at ``address`` or on a local one of ``workers`` CPUs.
     address : str, optional
         A running Ray cluster (``"auto"``, ``"HOST:PORT"``); None starts a local one for the sweep.
+    batch : int
+        Up to this many seeds of one cell run as one :func:`run_batch` (a
+        task of the pool or of Ray); 1 runs every episode alone. The rows are
+        the same either way (``predict_*`` times aside).
 
     Yields
     ------
@@ -354,25 +456,27 @@ def run_episodes(
         if progress is None
         else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
     )
+    batches = batch_jobs(jobs, batch)
     try:
         if backend == "ray":
-            for result in _ray_episodes(jobs, make_policy, workers, address):
-                _advance(bar, result[0], label)
-                yield result
+            for results in _ray_episodes(batches, make_policy, workers, address):
+                for result in results:
+                    _advance(bar, result[0], label)
+                    yield result
             return
         if workers == 1:
-            for job in jobs:
-                result = run_episode(job, make_policy)
-                _advance(bar, result[0], label)
-                yield result
+            for cell in batches:
+                for result in run_batch(cell, make_policy):
+                    _advance(bar, result[0], label)
+                    yield result
             return
         # Episodes are independent and seeded by their job: any order, any worker, the same rows.
         pool = ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),))
         try:
-            for future in as_completed([pool.submit(run_episode, job, make_policy) for job in jobs]):
-                result = future.result()
-                _advance(bar, result[0], label)
-                yield result
+            for future in as_completed([pool.submit(run_batch, cell, make_policy) for cell in batches]):
+                for result in future.result():
+                    _advance(bar, result[0], label)
+                    yield result
         except BaseException:
             _stop(pool)
             raise
@@ -390,9 +494,9 @@ RAY_RETRIES = 3
 _limit_blas_threads_once = functools.cache(limit_blas_threads)
 
 
-def _ray_task(job: Job, make_policy: PolicyFactory) -> tuple[dict[str, Any], Episode | None]:
+def _ray_task(jobs: list[Job], make_policy: PolicyFactory) -> list[tuple[dict[str, Any], Episode | None]]:
     _limit_blas_threads_once()
-    return run_episode(job, make_policy)
+    return run_batch(jobs, make_policy)
 
 
 def start_ray(address: str | None, cpus: int) -> bool:
@@ -426,14 +530,14 @@ def start_ray(address: str | None, cpus: int) -> bool:
 
 
 def _ray_episodes(
-    jobs: Sequence[Job], make_policy: PolicyFactory, workers: int, address: str | None
-) -> Iterator[tuple[dict[str, Any], Episode | None]]:
-    """The jobs as Ray tasks, yielded as they finish; the tasks still running are cancelled if the caller stops."""
+    batches: Sequence[list[Job]], make_policy: PolicyFactory, workers: int, address: str | None
+) -> Iterator[list[tuple[dict[str, Any], Episode | None]]]:
+    """The batches of jobs as Ray tasks, yielded as they finish; the tasks still running are cancelled if the caller stops."""
     import ray
 
     started = start_ray(address, workers)
     task = ray.remote(max_retries=RAY_RETRIES)(_ray_task)
-    pending = [task.remote(job, make_policy) for job in jobs]
+    pending = [task.remote(cell, make_policy) for cell in batches]
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
