@@ -8,12 +8,12 @@ and ``:OSQPMPCOffsetFree``, user policies), paired seeds, then compares
 each DAQP episode's row with its OSQP twin: per env and scenario, the
 largest relative difference of any metric (timing columns aside) and its
 column, and the fraction of steps each solver answered by a fallback.
-A constraint's peak excess and excess integral are compared relative to
-the larger of their values and the counting tolerance (times the episode's
-duration for the integral; ``pam_envs.evaluation.violation_tolerances``):
-below it an excess is the solvers' accuracy, not a violation, and two such
-excesses agree at the accuracy they were solved to, not in their digits.
-Not a test.
+Two peak excesses of a constraint that both lie within its counting
+tolerance (``pam_envs.evaluation.violation_tolerances``; for excess
+integrals, that times the episode's duration) count as equal: below it an
+excess is the solvers' accuracy, not a violation, and two solvers agree on
+it to that accuracy, not in its digits. ``fallback_fraction`` is shown in
+its own column, not among the metrics. Not a test.
 """
 
 from __future__ import annotations
@@ -93,12 +93,11 @@ def main() -> None:
             fallbacks[0] += 100.0 * float(daqp["fallback_fraction"]) / args.seeds
             fallbacks[1] += 100.0 * float(osqp["fallback_fraction"]) / args.seeds
             for column, value in daqp.items():
-                if column in KEYS or column.startswith("predict_") or value == "":
+                if column in KEYS or column.startswith("predict_") or column == "fallback_fraction" or value == "":
                     continue
                 x, y = float(value), float(osqp[column])
-                difference = (
-                    relative(x, y) if x == y or column not in floors else abs(x - y) / max(abs(x), abs(y), floors[column])
-                )
+                within = column in floors and max(abs(x), abs(y)) <= floors[column]
+                difference = 0.0 if within else relative(x, y)
                 if difference > worst:
                     worst, where = difference, f"{column} (seed {episode}): {float(value):.4g} / {float(osqp[column]):.4g}"
         shown = f"{fallbacks[0]:.2f} / {fallbacks[1]:.2f}"

@@ -258,7 +258,8 @@ def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
     from controllers.mpc.solvers import OSQP_ACCURACY, OSQP_SETTINGS
     from pam_envs.evaluation import SOLVER_ACCURACY
 
-    # Condensed QPs stop ADMM at 1e-4, then polish, and solve again at OSQP_ACCURACY above it.
+    # Condensed QPs stop ADMM at 1e-3, then polish; an answer whose residual is above OSQP_ACCURACY then goes on to
+    # OSQP_REFINE_ACCURACY, and counts only at OSQP_ACCURACY.
     assert OSQP_SETTINGS["eps_abs"] <= SOLVER_ACCURACY and OSQP_SETTINGS["eps_rel"] <= SOLVER_ACCURACY
     assert OSQP_ACCURACY <= SOLVER_ACCURACY
     assert daqp.Model().settings["primal_tol"] <= SOLVER_ACCURACY

@@ -408,3 +408,38 @@ def test_daqp_settings_reach_the_solver():
     policy = MPCPolicy.from_env(env, solver="daqp", solver_settings={"iter_limit": 3, "primal_tol": 1e-7})
     solver = DAQPSolver(policy.nominal.observation_qp, policy.settings.solver_settings, policy.setup_observation)
     assert solver.settings["iter_limit"] == 3 and solver.settings["primal_tol"] == 1e-7
+
+
+def test_an_osqp_answer_short_of_its_accuracy_is_not_taken():
+    import osqp
+    from scipy import sparse
+
+    from controllers.mpc.solvers import OSQP_CONDENSED_SETTINGS, OSQP_SETTINGS, make_solver
+    from pam_envs.evaluation import scenario
+
+    # Step 597 of the muscle's stress episode of seed 3: a QP its bounds barely allow.
+    env = scenario("stress").make_env("PAM-v0")
+    exact = MPCPolicy.from_env(env, solver="daqp")
+    obs, _ = env.reset(seed=3)
+    for k in range(597):
+        obs, *_ = env.step(exact.predict(obs, episode_start=[k == 0])[0])
+    # The premise: OSQP with the condensed settings calls its answer solved, 2e-5 outside a bound.
+    qp = exact.nominal.observation_qp
+    q, low, high = qp.vectors(obs.astype(float))
+    solver = osqp.OSQP()
+    settings = {**OSQP_SETTINGS, **OSQP_CONDENSED_SETTINGS}
+    solver.setup(P=sparse.triu(qp.hessian, format="csc"), q=q, A=qp.constraint_matrix, l=low, u=high, **settings)
+    raw = solver.solve(raise_error=False)
+    outside = np.max(np.maximum(low - qp.constraint_matrix @ raw.x, qp.constraint_matrix @ raw.x - high))
+    assert raw.info.status in ("solved", "solved inaccurate") and outside > 1e-5, (raw.info.status, outside)
+    # OSQPSolver does not take it: the policy's action is the minimizer's, as DAQP's and Clarabel's.
+    policy = MPCPolicy.from_env(env, solver="osqp")
+    action = policy.predict(obs)[0]
+    span = env.unwrapped.limits.input_upper - env.unwrapped.limits.input_lower
+    expected, _ = cvxpy_first_move(env, policy, obs)
+    u = env.unwrapped.limits.input_lower + (action.astype(float) + 1) / 2 * span
+    assert abs(u[0] - expected[0]) <= 1e-4 * span[0], f"OSQP's MPC {u[0]} V, Clarabel {expected[0]} V"
+    np.testing.assert_allclose(action, exact.predict(obs)[0], atol=1e-5)
+    # The answer not taken was far from it: 0.8 of the normalized range's 2 in its first move.
+    minimizer, _, _ = make_solver("daqp", qp, {}, exact._setup_observation).solve(obs.astype(float))
+    assert abs(raw.x[qp.input_index] - minimizer[qp.input_index]) > 0.5

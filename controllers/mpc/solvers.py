@@ -22,6 +22,7 @@ from controllers.mpc.qp import QP
 __all__ = [
     "OSQP_ACCURACY",
     "OSQP_CONDENSED_SETTINGS",
+    "OSQP_REFINE_ACCURACY",
     "OSQP_RESCUE_SETTINGS",
     "OSQP_SETTINGS",
     "DAQPSolver",
@@ -31,6 +32,16 @@ __all__ = [
 
 OSQP_ACCURACY = 1e-6
 """The residual every OSQP answer here meets: one above it is solved again at ``eps_abs = eps_rel`` = this."""
+
+OSQP_REFINE_ACCURACY = 1e-8
+"""Where ADMM goes on to (and polishes again from) when an answer at a looser tolerance misses :data:`OSQP_ACCURACY`.
+
+Two orders below it, so that such an answer matches an exact solver's to
+the digits the metrics show: ``bench/solver_rows.py`` finds every metric
+of the main job's MPC episodes within 3.9e-5 relative of DAQP's, where
+going on only to 1e-6 left the muscle's mean input rate on one stress
+episode 1.2e-4 apart (first moves 2.4e-7 off a bound they sit on).
+"""
 
 OSQP_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False, "max_iter": 10000}
 """OSQP settings of every MPC QP here (a policy's ``solver_settings`` override them)."""
@@ -46,8 +57,8 @@ OSQP_CONDENSED_SETTINGS: dict[str, Any] = {
 """Over :data:`OSQP_SETTINGS` for QPs with no equality rows (the condensed formulation).
 
 ADMM stops at 1e-3 (checked every 10 iterations) and polishing (one KKT
-solve on the active set ADMM found) makes the answer exact; :class:`OSQPSolver` solves again at
-:data:`OSQP_ACCURACY` when a residual is still above it. A fixed ``rho`` of
+solve on the active set ADMM found) makes the answer exact; when a residual is still above
+:data:`OSQP_ACCURACY`, :class:`OSQPSolver` goes on towards :data:`OSQP_REFINE_ACCURACY` and polishes again. A fixed ``rho`` of
 0.3 without adaptation: on the condensed MPC QPs (``bench/osqp_settings.py``)
 adaptive ``rho`` took more iterations and hit the iteration limit on some
 steps. On the sparse formulation's QPs it is the other way round (fixed
@@ -208,8 +219,12 @@ class OSQPSolver:
 
         When ADMM runs at a tolerance looser than :data:`OSQP_ACCURACY` and the
         answer's primal or dual residual is above it (polishing failed or is
-        off), ADMM goes on from it at that tolerance. With a fixed ``rho``, a
-        solve that still fails is tried again with :data:`OSQP_RESCUE_SETTINGS`.
+        off), ADMM goes on from it towards :data:`OSQP_REFINE_ACCURACY` and
+        polishes again; the answer then counts when its residuals are at most
+        :data:`OSQP_ACCURACY`. At a tolerance of :data:`OSQP_ACCURACY` or
+        tighter, an answer counts when OSQP solved it (not "solved
+        inaccurate"). With a fixed ``rho``, a solve that fails that is tried
+        again with :data:`OSQP_RESCUE_SETTINGS`.
 
         Parameters
         ----------
@@ -231,15 +246,22 @@ class OSQPSolver:
         """
         q, low, high = self.qp.vectors(parameters)
         status, text, iterations, residual, x = self._run(q, low, high)
-        if self._check and status in _OSQP_SUCCESS and residual > OSQP_ACCURACY:
-            # Polishing failed (or is off) and ADMM stopped above the accuracy the counting assumes: go on from here.
-            self._osqp.update_settings(eps_abs=OSQP_ACCURACY, eps_rel=OSQP_ACCURACY, polishing=False)
+        if self._check and status in _OSQP_ANSWERED and residual > OSQP_ACCURACY:
+            # Polishing failed (or is off) and ADMM stopped above the accuracy the counting assumes: go on from
+            # here, and polish again (from closer, polishing finds the active set more often).
+            self._osqp.update_settings(eps_abs=OSQP_REFINE_ACCURACY, eps_rel=OSQP_REFINE_ACCURACY)
             try:
                 status, text, more, residual, x = self._run(None, None, None)
             finally:
                 self._osqp.update_settings(**self._loose)
             iterations += more
-        if status in _OSQP_SUCCESS:
+        # An answer counts only at the accuracy asked for: "solved inaccurate", or a residual still above
+        # OSQP_ACCURACY, can sit 1e-5 outside a bound the QP can barely meet, with a first move far from the
+        # minimizer's (the muscle's stress scenario); it goes to the rescue, then to the policy's fallbacks.
+        # After going on towards OSQP_REFINE_ACCURACY, the residual decides, whether or not ADMM got there.
+        if (status == osqp.SolverStatus.OSQP_SOLVED and not self._check) or (
+            self._check and status in _OSQP_ITERATES and residual <= OSQP_ACCURACY
+        ):
             return x[: self._n], text, iterations
         if not self._rescuable:
             return None, text, iterations
@@ -303,7 +325,10 @@ def _anchor_structure(hessian: sparse.csc_matrix, matrix: sparse.csc_matrix, n: 
     return entry(anchored_h), entry(anchored_a)
 
 
-_OSQP_SUCCESS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_OSQP_ANSWERED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+"""OSQP statuses that come with an answer (which :meth:`OSQPSolver.solve` accepts only at :data:`OSQP_ACCURACY`)."""
+_OSQP_ITERATES = (*_OSQP_ANSWERED, osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+"""And those whose last iterate may still meet :data:`OSQP_ACCURACY` (going on towards :data:`OSQP_REFINE_ACCURACY`)."""
 
 
 def _interrupt_flag() -> Callable[[], int] | None:
