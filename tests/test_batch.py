@@ -1,5 +1,7 @@
 """Batched rollouts (``evaluate.py --batch``): the rows of one rollout per episode, for every kind of policy."""
 
+import csv
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -143,7 +145,5 @@ def test_evaluate_batch_gives_the_rows_of_an_unbatched_run_and_says_how_it_timed
 
 
 def evaluate_rows(path):
-    import csv
-
     with open(path) as stream:
         return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(stream)]

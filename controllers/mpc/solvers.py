@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 OSQP_ACCURACY = 1e-6
-"""The residual every OSQP answer here meets: one above it is solved again at ``eps_abs = eps_rel`` = this."""
+"""The residual every OSQP answer here meets: one above it goes on towards :data:`OSQP_REFINE_ACCURACY`, or fails."""
 
 OSQP_REFINE_ACCURACY = 1e-8
 """Where ADMM goes on to (and polishes again from) when an answer at a looser tolerance misses :data:`OSQP_ACCURACY`.

@@ -162,6 +162,13 @@ def violation_tolerances(limits: Limits, dt: float) -> dict[str, float]:
 _STARTED = np.array([True])
 _STARTED.setflags(write=False)
 
+_RECORDED = ("time", "state", "output", "reference", "input", "input_requested")
+"""The info entries an episode records at every step, besides the reward and the violations.
+
+:func:`rollout` and :func:`rollout_batch` each record them in their own loop
+(a shared per-step helper cost 2 % of a PID episode's rollout).
+"""
+
 
 def rollout(
     env: gym.Env,
@@ -196,9 +203,7 @@ def rollout(
     core = env.unwrapped
     obs, info = env.reset(seed=seed, options=dict(options) if options is not None else None)
     initial_output, initial_reference = np.asarray(info["output"], dtype=float), np.asarray(info["reference"], dtype=float)
-    rows: dict[str, list[Any]] = {
-        k: [] for k in ("time", "state", "output", "reference", "input", "input_requested", "reward", "predict_time")
-    }
+    rows: dict[str, list[Any]] = {k: [] for k in (*_RECORDED, "reward", "predict_time")}
     violations: dict[str, list[float]] = {}
     fallbacks, start, done, state = 0, True, False, None
     filtered: list[tuple[bool, float]] = []  # a safety filter's (intervened, change) per step
@@ -215,7 +220,7 @@ def rollout(
         if diagnostics and "intervened" in diagnostics[0]:
             filtered.append((bool(diagnostics[0]["intervened"]), float(diagnostics[0].get("change", 0.0))))
         obs, reward, terminated, truncated, info = env.step(action)
-        for key in ("time", "state", "output", "reference", "input", "input_requested"):
+        for key in _RECORDED:
             rows[key].append(info[key])
         rows["reward"].append(reward)
         for name, value in info["violations"].items():
@@ -304,8 +309,7 @@ def rollout_batch(
     seed_list: Any = [int(s) for s in seeds]  # a seed per sub-env (VectorEnv's annotation says an int)
     obs, info = env.reset(seed=seed_list, options=dict(options) if options is not None else None)
     reset_output, reset_reference = np.asarray(info["output"], dtype=float), np.asarray(info["reference"], dtype=float)
-    keys = ("time", "state", "output", "reference", "input", "input_requested")
-    steps: dict[str, list[Any]] = {k: [] for k in (*keys, "reward", "predict_time")}
+    steps: dict[str, list[Any]] = {k: [] for k in (*_RECORDED, "reward", "predict_time")}
     violations: dict[str, list[NDArray[np.float64]]] = {}
     fallbacks = np.zeros(n, dtype=int)
     filtered: list[list[tuple[bool, float]]] = [[] for _ in range(n)]
@@ -338,7 +342,7 @@ def rollout_batch(
             if "intervened" in record:
                 filtered[i].append((bool(record["intervened"]), float(record.get("change", 0.0))))
         obs, reward, terminated, truncated, info = env.step(action)
-        for key in keys:
+        for key in _RECORDED:
             steps[key].append(info[key])
         steps["reward"].append(reward)
         for name, value in info["violations"].items():

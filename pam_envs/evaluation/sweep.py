@@ -355,7 +355,11 @@ def run_batch(jobs: Sequence[Job], make_policy: PolicyFactory) -> list[tuple[dic
     policy = make_policy(first.controller, env)
     policies: PolicyPredictor | list[PolicyPredictor] = policy
     if not getattr(policy, "batch_exact", False):
-        others = [make_policy(first.controller, chosen.make_env(j.env_id, recording=j.recording, **j.options)) for j in jobs[1:]]
+        # One instance per further seed, each made on its own env as run_episode makes it (a cell shares env and options).
+        others = [
+            make_policy(first.controller, chosen.make_env(first.env_id, recording=first.recording, **first.options))
+            for _ in jobs[1:]
+        ]
         policies = [policy, *others]
     vector = chosen.make_vec_env(first.env_id, len(jobs), recording=first.recording, **first.options)
     episodes = rollout_batch(vector, policies, [job.seed for job in jobs], metadata=[_metadata(job) for job in jobs])
