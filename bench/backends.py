@@ -1,6 +1,6 @@
 """Episodes per second of a mismatch sweep on the local process pool and on Ray, 1 and 2 workers, side by side; Ray's cost per task.
 
-    python bench/backends.py [--rounds 3]
+    python -m bench.backends [--rounds 3]
 
 A mismatch sweep of PAM-v0 (step reference, 10 s episodes, LQR and MPC,
 three seeds: 120 episodes) runs through ``sweep.run_episodes`` on each
@@ -24,7 +24,7 @@ import ray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # evaluate.py of this checkout
 import evaluate
-from pam_envs.evaluation import sweep
+from pam_envs.evaluation import backends, sweep
 
 ARGS = evaluate.MismatchArgs(envs=("PAM-v0",), scenarios=("step",), controllers=("lqr", "mpc"), seeds=3, agents=False)
 
@@ -45,7 +45,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    sweep.limit_blas_threads()
+    backends.limit_blas_threads()
     jobs = evaluate.jobs_of(ARGS, evaluate.plan(ARGS))
     print(f"mismatch sweep of {len(jobs)} episodes (PAM-v0, step, 10 s, lqr and mpc, 3 seeds), medians of {args.rounds} rounds")
     rates: dict[tuple[str, int], list[float]] = {}

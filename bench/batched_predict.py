@@ -1,6 +1,6 @@
 """Batched ``predict`` against one call per episode: equal actions, and time per observation.
 
-    python bench/batched_predict.py [--envs 8] [--steps 300]
+    python -m bench.batched_predict [--envs 8] [--steps 300]
 
 On the batched env (``gym.make_vec(id, N, vectorization_mode="vector_entry_point")``,
 the ``emg`` reference, seeds 0 .. N-1) each controller of the default sweep
@@ -20,8 +20,9 @@ import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers.registry import display_name, make_policy, shipped_agents
-from pam_envs.evaluation.sweep import limit_blas_threads
+from controllers.agents import shipped_agents
+from controllers.registry import display_name, make_policy
+from pam_envs.evaluation.backends import limit_blas_threads
 
 CONTROLLERS = ("lqr", "lqr-of", "mpc", "mpc-of", "pid")
 

@@ -1,6 +1,6 @@
 """``evaluate.py --batch`` against one rollout per episode: CPU time at several seed counts, and equal rows.
 
-    python bench/batched_sweep.py [--seeds 5,16,32] [--rounds 1] [-- EXTRA EVALUATE ARGS]
+    python -m bench.batched_sweep [--seeds 5,16,32] [--rounds 1] [-- EXTRA EVALUATE ARGS]
 
 For each seed count S, runs ``evaluate.py --seeds S`` (default envs and
 controllers with the shipped agents, the ``step`` and ``emg`` scenarios
@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
+from bench.main_job import differences, run  # bench/main_job.py's timed run and row comparison
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))  # bench/, however this script was started
-from main_job import differences, run  # noqa: E402  (bench/main_job.py's timed run and row comparison)
 
 
 def main() -> None:

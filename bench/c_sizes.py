@@ -1,6 +1,6 @@
 """Flash and static RAM of the exported controllers on a Cortex-M4F, single precision, no heap.
 
-    python bench/c_sizes.py
+    python -m bench.c_sizes
 
 Each controller is exported (``export_c(precision="single")``), linked into a
 minimal firmware (``pam_init`` once, ``pam_step``, or the filter's ``pam_filter``, in a loop) with Debian's
@@ -26,7 +26,7 @@ import gymnasium as gym
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import LQRPolicy, MPCPolicy, SafetyFilter
-from controllers.codegen import ARENA_FLAGS, compile_controller, export_c
+from controllers.export import ARENA_FLAGS, compile_controller, export_c
 
 CASES = {
     "DCMotor-v0 mpc (p 10, m 3)": ("DCMotor-v0", lambda env: MPCPolicy.from_env(env)),

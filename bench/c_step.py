@@ -1,6 +1,6 @@
 """The compiled MPC step against Python's predict and against DAQP's own C floor, on one recorded closed loop, in one run.
 
-    python bench/c_step.py [--rounds 5]
+    python -m bench.c_step [--rounds 5]
 
 DCMotor-v0's stress scenario (the current bound binds on every swing), MPC
 at p 10, m 3: one closed-loop episode of the Python policy is recorded (2000
@@ -29,9 +29,9 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import MPCPolicy
-from controllers.codegen import CPolicy, export_c
+from controllers.export import CPolicy, export_c
 from pam_envs.evaluation import SCENARIOS
-from pam_envs.evaluation.sweep import limit_blas_threads
+from pam_envs.evaluation.backends import limit_blas_threads
 
 BENCH_MAIN = r"""#define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -50,6 +50,7 @@ int main(int argc, char **argv) {
     double *step_t = malloc(sizeof(double) * steps * rounds), *floor_t = malloc(sizeof(double) * steps * rounds);
     pam_state controller, floor_state;
     if (pam_init(&controller) < 0 || pam_init(&floor_state) < 0) return 3;
+    const pam_qp_view floor_view = PAM_VIEW(floor_state.hard);
     pam_real action[PAM_N_U];
     double checksum = 0;
     for (int r = 0; r < rounds; r++) {
@@ -63,10 +64,7 @@ int main(int argc, char **argv) {
         for (int k = 0; k < steps; k++) {
             int its;
             double t0 = now();
-            solve_qp(&floor_state.hard.work, &floor_state.hard.qp, floor_state.hard.f, floor_state.hard.bupper,
-                     floor_state.hard.blower, floor_state.hard.x, floor_state.hard.lam, HARD_F0, HARD_FMAP, HARD_L0,
-                     HARD_LMAP, HARD_U0, HARD_UMAP, (int)(sizeof(HARD_F0) / sizeof(HARD_F0[0])),
-                     (int)(sizeof(HARD_L0) / sizeof(HARD_L0[0])), obs + (size_t)k * PAM_N_OBS, &its);
+            solve_qp(&HARD, &floor_view, obs + (size_t)k * PAM_N_OBS, &its);
             floor_t[r * steps + k] = now() - t0;
             checksum += floor_state.hard.x[0];
         }

@@ -1,7 +1,7 @@
 """Step time of DCMotor-v0, PAM-v0 and PAMNonlinear-v0 beside a minimal ``x = Ad x + Bd u`` env, in one run.
 
-    python bench/env_step.py [--steps 10000] [--repeats 7] [--gem]
-    python bench/env_step.py --baseline /path/to/another/checkout     # before/after, interleaved
+    python -m bench.env_step [--steps 10000] [--repeats 7] [--gem]
+    python -m bench.env_step --baseline /path/to/another/checkout     # before/after, interleaved
 
 Prints the median over repeats of the time per step (and steps/s) for each
 env: the raw env (``env.unwrapped``), the ``gym.make`` env (with Gymnasium's

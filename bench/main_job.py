@@ -1,6 +1,6 @@
 """CPU and wall time of the main job (``python evaluate.py`` on its defaults), this checkout beside another, interleaved.
 
-    python bench/main_job.py --baseline-commit d23c8de [--rounds 2] [-- EXTRA EVALUATE ARGS]
+    python -m bench.main_job --baseline-commit d23c8de [--rounds 2] [-- EXTRA EVALUATE ARGS]
 
 Checks the baseline commit out into a temporary git worktree, then runs
 ``evaluate.py`` (each checkout in its own process, its own results folder, in

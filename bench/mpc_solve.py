@@ -1,6 +1,6 @@
 """MPC predict time: our OSQP and DAQP paths beside cvxpy (DPP) + OSQP, a naive rebuilt OSQP, and the closed-form floor.
 
-    python bench/mpc_solve.py [--episodes 3] [--rounds 3] [--horizons 10,20,50,100,200,500]
+    python -m bench.mpc_solve [--episodes 3] [--rounds 3] [--horizons 10,20,50,100,200,500]
 
 Part 1 runs closed-loop episodes per variant on DCMotor-v0 (steps
 reference: the 96 A current bound binds at each step) and PAM-v0 (a 20 V/s

@@ -1,6 +1,6 @@
 """Predict time of the MPCs for the nonlinear muscle, and the step time of PAMNonlinear-v0, in one run.
 
-    python bench/nonlinear_mpc.py [--seconds 10] [--repeats 3]
+    python -m bench.nonlinear_mpc [--seconds 10] [--repeats 3]
 
 One closed-loop episode of PAMNonlinear-v0 (default EMG reference, seed 0)
 per controller and repeat; prints the median and p99 of ``predict`` over all
@@ -21,7 +21,7 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
-from pam_envs.evaluation.sweep import limit_blas_threads
+from pam_envs.evaluation.backends import limit_blas_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 

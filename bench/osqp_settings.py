@@ -1,6 +1,6 @@
 """OSQP's settings on MPC's QP: ADMM iterations and predict time per setting, side by side in one run.
 
-    python bench/osqp_settings.py [--episodes 3] [--rounds 3] [--horizon 10] [--control-horizon 3]
+    python -m bench.osqp_settings [--episodes 3] [--rounds 3] [--horizon 10] [--control-horizon 3]
 
 The closed loops of ``bench/mpc_solve.py`` (DCMotor-v0 on the ``steps``
 reference, the 96 A bound active on most steps; PAM-v0 with a 20 V/s rate
@@ -17,19 +17,15 @@ range). Rounds are interleaved, the order rotated. Not a test: times depend on t
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
+from bench.mpc_solve import ADMM_AT_1E6, SCENARIOS  # bench/mpc_solve.py's closed loops and the settings before
 from controllers import MPCPolicy
-from pam_envs.evaluation.sweep import limit_blas_threads
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, however this script was started
-from mpc_solve import ADMM_AT_1E6, SCENARIOS  # bench/mpc_solve.py's closed loops and the settings before
+from pam_envs.evaluation.backends import limit_blas_threads
 
 VARIANTS: dict[str, dict[str, object]] = {
     "before: eps 1e-6, rho 0.1 adaptive, no polishing": ADMM_AT_1E6,

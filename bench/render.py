@@ -1,6 +1,6 @@
 """Rendering cost per frame: the env's in-place figure against a new figure per frame, in one run.
 
-    python bench/render.py [--frames 1000]
+    python -m bench.render [--frames 1000]
 
 One episode per env with ``render_mode="rgb_array"``, a frame after every
 step: ``env.render()`` (one :class:`~pam_envs.evaluation.plots.EpisodeView`

@@ -1,6 +1,6 @@
 """Predict time of the safety filter beside MPC's, on every env, in one run.
 
-    python bench/safety_filter.py [--repeats 3]
+    python -m bench.safety_filter [--repeats 3]
 
 One closed-loop episode per controller, env and repeat on the ``stress``
 scenario (where the filter intervenes most): MPC (p 10, m 3, OSQP), the
@@ -21,7 +21,7 @@ import numpy as np
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import SafetyFilter, make_policy
 from pam_envs.evaluation import SCENARIOS
-from pam_envs.evaluation.sweep import limit_blas_threads
+from pam_envs.evaluation.backends import limit_blas_threads
 
 CONTROLLERS = ("mpc-of", "lqr", "filtered:lqr", "pid", "filtered:pid")
 

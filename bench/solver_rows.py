@@ -1,6 +1,6 @@
 """MPC's rows on DAQP (the default) beside the same MPC on OSQP: how much the solver moves the main job's numbers.
 
-    python bench/solver_rows.py [--seeds 5] [--workers 2] [-- EXTRA EVALUATE ARGS]
+    python -m bench.solver_rows [--seeds 5] [--workers 2] [-- EXTRA EVALUATE ARGS]
 
 Runs ``evaluate.py`` once on its default envs and scenarios with ``mpc`` and
 ``mpc-of`` (DAQP) and the same two on OSQP (``bench/solver_rows.py:OSQPMPC``
@@ -29,12 +29,10 @@ import gymnasium as gym
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the user policies below are imported by path, in every worker
 
+from bench.main_job import KEYS, read, relative  # noqa: E402  (bench/main_job.py's row comparison)
 from controllers import MPCPolicy  # noqa: E402
 from pam_envs.evaluation import scenario as lookup  # noqa: E402
 from pam_envs.evaluation import violation_tolerances  # noqa: E402
-
-sys.path.insert(0, str(ROOT / "bench"))  # bench/, however this script was started
-from main_job import KEYS, read, relative  # noqa: E402  (bench/main_job.py's row comparison)
 
 PAIRS = {"mpc": "bench/solver_rows.py:OSQPMPC", "mpc-of": "bench/solver_rows.py:OSQPMPCOffsetFree"}
 

@@ -1,6 +1,6 @@
 """Env cost inside SB3 training: PPO steps/s with 1, 4 and 8 envs on our envs beside a minimal hand-written env.
 
-    python bench/train_throughput.py [--steps 16384] [--repeats 3]
+    python -m bench.train_throughput [--steps 16384] [--repeats 3]
 
 Each run is ``PPO("MlpPolicy", DummyVecEnv(n), n_steps=2048 // n).learn(steps)``
 on one core (torch threads 1). A wrapper times every ``env.step`` and

@@ -1,6 +1,6 @@
 """Env-steps per second of the native batched env beside Gymnasium's SyncVectorEnv, SB3's DummyVecEnv and a hand-batched step.
 
-    python bench/vector_env.py [--sizes 1,8,64,256,1024] [--steps 200] [--rounds 3] [--ppo]
+    python -m bench.vector_env [--sizes 1,8,64,256,1024] [--steps 200] [--rounds 3] [--ppo]
 
 For each env id and batch size N, in interleaved rounds (every variant once
 per round, so all see the same machine load), it times ``--steps`` steps

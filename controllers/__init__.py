@@ -9,24 +9,16 @@ from controllers._base import LinearPolicy, SolveInfo
 from controllers.estimation import DisturbanceEstimator
 from controllers.identification import KoopmanModel
 from controllers.lqr import LQRPolicy, dlqr
-from controllers.mpc import (
-    AdaptiveMPCPolicy,
-    FilterSettings,
-    KoopmanMPCPolicy,
-    MPCPolicy,
-    MPCSettings,
-    MPCSolveError,
-    NonlinearSafetyFilter,
-    SafetyFilter,
-    ScheduledMPCPolicy,
-)
+from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, MPCSettings, MPCSolveError, ScheduledMPCPolicy
 from controllers.pid import PIDPolicy, simc_gains
 from controllers.registry import CONTROLLERS, display_name, make_policy
+from controllers.safety import AdaptiveSafetyFilter, FilterSettings, NonlinearSafetyFilter, SafetyFilter
 from controllers.sb3 import SB3Policy
 
 __all__ = [
     "CONTROLLERS",
     "AdaptiveMPCPolicy",
+    "AdaptiveSafetyFilter",
     "DisturbanceEstimator",
     "FilterSettings",
     "KoopmanMPCPolicy",

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, TypedDict
@@ -10,6 +9,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controllers._finite import all_finite
 from controllers.estimation import StateObserver
 
 if TYPE_CHECKING:
@@ -187,6 +187,12 @@ class LinearPolicy(ABC):
         If the layout does not match the plant, or the env observes only its outputs and no observer is given.
     """
 
+    answers_invalid: bool = False
+    """Whether a row it cannot trust goes to :meth:`answer_invalid` (the safety filters) instead of raising ``ValueError``.
+
+    Not trusted (:meth:`trusted`): NaN or inf, an applied input outside its range, or a value outside
+    :attr:`observation_range`."""
+
     needs_state: bool = True
     """Whether :meth:`act` needs the state: an outputs-only observation then needs an observer (PID does not)."""
 
@@ -242,6 +248,19 @@ class LinearPolicy(ABC):
                 range(u_prev.start, u_prev.stop), limits.input_lower, limits.input_upper, slack, strict=True
             )
         ]
+        bounds = getattr(observation_layout, "bounds", None)
+        low, high = np.full(self.observation_size, -np.inf), np.full(self.observation_size, np.inf)
+        if bounds is not None:
+            low, high = np.array(bounds[0], dtype=np.float64), np.array(bounds[1], dtype=np.float64)
+        self.observation_range = None if bounds is None else (low.copy(), high.copy())
+        """The range every observation of the env lies in (``observation_layout.bounds``: the observation space), if known.
+
+        A safety filter (:attr:`answers_invalid`) and the compiled controllers answer a reading outside it
+        as one with NaN: a sensor that reads what the env cannot produce is broken."""
+        for j, u_low, u_high in self._u_checks:
+            low[j], high[j] = max(low[j], u_low), min(high[j], u_high)
+        self.trusted_range = (low, high)
+        """Per observation entry, the values :meth:`trusted` accepts: :attr:`observation_range`, and the input range for ``u_prev``."""
         self.diagnostics: list[SolveInfo] = []
 
     @abstractmethod
@@ -260,6 +279,64 @@ class LinearPolicy(ABC):
         action : ndarray, shape (nu,)
         info : SolveInfo
         """
+
+    def answer_invalid(self, index: int, observation: NDArray[np.float64], reason: str) -> tuple[NDArray[np.float64], SolveInfo]:
+        """The hook for a row :meth:`act` cannot answer: a controller refuses it; a safety filter answers it safely.
+
+        Called for an observation with NaN or inf (``reason`` ``"observation"``;
+        only when :attr:`answers_invalid`), and for one whose action came out
+        NaN or inf (``"action"``: finite values so large that the controller's
+        arithmetic overflowed; the observer keeps its last finite estimate).
+
+        Parameters
+        ----------
+        index : int
+            The env's position in the batch.
+        observation : ndarray
+            The env's raw observation.
+        reason : {"observation", "action"}
+
+        Returns
+        -------
+        action : ndarray, shape (nu,)
+        info : SolveInfo
+
+        Raises
+        ------
+        ValueError
+            Here, always: the message names the observation.
+        """
+        if reason == "observation":
+            raise ValueError(f"observation must be finite, got {observation.tolist()}")
+        raise ValueError(
+            f"observation {observation.tolist()} gives a non-finite action: its values are so large that "
+            f"{type(self).__name__}'s arithmetic overflowed. An env's observations stay inside its observation_space; "
+            "pass those (a safety filter, SafetyFilter, answers such rows with its last safe plan instead)"
+        )
+
+    def trusted(self, batch: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which rows a safety filter acts on: finite, with the applied input in its range, and inside :attr:`observation_range`.
+
+        Parameters
+        ----------
+        batch : ndarray, shape (n_envs, observation size)
+
+        Returns
+        -------
+        ndarray of bool, shape (n_envs,)
+        """
+        low, high = self.trusted_range
+        with np.errstate(invalid="ignore"):
+            return np.asarray(np.isfinite(batch).all(axis=1) & ((batch >= low) & (batch <= high)).all(axis=1))
+
+    def _answer(self, index: int, observation: NDArray[np.float64], finite: bool) -> tuple[NDArray[np.float64], SolveInfo]:
+        """Env ``index``'s action: :meth:`act` on a finite row (through the observer), :meth:`answer_invalid` otherwise."""
+        if finite:
+            action, info = self.act(index, observation if self.observer is None else self.observer(index, observation))
+            if all_finite(action):
+                return action, info
+            return self.answer_invalid(index, observation, "action")
+        return self.answer_invalid(index, observation, "observation")
 
     def reset_memory(self, index: int) -> None:  # noqa: B027  (an optional hook: stateless controllers keep the no-op)
         """The hook that forgets env ``index``'s memory (warm starts, integrators, plans) at an episode start.
@@ -332,7 +409,9 @@ class LinearPolicy(ABC):
             [self.inner_layout["disturbance"]] if self.observer is not None else []
         )
         picks = np.concatenate([np.arange(self._internal_size)[part] for part in parts])
-        return np.eye(self._internal_size)[picks]
+        matrix = np.zeros((picks.size, self._internal_size))  # not np.eye(n)[picks]: n^2 floats for a long preview
+        matrix[np.arange(picks.size), picks] = 1.0
+        return matrix
 
     def _refuse_u_prev(self, batch: NDArray[np.float64]) -> None:
         u_prev = batch[:, [j for j, _, _ in self._u_checks]]
@@ -389,18 +468,22 @@ class LinearPolicy(ABC):
             ) from None
         if obs.ndim == 1 and obs.shape[0] == self.observation_size:
             # One env, the evaluator's and a deployed controller's case: the least work that still checks.
-            if not math.isfinite(obs.dot(obs)) and not np.isfinite(obs).all():  # a dot product overflows only past 1e154
+            finite = all_finite(obs)
+            if self.answers_invalid:
+                finite = finite and bool(self.trusted(obs[None])[0])
+            elif finite:
+                for j, low, high in self._u_checks:
+                    if not low <= obs[j] <= high:
+                        self._refuse_u_prev(obs[None])
+            else:
                 raise ValueError(f"observation must be finite, got {obs.tolist()}")
-            for j, low, high in self._u_checks:
-                if not low <= obs[j] <= high:
-                    self._refuse_u_prev(obs[None])
             if episode_start is not None:
                 flags = np.asarray(episode_start, dtype=bool).reshape(-1)
                 if flags.size != 1:
                     raise ValueError(f"episode_start must have one entry per env (1), got {flags.size}")
                 if flags[0]:
                     self._start(0)
-            action, info = self.act(0, obs if self.observer is None else self.observer(0, obs))
+            action, info = self._answer(0, obs, finite)
             self.diagnostics = [info]
             # Clipped here, not in act(): a fallback's unclipped action stays visible to composite policies (blending).
             # On a vector this short, Python floats clip in half the time of np.clip's dispatch.
@@ -411,12 +494,17 @@ class LinearPolicy(ABC):
                 f"observation must have shape ({self.observation_size},) or (n_envs, {self.observation_size}), got {obs.shape}; "
                 "pass the env's raw observation (not VecNormalize's)"
             )
-        # A NaN reaching a QP gives a garbage action or a solver error far from its cause: refuse it here.
-        if not np.isfinite(batch).all():
-            raise ValueError(f"observation must be finite, got {obs.tolist()}")
-        for j, low, high in self._u_checks:
-            if not np.all((batch[:, j] >= low) & (batch[:, j] <= high)):
-                self._refuse_u_prev(batch)
+        # A NaN reaching a QP gives a garbage action or a solver error far from its cause: refuse it here
+        # (a safety filter answers it instead: answer_invalid).
+        if self.answers_invalid:
+            rows_finite = self.trusted(batch)
+        else:
+            rows_finite = np.ones(batch.shape[0], dtype=bool)
+            if not np.isfinite(batch).all():
+                raise ValueError(f"observation must be finite, got {obs.tolist()}")
+            for j, low, high in self._u_checks:
+                if not np.all((batch[:, j] >= low) & (batch[:, j] <= high)):
+                    self._refuse_u_prev(batch)
         n = batch.shape[0]
         if n == 0:
             raise ValueError(f"observation batch is empty (shape {obs.shape}); pass at least one observation")
@@ -426,11 +514,10 @@ class LinearPolicy(ABC):
                 raise ValueError(f"episode_start must have one entry per env ({n}), got {starts.size}")
             for start in np.flatnonzero(np.broadcast_to(starts, (n,))).tolist():
                 self._start(start)
-        observer = self.observer
         actions = np.empty((n, self.plant.n_inputs), dtype=np.float32)
         diagnostics = []
-        for index, row in enumerate(batch):
-            action, info = self.act(index, row if observer is None else observer(index, row))
+        for index, (row, finite) in enumerate(zip(batch, rows_finite.tolist())):
+            action, info = self._answer(index, row, finite)
             actions[index] = np.clip(action, -1.0, 1.0)
             diagnostics.append(info)
         self.diagnostics = diagnostics

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_discrete_are
 
+from controllers._finite import all_finite
 from controllers.weights import weight_matrix
 
 if TYPE_CHECKING:
@@ -478,7 +479,10 @@ class StateObserver:
             estimate = estimator.initial(self._plant.steady_state(y)[0] if self.outputs_only else observation[self._measured])
         else:
             estimate = estimator.update(estimate, u_prev, y, self._predictors.get(index))
-        self._estimates[index] = estimate
+        if all_finite(estimate):
+            self._estimates[index] = estimate
+        # else: arithmetic that overflowed on a huge observation; the last finite estimate stays, and the
+        # controller sees the non-finite one returned here.
         return np.concatenate([estimator.state(estimate), u_prev, observation[self._reference], estimator.disturbance(estimate)])
 
 

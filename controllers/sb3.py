@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controllers._base import SolveInfo
+from controllers.saved import check_agent
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -461,10 +462,13 @@ class SB3Policy:
         FileNotFoundError
             If there is no model file.
         ValueError
-            If a file cannot be read as what it should be (corrupt or from another program), or holds NaN or inf.
+            If a file cannot be read as what it should be (corrupt or from another program), holds NaN or inf,
+            or is not the file the agent's manifest (``model.json``, :func:`~controllers.saved.save_agent`) recorded.
         """
         path = Path(path)
         model_path, plain, pickled, info = locate_agent(path)
+        if model_path.name.endswith("model.zip"):  # train.py's model.zip, last_model.zip: their manifest checks the pair
+            check_agent(model_path.parent, model_path.name.removesuffix("model.zip"))
         # train.py records the algorithm; a bare zip is tried with each (SB3's zips do not say).
         names = [info["algo"]] if info.get("algo") in ALGORITHMS else list(ALGORITHMS)
         errors = []

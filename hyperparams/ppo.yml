@@ -5,7 +5,7 @@
 #   python train.py --algo ppo --env PAM-v0        # reads this file too
 #
 # One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).
-# Written by docs/write_hyperparams.py from its base values and the searches' choices.
+# Written by experiments/write_hyperparams.py from its base values and the searches' choices.
 
 DCMotor-v0:
   # Searched on DCMotor-v0: 6 trials of 50000 steps on seeds 1000-1005, best evaluation NRMSE 5.34 % (hyperparams/search/DCMotor-v0-ppo/)

@@ -14,11 +14,27 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["array", "number"]
+__all__ = ["array", "number", "shown"]
 
 
 def _got(value: Any) -> str:
-    return f"{type(value).__name__} {value!r}"
+    return f"{type(value).__name__} {shown(value)}"
+
+
+def shown(value: Any) -> str:
+    """``repr(value)``, but an integer of hundreds of digits as its size (a message stays one line).
+
+    Parameters
+    ----------
+    value : object
+
+    Returns
+    -------
+    str
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**18:
+        return f"an integer of {len(str(abs(value)))} digits"
+    return repr(value)
 
 
 def number(
@@ -63,9 +79,13 @@ def number(
     wanted = "an integer" if integer else "a finite number"
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be {wanted}{suffix}, got {_got(value)}")
-    given, value = value, float(value)
+    given = value
+    try:
+        value = float(value)
+    except OverflowError:  # an int past float's range (1e308)
+        value = math.inf
     if not math.isfinite(value):
-        raise ValueError(f"{name} must be {wanted}{suffix}, got {given}")
+        raise ValueError(f"{name} must be {wanted}{suffix}, got {shown(given)}")
     if integer and value != int(value):
         raise ValueError(f"{name} must be an integer, got {given}")
     inside = (low is None or (value > low if low_open else value >= low)) and (
@@ -78,7 +98,7 @@ def number(
             span = f"{'<' if high_open else '<='} {high:g}"
         else:
             span = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
-        raise ValueError(f"{name} must be {span}{suffix}, got {given}")
+        raise ValueError(f"{name} must be {span}{suffix}, got {shown(given)}")
     return int(value) if integer else float(value)
 
 
@@ -107,6 +127,8 @@ def array(name: str, value: Any, *, shape: tuple[int, ...] | None = None, unit: 
     suffix = f" [{unit}]" if unit else ""
     try:
         converted = np.asarray(value, dtype=np.float64)
+    except OverflowError:  # an int past float's range (1e308)
+        raise ValueError(f"{name} must be finite{suffix}, got a number beyond float's range (1.8e308)") from None
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a number or a sequence of numbers{suffix}, got {_got(value)}") from None
     if not np.all(np.isfinite(converted)):

@@ -8,7 +8,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from pam_envs.plant import Limits, LinearPlant, Tuning, Weights, check_interval, check_positive
-from pam_envs.tracking import LinearSimulator, TrackingEnv, resolve_params
+from pam_envs.simulation import LinearSimulator
+from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = ["PRESETS", "DCMotorEnv", "DCMotorParams"]
 

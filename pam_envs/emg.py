@@ -13,7 +13,7 @@ DB1, 100 Hz) skip the band-pass, notch and rectification.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 from pam_envs._checks import array, number
-from pam_envs.recordings import SAMPLE_RECORDING, EMGRecording, load_recording
+from pam_envs.recordings import PYTHON_NAMES, SAMPLE_RECORDING, EMGRecording, load_recording
 from pam_envs.references import ReferenceGenerator, ReferenceSpec, rate_limit
 
 __all__ = [
@@ -45,6 +45,11 @@ EMG_RATE = 2000.0
 """Sampling rate of simulated EMG [Hz]."""
 EMG_STD_AT_MVC = 1.0
 """Standard deviation of simulated EMG at full activation [mV]."""
+
+
+MAX_DELAY, MAX_WARMUP, MAX_POOL = 10.0, 60.0, 3600.0
+"""The longest electromechanical delay, filter warm-up and simulated pool [s] the chain accepts: each is simulated
+at 2 kHz per episode or per process (an hour of pool is 14 M samples, 115 MB a channel)."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +93,8 @@ class EMGProcessing:
         for name in ("notch", "envelope_cutoff"):
             if getattr(self, name) is not None:
                 number(f"EMGProcessing.{name}", getattr(self, name), unit="Hz")
-        number("EMGProcessing.delay", self.delay, unit="s")
+        # An electromechanical delay is 40-100 ms; past a few seconds it only asks for that much more EMG per episode.
+        number("EMGProcessing.delay", self.delay, high=MAX_DELAY, unit="s")
         if self.mvc is not None and not np.all(array("EMGProcessing.mvc", self.mvc) > 0):
             raise ValueError(f"EMGProcessing.mvc must be positive envelope levels (signal units) or None, got {self.mvc!r}")
         if not 0 < low < high:
@@ -305,7 +311,10 @@ class EMGChain:
     reference : ndarray, shape (n_samples, 1)
         The reference on the env's time base.
     source : str
-        Where the EMG came from: ``"simulated EMG"``, the report's demo, or the recording's file and segment.
+        Where the EMG came from: ``"simulated EMG"``, the report's demo, or the recording's file, channels and segment.
+    channels : tuple of str
+        What each column of the EMG stages is: a recording's channel numbers (``"channel 2"``, with
+        ``"(agonist)"``/``"(antagonist)"`` on a signed range), or the simulated muscles.
     """
 
     rate: float
@@ -317,6 +326,7 @@ class EMGChain:
     dt: float
     reference: NDArray[np.float64]
     source: str = "simulated EMG"
+    channels: tuple[str, ...] = ()
 
 
 def _map(activation: NDArray[np.float64], low: NDArray[np.float64], high: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -446,20 +456,16 @@ class EMGReference(ReferenceGenerator):
     def __post_init__(self) -> None:
         if isinstance(self.source, str) and self.source not in ("simulated", "report"):
             raise ValueError(f"EMGReference source must be 'simulated', 'report' or an EMGRecording, got {self.source!r}")
-        if not number("EMGReference `warmup`", self.warmup, unit="s") >= 0:
+        if not number("EMGReference `warmup`", self.warmup, high=MAX_WARMUP, unit="s") >= 0:
             raise ValueError(f"`warmup` must be >= 0 [s], got {self.warmup}")
         if not isinstance(self.causal, (bool, np.bool_)):
             raise TypeError(f"EMGReference `causal` must be True or False, got {self.causal!r}")
         if self.pool is not None:
-            number("EMGReference `pool`", self.pool, low=0.0, low_open=True, unit="s")
+            number("EMGReference `pool`", self.pool, low=0.0, low_open=True, high=MAX_POOL, unit="s")
         number("EMGReference `pool_seed`", self.pool_seed, low=0, integer=True)
         object.__setattr__(self, "_pool_key", _Hashable(self.processing))
         if isinstance(self.source, EMGRecording) and self.source.emg.shape[1] > 2:
-            raise ValueError(
-                f"EMG recording {self.source.source} has {self.source.emg.shape[1]} channels; the reference uses one "
-                "(two, agonist and antagonist, for a signed range): choose them with `channels=[k]` or `[agonist, antagonist]` "
-                "(load_recording or EMGReference.from_file)"
-            )
+            raise ValueError(_too_many_channels(self.source, PYTHON_NAMES) + " (load_recording or EMGReference.from_file)")
 
     @classmethod
     def from_file(
@@ -469,6 +475,7 @@ class EMGReference(ReferenceGenerator):
         channels: Sequence[int] | None = None,
         rate: float | None = None,
         enveloped: bool | None = None,
+        names: Mapping[str, str] = PYTHON_NAMES,
         **options: Any,
     ) -> EMGReference:
         """A reference from a recording on disk.
@@ -483,14 +490,24 @@ class EMGReference(ReferenceGenerator):
             Sampling rate [Hz] when the file does not say.
         enveloped : bool, optional
             Whether the data are already envelopes.
+        names : mapping of str to str
+            How messages name the arguments (:func:`~pam_envs.recordings.load_recording`).
         **options
             The other fields of :class:`EMGReference` (``processing``, ``causal``, ``warmup``).
 
         Returns
         -------
         EMGReference
+
+        Raises
+        ------
+        ValueError
+            As :func:`~pam_envs.recordings.load_recording`, or for more than two channels.
         """
-        return cls(source=load_recording(path, channels=channels, rate=rate, enveloped=enveloped), **options)
+        recording = load_recording(path, channels=channels, rate=rate, enveloped=enveloped, names=names)
+        if recording.emg.shape[1] > 2:
+            raise ValueError(_too_many_channels(recording, names))
+        return cls(source=recording, **options)
 
     def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
         """One episode's reference: :meth:`chain`'s last stage.
@@ -541,6 +558,7 @@ class EMGReference(ReferenceGenerator):
             recording = self.source
             rate = recording.rate
             start, needed = self._draw_start(spec, rng)
+            # A signed range takes agonist and antagonist; one muscle (a one-sided range) the first channel alone.
             raw = recording.emg[start : start + needed, : 2 if signed else 1]
             enveloped = recording.enveloped
         elif self.pool is not None:
@@ -577,9 +595,11 @@ class EMGReference(ReferenceGenerator):
         window = slice(first, first + round(spec.duration * rate) + 1)
         truth = None if true_activation is None else true_activation[window]
         described = "simulated EMG"
+        channels = _roles(envelope.shape[1], signed, None)
         if isinstance(self.source, EMGRecording):
             begin = (start + first) / rate
-            described = f"{Path(self.source.source).name}, {begin:.2f}-{begin + spec.duration:.2f} s"
+            channels = _roles(envelope.shape[1], signed, cast(tuple[int, ...], self.source.channels))
+            described = f"{Path(self.source.source).name}, {' and '.join(channels)}, {begin:.2f}-{begin + spec.duration:.2f} s"
         return EMGChain(
             rate,
             raw[window],
@@ -590,6 +610,7 @@ class EMGReference(ReferenceGenerator):
             spec.dt,
             np.clip(reference, spec.low, spec.high),
             described,
+            channels,
         )
 
     def _pooled(self, spec: ReferenceSpec, rng: np.random.Generator, stages: bool) -> EMGChain:
@@ -625,6 +646,7 @@ class EMGReference(ReferenceGenerator):
             spec.dt,
             np.clip(reference, spec.low, spec.high),
             f"simulated EMG, {begin:.2f}-{begin + spec.duration:.2f} s of a {self.pool:g} s pool",
+            _roles(pool.normalized.shape[1], signed, None),
         )
 
     def _draw_start(self, spec: ReferenceSpec, rng: np.random.Generator) -> tuple[int, int]:
@@ -681,7 +703,24 @@ class EMGReference(ReferenceGenerator):
             spec.dt,
             np.clip(reference, spec.low, spec.high),
             "the report's demo signal",
+            ("demo signal",),
         )
+
+
+def _roles(count: int, signed: bool, channels: tuple[int, ...] | None) -> tuple[str, ...]:
+    """What each EMG column is: a recording's channel number (its role on a signed range), or a simulated muscle."""
+    roles = ("agonist", "antagonist") if signed else ("muscle",)
+    if channels is None:
+        return roles[:count]
+    return tuple(f"channel {channels[j]}" + (f" ({roles[j]})" if signed else "") for j in range(count))
+
+
+def _too_many_channels(recording: EMGRecording, names: Mapping[str, str]) -> str:
+    """The message for a recording of more than two channels, naming what to pass in the caller's words."""
+    return (
+        f"EMG recording {recording.source} has {recording.emg.shape[1]} channels; the reference uses one (two, agonist "
+        f"and antagonist, for a signed range): choose them with {names['channel']} or {names['channels']}"
+    )
 
 
 def write_sample_recording(path: str | Path = SAMPLE_RECORDING, *, seed: int = 0, duration: float = 12.0) -> Path:

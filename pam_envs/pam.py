@@ -9,7 +9,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pam_envs.plant import Limits, LinearPlant, Tuning, Weights, check_interval, check_positive
-from pam_envs.tracking import LinearSimulator, TrackingEnv, resolve_params
+from pam_envs.simulation import LinearSimulator
+from pam_envs.tracking import TrackingEnv, resolve_params
 
 __all__ = ["PRESETS", "MuscleBounds", "PAMEnv", "PAMParams", "muscle_limits", "muscle_plant"]
 
@@ -67,7 +68,7 @@ class PAMParams:
         proportional regulator should not be slammed across its range from
         one 10 ms sample to the next. The weight is the largest that keeps
         MPC's EMG tracking within 20 % of the unweighted NRMSE on seeds
-        100-104, which no evaluation uses (``docs/tune_input_rate.py``): it
+        100-104, which no evaluation uses (``experiments/tune_input_rate.py``): it
         cuts the mean |du/dt| there from 56 to 42 V/s, NRMSE 3.4 -> 4.0 %.
         Offset-free controllers assume an external force on the load
         (``disturbance_model="load"``): a patient's limb pushing back, and the

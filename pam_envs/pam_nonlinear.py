@@ -1,93 +1,30 @@
 """Nonlinear pneumatic artificial muscle (FESTO DMSP-20-300 force law): its params, its RK4 simulator and ``PAMNonlinear-v0``.
 
-The force law is one function, :func:`muscle_force`: the model
+The force law is one function, :func:`~pam_envs.muscle.muscle_force`: the model
 (:meth:`PAMNonlinearParams.derivative`, equilibria, linearizations), its
-Jacobians and the integrator (:class:`MuscleSimulator`) all call it.
+Jacobians and the integrator (:class:`~pam_envs.muscle.MuscleSimulator`, in
+:mod:`pam_envs.muscle` with the batched one) all call it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from pam_envs.muscle import RK4_STABLE, ForceLaw, MuscleCoefficients, MuscleSimulator, muscle_force
 from pam_envs.pam import PAMParams, muscle_limits, muscle_plant
 from pam_envs.plant import Limits, LinearPlant, Tuning, check_interval, check_positive
 from pam_envs.tracking import TrackingEnv, resolve_params
 
-__all__ = [
-    "PRESETS",
-    "RK4_STABLE",
-    "SCALAR_BELOW",
-    "ForceLaw",
-    "MuscleCoefficients",
-    "MuscleSimulator",
-    "MuscleStack",
-    "PAMNonlinearEnv",
-    "PAMNonlinearParams",
-    "muscle_force",
-]
+__all__ = ["PRESETS", "PAMNonlinearEnv", "PAMNonlinearParams"]
 
 _PASCAL_PER_BAR = 1e5
 _LINEAR = PAMParams()
-
-Value = TypeVar("Value", float, NDArray[np.float64])
-
-
-class ForceLaw(NamedTuple):
-    """Coefficients of the muscle's force law ``F = max(0, P (c_a r^2 - c_b) - F0 - k_x x)``, ``r = 1 - k_r x``.
-
-    Attributes
-    ----------
-    active_area : float
-        ``c_a = pi r0^2 a`` in N/bar (``a = 3 / tan^2 alpha0``).
-    contraction_gain : float
-        ``k_r = k / L0`` [1/m]: the Tondu-Lopez correction per metre of contraction.
-    passive_area : float
-        ``c_b = pi r0^2 b`` in N/bar (``b = 1 / sin^2 alpha0``).
-    offset : float
-        ``F0`` [N].
-    elastic : float
-        ``k_x = k_el / L0`` [N/m].
-    """
-
-    active_area: float
-    contraction_gain: float
-    passive_area: float
-    offset: float
-    elastic: float
-
-
-def muscle_force(contraction: Value, pressure: Value, law: tuple[float, float, float, float, float]) -> Value:
-    """The muscle's force law, on floats or arrays (broadcast).
-
-    ``F(x, P) = max(0, P (c_a (1 - k_r x)^2 - c_b) - F0 - k_x x)`` with the
-    coefficients of ``law`` (:attr:`PAMNonlinearParams.force_law`).
-
-    Parameters
-    ----------
-    contraction : float or ndarray
-        Contraction x [m].
-    pressure : float or ndarray
-        Muscle pressure P [bar].
-    law : ForceLaw or tuple of 5 floats
-        The muscle's coefficients (a plain tuple in the same order is accepted: it unpacks faster).
-
-    Returns
-    -------
-    float or ndarray
-        Force F [N] (0 where the muscle is slack).
-    """
-    # Unpacked once per call: the integrator calls this 40 times a control step.
-    active_area, contraction_gain, passive_area, offset, elastic = law
-    ratio = 1.0 - contraction_gain * contraction
-    force = pressure * (active_area * ratio * ratio - passive_area) - offset - elastic * contraction
-    return 0.5 * (force + abs(force))  # max(force, 0) on floats and arrays alike
 
 
 @dataclass(frozen=True)
@@ -220,7 +157,13 @@ class PAMNonlinearParams:
             raise ValueError(
                 f"PAMNonlinearParams.operating_pressure must be in (0, {self.max_pressure}] bar, got {self.operating_pressure}"
             )
-        rate = self.stiffest_rate
+        try:
+            rate = self.stiffest_rate
+        except OverflowError:  # a radius or force far outside any muscle's
+            raise ValueError(
+                "PAMNonlinearParams: the force law overflows at these values (radius, forces or stroke far outside a "
+                f"DMSP-20-300's: radius {self.radius:g} m); use physical values"
+            ) from None
         if rate * self.substep > RK4_STABLE:
             raise ValueError(
                 f"PAMNonlinearParams: mass {self.mass:.4g} kg with stiffness up to {self.max_stiffness:.4g} N/m and damping up to "
@@ -504,376 +447,25 @@ class PAMNonlinearParams:
         -------
         MuscleSimulator
         """
-        return MuscleSimulator(self)
+        return MuscleSimulator(self.step_terms())
 
-
-class MuscleSimulator:
-    """RK4 integration of :class:`PAMNonlinearParams`' model under a held input, ``dt / substep`` substeps per step.
-
-    The pressure lag ``tau P' = K sat(u) - P`` is linear with ``u`` held, so
-    the pressure at each RK4 stage is exact (closed form); RK4 integrates
-    contraction, velocity and the optional hysteresis state, with inelastic
-    end stops after each substep. The loop is written out on Python floats
-    (it is the env's whole cost) and calls :func:`muscle_force` for the
-    force; the tests check it against SciPy's DOP853 on :meth:`PAMNonlinearParams.derivative`.
-
-    Parameters
-    ----------
-    params : PAMNonlinearParams
-        The muscle to simulate.
-    """
-
-    def __init__(self, params: PAMNonlinearParams) -> None:
-        self.params = params
-        self.law = params.force_law
-        # A plain tuple: unpacking a NamedTuple 40 times a step cost 10 % of it.
-        self._law: tuple[float, float, float, float, float] = (*self.law,)
-        b_mean, b_half = params.damping_terms
-        self._constants = (
-            b_mean, b_half, 1.0 / params.damping_blend, params.spring, params.spring_preload, 1.0 / params.mass,
-            params.regulator_gain, 1.0 / params.time_constant, params.hysteresis_force, 1.0 / params.hysteresis_length,
-        )  # fmt: skip
-        # dt is checked to be a whole number of substeps in PAMNonlinearParams.
-        self._substeps = round(params.dt / params.substep)
-        self._h = params.substep
-        self._stroke = params.stroke
-        self._voltage = params.voltage_bounds
-        self.hysteresis = 0.0
-        """The hysteresis state h in [-1, 1]."""
-
-    def reset(self) -> None:
-        """Start the hysteresis state at 0."""
-        self.hysteresis = 0.0
-
-    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """The measured contraction.
-
-        Parameters
-        ----------
-        x : array_like, shape (3,)
-            State (contraction, velocity, pressure).
-        u : array_like, shape (1,)
-            Input (unused: no feedthrough).
-
-        Returns
-        -------
-        ndarray, shape (1,)
-        """
-        return np.array([float(np.asarray(x, dtype=np.float64)[0])])
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """One control step.
-
-        Parameters
-        ----------
-        z : ndarray, shape (6,)
-            ``[contraction, velocity, pressure, input, external force, 1]`` (absolute).
-
-        Returns
-        -------
-        ndarray, shape (4,)
-            ``[contraction, velocity, pressure, contraction]``: the state and the output after the step.
-        """
-        s, v, p, u, force = z[:5].tolist()
-        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, inv_tau, fh, _ = self._constants
-        law = self._law
-        u_low, u_high = self._voltage
-        u = u_low if u < u_low else u_high if u > u_high else u
-        # The pressure the regulator drives to, with the setpoint held over the control step.
-        target = gain * u
-        # Spring preload and external force enter the acceleration together.
-        load = fs0 + force
-        low, high = self._stroke
-        h = self._h
-        half, sixth = 0.5 * h, h / 6.0
-        decay = math.exp(-half * inv_tau)  # pressure relaxation over half a substep
-        tanh = math.tanh
-        if fh > 0.0:
-            return self._step_with_hysteresis(s, v, p, target, load, decay)
-
-        # The stages are written out (one call each, to the force law): a helper per stage cost 8 % of the step.
-        for _ in range(self._substeps):
-            p_mid = target + (p - target) * decay
-            p_end = target + (p_mid - target) * decay
-            a1 = (muscle_force(s, p, law) - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-            v2 = v + half * a1
-            s2 = s + half * v
-            a2 = (muscle_force(s2, p_mid, law) - (b_mean + b_half * tanh(v2 * inv_blend)) * v2 - ks * s2 - load) * inv_m
-            v3 = v + half * a2
-            s3 = s + half * v2
-            a3 = (muscle_force(s3, p_mid, law) - (b_mean + b_half * tanh(v3 * inv_blend)) * v3 - ks * s3 - load) * inv_m
-            v4 = v + h * a3
-            s4 = s + h * v3
-            a4 = (muscle_force(s4, p_end, law) - (b_mean + b_half * tanh(v4 * inv_blend)) * v4 - ks * s4 - load) * inv_m
-            s += sixth * (v + 2.0 * (v2 + v3) + v4)
-            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            p = p_end
-            # After each substep: hitting a stop kills the velocity into it.
-            if s < low:  # inelastic end stops
-                s = low
-                v = v if v > 0.0 else 0.0
-            elif s > high:
-                s = high
-                v = v if v < 0.0 else 0.0
-        return np.array([s, v, p, s])
-
-    def _step_with_hysteresis(
-        self, s: float, v: float, p: float, target: float, load: float, decay: float
-    ) -> NDArray[np.float64]:
-        """:meth:`step` with the hysteresis state integrated beside (x, v): a loop of its own keeps the default one lean."""
-        b_mean, b_half, inv_blend, ks, _, inv_m, _, _, fh, inv_xh = self._constants
-        law = self._law
-        low, high = self._stroke
-        h = self._h
-        half, sixth = 0.5 * h, h / 6.0
-        tanh = math.tanh
-        q = self.hysteresis
-
-        def acceleration(s: float, v: float, p: float, q: float) -> float:
-            return (muscle_force(s, p, law) - fh * q - (b_mean + b_half * tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-
-        def rate(v: float, q: float) -> float:
-            return v * inv_xh * (1.0 - (abs(q) if q * v > 0.0 else 0.0))
-
-        for _ in range(self._substeps):
-            p_mid = target + (p - target) * decay
-            p_end = target + (p_mid - target) * decay
-            a1 = acceleration(s, v, p, q)
-            v2 = v + half * a1
-            q1 = rate(v, q)
-            a2 = acceleration(s + half * v, v2, p_mid, q + half * q1)
-            v3 = v + half * a2
-            q2 = rate(v2, q + half * q1)
-            a3 = acceleration(s + half * v2, v3, p_mid, q + half * q2)
-            v4 = v + h * a3
-            q3 = rate(v3, q + half * q2)
-            a4 = acceleration(s + h * v3, v4, p_end, q + h * q3)
-            s += sixth * (v + 2.0 * (v2 + v3) + v4)
-            q += sixth * (q1 + 2.0 * (q2 + q3) + rate(v4, q + h * q3))
-            q = -1.0 if q < -1.0 else 1.0 if q > 1.0 else q
-            v += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            p = p_end
-            if s < low:
-                s = low
-                v = v if v > 0.0 else 0.0
-            elif s > high:
-                s = high
-                v = v if v < 0.0 else 0.0
-        self.hysteresis = q
-        return np.array([s, v, p, s])
-
-    def coefficients(self) -> MuscleCoefficients:
-        """What one step computes with, as :class:`MuscleStack` stacks it.
+    def step_terms(self) -> MuscleCoefficients:
+        """The numbers one control step of the muscle computes with (:func:`~pam_envs.muscle.rk4_steps`).
 
         Returns
         -------
         MuscleCoefficients
+            Without a hysteresis force the hysteresis state's rate is 0 too: the state stays 0.
         """
-        return MuscleCoefficients(self._constants, self._law, self._stroke, self._voltage, self._substeps, self._h)
-
-    @staticmethod
-    def stack(simulators: Sequence[MuscleSimulator]) -> MuscleStack:
-        """N muscles stepped together (see :class:`MuscleStack`).
-
-        Parameters
-        ----------
-        simulators : sequence of MuscleSimulator
-
-        Returns
-        -------
-        MuscleStack
-        """
-        return MuscleStack(simulators)
-
-
-class MuscleCoefficients(NamedTuple):
-    """A :class:`MuscleSimulator`'s step constants, in the order its loop reads them.
-
-    Attributes
-    ----------
-    constants : tuple of 10 floats
-        Mean and half-difference of the damping, 1 / blend velocity, spring, preload, 1 / mass,
-        regulator gain, 1 / time constant, hysteresis force, 1 / hysteresis length.
-    law : tuple of 5 floats
-        The force law (:func:`muscle_force`'s ``law``).
-    stroke, voltage : (float, float)
-        End stops [m] and the regulator's input range [V].
-    substeps : int
-        RK4 substeps per control step.
-    h : float
-        Substep [s].
-    """
-
-    constants: tuple[float, ...]
-    law: tuple[float, float, float, float, float]
-    stroke: tuple[float, float]
-    voltage: tuple[float, float]
-    substeps: int
-    h: float
-
-
-RK4_STABLE = 2.5
-"""The largest ``|lambda| h`` the muscle's RK4 substep accepts (its stability region reaches 2.78 on the
-real axis and 2.83 on the imaginary one: a margin for the nonlinearity)."""
-
-SCALAR_BELOW = 48
-"""A :class:`MuscleStack` of fewer muscles steps each with :meth:`MuscleSimulator.step` (faster there; the same numbers)."""
-
-
-def _tanh(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    # math.tanh per element, not np.tanh: numpy's SIMD tanh differs from the C library's in the last
-    # bit on about a third of inputs, and the batched muscle must equal the scalar one exactly.
-    return np.fromiter(map(math.tanh, x.tolist()), dtype=np.float64, count=x.size)
-
-
-class MuscleStack:
-    """N :class:`MuscleSimulator` muscles in one numpy RK4 step, equal to each one's own step bit for bit.
-
-    The same operations in the same order as :meth:`MuscleSimulator.step`,
-    elementwise over the batch (numpy's ``+ - * /`` and ``abs`` round as
-    Python's floats do; ``tanh`` is the C library's, as there).
-
-    Parameters
-    ----------
-    simulators : sequence of MuscleSimulator
-        Muscles with the same ``dt`` and substep (their physical parameters may differ).
-    scalar_below : int
-        Fewer muscles than this step one by one (:data:`SCALAR_BELOW`).
-
-    Raises
-    ------
-    ValueError
-        If the muscles' substeps differ.
-    """
-
-    def __init__(self, simulators: Sequence[MuscleSimulator], *, scalar_below: int = SCALAR_BELOW) -> None:
-        steps = {(c.substeps, c.h) for c in (s.coefficients() for s in simulators)}
-        if len(steps) != 1:
-            raise ValueError(f"stacked muscles need one dt and substep, got (substeps, h) {sorted(steps)}")
-        ((self._substeps, self._h),) = steps
-        n = len(simulators)
-        # Below this many muscles the scalar loop (about 18 us a muscle) beats the batched one (about 0.9 ms
-        # a step plus 3.5 us a muscle, most of it dispatch): the stack then steps each muscle itself.
-        self._scalar = n < scalar_below
-        self._muscles = list(simulators)
-        self._constants = np.zeros((10, n))
-        self._law = np.zeros((5, n))
-        self._bounds = np.zeros((4, n))  # stroke low, high; voltage low, high
-        self._decay = np.zeros(n)
-        self.hysteresis = np.zeros(n)
-        for index, simulator in enumerate(simulators):
-            self.set(index, simulator)
-
-    def set(self, index: int, simulator: MuscleSimulator) -> None:
-        """Replace muscle ``index`` (a sub-env drew new parameters at its reset); its hysteresis state restarts at 0.
-
-        Parameters
-        ----------
-        index : int
-        simulator : MuscleSimulator
-        """
-        self._muscles[index] = simulator
-        terms = simulator.coefficients()
-        self._constants[:, index] = terms.constants
-        self._law[:, index] = terms.law
-        self._bounds[:, index] = (*terms.stroke, *terms.voltage)
-        self._decay[index] = math.exp(-(0.5 * terms.h) * terms.constants[7])  # the scalar step's decay, per muscle
-        self.hysteresis[index] = simulator.hysteresis
-
-    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The measured contractions.
-
-        Parameters
-        ----------
-        x : ndarray, shape (3, N)
-        u : ndarray, shape (1, N)
-
-        Returns
-        -------
-        ndarray, shape (1, N)
-        """
-        return x[:1].copy()
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """One control step of every muscle.
-
-        Parameters
-        ----------
-        z : ndarray, shape (6, N)
-            ``[contraction, velocity, pressure, input, external force, 1]``, one row each (feature-major).
-
-        Returns
-        -------
-        ndarray, shape (4, N)
-            ``[contraction, velocity, pressure, contraction]``.
-        """
-        if self._scalar:
-            for muscle, state in zip(self._muscles, self.hysteresis.tolist()):
-                muscle.hysteresis = state
-            out = np.array([muscle.step(column) for muscle, column in zip(self._muscles, z.T)]).T
-            self.hysteresis = np.array([muscle.hysteresis for muscle in self._muscles])
-            return out
-        s, v, p, u, force = z[0], z[1], z[2], z[3], z[4]
-        b_mean, b_half, inv_blend, ks, fs0, inv_m, gain, _, fh, inv_xh = self._constants
-        law: Any = tuple(self._law)  # muscle_force takes arrays as floats
-        low, high, u_low, u_high = self._bounds
-        u = np.where(u < u_low, u_low, np.where(u > u_high, u_high, u))
-        target = gain * u
-        load = fs0 + force
-        h = self._h
-        half, sixth = 0.5 * h, h / 6.0
-        decay = self._decay
-        hysteretic = fh > 0.0
-        anyhysteretic = bool(hysteretic.any())
-        q = self.hysteresis.copy()
-
-        def acceleration(
-            s: NDArray[np.float64], v: NDArray[np.float64], p: NDArray[np.float64], q: NDArray[np.float64]
-        ) -> NDArray[np.float64]:
-            force = muscle_force(s, p, law)
-            if anyhysteretic:  # the scalar hysteresis loop's terms, in its order; the others keep theirs
-                force = np.where(hysteretic, force - fh * q, force)
-            return (force - (b_mean + b_half * _tanh(v * inv_blend)) * v - ks * s - load) * inv_m
-
-        def rate(v: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
-            return v * inv_xh * (1.0 - np.where(q * v > 0.0, np.abs(q), 0.0))
-
-        for _ in range(self._substeps):
-            p_mid = target + (p - target) * decay
-            p_end = target + (p_mid - target) * decay
-            a1 = acceleration(s, v, p, q)
-            v2 = v + half * a1
-            if anyhysteretic:
-                q1 = rate(v, q)
-                qa, qb = q + half * q1, q
-            else:
-                qa = qb = q
-            a2 = acceleration(s + half * v, v2, p_mid, qa)
-            v3 = v + half * a2
-            if anyhysteretic:
-                q2 = rate(v2, qa)
-                qb = q + half * q2
-            a3 = acceleration(s + half * v2, v3, p_mid, qb)
-            v4 = v + h * a3
-            if anyhysteretic:
-                q3 = rate(v3, qb)
-                qc = q + h * q3
-            else:
-                qc = q
-            a4 = acceleration(s + h * v3, v4, p_end, qc)
-            s = s + sixth * (v + 2.0 * (v2 + v3) + v4)
-            if anyhysteretic:
-                q_next = q + sixth * (q1 + 2.0 * (q2 + q3) + rate(v4, qc))
-                q_next = np.where(q_next < -1.0, -1.0, np.where(q_next > 1.0, 1.0, q_next))
-                q = np.where(hysteretic, q_next, q)
-            v = v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            p = p_end
-            below = s < low
-            above = ~below & (s > high)
-            s = np.where(below, low, np.where(above, high, s))
-            v = np.where(below, np.where(v > 0.0, v, 0.0), np.where(above, np.where(v < 0.0, v, 0.0), v))
-        self.hysteresis = q
-        return np.stack([s, v, p, s])
+        b_mean, b_half = self.damping_terms
+        hysteresis_rate = 1.0 / self.hysteresis_length if self.hysteresis_force > 0.0 else 0.0
+        constants = (
+            b_mean, b_half, 1.0 / self.damping_blend, self.spring, self.spring_preload, 1.0 / self.mass,
+            self.regulator_gain, 1.0 / self.time_constant, self.hysteresis_force, hysteresis_rate,
+        )  # fmt: skip
+        # dt is checked to be a whole number of substeps in __post_init__.
+        substeps = round(self.dt / self.substep)
+        return MuscleCoefficients(constants, (*self.force_law,), self.stroke, self.voltage_bounds, substeps, self.substep)
 
 
 PRESETS: dict[str, PAMNonlinearParams] = {"default": PAMNonlinearParams()}

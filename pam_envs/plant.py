@@ -55,6 +55,11 @@ def zoh(a: ArrayLike, b: ArrayLike, dt: float) -> tuple[NDArray[np.float64], NDA
     ad, bd : ndarray, shapes (nx, nx) and (nx, nu)
         ``Ad = e^{A dt}`` and ``Bd = int_0^dt e^{A s} ds B``, read off the
         exponential of the block matrix ``[[A, B], [0, 0]] dt``.
+
+    Raises
+    ------
+    ValueError
+        If the exponential overflows (entries far outside any physical model's).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
@@ -62,7 +67,13 @@ def zoh(a: ArrayLike, b: ArrayLike, dt: float) -> tuple[NDArray[np.float64], NDA
     block = np.zeros((nx + nu, nx + nu))
     block[:nx, :nx] = a
     block[:nx, nx:] = b
-    exponential = expm(block * dt)
+    with np.errstate(over="ignore", invalid="ignore"):
+        exponential = expm(block * dt)
+    if not np.all(np.isfinite(exponential)):
+        raise ValueError(
+            f"the model's discretization overflowed (largest |A dt| entry {np.abs(a).max() * dt:.3g}, |B dt| {np.abs(b).max() * dt:.3g}): "
+            "its parameters are far outside any physical range"
+        )
     return exponential[:nx, :nx], exponential[:nx, nx:]
 
 
@@ -298,6 +309,8 @@ def _interval(value: float | tuple[float, float] | None, name: str) -> tuple[flo
         return (-np.inf, np.inf)
     try:
         bounds = np.asarray(value, dtype=np.float64)
+    except OverflowError:  # an int past float's range
+        raise ValueError(f"bound `{name}` must be finite or None, got a number beyond float's range (1.8e308)") from None
     except (TypeError, ValueError):
         bounds = np.zeros(3)  # refused below
     if bounds.shape not in ((), (2,)) or isinstance(value, (bool, str)):
@@ -432,7 +445,12 @@ class Limits:
                 i = rate_names.index(key)
                 if value is not None and (isinstance(value, (bool, str)) or np.ndim(value) != 0):
                     raise ValueError(f"rate bound `{key}` must be one positive number [unit/s] or None, got {value!r}")
-                rate[i] = np.inf if value is None else float(value)  # type: ignore[arg-type]
+                try:
+                    rate[i] = np.inf if value is None else float(value)  # type: ignore[arg-type]
+                except OverflowError:
+                    raise ValueError(
+                        f"rate bound `{key}` must be a positive number or None, got one beyond float's range"
+                    ) from None
             else:
                 valid = list(self.state_names) + list(self.input_names) + rate_names
                 raise ValueError(f"unknown limit name {key!r}; valid names are {valid}")

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+import pickle
+import struct
+import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,7 +14,14 @@ import numpy as np
 import scipy.io
 from numpy.typing import NDArray
 
-__all__ = ["SAMPLE_RECORDING", "EMGRecording", "load_recording"]
+__all__ = ["PYTHON_NAMES", "SAMPLE_RECORDING", "EMGRecording", "load_recording"]
+
+PYTHON_NAMES: Mapping[str, str] = {
+    "rate": "`rate=` [Hz]",
+    "channel": "`channels=[k]`",
+    "channels": "`channels=[agonist, antagonist]`",
+}
+"""How messages name what to pass, in Python's words; ``evaluate.py`` passes its flags' (``--emg-rate``, ``--emg-channel``)."""
 
 SAMPLE_RECORDING = Path(__file__).parent / "data" / "sample_emg.mat"
 """A 12 s, 2-channel (agonist, antagonist) recording at 2 kHz made by ``emg.write_sample_recording`` (NinaPro layout)."""
@@ -32,11 +43,13 @@ class EMGRecording:
         Movement labels per sample (NinaPro ``stimulus``/``restimulus``).
     source : str
         Where the samples came from, for messages.
+    channels : tuple of int, optional
+        Which of the source's channels (columns) each column is (``(0, 1, ...)`` if None): what figures and summaries call them.
 
     Raises
     ------
     ValueError
-        For an empty array, a NaN or infinite sample, a constant channel, or a non-positive rate.
+        For an empty array, a NaN or infinite sample, a constant channel, or a rate that is not a finite positive number.
     """
 
     emg: NDArray[np.float64]
@@ -44,6 +57,7 @@ class EMGRecording:
     enveloped: bool = False
     stimulus: NDArray[np.int_] | None = None
     source: str = "array"
+    channels: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         emg = np.asarray(self.emg, dtype=np.float64)
@@ -55,8 +69,8 @@ class EMGRecording:
             raise ValueError(
                 f"EMG in {self.source} has a NaN or infinite sample at (sample, channel) = {tuple(bad[0].tolist())}; clean or interpolate it first"
             )
-        if not self.rate > 0:
-            raise ValueError(f"EMG sampling rate must be positive [Hz], got {self.rate}")
+        if not (isinstance(self.rate, (int, float, np.integer, np.floating)) and math.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"EMG sampling rate of {self.source} must be a finite positive number [Hz], got {self.rate!r}")
         flat = [int(c) for c in np.flatnonzero(np.ptp(emg, axis=0) == 0)]
         if flat and emg.shape[0] > 1:
             # A constant channel has no envelope: its MVC is 0 and the normalized activation 0 / 0.
@@ -65,6 +79,10 @@ class EMGRecording:
                 "it carries no EMG: choose other channels"
             )
         object.__setattr__(self, "emg", emg)
+        channels = tuple(range(emg.shape[1])) if self.channels is None else tuple(int(c) for c in self.channels)
+        if len(channels) != emg.shape[1]:
+            raise ValueError(f"`channels` must name each of the {emg.shape[1]} columns of {self.source}, got {self.channels}")
+        object.__setattr__(self, "channels", channels)
 
     @property
     def duration(self) -> float:
@@ -79,6 +97,7 @@ def load_recording(
     rate: float | None = None,
     enveloped: bool | None = None,
     key: str = "emg",
+    names: Mapping[str, str] = PYTHON_NAMES,
 ) -> EMGRecording:
     """Load EMG from ``.mat`` (NinaPro layout), ``.csv`` or ``.npy``.
 
@@ -98,6 +117,9 @@ def load_recording(
         below 1 kHz (NinaPro DB1's 100 Hz), which leaves no room for the 20-450 Hz band.
     key : str
         The samples' key in a ``.mat`` file.
+    names : mapping of str to str
+        How messages name what to pass: ``"rate"``, ``"channel"`` (one) and
+        ``"channels"`` (two); :data:`PYTHON_NAMES` by default.
 
     Returns
     -------
@@ -106,9 +128,11 @@ def load_recording(
     Raises
     ------
     ValueError
-        For an unknown extension, a missing key or rate, an empty array, a
-        NaN sample, a constant channel, a channel that does not exist, or a
-        file that cannot be read (truncated, another format); each message names the file and says what is expected.
+        For an unknown extension, a missing key or rate, a rate that is not a
+        finite positive number, an empty array, a NaN sample, a constant
+        channel, a channel that does not exist or is not an integer, or a file
+        that cannot be read (truncated, corrupt, another format); each message
+        names the file and says what is expected.
     FileNotFoundError
         For a path with no file.
     """
@@ -120,20 +144,42 @@ def load_recording(
         )
     if not path.is_file():
         raise FileNotFoundError(f"no EMG recording at {path}")
-    try:
-        return _load(path, suffix, channels, rate, enveloped, key)
-    except (OSError, EOFError, UnicodeDecodeError, scipy.io.matlab.MatReadError) as error:
-        raise ValueError(
-            f"cannot read the EMG recording {path} ({type(error).__name__}: {error}); is it complete and of its extension's format?"
-        ) from None
+    if channels is not None:
+        picked = list(channels)
+        if not picked or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) for c in picked):
+            raise ValueError(
+                f"channels of {path.name} must be column numbers (integers), got {picked}: give {names['channel']} or {names['channels']}"
+            )
+    return _load(path, suffix, channels, rate, enveloped, key, names)
+
+
+_CORRUPT = (OSError, EOFError, UnicodeDecodeError, ValueError, TypeError, KeyError, IndexError, zlib.error, struct.error)
+"""What a reader raises on a file it cannot parse (scipy's .mat reader alone raises most of these on a garbled file)."""
+
+
+def _kind(error: BaseException) -> str:
+    """An error's type as its module names it (``zlib.error``, not ``error``)."""
+    kind = type(error)
+    return kind.__name__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__name__}"
 
 
 def _load(
-    path: Path, suffix: str, channels: Sequence[int] | None, rate: float | None, enveloped: bool | None, key: str
+    path: Path,
+    suffix: str,
+    channels: Sequence[int] | None,
+    rate: float | None,
+    enveloped: bool | None,
+    key: str,
+    names: Mapping[str, str],
 ) -> EMGRecording:
     stimulus = None
     if suffix == ".mat":
-        data = scipy.io.loadmat(path)
+        try:
+            data = scipy.io.loadmat(path)
+        except (*_CORRUPT, scipy.io.matlab.MatReadError) as error:
+            raise ValueError(
+                f"cannot read the EMG recording {path} ({_kind(error)}: {error}); is it a complete MATLAB .mat file?"
+            ) from None
         if key not in data:
             found = sorted(k for k in data if not k.startswith("__"))
             raise ValueError(
@@ -141,7 +187,14 @@ def _load(
             )
         emg = data[key]
         if rate is None and "frequency" in data:
-            rate = float(np.squeeze(data["frequency"]))
+            try:
+                rate = float(np.squeeze(data["frequency"]))
+            except (TypeError, ValueError):
+                raise ValueError(f"{path.name}'s 'frequency' is not one number: {data['frequency']!r}") from None
+            if not (math.isfinite(rate) and rate > 0):
+                raise ValueError(
+                    f"{path.name}'s 'frequency' is {rate:g}, not a sampling rate [Hz]; give the right one with {names['rate']}"
+                )
         for label in ("restimulus", "stimulus"):
             if label in data:
                 stimulus = np.asarray(data[label]).reshape(-1)
@@ -157,16 +210,27 @@ def _load(
     else:
         try:
             emg = np.load(path)
-        except ValueError as error:
-            raise ValueError(f"cannot read the EMG recording {path} as a .npy array: {error}") from None
+        except (*_CORRUPT, pickle.UnpicklingError) as error:
+            raise ValueError(f"cannot read the EMG recording {path} as a .npy array ({_kind(error)}: {error})") from None
     if rate is None:
-        raise ValueError(f"the sampling rate of {path.name} is unknown: pass `rate` [Hz] (or store 'frequency' in the .mat)")
-    emg = np.asarray(emg, dtype=np.float64)
+        raise ValueError(
+            f"the sampling rate of {path.name} is unknown: give it with {names['rate']} (or store 'frequency' in a .mat)"
+        )
+    try:
+        emg = np.asarray(emg, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path.name} does not hold numbers (samples x channels)") from None
+    emg = emg[:, None] if emg.ndim == 1 else emg
+    picked = list(range(emg.shape[1])) if emg.ndim == 2 else []
     if emg.ndim == 2 and channels is not None:
-        missing = [c for c in channels if not -emg.shape[1] <= c < emg.shape[1]]
+        missing = [c for c in channels if not 0 <= c < emg.shape[1]]
         if missing:
-            raise ValueError(f"{path.name} has {emg.shape[1]} channel(s); channels {missing} do not exist")
-        emg = emg[:, list(channels)]
+            raise ValueError(
+                f"{path.name} has {emg.shape[1]} channel(s), numbered 0-{emg.shape[1] - 1}; channel(s) {missing} do not exist: "
+                f"give {names['channel']} or {names['channels']} with numbers among them"
+            )
+        picked = [int(c) for c in channels]
+        emg = emg[:, picked]
     if enveloped is None:
         enveloped = rate < 1000.0
-    return EMGRecording(emg, float(rate), bool(enveloped), stimulus, source=path.name)
+    return EMGRecording(emg, float(rate), bool(enveloped), stimulus, source=path.name, channels=tuple(picked) or None)

@@ -72,6 +72,8 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike, what: str = "ref
         raise TypeError(f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got a dict {value!r}")
     try:
         samples = np.asarray(value, dtype=np.float64)
+    except OverflowError:  # an int past float's range
+        raise ValueError(f"`{what}` samples must be finite numbers, got one beyond float's range (1.8e308)") from None
     except (TypeError, ValueError):
         raise TypeError(f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got {value!r}") from None
     return ArrayReference(samples)

@@ -1,17 +1,18 @@
-"""The one Gymnasium env core shared by every plant: :class:`TrackingEnv`, its linear simulator and observation bounds.
+"""The one Gymnasium env core shared by every plant: :class:`TrackingEnv`.
 
 A plant is data: a params dataclass (:class:`PlantParams`) that builds the
 nominal :class:`~pam_envs.plant.LinearPlant` controllers are given, its
 :class:`~pam_envs.plant.Limits`, and the simulator that advances the true
-plant (:class:`LinearSimulator` here, the muscle's RK4 in
-:mod:`pam_envs.pam_nonlinear`). The env never asks what kind of plant it has.
+plant (:class:`~pam_envs.simulation.LinearSimulator`, or the muscle's RK4 in
+:mod:`pam_envs.muscle`). The env never asks what kind of plant it has; its
+observation's parts and bounds are :mod:`pam_envs.observation`, a step's
+reward :mod:`pam_envs.costs`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol, TypeVar, cast
 
@@ -21,10 +22,13 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from pam_envs._checks import array as checked_array
-from pam_envs._checks import number
+from pam_envs._checks import number, shown
+from pam_envs.costs import StepCost, step_info
+from pam_envs.observation import ObservationLayout, observation_bounds
 from pam_envs.plant import Limits, LinearPlant, Tuning
 from pam_envs.references import ReferenceGenerator, ReferenceSpec
 from pam_envs.signals import make_reference
+from pam_envs.simulation import Simulator
 
 if TYPE_CHECKING:
     from gymnasium.envs.registration import EnvSpec
@@ -33,115 +37,10 @@ ParamsT = TypeVar("ParamsT")
 
 MAX_EPISODE_STEPS = 10_000_000
 """The longest episode an env accepts (its reference and disturbance are drawn whole at reset: 80 MB per channel)."""
+DISTURBANCE_HEADROOM = 10.0
+"""How far a given disturbance may lie outside the params' ``disturbance_range``, in spans of it on each side."""
 
-__all__ = [
-    "EpisodeData",
-    "LinearSimulator",
-    "LinearStack",
-    "ObservationLayout",
-    "PlantParams",
-    "Simulator",
-    "SimulatorStack",
-    "TrackingEnv",
-    "observation_bounds",
-    "resolve_params",
-]
-
-
-class Simulator(Protocol):
-    """What advances the true plant of a :class:`TrackingEnv` by one control step.
-
-    The env hands it ``z = [x (nx), u (nu), w (nw), 1]`` (absolute state,
-    applied input, disturbance) and reads back ``[x+ (nx), y+ (ny)]``: one
-    vector in, one out, which is all a linear plant needs (one matrix product).
-    """
-
-    def reset(self) -> None:
-        """Forget internal state that is not part of ``x`` (e.g. a hysteresis state)."""
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Advance one control step.
-
-        Parameters
-        ----------
-        z : ndarray, shape (nx + nu + nw + 1,)
-            ``[x, u, w, 1]`` (absolute).
-
-        Returns
-        -------
-        ndarray, shape (nx + ny,)
-            ``[x+, y+]``.
-        """
-
-    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """The measured output.
-
-        Parameters
-        ----------
-        x : array_like, shape (nx,)
-            Absolute state.
-        u : array_like, shape (nu,)
-            Absolute input.
-
-        Returns
-        -------
-        ndarray, shape (ny,)
-        """
-
-    @staticmethod
-    def stack(simulators: Sequence[Any]) -> SimulatorStack:
-        """Simulators of this kind stepped together (the batched env's :mod:`pam_envs.vector`).
-
-        Parameters
-        ----------
-        simulators : sequence of Simulator
-
-        Returns
-        -------
-        SimulatorStack
-        """
-
-
-class SimulatorStack(Protocol):
-    """N simulators of one kind stepped together on feature-major arrays (``Simulator.stack`` builds one).
-
-    Each entry of ``z`` (and of the result) is a row, each plant a column; the
-    result must equal each simulator's own :meth:`Simulator.step` bit for bit.
-    """
-
-    def set(self, index: int, simulator: Any) -> None:
-        """Replace plant ``index`` (a sub-env's new episode).
-
-        Parameters
-        ----------
-        index : int
-        simulator : Simulator
-        """
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Advance every plant one control step.
-
-        Parameters
-        ----------
-        z : ndarray, shape (nz, N)
-
-        Returns
-        -------
-        ndarray, shape (nx + ny, N)
-        """
-
-    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Every plant's measured output.
-
-        Parameters
-        ----------
-        x : ndarray, shape (nx, N)
-        u : ndarray, shape (nu, N)
-
-        Returns
-        -------
-        ndarray, shape (ny, N)
-        """
+__all__ = ["EpisodeData", "PlantParams", "TrackingEnv", "resolve_params"]
 
 
 class PlantParams(Protocol):
@@ -203,202 +102,6 @@ _REDRAWS = 100
 """How often a reset draws a perturbed plant before it gives up (``parameter_spread``)."""
 
 
-class LinearSimulator:
-    """Exact zero-order-hold simulation of a :class:`~pam_envs.plant.LinearPlant`.
-
-    One cached matrix maps ``z = [x, u, w, 1]`` (absolute) to ``[x+, y+]``::
-
-        x+ = Ad x + Bd u + Ed w + (x_op - Ad x_op - Bd u_op)
-        y+ = C x+ + D u + (y_op - C x_op - D u_op)
-
-    The products are summed term by term in column order on Python floats,
-    not by BLAS (whose kernels sum in an order of their own, with fused
-    multiply-adds): :meth:`stack` then steps N plants with numpy's elementwise
-    operations to the same last bit (the batched env's identity with this one).
-
-    Parameters
-    ----------
-    plant : LinearPlant
-        The plant to simulate (the nominal one, or a perturbed copy).
-    """
-
-    def __init__(self, plant: LinearPlant) -> None:
-        self.plant = plant
-        x_offset = plant.x_op - plant.ad @ plant.x_op - plant.bd @ plant.u_op
-        y_offset = plant.y_op - plant.c @ plant.x_op - plant.d @ plant.u_op
-        state_rows = np.hstack([plant.ad, plant.bd, plant.ed, x_offset[:, None]])
-        output_rows = plant.c @ state_rows
-        output_rows[:, plant.n_states : plant.n_states + plant.n_inputs] += plant.d
-        output_rows[:, -1] += y_offset
-        self.transition = np.vstack([state_rows, output_rows])
-        self._step = _sum_in_order(self.transition)
-        self._output_terms = (plant.y_op.tolist(), plant.c.tolist(), plant.x_op.tolist(), plant.d.tolist(), plant.u_op.tolist())
-
-    def __reduce__(self) -> tuple[type[LinearSimulator], tuple[LinearPlant]]:
-        # Rebuilt from the plant: the generated sum is a function of this process (it does not pickle).
-        return (LinearSimulator, (self.plant,))
-
-    def reset(self) -> None:
-        """Nothing to forget: the state is all there is."""
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Advance one control step.
-
-        Parameters
-        ----------
-        z : ndarray, shape (nx + nu + nw + 1,)
-            ``[x, u, w, 1]`` in absolute units.
-
-        Returns
-        -------
-        ndarray, shape (nx + ny,)
-            ``[x+, y+]``.
-        """
-        return np.array(self._step(z.tolist()))
-
-    def output(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """The output ``y = y_op + C (x - x_op) + D (u - u_op)``, summed in column order.
-
-        Parameters
-        ----------
-        x : array_like, shape (nx,)
-            Absolute state.
-        u : array_like, shape (nu,)
-            Absolute input.
-
-        Returns
-        -------
-        ndarray, shape (ny,)
-        """
-        y_op, c, x_op, d, u_op = self._output_terms
-        dx = [a - b for a, b in zip(np.asarray(x, dtype=np.float64).tolist(), x_op)]
-        du = [a - b for a, b in zip(np.asarray(u, dtype=np.float64).tolist(), u_op)]
-        out = []
-        for y0, c_row, d_row in zip(y_op, c, d):
-            acc = y0
-            for m, v in zip(c_row, dx):
-                acc += m * v
-            for m, v in zip(d_row, du):
-                acc += m * v
-            out.append(acc)
-        return np.array(out)
-
-    @staticmethod
-    def stack(simulators: Sequence[LinearSimulator]) -> LinearStack:
-        """N linear simulators stepped together (see :class:`LinearStack`).
-
-        Parameters
-        ----------
-        simulators : sequence of LinearSimulator
-            Plants of the same sizes (perturbed copies of one, say).
-
-        Returns
-        -------
-        LinearStack
-        """
-        return LinearStack(simulators)
-
-
-@functools.lru_cache(maxsize=64)
-def _compile_sums(rows: tuple[tuple[float, ...], ...]) -> Callable[[list[float]], list[float]]:
-    # Straight-line code, one sum per row: Python evaluates `a*v0 + b*v1 + ...` left to right with a
-    # rounding after each operation, as numpy's elementwise loops do in LinearStack.step; and at 0.9 us
-    # for PAM-v0's 4 x 6 matrix it costs about what BLAS does (0.7 us), where a loop costs 2.5 us.
-    # The float literals are repr()'s, which round-trip exactly.
-    sums = ", ".join("(" + " + ".join(f"{m!r} * v[{j}]" for j, m in enumerate(row)) + ")" for row in rows)
-    namespace: dict[str, Any] = {}
-    exec(f"def sums(v):\n    return [{sums}]\n", namespace)  # generated from finite floats only
-    return namespace["sums"]
-
-
-def _sum_in_order(matrix: NDArray[np.float64]) -> Callable[[list[float]], list[float]]:
-    """``matrix @ v`` summed term by term in column order, as a function of a list of floats."""
-    if not np.all(np.isfinite(matrix)):
-        raise ValueError(f"a simulated plant's matrices must be finite, got {matrix.tolist()}")
-    return _compile_sums(tuple(tuple(row) for row in matrix.tolist()))
-
-
-class LinearStack:
-    """N :class:`LinearSimulator` plants in one numpy step, equal to each one's own step bit for bit.
-
-    Arrays are feature-major, one row per state, input or output and one
-    column per plant: numpy's elementwise loops then run along the batch
-    (inner loops of length N, not of the few states), at memory speed.
-
-    Parameters
-    ----------
-    simulators : sequence of LinearSimulator
-
-    Attributes
-    ----------
-    transition : ndarray, shape (nz, nx + ny, N)
-        Each plant's matrix, column ``j`` of every plant in ``transition[j]``.
-    """
-
-    def __init__(self, simulators: Sequence[LinearSimulator]) -> None:
-        first = simulators[0].plant
-        self.transition = np.ascontiguousarray(np.stack([s.transition for s in simulators], axis=-1).transpose(1, 0, 2))
-        self._y_op = np.stack([s.plant.y_op for s in simulators], axis=-1)
-        self._c = np.stack([s.plant.c for s in simulators], axis=-1).transpose(1, 0, 2).copy()
-        self._x_op = np.stack([s.plant.x_op for s in simulators], axis=-1)
-        self._d = np.stack([s.plant.d for s in simulators], axis=-1).transpose(1, 0, 2).copy()
-        self._u_op = np.stack([s.plant.u_op for s in simulators], axis=-1)
-        self._nz = self.transition.shape[0]
-        self._shape = (first.n_states, first.n_inputs, first.n_outputs)
-
-    def set(self, index: int, simulator: LinearSimulator) -> None:
-        """Replace plant ``index`` (a sub-env drew new parameters at its reset).
-
-        Parameters
-        ----------
-        index : int
-        simulator : LinearSimulator
-        """
-        plant = simulator.plant
-        self.transition[:, :, index] = simulator.transition.T
-        self._y_op[:, index], self._c[:, :, index], self._x_op[:, index] = plant.y_op, plant.c.T, plant.x_op
-        self._d[:, :, index], self._u_op[:, index] = plant.d.T, plant.u_op
-
-    def step(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Advance every plant one control step.
-
-        Parameters
-        ----------
-        z : ndarray, shape (nz, N)
-            ``[x, u, w, 1]`` of every plant, one row per entry.
-
-        Returns
-        -------
-        ndarray, shape (nx + ny, N)
-        """
-        t = self.transition
-        acc = t[0] * z[0]
-        for j in range(1, self._nz):
-            acc += t[j] * z[j]
-        return acc
-
-    def output(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Every plant's output, as :meth:`LinearSimulator.output` sums it.
-
-        Parameters
-        ----------
-        x : ndarray, shape (nx, N)
-        u : ndarray, shape (nu, N)
-
-        Returns
-        -------
-        ndarray, shape (ny, N)
-        """
-        nx, nu, _ = self._shape
-        dx, du = x - self._x_op, u - self._u_op
-        acc = self._y_op.copy()
-        for j in range(nx):
-            acc += self._c[j] * dx[j]
-        for j in range(nu):
-            acc += self._d[j] * du[j]
-        return acc
-
-
 class EpisodeData(NamedTuple):
     """An episode as :meth:`TrackingEnv.hand_over` gives it to a batched stepper (:mod:`pam_envs.vector`).
 
@@ -424,42 +127,6 @@ class EpisodeData(NamedTuple):
     disturbance: NDArray[np.float64]
     noise: NDArray[np.float64] | None
     simulator: Simulator
-
-
-class ObservationLayout(Mapping[str, slice]):
-    """A read-only mapping from observation part (``"state"`` or ``"output"``, ``"u_prev"``, ``"reference"``) to its slice.
-
-    Unlike :class:`types.MappingProxyType` it pickles and deep-copies, so an env can be sent to a worker process.
-
-    Parameters
-    ----------
-    parts : mapping of str to slice
-        The slices, in observation order.
-    """
-
-    __slots__ = ("_parts",)
-    _parts: dict[str, slice]
-
-    def __init__(self, parts: Mapping[str, slice]) -> None:
-        object.__setattr__(self, "_parts", dict(parts))
-
-    def __getitem__(self, key: str) -> slice:
-        return self._parts[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._parts)
-
-    def __len__(self) -> int:
-        return len(self._parts)
-
-    def __setattr__(self, name: str, value: object) -> None:
-        raise AttributeError("ObservationLayout is read-only")
-
-    def __reduce__(self) -> tuple[type[ObservationLayout], tuple[dict[str, slice]]]:
-        return (ObservationLayout, (self._parts,))
-
-    def __repr__(self) -> str:
-        return f"ObservationLayout({self._parts!r})"
 
 
 def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[str, ParamsT]) -> ParamsT:
@@ -496,92 +163,39 @@ def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[st
     raise TypeError(f"`params` must be a {cls.__name__} or a preset name {sorted(presets)}, got {type(value).__name__}")
 
 
-@functools.lru_cache(maxsize=64)
-def _peak_gain(ad: bytes, ad_shape: tuple[int, ...], drive: bytes, drive_shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """``sum_j |Ad^j [Bd Ed]|`` until the terms fall below 1e-12 of the first, for a stable ``Ad`` (read-only).
-
-    Cached per model: on the motor's slow mode the sum takes about 2000
-    terms, 9 ms, which every env's construction paid (the evaluator makes an
-    env per episode). The arrays come as bytes so that the key hashes.
-    """
-    a = np.frombuffer(ad, dtype=np.float64).reshape(ad_shape)
-    power = np.frombuffer(drive, dtype=np.float64).reshape(drive_shape).copy()
-    gain = np.zeros(drive_shape)
-    scale = np.abs(power).max()
-    for _ in range(1_000_000):
-        gain += np.abs(power)
-        power = a @ power
-        if np.abs(power).max() <= 1e-12 * scale:
-            break
-    gain.setflags(write=False)
-    return gain
-
-
-def observation_bounds(
-    plant: LinearPlant, limits: Limits, disturbance_range: tuple[float, float] | None = None, margin: float = 2.0
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Finite bounds on the state that a stable plant driven within its limits cannot leave.
-
-    From rest at the equilibrium of the mid-range input, the peak-to-peak gain
-    ``sum_j |Ad^j Bd|`` bounds how far inputs within their range (and
-    disturbances within theirs) move each state. That interval, joined with the
-    state bounds and the operating point, is widened ``margin`` times about its
-    centre.
-
-    Parameters
-    ----------
-    plant : LinearPlant
-        The nominal model.
-    limits : Limits
-        Input range and state bounds.
-    disturbance_range : (float, float), optional
-        Range of every disturbance input; none if None.
-    margin : float
-        Widening factor about the interval's centre.
-
-    Returns
-    -------
-    low, high : ndarray, shape (nx,)
-        Finite bounds per state.
-
-    Raises
-    ------
-    ValueError
-        If the plant is not asymptotically stable and a state has no finite bound.
-    """
-    ad = plant.ad
-    drive = np.hstack([plant.bd, plant.ed])
-    low_in = np.concatenate(
-        [
-            limits.input_lower,
-            [disturbance_range[0]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances),
-        ]
-    )
-    high_in = np.concatenate(
-        [
-            limits.input_upper,
-            [disturbance_range[1]] * plant.n_disturbances if disturbance_range else np.zeros(plant.n_disturbances),
-        ]
-    )
-    centre_in, half_in = 0.5 * (low_in + high_in), 0.5 * (high_in - low_in)
-    offset = np.concatenate([plant.u_op, np.zeros(plant.n_disturbances)])
-    lows = [limits.state_lower, plant.x_op]
-    highs = [limits.state_upper, plant.x_op]
-    if np.max(np.abs(np.linalg.eigvals(ad))) < 1.0:
-        centre = plant.x_op + np.linalg.solve(np.eye(plant.n_states) - ad, drive @ (centre_in - offset))
-        reach = _peak_gain(ad.tobytes(), ad.shape, drive.tobytes(), drive.shape) @ half_in
-        lows.append(centre - reach)
-        highs.append(centre + reach)
-    low = np.min([np.where(np.isfinite(v), v, np.inf) for v in lows], axis=0)
-    high = np.max([np.where(np.isfinite(v), v, -np.inf) for v in highs], axis=0)
-    unbounded = ~(np.isfinite(low) & np.isfinite(high) & (high > low))
-    if unbounded.any():
-        names = [n for n, u in zip(plant.state_names, unbounded) if u]
+def _episode_length(duration: Any, dt: float) -> tuple[float, int]:
+    """A ``duration`` checked to be whole steps of ``dt``, and its steps."""
+    duration = number("`duration`", duration, unit="s")
+    if not (np.isfinite(duration) and duration >= dt):
+        raise ValueError(f"`duration` must be at least one sample time ({dt} s), got {duration}")
+    if duration / dt > MAX_EPISODE_STEPS:
         raise ValueError(
-            f"cannot bound the observation of states {names}: the plant is not stable; give them finite state bounds"
+            f"`duration` {duration} s is {duration / dt:.3g} steps of {dt} s, more than {MAX_EPISODE_STEPS:,} "
+            "(the episode's reference alone would not fit in memory); use a shorter duration"
         )
-    centre, half = 0.5 * (low + high), 0.5 * (high - low)
-    return centre - margin * half, centre + margin * half
+    steps = round(float(duration) / dt)
+    if abs(float(duration) / dt - steps) > 1e-6 * max(1.0, steps):
+        shorter = math.floor(float(duration) / dt) * dt
+        raise ValueError(
+            f"`duration` {duration} s is {float(duration) / dt:g} steps of {dt} s; an episode is a whole number "
+            f"of steps: give {shorter:g} or {shorter + dt:g} s"
+        )
+    return float(duration), steps
+
+
+def _float32_box(low: NDArray[np.float64], high: NDArray[np.float64], names: list[str], lim: Limits) -> spaces.Box:
+    """The observation space, refused when a bound lies beyond float32 (``names`` the measured parts', then the inputs')."""
+    largest = float(np.finfo(np.float32).max)
+    beyond = np.flatnonzero((np.abs(low) > largest) | (np.abs(high) > largest))
+    if beyond.size:
+        j = int(beyond[0])
+        name = names[j] if j < len(names) else "reference"
+        raise ValueError(
+            f"the observation's bounds for {name!r} ({low[j]:.3g} .. {high[j]:.3g}) lie beyond float32's range "
+            f"({largest:.3g}): the limits or params are too large (an input range of {lim.input_lower.tolist()} .. "
+            f"{lim.input_upper.tolist()}); use physical values"
+        )
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
 class TrackingEnv(gym.Env):
@@ -606,7 +220,7 @@ class TrackingEnv(gym.Env):
     ``[x (n_x), u_prev (n_u), r_{k+1}, ..., r_{k+P} (P n_y)]``, with ``P`` the
     ``reference_preview``. ``observation_layout`` maps ``"state"``,
     ``"u_prev"`` and ``"reference"`` to slices. The state bounds are
-    computed by :func:`observation_bounds` (twice the reachable span); a state
+    computed by :func:`~pam_envs.observation.observation_bounds` (twice the reachable span); a state
     outside them (only possible with a large parameter spread or disturbance)
     is clipped in the observation, never in ``info["state"]``.
 
@@ -716,19 +330,15 @@ class TrackingEnv(gym.Env):
         # Overrides go through Limits.replace, so an unknown bound name fails here with the valid names.
         self.limits = params.limits() if limits is None else params.limits().replace(limits)
         self.dt = plant.dt
-        duration = params.duration if duration is None else number("`duration`", duration, unit="s")
-        if not (np.isfinite(duration) and duration >= plant.dt):
-            raise ValueError(f"`duration` must be at least one sample time ({plant.dt} s), got {duration}")
-        if duration / plant.dt > MAX_EPISODE_STEPS:
-            raise ValueError(
-                f"`duration` {duration} s is {duration / plant.dt:.3g} steps of {plant.dt} s, more than {MAX_EPISODE_STEPS:,} "
-                "(the episode's reference alone would not fit in memory); use a shorter duration"
-            )
-        self.duration = float(duration)
         # The env counts its own steps (no TimeLimit wrapper), so a `duration` given to gym.make is the only length.
-        self.episode_steps = round(self.duration / plant.dt)
+        self.duration, self.episode_steps = _episode_length(params.duration if duration is None else duration, plant.dt)
         if isinstance(reference_preview, bool) or not isinstance(reference_preview, (int, np.integer)) or reference_preview < 1:
             raise ValueError(f"`reference_preview` must be an integer >= 1, got {reference_preview!r}")
+        if reference_preview > self.episode_steps:
+            raise ValueError(
+                f"`reference_preview` must be at most the episode's {self.episode_steps} steps (a longer preview shows only "
+                f"the last reference held), got {shown(reference_preview)}"
+            )
         self.reference_preview = int(reference_preview)
         if not 0.0 <= number("`parameter_spread`", parameter_spread) < 1.0:
             raise ValueError(f"`parameter_spread` must be in [0, 1), got {parameter_spread}")
@@ -736,7 +346,8 @@ class TrackingEnv(gym.Env):
         for name, weight in [("rate_weight", rate_weight), ("violation_weight", violation_weight)]:
             if not number(f"`{name}`", weight) >= 0:
                 raise ValueError(f"`{name}` must be a finite number >= 0, got {weight}")
-        self.rate_weight, self.violation_weight = float(rate_weight), float(violation_weight)
+        weights = float(rate_weight), float(violation_weight)
+        self._resets = 0  # a refused first reset says what Gymnasium's env checker does next (reset's Notes)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"`render_mode` must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -756,7 +367,9 @@ class TrackingEnv(gym.Env):
         if disturbance is None or isinstance(disturbance, (str, ReferenceGenerator)):
             self.disturbance = None if disturbance is None else make_reference(disturbance, what="disturbance")
         else:  # a constant or an array
-            self.disturbance = make_reference(np.atleast_1d(checked_array("`disturbance`", disturbance)), what="disturbance")
+            values = np.atleast_1d(checked_array("`disturbance`", disturbance))
+            self._check_disturbance(values, "`disturbance`")
+            self.disturbance = make_reference(values, what="disturbance")
         self._noise_std = self._noise(measurement_noise)
 
         nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
@@ -776,7 +389,8 @@ class TrackingEnv(gym.Env):
         nm = measured_low.size
         low = np.concatenate([measured_low, lim.input_lower, np.tile(y_low, preview)])
         high = np.concatenate([measured_high, lim.input_upper, np.tile(y_high, preview)])
-        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        names = [*(plant.state_names if observe == "state" else plant.output_names), *lim.input_names]
+        self.observation_space = _float32_box(low, high, names, lim)
         self._obs_low, self._obs_high = (
             self.observation_space.low.astype(np.float64),
             self.observation_space.high.astype(np.float64),
@@ -784,7 +398,8 @@ class TrackingEnv(gym.Env):
         self._x_bounds = (x_low, x_high)
         self.action_space = spaces.Box(-1.0, 1.0, (nu,), dtype=np.float32)
         self.observation_layout = ObservationLayout(
-            {observe: slice(0, nm), "u_prev": slice(nm, nm + nu), "reference": slice(nm + nu, nm + nu + preview * ny)}
+            {observe: slice(0, nm), "u_prev": slice(nm, nm + nu), "reference": slice(nm + nu, nm + nu + preview * ny)},
+            bounds=(self._obs_low, self._obs_high),
         )
 
         # The step runs on Python floats and one matrix product: on vectors this
@@ -792,15 +407,16 @@ class TrackingEnv(gym.Env):
         bounded = np.isfinite(lim.state_lower) | np.isfinite(lim.state_upper)
         rated = np.isfinite(lim.input_rate)
         # (name, index, lower, upper, scale): a state's violation is normalized by its observation span.
-        self._state_checks = [
+        state_checks = [
             (lim.state_names[i], int(i), float(lim.state_lower[i]), float(lim.state_upper[i]), float(x_high[i] - x_low[i]))
             for i in np.flatnonzero(bounded)
         ]
-        self._rate_checks = [(f"{lim.input_names[j]}_rate", int(j), float(lim.input_rate[j])) for j in np.flatnonzero(rated)]
+        rate_checks = [(f"{lim.input_names[j]}_rate", int(j), float(lim.input_rate[j])) for j in np.flatnonzero(rated)]
         self._nx, self._ny, self._preview_size = nx, ny, preview * ny
         self._action_shape = self.action_space.shape
-        self._ref_scale = (self.reference_range[1] - self.reference_range[0]).tolist()
-        self._u_span = (lim.input_upper - lim.input_lower).tolist()
+        reference_scale = (self.reference_range[1] - self.reference_range[0]).tolist()
+        input_span = (lim.input_upper - lim.input_lower).tolist()
+        self._cost = StepCost(reference_scale, input_span, state_checks, rate_checks, self.dt, *weights)
         self._u_low, self._u_half = lim.input_lower.tolist(), (0.5 * (lim.input_upper - lim.input_lower)).tolist()
         self._x_obs_low, self._x_obs_high = self._obs_low[:nm].tolist(), self._obs_high[:nm].tolist()
         if simulated_params is not None and type(simulated_params) is not type(params):
@@ -860,6 +476,19 @@ class TrackingEnv(gym.Env):
             n_samples, self.dt, low, high, np.clip(start, low, high), np.full(low.shape, self.params.reference_max_rate)
         )
 
+    def _check_disturbance(self, values: NDArray[np.float64], what: str) -> None:
+        """Refuse disturbance values beyond :data:`DISTURBANCE_HEADROOM` spans of the params' range (the plant's state would overflow)."""
+        low, high = self.params.disturbance_range
+        span = high - low
+        bound_low, bound_high = low - DISTURBANCE_HEADROOM * span, high + DISTURBANCE_HEADROOM * span
+        outside = (values < bound_low) | (values > bound_high)
+        if np.any(outside):
+            raise ValueError(
+                f"{what} reaches {values[outside].flat[0]:.6g}, beyond [{bound_low:g}, {bound_high:g}] "
+                f"({DISTURBANCE_HEADROOM:g} spans of the params' disturbance_range ({low:g}, {high:g}) on each side): "
+                "a load that large drives the plant's state past any bound; scale it, or widen disturbance_range"
+            )
+
     def _draw(
         self, generator: ReferenceGenerator, spec: ReferenceSpec, rng: np.random.Generator, what: str, check_range: bool
     ) -> NDArray[np.float64]:
@@ -909,7 +538,32 @@ class TrackingEnv(gym.Env):
             For an unknown option, or an ``x0`` of the wrong shape, not finite or outside the bounds.
         TypeError
             For ``options`` that are not a dict, or an ``x0`` that is not numbers.
+
+        Notes
+        -----
+        Gymnasium's env checker, which ``gym.make`` adds, checks only the first
+        ``reset``, and marks it checked before the env runs it: when the env
+        refuses that first ``reset``, every later ``step`` fails
+        (``TypeError: cannot unpack non-iterable NoneType object``, Gymnasium
+        1.4) and the env must be made again. Make it with
+        ``gym.make(..., disable_env_checker=True)`` when its first options
+        may be refused; the refusal's message says so on a first reset.
         """
+        try:
+            return self._reset(seed, options)
+        except (ValueError, TypeError) as error:
+            if self._resets or self.spec is None:
+                raise
+            # The checker is Gymnasium's (Notes): it cannot be mended from inside the env it wraps, nor seen from it.
+            raise type(error)(
+                f"{error} (this was the env's first reset: if gym.make added Gymnasium's env checker, its default, every "
+                "step of this env now fails; make it again, with gym.make(..., disable_env_checker=True) to keep it "
+                "usable after a refused reset)"
+            ) from None
+        finally:
+            self._resets += 1
+
+    def _reset(self, seed: int | None, options: dict[str, Any] | None) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"reset `options` must be a dict such as {{'x0': [...]}}, got {type(options).__name__} {options!r}")
@@ -953,6 +607,8 @@ class TrackingEnv(gym.Env):
         else:
             try:
                 x0 = np.asarray(x0, dtype=np.float64)
+            except OverflowError:
+                raise ValueError("option `x0` must be finite, got a number beyond float's range (1.8e308)") from None
             except (TypeError, ValueError):
                 raise TypeError(f"option `x0` must be an array of {plant.n_states} numbers, got {x0!r}") from None
             if x0.shape != (plant.n_states,) or not np.all(np.isfinite(x0)):
@@ -984,6 +640,7 @@ class TrackingEnv(gym.Env):
             disturbance = self._draw(
                 self.disturbance, d_spec, np.random.default_rng(disturbance_seed), "disturbance", check_range=False
             )
+            self._check_disturbance(disturbance, f"disturbance generator {self.disturbance!r}")
             # Each row ends in the 1 of z = [x, u, w, 1]: the simulator's affine offset.
             self._disturbance_rows = [row + [1.0] for row in disturbance.tolist()]
         self._noise_rng = np.random.default_rng(noise_seed)
@@ -1002,17 +659,19 @@ class TrackingEnv(gym.Env):
         return self._observation(), info
 
     @property
-    def constraint_checks(self) -> tuple[list[tuple[str, int, float, float, float]], list[tuple[str, int, float]]]:
-        """The monitored constraints in the order each step scores them.
+    def step_cost(self) -> StepCost:
+        """How each step is scored: the reward's scales and weights, the monitored constraints in the order it checks them."""
+        return self._cost
 
-        Returns
-        -------
-        states : list of (str, int, float, float, float)
-            ``(name, state index, lower, upper, scale)`` per bounded state (scale: its observation span).
-        rates : list of (str, int, float)
-            ``(name, input index, bound)`` per rate-bounded input.
-        """
-        return list(self._state_checks), list(self._rate_checks)
+    @property
+    def rate_weight(self) -> float:
+        """The reward's weight on the squared input change."""
+        return self._cost.rate_weight
+
+    @property
+    def violation_weight(self) -> float:
+        """The reward's weight on the normalized violations."""
+        return self._cost.violation_weight
 
     def hand_over(self) -> EpisodeData:
         """Give the episode just reset to a batched stepper, which steps it from here.
@@ -1123,45 +782,18 @@ class TrackingEnv(gym.Env):
         x_list, y_list = xy_list[:nx], xy_list[nx:]
         r = self._reference_flat[(k + 1) * ny : (k + 2) * ny]
 
-        # Reward terms on Python floats: with one or two outputs, numpy calls cost more than the arithmetic.
-        tracking = input_rate = penalty = 0.0
-        for yi, ri, scale in zip(y_list, r, self._ref_scale):
-            e = (yi - ri) / scale
-            tracking += e * e
-        for ui, pi, scale in zip(u, u_prev, self._u_span):
-            d = (ui - pi) / scale
-            input_rate += d * d
-        violations = {}
-        for name, i, low, high, scale in self._state_checks:
-            v = x_list[i]
-            v = v - high if v > high else low - v if v < low else 0.0
-            violations[name] = v
-            penalty += v / scale
-        for name, j, bound in self._rate_checks:
-            # Rate violations in unit/s, from the applied (saturated) inputs.
-            v = abs(u[j] - u_prev[j]) / dt - bound
-            v = v if v > 0.0 else 0.0
-            violations[name] = v
-            penalty += v / bound
-        reward = -(tracking + self.rate_weight * input_rate + self.violation_weight * penalty)
-
+        # The reward on Python floats: with one or two outputs, numpy calls cost more than the arithmetic.
+        reward, penalty, violations = self._cost.score(x_list, y_list, r, u, u_prev)
         k += 1
         self._x, self._u_prev, self._k = x_list, u, k
         terminated = self.terminate_on_violation and penalty > 0.0
         truncated = k >= self.episode_steps and not terminated
         nu = len(u)
         applied = z[nx : nx + nu]
-        info = {
-            "state": xy[:nx],
-            "output": xy[nx:],
-            "reference": self._reference[k],
-            "input": applied,
-            "input_requested": np.array(requested) if saturated else applied,
-            "saturated": saturated,
-            "violations": violations,
-            "disturbance": z[nx + nu : -1],
-            "time": k * dt,
-        }
+        info = step_info(
+            xy[:nx], xy[nx:], self._reference[k], applied, np.array(requested) if saturated else applied, saturated,
+            violations, z[nx + nu : -1], k * dt,
+        )  # fmt: skip
         if self.render_mode is not None:
             self._record(info)
             # "human": a window drawn every 1/render_fps of simulated time (and at the end), as Gymnasium's envs draw per step.
@@ -1211,7 +843,7 @@ class TrackingEnv(gym.Env):
         """Draw the episode so far (output vs reference, input, bounded states).
 
         The figure is laid out once per env and only its traces are redrawn
-        (:class:`~pam_envs.evaluation.plots.EpisodeView`): a few milliseconds a
+        (:class:`~pam_envs._render.EpisodeView`): a few milliseconds a
         frame, so a whole episode films in seconds. With ``render_mode="human"``
         the env draws into a Matplotlib window by itself, every
         ``1 / metadata["render_fps"]`` of simulated time, and ``render()`` returns None.
@@ -1231,7 +863,7 @@ class TrackingEnv(gym.Env):
 
     def _frame(self) -> NDArray[np.uint8]:
         if self._view is None:
-            from pam_envs.evaluation.plots import EpisodeView
+            from pam_envs._render import EpisodeView
 
             state = self.observation_layout.get("state")
             space = cast(spaces.Box, self.observation_space)

@@ -9,8 +9,8 @@ Resets stay with the single env's own code: sub-env ``i`` is a
 disturbance, perturbed plant, noise) and hands it over
 (:meth:`~pam_envs.tracking.TrackingEnv.hand_over`); every step after that
 runs here on arrays, with the single env's operations in its order
-(:class:`~pam_envs.tracking.LinearStack`,
-:class:`~pam_envs.pam_nonlinear.MuscleStack`), so that observations,
+(:class:`~pam_envs.simulation.LinearStack`,
+:class:`~pam_envs.muscle.MuscleStack`), so that observations,
 rewards and infos equal the single env's with the same seed to the last bit
 (tested for all three ids with every option on).
 """
@@ -25,6 +25,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike, NDArray
 
+from pam_envs._arithmetic import ARRAYS
+from pam_envs.costs import step_info
 from pam_envs.dc_motor import DCMotorEnv
 from pam_envs.pam import PAMEnv
 from pam_envs.pam_nonlinear import PAMNonlinearEnv
@@ -111,10 +113,7 @@ class TrackingVectorEnv(VectorEnv):
         measured = first.observation_layout[first.observe]
         self._measured_low, self._measured_high = low[measured], high[measured]
         self._u_low, self._u_half = limits.input_lower.copy(), 0.5 * (limits.input_upper - limits.input_lower)
-        self._u_span = limits.input_upper - limits.input_lower
-        self._ref_scale = first.reference_range[1] - first.reference_range[0]
-        self._state_checks, self._rate_checks = first.constraint_checks
-        self._rate_weight, self._violation_weight = first.rate_weight, first.violation_weight
+        self._cost = first.step_cost  # the single env's scoring, on rows of the batch
         self._terminate = first.terminate_on_violation
         self._stack = type(first.simulated_params.simulator()).stack([e.simulated_params.simulator() for e in self.envs])
         length = first.episode_steps + self._preview + 1
@@ -276,27 +275,8 @@ class TrackingVectorEnv(VectorEnv):
             r = self._reference[self._rows[:, None], ((k + 1) * ny)[:, None] + np.arange(ny)].T
         xy = self._stack.step(z)
         x, y = xy[:nx], xy[nx:]
-        tracking = None
-        for i in range(ny):
-            e = (y[i] - r[i]) / self._ref_scale[i]
-            tracking = e * e if tracking is None else tracking + e * e
-        input_rate = None
-        for j in range(nu):
-            d = (u[j] - u_prev[j]) / self._u_span[j]
-            input_rate = d * d if input_rate is None else input_rate + d * d
-        penalty = np.zeros(n)
-        violations: dict[str, NDArray[np.float64]] = {}
-        for name, i, low, high, scale in self._state_checks:
-            v = x[i]
-            v = np.where(v > high, v - high, np.where(v < low, low - v, 0.0))
-            violations[name] = v
-            penalty += v / scale
-        for name, j, bound in self._rate_checks:
-            v = np.abs(u[j] - u_prev[j]) / self.dt - bound
-            v = np.where(v > 0.0, v, 0.0)
-            violations[name] = v
-            penalty += v / bound
-        rewards = -(tracking + self._rate_weight * input_rate + self._violation_weight * penalty)  # type: ignore[operator]
+        rewards, penalty, violations = self._cost.score(x, y, r, u, u_prev, ARRAYS)
+        penalty = np.broadcast_to(penalty, (n,))  # 0.0 when nothing is constrained
         step_k = k + 1
         self._x, self._u_prev, self._k = x, u, step_k
         terminated = (penalty > 0.0) if self._terminate else np.zeros(n, dtype=bool)
@@ -308,17 +288,10 @@ class TrackingVectorEnv(VectorEnv):
                 reference = self._reference[:, (k0 + 1) * ny : (k0 + 2) * ny].copy()  # an autoreset writes into infos
             else:
                 reference = self._reference[self._rows[:, None], (step_k * ny)[:, None] + np.arange(ny)]
-            infos = {
-                "state": x.T,
-                "output": y.T,
-                "reference": reference,
-                "input": u.T,
-                "input_requested": np.where(saturated, requested, u).T,
-                "saturated": saturated,
-                "violations": violations,
-                "disturbance": z[nx + nu : -1].T,
-                "time": step_k * self.dt,
-            }
+            infos = step_info(
+                x.T, y.T, reference, u.T, np.where(saturated, requested, u).T, saturated, violations,
+                z[nx + nu : -1].T, step_k * self.dt,
+            )  # fmt: skip
         self._done = terminated | truncated
         observations = self._observations()
         if self.infos == "full":

@@ -8,7 +8,7 @@ import pytest
 
 import evaluate
 from controllers import make_policy
-from controllers.registry import shipped_agents
+from controllers.agents import shipped_agents
 from pam_envs.evaluation import rollout_batch
 from pam_envs.evaluation.scenarios import scenario
 from pam_envs.evaluation.sweep import Job, batch_jobs, env_options, paired_jobs, run_batch, run_episode, run_episodes

@@ -152,11 +152,11 @@ def test_the_shipped_sample_is_a_ninapro_file():
         ),
         (
             lambda p: load_recording(ninapro(p / "e.mat", np.zeros((10, 1)))),
-            r"the sampling rate of e.mat is unknown: pass `rate`",
+            r"the sampling rate of e.mat is unknown: give it with `rate=` \[Hz\]",
         ),
         (
             lambda p: load_recording(ninapro(p / "f.mat", np.zeros((10, 2))), rate=2000.0, channels=[5]),
-            r"f.mat has 2 channel\(s\); channels \[5\] do not exist",
+            r"f.mat has 2 channel\(s\), numbered 0-1; channel\(s\) \[5\] do not exist: give `channels=\[k\]`",
         ),
     ],
 )

@@ -14,7 +14,8 @@ import pytest
 from conftest import interruptible
 
 import evaluate
-from controllers.registry import display_name, shipped_agents
+from controllers.agents import shipped_agents
+from controllers.registry import display_name
 from pam_envs.evaluation import sweep
 
 ROOT = Path(evaluate.__file__).resolve().parent
@@ -69,7 +70,7 @@ def test_result_files_are_strict_json_and_readable_by_others(tmp_path):
 
 
 def test_json_text_writes_null_for_nan_and_plain_numbers_for_numpy():
-    from pam_envs.evaluation.results import json_text
+    from pam_envs.evaluation.runs import json_text
 
     text = json_text(
         {"a": float("nan"), "b": [np.float64(np.inf), np.int64(3)], "c": np.array([1.5, np.nan]), "d": np.bool_(True)}
@@ -103,7 +104,7 @@ def test_workers_give_the_same_rows(tmp_path):
         ),
         (
             ["--controllers", "mpc-of:wind"],
-            r"unknown controller mpc-of:wind; a disturbance model follows an offset-free name \(mpc-of:output\), one of \['output', 'input', 'load'\]",
+            r"unknown disturbance model 'wind' in mpc-of:wind; valid models are \['output', 'input', 'load'\]",
         ),
         (["--envs", "Pendulum-v1"], r"unknown env 'Pendulum-v1'; valid envs are \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
         (["--envs", "PAM-v0", "--controllers", "adaptive-mpc"], r"adaptive-mpc re-linearizes a nonlinear model; PAM-v0 has none"),
@@ -171,7 +172,7 @@ def test_a_failed_sweep_leaves_no_half_written_results(tmp_path, monkeypatch):
     lines = (tmp_path / "crash" / "episodes.partial.jsonl").read_text().splitlines()
     assert len(lines) == 2 and json.loads(lines[0])["controller"] == "lqr", "finished episodes are kept"
     monkeypatch.setattr(sweep, "run_episode", original)
-    assert evaluate.main(["--resume", str(tmp_path / "crash")]) == 0, "a crashed run resumes too"
+    assert evaluate.main(["resume", str(tmp_path / "crash")]) == 0, "a crashed run resumes too"
     assert len(read_csv(tmp_path / "crash" / "episodes.csv")) == 8
 
 
@@ -279,10 +280,15 @@ def test_every_mismatch_axis_is_a_physical_parameter_of_its_env():
 def test_a_run_folder_is_claimed_by_one_run_at_a_time(tmp_path, capsys, monkeypatch):
     taken = tmp_path / "mine"
     taken.mkdir()
-    (taken / ".claim").write_text("12345\n")  # another evaluate.py is writing here
+    evaluate.runs.claim_folder(taken)  # another evaluate.py is writing here (its lock on .claim)
     assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "mine"]) == 2
-    assert "another evaluate.py run is writing" in capsys.readouterr().err
+    assert f"another evaluate.py run (PID {os.getpid()}) is writing" in capsys.readouterr().err
     assert sorted(p.name for p in taken.iterdir()) == [".claim"]
+    evaluate.runs.release_folder(taken)
+    # A killed run's claim (its file, no lock) holds nothing back.
+    (taken / ".claim").write_text("12345\n")
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "mine"]) == 0
+    assert not (taken / ".claim").exists()
     # An interrupted run's kept episodes are not truncated by a rerun of the same name.
     kept = tmp_path / "cut"
     kept.mkdir()
@@ -291,7 +297,7 @@ def test_a_run_folder_is_claimed_by_one_run_at_a_time(tmp_path, capsys, monkeypa
     assert "holds the finished episodes of an interrupted run" in capsys.readouterr().err
     assert (kept / "episodes.partial.jsonl").read_text() == '{"env": "PAM-v0"}\n'
     # Two runs started in the same second get a folder each.
-    monkeypatch.setattr(evaluate.results.time, "strftime", lambda _: "20260101-000000")
+    monkeypatch.setattr(evaluate.runs.time, "strftime", lambda _: "20260101-000000")
     assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path / "stamped")]) == 0
     assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path / "stamped")]) == 0
     folders = sorted(p.name for p in (tmp_path / "stamped").iterdir())
@@ -393,39 +399,40 @@ def test_resume_finishes_an_interrupted_run_with_the_rows_of_an_uninterrupted_on
         interrupt_after(patch, interrupt_at)
         assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "cut"]) == 130
     cut = tmp_path / "cut"
-    assert f"--resume {cut}" in capsys.readouterr().err
+    assert f"python evaluate.py resume {cut}" in capsys.readouterr().err
     kept = (cut / "episodes.partial.jsonl").read_text().splitlines()
     assert len(kept) == interrupt_at and not (cut / table).exists() and not (cut / ".claim").exists()
-    # A rerun of the name is refused (it would lose the kept episodes); --resume with other options too.
+    # A rerun of the name is refused (it would lose the kept episodes); resume with the sweep's options too.
     assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "cut"]) == 2
-    assert evaluate.main(["--resume", str(cut), "--seeds", "9"]) == 2
-    assert "--resume reruns the run's own arguments; drop ['--seeds']" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:
+        evaluate.main(["resume", str(cut), "--seeds", "9"])  # resume reruns the run's own arguments
+    assert refused.value.code == 2 and "--seeds" in capsys.readouterr().err
     # The resumed run runs only the missing episodes (the trace seed's again, for the figures, without a new row).
     ran = []
     real = sweep.run_episode
     monkeypatch.setattr(sweep, "run_episode", lambda job, factory: ran.append(job) or real(job, factory))
-    assert evaluate.main(["--resume", "cut", "--output", str(tmp_path)]) == 0
+    assert evaluate.main(["resume", "cut", "--output", str(tmp_path)]) == 0
     whole = read_csv(tmp_path / "whole" / table)
     assert without_timing(read_csv(cut / table)) == without_timing(whole)
     new = len(whole) - interrupt_at
     assert new <= len(ran) <= new + interrupt_at and not (cut / "episodes.partial.jsonl").exists()
     assert json.loads((cut / "summary.json").read_text())["arguments"]["seeds"] == (1 if command else 2)
     # A finished run has nothing to resume.
-    assert evaluate.main(["--resume", str(cut)]) == 2
+    assert evaluate.main(["resume", str(cut)]) == 2
     assert "nothing to resume" in capsys.readouterr().err
 
 
 def test_a_cut_last_line_of_the_partial_log_is_run_again(tmp_path):
     path = tmp_path / "episodes.partial.jsonl"
     path.write_text('{"env": "PAM-v0", "seed": 0, "rise_time": null}\n{"env": "PAM-v0", "se')
-    rows = evaluate.results.read_partial(path)
+    rows = evaluate.runs.read_partial(path)
     assert len(rows) == 1 and np.isnan(rows[0]["rise_time"])
-    with evaluate.results.PartialLog(path, append=True) as log:
+    with evaluate.runs.PartialLog(path, append=True) as log:
         log.write({"env": "PAM-v0", "seed": 1})
-    assert [r["seed"] for r in evaluate.results.read_partial(path)] == [0, 1]
+    assert [r["seed"] for r in evaluate.runs.read_partial(path)] == [0, 1]
     path.write_text('not json\n{"env": "PAM-v0"}\n')
     with pytest.raises(ValueError, match=r"line 1, is not a JSON row"):
-        evaluate.results.read_partial(path)
+        evaluate.runs.read_partial(path)
 
 
 SLOW_POLICY = '''
@@ -442,11 +449,30 @@ class SlowOSQP(MPCPolicy):
 '''
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, workers):
-    (tmp_path / "slow.py").write_text(SLOW_POLICY)
+def slow_arguments(folder, workers):
+    """A sweep whose OSQP episodes take long enough to be interrupted mid-solve (its policy file written into ``folder``)."""
+    (folder / "slow.py").write_text(SLOW_POLICY)
     arguments = ["--envs", "PAM-v0", "--scenarios", "step", "sine", "--seeds", "3", "--duration", "0.6", "--no-agents"]
-    arguments += ["--controllers", "lqr", f"{tmp_path / 'slow.py'}:SlowOSQP", "--workers", str(workers), "--no-plots"]
+    return [*arguments, "--controllers", "lqr", f"{folder / 'slow.py'}:SlowOSQP", "--workers", str(workers), "--no-plots"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_slow_run(tmp_path_factory):
+    """The rows of the slow sweep run whole, once for both worker counts (its rows do not depend on them)."""
+    folder = tmp_path_factory.mktemp("whole")
+    assert evaluate.main([*slow_arguments(folder, 1), "--output", str(folder), "--run", "whole"]) == 0
+    return slow_rows(folder, "whole")
+
+
+def slow_rows(folder, run):
+    """A slow sweep's rows without their timing, its policy file's folder left out of the controller's spec."""
+    rows = read_csv(folder / run / "episodes.csv")
+    return without_timing([{**row, "controller": row["controller"].replace(str(folder), "FOLDER")} for row in rows])
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, workers, uninterrupted_slow_run):
+    arguments = slow_arguments(tmp_path, workers)
     script = [sys.executable, str(ROOT / "evaluate.py"), *arguments, "--output", str(tmp_path), "--run", "cut"]
     partial = tmp_path / "cut" / "episodes.partial.jsonl"
     process = interruptible(script)
@@ -461,15 +487,13 @@ def test_ctrl_c_stops_a_run_within_a_second_and_resume_finishes_it(tmp_path, wor
     elapsed = time.monotonic() - sent
     assert process.returncode == 130, err
     assert elapsed < 1.0, f"took {elapsed:.2f} s to stop"
-    assert "Traceback" not in err and "--resume" in err
+    assert "Traceback" not in err and "python evaluate.py resume" in err
     kept = [json.loads(line) for line in partial.read_text().splitlines()]
     assert 2 <= len(kept) < 12 and all(row["fallback_fraction"] == 0 for row in kept)
     if workers == 2:
         assert subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True).stdout == b"", "workers left behind"
-    assert evaluate.main(["--resume", str(tmp_path / "cut"), "--workers", str(workers)]) == 0
-    assert evaluate.main([*arguments, "--output", str(tmp_path), "--run", "whole"]) == 0
-    whole = read_csv(tmp_path / "whole" / "episodes.csv")
-    assert without_timing(read_csv(tmp_path / "cut" / "episodes.csv")) == without_timing(whole) and len(whole) == 12
+    assert evaluate.main(["resume", str(tmp_path / "cut"), "--workers", str(workers)]) == 0
+    assert slow_rows(tmp_path, "cut") == uninterrupted_slow_run and len(uninterrupted_slow_run) == 12
 
 
 @pytest.fixture(scope="module")
@@ -502,10 +526,10 @@ def test_a_users_recording_drives_the_emg_file_scenario(tmp_path, capsys, record
     assert len({round(s["start_s"], 3) for s in segments}) == 3, "every seed its own segment of the recording"
     # The figure's chain is the traced episode's: its raw EMG is the recording at the recorded segment, its reference the env's.
     args = evaluate.parse_args(arguments)
-    chain, units = evaluate.emg_chain(args, "PAM-v0", "emg-file", 0)
+    chain, units = evaluate.runner.emg_chain(args, "PAM-v0", "emg-file", 0)
     first = round(segments[0]["start_s"] * 1000)
     np.testing.assert_array_equal(chain.raw[:, 0], emg[first : first + chain.raw.shape[0], 2])
-    core, _ = evaluate._episode_env(args, "PAM-v0", "emg-file", 0)
+    core, _ = evaluate.runner.episode_env(args, "PAM-v0", "emg-file", 0)
     np.testing.assert_array_equal(chain.reference, core._reference)
     assert "patient.npy" in chain.source and units == "m"
     assert (folder / "emg_chain_PAM-v0_emg-file.png").stat().st_size > 1000
@@ -525,7 +549,7 @@ def test_a_users_recording_drives_the_emg_file_scenario(tmp_path, capsys, record
         (["--emg-file", "{path}", "--emg-rate", "1000"], r"patient.npy has 4 channels; the reference uses one"),
         (
             ["--emg-file", "{path}", "--emg-channel", "7", "--emg-rate", "1000"],
-            r"has 4 channel\(s\); channels \[7\] do not exist",
+            r"has 4 channel\(s\), numbered 0-3; channel\(s\) \[7\] do not exist: give --emg-channel K",
         ),
         (["--emg-file", "{path}", "--emg-channel", "2", "--emg-rate", "0"], r"--emg-rate must be a positive sampling rate"),
         (["--emg-file", "{path}", "--emg-channel", "2"], r"the sampling rate of patient.npy is unknown"),
@@ -546,7 +570,7 @@ def test_every_csv_column_is_documented_with_its_unit(tmp_path):
 
     # Every metric score() can write: step and hold metrics, a safety filter's, a rate bound's, several outputs' suffixes.
     env = gym.make("DCMotor-v0", reference="steps", limits={"voltage_rate": 5e4}, duration=0.5)
-    episode = evaluate.sweep.rollout(env, make_policy("filtered:pid", env), seed=0)
+    episode = sweep.rollout(env, make_policy("filtered:pid", env), seed=0)
     metrics = score(episode, step=step_of(episode), holds=True)
     columns = ["env", "scenario", "controller", "seed", "preview", "axis", "level", *metrics]
     units = episode.units
@@ -573,7 +597,7 @@ def test_agents_of_several_training_seeds_are_summarized_over_the_seeds(tmp_path
 
     runs = tmp_path / "sac"
     arguments = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "200", "--eval-freq", "0", "--checkpoint-freq", "0"]
-    assert train.cli([*arguments, "--no-progress", "--seeds", "0", "1", "2", "--output", str(runs)]) == 0
+    assert train.cli(["seeds", *arguments, "--no-progress", "--seeds", "0", "1", "2", "--output", str(runs)]) == 0
     capsys.readouterr()
     output = tmp_path / "results"
     evaluate.main(["--envs", "PAM-v0", "--scenarios", "step", "--controllers", "lqr", f"sb3:{runs}", "--seeds", "2",
@@ -596,3 +620,80 @@ def test_agents_of_several_training_seeds_are_summarized_over_the_seeds(tmp_path
     )
     rows = [line for line in table.splitlines() if line.startswith("PAM-v0")]
     assert [line.split()[2:5] for line in rows if "sb3" in line] == [["sb3:sac", "(3", "seeds)"]], rows
+
+
+def test_a_finished_run_is_not_replaced_unless_asked(tmp_path, capsys):
+    arguments = [*TINY, "--no-plots", "--output", str(tmp_path), "--run", "done"]
+    assert evaluate.main(arguments) == 0
+    kept = (tmp_path / "done" / "episodes.csv").read_text()
+    assert evaluate.main([*arguments, "--seeds", "1"]) == 2
+    assert "holds a finished run (summary.json); pass --overwrite to replace it" in capsys.readouterr().err
+    assert (tmp_path / "done" / "episodes.csv").read_text() == kept
+    assert evaluate.main([*arguments, "--seeds", "1", "--overwrite"]) == 0
+    assert len(read_csv(tmp_path / "done" / "episodes.csv")) == 4  # 1 seed x 2 scenarios x 2 controllers
+    assert not (tmp_path / "done" / ".claim").exists()
+
+
+def _race_for(folder, start, results_queue, hold):
+    """One racer: wait for the start, try to claim the folder, report, hold a won claim until told."""
+    from pam_envs.evaluation import runs
+
+    start.wait()
+    try:
+        runs.resume_folder(folder)
+        results_queue.put("claimed")
+        hold.wait()
+        runs.release_folder(folder)
+    except ValueError as err:
+        results_queue.put(f"refused: {err}")
+        hold.wait()
+    except Exception as err:  # the race's other failure: the claim vanishing between two looks
+        results_queue.put(f"{type(err).__name__}: {err}")
+        hold.wait()
+
+
+def test_racers_resuming_one_folder_with_a_dead_claim_take_it_once(tmp_path):
+    import multiprocessing
+
+    context = multiprocessing.get_context("fork")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "run.json").write_text("{}")
+    (folder / "episodes.partial.jsonl").write_text("")
+    racers = 4
+    for trial in range(25):
+        (folder / ".claim").write_text("999999\n")  # a run that was killed: its PID is gone
+        start, hold = context.Barrier(racers), context.Barrier(racers + 1)
+        answers = context.Queue()
+        processes = [context.Process(target=_race_for, args=(folder, start, answers, hold)) for _ in range(racers)]
+        for process in processes:
+            process.start()
+        got = sorted(answers.get(timeout=30) for _ in range(racers))
+        hold.wait(timeout=30)
+        for process in processes:
+            process.join(timeout=30)
+        assert got.count("claimed") == 1, (trial, got)
+        assert all(a == "claimed" or a.startswith("refused: evaluate.py (PID") for a in got), (trial, got)
+
+
+def test_a_full_disk_at_the_last_write_says_what_was_kept_and_how_to_finish(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from pam_envs.evaluation import runner
+
+    real = runner.write_atomic
+
+    def full(path, text):
+        if path.name == "summary.csv":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, text)
+
+    monkeypatch.setattr(runner, "write_atomic", full)
+    assert evaluate.main([*TINY, "--no-plots", "--output", str(tmp_path), "--run", "full"]) == 1
+    folder = tmp_path / "full"
+    err = capsys.readouterr().err
+    assert f"writing {folder / 'summary.csv'}: No space left on device" in err
+    assert f"`python evaluate.py resume {folder}`" in err and "Traceback" not in err
+    monkeypatch.setattr(runner, "write_atomic", real)
+    assert evaluate.main(["resume", str(folder)]) == 0
+    assert len(read_csv(folder / "episodes.csv")) == 8

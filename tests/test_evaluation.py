@@ -230,7 +230,7 @@ def test_pool_workers_end_when_their_parent_is_killed():
         """
         import os, sys, time
         from concurrent.futures import ProcessPoolExecutor
-        from pam_envs.evaluation.sweep import start_worker
+        from pam_envs.evaluation.backends import start_worker
 
         with ProcessPoolExecutor(2, initializer=start_worker, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(time.sleep, 60) for _ in range(2)]

@@ -25,7 +25,12 @@ import fit_koopman
 import train
 
 ROOT = Path(evaluate.__file__).resolve().parent
-SCRIPTS = ["evaluate.py", "train.py", "fit_koopman.py", *sorted(f"bench/{p.name}" for p in (ROOT / "bench").glob("*.py"))]
+SCRIPTS = [
+    "evaluate.py",
+    "train.py",
+    "fit_koopman.py",
+    *sorted(f"bench/{p.name}" for p in (ROOT / "bench").glob("*.py") if p.name != "__init__.py"),
+]
 # Outputs of the example before it (a train.py run, its --seeds folders, an rl-zoo3 run) and --address (a running cluster).
 PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/", "runs/sac", "logs/sac/", "--address")
 
@@ -39,8 +44,10 @@ def commands():
         sources[script] = text[: text.find('"""', 3) + 3]  # the module docstring: what --help prints
     for where, text in sources.items():
         for line in text.splitlines():
-            for match in re.finditer(r"python ((?:bench/)?[a-z_]+\.py)((?: [^`#\n]*)?)", line):
+            for match in re.finditer(r"python ((?:bench/)?[a-z_]+\.py|-m bench\.[a-z_]+)((?: [^`#\n]*)?)", line):
                 script, rest = match.group(1), match.group(2).strip()
+                if script.startswith("-m bench."):  # python -m bench.name: the module bench/name.py
+                    script = f"bench/{script.removeprefix('-m bench.')}.py"
                 if script in SCRIPTS and "[" not in rest:  # "[--steps N]" is a synopsis, not a command
                     found.append((where, script, rest))
     return sorted(set(found))
@@ -73,7 +80,7 @@ def test_every_example_runs_as_written(where, script, rest, monkeypatch):
     elif script == "train.py":
         args = train.parse_args(arguments)
         if not placeholder:
-            train.request(args)
+            train.check(args)
     elif script == "fit_koopman.py":
         import tyro
 
@@ -101,7 +108,9 @@ SWEEPS = [
 ]
 
 
-@pytest.mark.parametrize("rest", sorted(set(SWEEPS)))
+@pytest.mark.parametrize(
+    "rest", [pytest.param(r, marks=pytest.mark.slow) if "--backend ray" in r else r for r in sorted(set(SWEEPS))]
+)
 def test_every_evaluate_example_runs_end_to_end_on_a_small_budget(rest, tmp_path):
     # As written, then one seed of 0.2 s episodes, no figures and one process: every controller and scenario of it runs.
     budget = ["--seeds", "1", "--duration", "0.2", "--no-plots", "--workers", "1", "--output", str(tmp_path), "--run", "x"]
@@ -112,6 +121,7 @@ def test_every_evaluate_example_runs_end_to_end_on_a_small_budget(rest, tmp_path
 TRAININGS = sorted({rest for _, script, rest in COMMANDS if script == "train.py" and not any(p in rest for p in PLACEHOLDERS)})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rest", TRAININGS)
 def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
     # As written, then 200 steps (and two trials of a search) into a temporary folder: the algorithm, env and options train and save.
@@ -126,12 +136,14 @@ def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
         "--output",
         str(tmp_path / "run"),
     ]
-    if "--search" in rest:
-        budget += ["--search", "2"]  # two trials
+    if rest.startswith("search"):
+        budget += ["--trials", "2"]  # two trials
+    if rest.startswith("curves"):
+        return  # draws what earlier runs made: parsed and checked above
     assert train.cli([*shlex.split(rest), *budget]) == 0, rest
-    if "--search" in rest:
+    if rest.startswith("search"):
         assert (tmp_path / "run" / "best.json").is_file()
-    elif "--seeds" in rest:  # one run per seed under the output folder
+    elif rest.startswith("seeds"):  # one run per seed under the output folder
         assert len(list((tmp_path / "run").glob("seed-*/model.zip"))) == len(rest.split("--seeds")[1].split("--")[0].split())
     else:
         assert (tmp_path / "run" / "model.zip").is_file()

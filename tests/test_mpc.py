@@ -51,59 +51,75 @@ def test_unconstrained_mpc_with_lqr_terminal_cost_equals_lqr(horizon, solver, fo
         np.testing.assert_allclose(mpc.predict(obs)[0], lqr_action, atol=1e-5)
 
 
+_PROBLEMS = {}
+"""cvxpy problems by (env, policy, soft): built once with the state, previous input and references as parameters (DPP)."""
+
+
 def cvxpy_first_move(env, mpc, obs, soft=False):
-    """The MPC problem of docs/design.md written directly in cvxpy (physical deviations) and solved by Clarabel."""
+    """The MPC problem of docs/design.md written directly in cvxpy (physical deviations) and solved by Clarabel.
+
+    Built once per env, policy and ``soft`` with the observation's parts as cvxpy parameters, then solved again.
+    """
     cp = pytest.importorskip("cvxpy")
     core = env.unwrapped
     plant, limits = core.plant, core.limits
-    nx, nu = plant.n_states, plant.n_inputs
+    nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
     p, m = mpc.horizon, mpc.control_horizon
     layout = core.observation_layout
-    obs = obs.astype(float)
-    x0 = obs[layout["state"]] - plant.x_op
-    u_prev = obs[layout["u_prev"]] - plant.u_op
-    refs = obs[layout["reference"]].reshape(core.reference_preview, -1) - plant.y_op
-    equilibrium = np.block([[plant.ad - np.eye(nx), plant.bd], [plant.c, plant.d]])
-
-    def target(i):  # equilibrium of r_{k+i}, the last previewed sample held
-        solution = np.linalg.solve(equilibrium, np.concatenate([np.zeros(nx), refs[min(i, core.reference_preview) - 1]]))
-        return solution[:nx], solution[nx:]
-
-    terminal = dlqr(plant.ad, plant.bd, mpc.q, mpc.r)[1] if mpc.terminal_cost == "lqr" else mpc.q
-    x = cp.Variable((p + 1, nx))
-    u = cp.Variable((p, nu))
-    constraints = [x[0] == x0]
-    cost = 0
-    for i in range(p):
-        constraints.append(x[i + 1] == plant.ad @ x[i] + plant.bd @ u[i])
-        if i >= m:
-            constraints.append(u[i] == u[m - 1])
-    for i in range(1, p + 1):
-        xs, _ = target(i)
-        cost += cp.quad_form(x[i] - xs, terminal if i == p else mpc.q)
-    for j in range(m):
-        _, us = target(j + 1)
-        previous = u_prev if j == 0 else u[j - 1]
-        cost += cp.quad_form(u[j] - us, mpc.r) + cp.quad_form(u[j] - previous, mpc.r_delta)
-        constraints += [u[j] >= limits.input_lower - plant.u_op, u[j] <= limits.input_upper - plant.u_op]
-        step = limits.input_rate * plant.dt
-        finite = np.isfinite(step)
-        if finite.any():
-            constraints.append(cp.abs(u[j] - previous)[finite] <= step[finite])
     bounded = np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
     low = limits.state_lower[bounded] - plant.x_op[bounded]
     high = limits.state_upper[bounded] - plant.x_op[bounded]
-    if soft:
-        eps = cp.Variable(bounded.size, nonneg=True)
-        span = high - low
-        rho1, rho2 = mpc.soft_penalty
-        cost += rho2 * cp.sum_squares(eps) + rho1 * cp.sum(eps)
+    key = (id(env), id(mpc), soft)
+    if key not in _PROBLEMS:
+        x0, u_prev, refs = cp.Parameter(nx), cp.Parameter(nu), cp.Parameter((core.reference_preview, ny))
+        # The equilibrium of r_{k+i} (the last previewed sample held) is linear in it: [xs; us] = E^-1 [0; r].
+        targets = np.linalg.inv(np.block([[plant.ad - np.eye(nx), plant.bd], [plant.c, plant.d]]))[:, nx:]
+
+        def target(i):
+            r = refs[min(i, core.reference_preview) - 1]
+            return targets[:nx] @ r, targets[nx:] @ r
+
+        terminal = dlqr(plant.ad, plant.bd, mpc.q, mpc.r)[1] if mpc.terminal_cost == "lqr" else mpc.q
+        x = cp.Variable((p + 1, nx))
+        u = cp.Variable((p, nu))
+        constraints = [x[0] == x0]
+        cost = 0
+        for i in range(p):
+            constraints.append(x[i + 1] == plant.ad @ x[i] + plant.bd @ u[i])
+            if i >= m:
+                constraints.append(u[i] == u[m - 1])
+        # The errors as variables of their own (their definitions parameter-affine): the problem stays DPP.
+        state_error, input_error, move = cp.Variable((p, nx)), cp.Variable((m, nu)), cp.Variable((m, nu))
         for i in range(1, p + 1):
-            constraints += [x[i][bounded] <= high + cp.multiply(span, eps), x[i][bounded] >= low - cp.multiply(span, eps)]
-    else:
-        for i in range(1, p + 1):
-            constraints += [x[i][bounded] <= high, x[i][bounded] >= low]
-    problem = cp.Problem(cp.Minimize(cost), constraints)
+            xs, _ = target(i)
+            constraints.append(state_error[i - 1] == x[i] - xs)
+            cost += cp.quad_form(state_error[i - 1], terminal if i == p else mpc.q)
+        for j in range(m):
+            _, us = target(j + 1)
+            previous = u_prev if j == 0 else u[j - 1]
+            constraints += [input_error[j] == u[j] - us, move[j] == u[j] - previous]
+            cost += cp.quad_form(input_error[j], mpc.r) + cp.quad_form(move[j], mpc.r_delta)
+            constraints += [u[j] >= limits.input_lower - plant.u_op, u[j] <= limits.input_upper - plant.u_op]
+            step = limits.input_rate * plant.dt
+            finite = np.isfinite(step)
+            if finite.any():
+                constraints.append(cp.abs(u[j] - previous)[finite] <= step[finite])
+        if soft:
+            eps = cp.Variable(bounded.size, nonneg=True)
+            span = high - low
+            rho1, rho2 = mpc.soft_penalty
+            cost += rho2 * cp.sum_squares(eps) + rho1 * cp.sum(eps)
+            for i in range(1, p + 1):
+                constraints += [x[i][bounded] <= high + cp.multiply(span, eps), x[i][bounded] >= low - cp.multiply(span, eps)]
+        else:
+            for i in range(1, p + 1):
+                constraints += [x[i][bounded] <= high, x[i][bounded] >= low]
+        _PROBLEMS[key] = (cp.Problem(cp.Minimize(cost), constraints), x, u, x0, u_prev, refs, env, mpc)
+    problem, x, u, x0, u_prev, refs, _, _ = _PROBLEMS[key]
+    obs = obs.astype(float)
+    x0.value = obs[layout["state"]] - plant.x_op
+    u_prev.value = obs[layout["u_prev"]] - plant.u_op
+    refs.value = obs[layout["reference"]].reshape(core.reference_preview, -1) - plant.y_op
     problem.solve(solver=cp.CLARABEL)
     if problem.status != cp.OPTIMAL:
         return None, problem.status
@@ -443,3 +459,40 @@ def test_an_osqp_answer_short_of_its_accuracy_is_not_taken():
     # The answer not taken was far from it: 0.8 of the normalized range's 2 in its first move.
     minimizer, _, _ = make_solver("daqp", qp, {}, exact._setup_observation).solve(obs.astype(float))
     assert abs(raw.x[qp.input_index] - minimizer[qp.input_index]) > 0.5
+
+
+@pytest.mark.parametrize("env_id", ["DCMotor-v0", "PAM-v0"])
+def test_offset_free_mpc_runs_its_whole_fallback_chain_at_every_iteration_cap(env_id):
+    # DAQP capped at 1, 2, ... iterations: every answer the chain has (soft, shifted plan, offset-free LQR) is needed
+    # somewhere, on the estimate's [x, u, r, d], and no episode ends before its last step.
+    from pam_envs.evaluation import SCENARIOS, rollout
+
+    env = SCENARIOS["stress"].make_env(env_id)
+    steps = env.spec.max_episode_steps
+    answered = set()
+    for iter_limit in range(1, 13):
+        policy = MPCPolicy.from_env(env, offset_free=True, solver_settings={"iter_limit": iter_limit})
+        episode = rollout(env, policy, seed=9000)
+        assert episode.time.size == steps and np.all(np.isfinite(episode.input)), (iter_limit, episode.time.size)
+        answered |= {name for name, count in policy.fallback_counts.items() if count}
+        if iter_limit == 1:
+            assert policy.fallback_counts["lqr"] == steps, policy.fallback_counts
+    assert answered == {"soft", "shifted", "lqr"}, answered
+
+
+def test_the_offset_free_lqr_fallback_moves_its_target_with_the_estimated_load():
+    # The last fallback of mpc-of is LQR on the same estimate: its steady-state target takes the disturbance,
+    # so under a constant load the iteration-capped MPC (LQR on every step) still ends on the reference.
+    env = gym.make("DCMotor-v0", reference=Step(0.5), disturbance=150.0, duration=3.0)
+    policy = MPCPolicy.from_env(env, offset_free=True, solver_settings={"iter_limit": 1})
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        action, _ = policy.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    assert policy.fallback_counts["lqr"] > 0
+    error = abs(info["output"][0] - info["reference"][0]) / (
+        env.unwrapped.reference_range[1][0] - env.unwrapped.reference_range[0][0]
+    )
+    assert error < 1e-3, error

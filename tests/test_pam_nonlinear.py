@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from pam_envs import PAMNonlinearParams, PAMParams
-from pam_envs.pam_nonlinear import RK4_STABLE
+from pam_envs.muscle import RK4_STABLE
 
 DESIGN_EQUILIBRIA_MM = {1: 5.3, 2: 22.3, 3: 35.1, 4: 45.1, 5: 53.3, 6: 60.0}
 

@@ -17,6 +17,7 @@ from conftest import interruptible
 import evaluate
 
 ray = pytest.importorskip("ray", reason="Ray is part of the dev extra: pip install -e '.[dev]'")
+pytestmark = pytest.mark.slow  # a Ray cluster per test: the CI's second pytest call
 
 ROOT = Path(evaluate.__file__).resolve().parent
 FIXED = ["--envs", "DCMotor-v0", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "pid", "--seeds", "4"]
@@ -47,7 +48,7 @@ def test_a_killed_ray_worker_loses_nothing_its_episode_runs_again(tmp_path):
         deadline = time.monotonic() + 120
         while not (partial.exists() and partial.read_text().count("\n") >= 5) and time.monotonic() < deadline:
             time.sleep(0.05)
-        found = subprocess.run(["pgrep", "-f", "ray::_ray_task"], capture_output=True, text=True).stdout.split()
+        found = subprocess.run(["pgrep", "-f", "ray::_ray_call"], capture_output=True, text=True).stdout.split()
         if found:
             os.kill(int(found[0]), signal.SIGKILL)
             killed.append(int(found[0]))
@@ -73,8 +74,8 @@ def test_ctrl_c_stops_a_ray_sweep_with_its_finished_episodes_kept(tmp_path):
     _, err = process.communicate(timeout=60)
     assert process.returncode == 130, err
     kept = [json.loads(line) for line in partial.read_text().splitlines()]
-    assert 3 <= len(kept) < 48 and "--resume" in err
-    assert evaluate.main(["--resume", str(tmp_path / "cut")]) == 0
+    assert 3 <= len(kept) < 48 and "python evaluate.py resume" in err
+    assert evaluate.main(["resume", str(tmp_path / "cut")]) == 0
     assert len(rows(tmp_path / "cut" / "episodes.csv")) == 48
 
 
@@ -85,7 +86,7 @@ def test_three_training_seeds_as_tune_trials_make_the_run_folders_of_three_train
 
     budget = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
     tuned = tmp_path / "tuned"
-    assert train.cli([*budget, "--seeds", "0", "1", "2", "--backend", "ray", "--output", str(tuned)]) == 0
+    assert train.cli(["seeds", *budget, "--seeds", "0", "1", "2", "--backend", "ray", "--output", str(tuned)]) == 0
     for seed in (0, 1, 2):
         alone = tmp_path / f"alone-{seed}"
         assert train.cli([*budget, "--seed", str(seed), "--output", str(alone), "--no-progress"]) == 0
@@ -107,9 +108,9 @@ def test_three_training_seeds_as_tune_trials_make_the_run_folders_of_three_train
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
-        (["--backend", "ray"], r"--backend and --address run the seeds of --seeds \(or a --search\); give them too"),
-        (["--seeds", "0", "0"], r"--seeds must differ, got \[0, 0\]"),
-        (["--seeds", "0", "1", "--backend", "slurm"], r"--backend must be local or ray, got 'slurm'"),
+        (["seeds", "--address", "auto"], r"--address is the Ray cluster of --backend ray; give --backend ray too"),
+        (["seeds", "--seeds", "0", "0"], r"--seeds must be one or more different seeds, got \[0, 0\]"),
+        (["seeds", "--seeds", "0", "1", "--backend", "slurm"], r"--backend must be one of \['local', 'ray'\], got 'slurm'"),
     ],
 )
 def test_bad_seed_requests_exit_2(tmp_path, capsys, arguments, message):
@@ -127,15 +128,16 @@ def test_a_hyperparameter_search_runs_tune_with_optuna_and_records_what_it_chose
     from stable_baselines3 import SAC
 
     import train
+    from training import scoring
 
     budget = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
-    assert train.cli([*budget, "--search", "3", "--backend", "ray", "--output", str(tmp_path)]) == 0
+    assert train.cli(["search", *budget, "--trials", "3", "--output", str(tmp_path)]) == 0
     with open(tmp_path / "search.csv") as stream:
         trials = list(csv.DictReader(stream))
     assert [int(t["trial"]) for t in trials] == [0, 1, 2]
     best = json.loads((tmp_path / "best.json").read_text())
     assert best["trials"] == 3 and best["timesteps_per_trial"] == 300 and best["seeds"] == [1000, 1001, 1002]
-    assert not set(best["seeds"]) & set(range(10)) and best["evaluation_seeds"] == list(train.EVAL_SEEDS)
+    assert not set(best["seeds"]) & set(range(10)) and best["evaluation_seeds"] == list(scoring.EVAL_SEEDS)
     assert best["best_nrmse_pct"] == min(float(t["best_nrmse_pct"]) for t in trials)
     for trial in trials:
         folder = tmp_path / f"trial-{trial['trial']}"
@@ -148,4 +150,4 @@ def test_a_hyperparameter_search_runs_tune_with_optuna_and_records_what_it_chose
             trial["batch_size"]
         )
         assert model.policy.actor.latent_pi[0].out_features == int(trial["net_width"])
-    assert train.cli([*budget, "--search", "3", "--output", str(tmp_path / "local")]) == 2
+    assert train.cli(["search", *budget, "--trials", "0", "--output", str(tmp_path / "none")]) == 2

@@ -7,8 +7,7 @@ import pytest
 
 from controllers import LQRPolicy, NonlinearSafetyFilter, PIDPolicy, SafetyFilter, make_policy
 from controllers.estimation import DisturbanceEstimator
-from controllers.mpc import FilterSettings
-from controllers.mpc.safety import build_filter_qp, held_input_set
+from controllers.safety import FilterSettings, build_filter_qp, held_input_set
 from pam_envs.evaluation import rollout, score
 
 
@@ -67,34 +66,43 @@ def test_holding_an_input_from_the_terminal_set_keeps_the_bounds(env_id):
         e = e @ plant.ad.T
 
 
+_PROBLEMS = {}
+"""cvxpy problems by (env, horizon, fix_first): built once with the state, proposal and offsets as parameters (DPP)."""
+
+
 def cvxpy_filter(env, policy_action, x, u_prev, horizon, fix_first=False, offsets=None):
     """The filter's problem written directly (physical deviations), solved by Clarabel: the first move, or None if infeasible.
 
     ``offsets`` (shape (horizon, nx)): a known term added to each step's prediction, the last one held after the horizon.
+    The problem is built once per env, horizon and ``fix_first`` with its data as cvxpy parameters, then solved again.
     """
     plant, limits, bounded, lower, upper = bounded_box(env)
     nx, nu = plant.n_states, plant.n_inputs
     half = 0.5 * (limits.input_upper - limits.input_lower)
-    f_matrix, f_vector = held_input_set(plant.ad, bounded, lower, upper, 0.01)
-    v = cp.Variable((horizon, nu))  # normalized moves (u - u_op) / half
-    du = cp.multiply(v, np.tile(half, (horizon, 1)))
-    v_policy = (plant.u_op - limits.input_lower) / half - 1.0
-    v_policy = np.asarray(policy_action) - v_policy
-    constraints = [
-        v >= np.tile((limits.input_lower - plant.u_op) / half, (horizon, 1)),
-        v <= np.tile((limits.input_upper - plant.u_op) / half, (horizon, 1)),
-    ]
-    state = x - plant.x_op
-    offsets = np.zeros((horizon, nx)) if offsets is None else offsets
-    for i in range(horizon):
-        state = plant.ad @ state + plant.bd @ du[i] + offsets[i]
-        constraints += [state[bounded] <= upper, state[bounded] >= lower]
-    xs = np.linalg.inv(np.eye(nx) - plant.ad) @ (plant.bd @ du[horizon - 1] + offsets[-1])
-    constraints.append(f_matrix @ cp.hstack([state - xs, xs]) <= f_vector)
-    if fix_first:
-        constraints.append(v[0] == v_policy)
-    cost = cp.sum_squares(v[0] - v_policy) + 1e-9 * cp.sum_squares(v[1:] - v[:-1])
-    problem = cp.Problem(cp.Minimize(cost), constraints)
+    key = (id(env), horizon, fix_first)
+    if key not in _PROBLEMS:
+        f_matrix, f_vector = held_input_set(plant.ad, bounded, lower, upper, 0.01)
+        v = cp.Variable((horizon, nu))  # normalized moves (u - u_op) / half
+        state0, proposal, offset = cp.Parameter(nx), cp.Parameter(nu), cp.Parameter((horizon, nx))
+        du = cp.multiply(v, np.tile(half, (horizon, 1)))
+        constraints = [
+            v >= np.tile((limits.input_lower - plant.u_op) / half, (horizon, 1)),
+            v <= np.tile((limits.input_upper - plant.u_op) / half, (horizon, 1)),
+        ]
+        state = state0
+        for i in range(horizon):
+            state = plant.ad @ state + plant.bd @ du[i] + offset[i]
+            constraints += [state[bounded] <= upper, state[bounded] >= lower]
+        xs = np.linalg.inv(np.eye(nx) - plant.ad) @ (plant.bd @ du[horizon - 1] + offset[horizon - 1])
+        constraints.append(f_matrix @ cp.hstack([state - xs, xs]) <= f_vector)
+        if fix_first:
+            constraints.append(v[0] == proposal)
+        cost = cp.sum_squares(v[0] - proposal) + 1e-9 * cp.sum_squares(v[1:] - v[:-1])
+        _PROBLEMS[key] = (cp.Problem(cp.Minimize(cost), constraints), v, state0, proposal, offset, env)
+    problem, v, state0, proposal, offset, _ = _PROBLEMS[key]
+    state0.value = x - plant.x_op
+    proposal.value = np.asarray(policy_action, dtype=np.float64) - ((plant.u_op - limits.input_lower) / half - 1.0)
+    offset.value = np.zeros((horizon, nx)) if offsets is None else offsets
     problem.solve(solver=cp.CLARABEL)
     if problem.status not in ("optimal", "optimal_inaccurate"):
         return None
@@ -146,7 +154,7 @@ def test_random_actions_behind_the_filter_never_leave_the_qp_feasible_set(env_id
         safe_filter = SafetyFilter.from_env(env, RandomPolicy(env.action_space, seed))
         episode = rollout(env, safe_filter, seed=seed)
         steps += safe_filter.steps
-        assert safe_filter.fallback_counts == {"soft": 0, "shifted": 0, "policy": 0}, (seed, safe_filter.fallback_counts)
+        assert not any(safe_filter.fallback_counts.values()), (seed, safe_filter.fallback_counts)
         metrics = score(episode)
         violations += sum(int(metrics[f"{name}.violating_steps"]) for name in episode.violations)
     assert steps == 10_000 and violations == 0
@@ -192,7 +200,7 @@ def test_the_bounds_are_tightened_by_a_disturbance_steps_one_step_effect():
 
 
 def test_the_adaptive_filter_runs_on_the_nonlinear_muscle_and_says_when_it_falls_back():
-    from controllers.mpc.safety import AdaptiveSafetyFilter
+    from controllers.safety import AdaptiveSafetyFilter
 
     env = gym.make("PAMNonlinear-v0", reference="steps", duration=2.0, limits=STRESS)
     safe_filter = AdaptiveSafetyFilter.from_env(env, RandomPolicy(env.action_space, 0), offset_free=True)

@@ -11,7 +11,7 @@ import torch
 from stable_baselines3 import PPO, SAC, TD3
 
 import pam_envs  # noqa: F401
-from controllers.registry import load_agent
+from controllers.agents import load_agent
 from controllers.sb3 import MLPActor, ObservationStats, SB3Policy
 
 SHIPPED = "agents/PAM-v0/sac"

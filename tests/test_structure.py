@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("pam_envs", "controllers")
+PACKAGES = ("pam_envs", "controllers", "training")
 SCRIPTS = ("evaluate.py", "train.py", "fit_koopman.py")
 PRIVATE_ATTRIBUTE_ALLOWED = {("controllers.mpc.solvers", "_solver")}
 """OSQP's Python wrapper rebuilds an info namespace per call; the solver adapter calls its extension object instead."""
@@ -110,7 +110,7 @@ def test_the_walk_sees_the_modules_and_their_imports():
         "controllers.registry",
         "evaluate",
     } <= set(MODULES)
-    assert "controllers.mpc.qp" in GRAPH["controllers.mpc.linear"] and "pam_envs.evaluation.plots" in GRAPH["pam_envs.tracking"]
+    assert "controllers.mpc.qp" in GRAPH["controllers.mpc.linear"] and "pam_envs._render" in GRAPH["pam_envs.tracking"]
 
 
 def test_there_is_no_import_circle():
@@ -128,6 +128,35 @@ def test_pam_envs_never_imports_controllers():
         if name.startswith("pam_envs") and any(t.startswith("controllers") for t in targets)
     }
     assert offenders == {}
+
+
+def test_the_env_core_never_imports_the_evaluator():
+    # The envs, signals and EMG are the ground floor: the evaluator builds on them, never the other way.
+    offenders = {
+        name: [t for t in targets if t.startswith("pam_envs.evaluation")]
+        for name, targets in GRAPH.items()
+        if name.startswith("pam_envs") and not name.startswith("pam_envs.evaluation")
+    }
+    assert {name: targets for name, targets in offenders.items() if targets} == {}
+
+
+def test_controllers_never_import_the_evaluator():
+    # The scripts pass the controllers into the evaluator; controllers read an env only through its attributes.
+    offenders = {name: targets for name, targets in GRAPH.items() if name.startswith("controllers")}
+    assert {
+        n: [t for t in ts if t.startswith("pam_envs.evaluation")]
+        for n, ts in offenders.items()
+        if any(t.startswith("pam_envs.evaluation") for t in ts)
+    } == {}
+
+
+def test_neither_package_imports_training():
+    offenders = {
+        name: [t for t in targets if t.startswith("training")]
+        for name, targets in GRAPH.items()
+        if name.startswith(("pam_envs", "controllers"))
+    }
+    assert {name: targets for name, targets in offenders.items() if targets} == {}
 
 
 def test_no_module_imports_a_private_name_of_another():

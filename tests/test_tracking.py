@@ -318,7 +318,7 @@ def test_render_draws_an_rgb_picture_of_the_episode(env_id):
 def test_render_updates_in_place_give_the_picture_drawn_fresh(env_id):
     # The env keeps one figure and redraws only its traces; a new figure of the same history must look the same,
     # including after a trace left the first y-range (here: a reference step far beyond it widens the axes).
-    from pam_envs.evaluation.plots import EpisodeView
+    from pam_envs._render import EpisodeView
 
     env = gym.make(env_id, render_mode="rgb_array")
     env.reset(seed=0)

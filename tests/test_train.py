@@ -9,6 +9,8 @@ import pytest
 import evaluate
 import train
 from controllers.sb3 import SB3Policy
+from pam_envs.evaluation.runs import save_atomic
+from training import curves, saving, scoring
 
 pytestmark = pytest.mark.slow
 
@@ -113,7 +115,7 @@ def test_training_with_the_safety_filter_in_the_loop(tmp_path):
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    from controllers.mpc.safety import FilteredActions
+    from training.wrappers import FilteredActions
 
     env = FilteredActions(gym.make("DCMotor-v0", reference="steps", disturbance="steps"))
     with warnings.catch_warnings():
@@ -140,7 +142,7 @@ def scripted_evaluations(monkeypatch, values):
     def evaluate_agent(model, normalizer, args):
         return {"nrmse_pct": queue.pop(0), "violation_fraction": 0.0, "return": -1.0}
 
-    monkeypatch.setattr(train, "evaluate_agent", evaluate_agent)
+    monkeypatch.setattr(scoring, "evaluate_agent", evaluate_agent)
 
 
 def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeypatch):
@@ -179,8 +181,10 @@ def test_a_bad_request_exits_2_with_its_reason_before_anything_is_written(tmp_pa
 
 
 def test_tensorboard_without_tensorboard_is_refused_with_the_fix(tmp_path, capsys, monkeypatch):
-    real = train.importlib.util.find_spec
-    monkeypatch.setattr(train.importlib.util, "find_spec", lambda name: None if name == "tensorboard" else real(name))
+    import training.run
+
+    real = training.run.importlib.util.find_spec
+    monkeypatch.setattr(training.run.importlib.util, "find_spec", lambda name: None if name == "tensorboard" else real(name))
     assert train.cli(["--tensorboard", "--output", str(tmp_path / "run")]) == 2
     assert 'pip install "pam-envs[tensorboard]"' in capsys.readouterr().err
 
@@ -205,7 +209,7 @@ def test_a_save_interrupted_midway_leaves_the_previous_model_whole(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train.save_atomic(dying_save, target)
+        save_atomic(target, dying_save)
     assert target.read_bytes() == b"the best agent so far"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
 
@@ -245,16 +249,118 @@ def test_tensorboard_keeps_every_periodic_evaluation(tmp_path, algo):
 def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path, capsys):
     for algo in ("sac", "ppo"):
         arguments = ["--env", "PAM-v0", "--algo", algo, "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
-        assert train.cli([*arguments, "--no-progress", "--seeds", "0", "1", "--output", str(tmp_path / algo)]) == 0
-    figures = train.draw_curves([str(tmp_path / "sac"), str(tmp_path / "ppo")], str(tmp_path / "figures"))
+        assert train.cli(["seeds", *arguments, "--no-progress", "--seeds", "0", "1", "--output", str(tmp_path / algo)]) == 0
+    figures = curves.draw_curves([str(tmp_path / "sac"), str(tmp_path / "ppo")], str(tmp_path / "figures"))
     assert figures == [tmp_path / "figures" / "learning_curves_PAM-v0.png"] and figures[0].stat().st_size > 10_000
     # The lines drawn are MPC's and LQR's own scores on the evaluation episodes, as evaluate_agent scores an agent.
-    baselines = train.baseline_scores("PAM-v0")
-    env = gym.make("PAM-v0", reference=train.TRAINING_REFERENCE)
+    baselines = scoring.baseline_scores("PAM-v0")
+    env = gym.make("PAM-v0", reference=scoring.TRAINING_REFERENCE)
     from controllers import MPCPolicy
     from pam_envs.evaluation import rollout, score
 
-    nrmse = np.mean([score(rollout(env, MPCPolicy.from_env(env), seed))["nrmse_pct"] for seed in train.EVAL_SEEDS])
+    nrmse = np.mean([score(rollout(env, MPCPolicy.from_env(env), seed))["nrmse_pct"] for seed in scoring.EVAL_SEEDS])
     assert baselines["MPC"]["nrmse_pct"] == pytest.approx(nrmse, rel=1e-12)
     with pytest.raises(ValueError, match=r"holds no seed-\*/evaluations.csv"):
-        train.draw_curves([str(tmp_path / "figures")])
+        curves.draw_curves([str(tmp_path / "figures")])
+
+
+KILLED = r"""
+import os, signal, sys
+from pathlib import Path
+
+import train
+from controllers import sb3
+from training import scoring
+
+scores = iter([10.0, 9.0, 8.0, 7.0, 6.0, 5.0])
+scoring.evaluate_agent = lambda model, normalizer, args: {"nrmse_pct": next(scores), "violation_fraction": 0.0, "return": -1.0}
+point, nth = sys.argv[1], int(sys.argv[2])
+seen = []
+
+
+def kill_at(owner, name, hits):
+    original = getattr(owner, name)
+
+    def wrapped(*args, **kwargs):
+        if hits(*args):
+            seen.append(args)
+            if len(seen) == nth:
+                os.kill(os.getpid(), signal.SIGKILL)
+        return original(*args, **kwargs)
+
+    setattr(owner, name, wrapped)
+
+
+if point == "npz":  # inside the best agent's save, writing its plain normalization
+    kill_at(sb3.ObservationStats, "save", lambda self, path: Path(path).name == ".vecnormalize.npz.partial")
+elif point == "rename":  # between the renames of one save: the model moved into place, its normalization not yet
+    kill_at(os, "replace", lambda source, target: Path(target).name == "vecnormalize.pkl")
+elif point == "buffer":  # inside a checkpoint's replay-buffer save
+    from stable_baselines3 import SAC
+
+    kill_at(SAC, "save_replay_buffer", lambda self, path: True)
+sys.exit(train.cli(sys.argv[3:]))
+"""
+"""A training run killed (SIGKILL, nothing cleans up) at a named point, with evaluations scripted to improve every time."""
+
+
+def killed_run(folder, point, nth):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    arguments = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "600", "--eval-freq", "200", "--checkpoint-freq", "200"]
+    done = subprocess.run(
+        [sys.executable, "-c", KILLED, point, str(nth), *arguments, "--no-progress", "--output", str(folder)],
+        cwd=Path(__file__).resolve().parent.parent,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+
+
+def one_save(folder):
+    """The steps of the agent in model.zip, after checking that its two normalization files are its own."""
+    import pickle
+
+    policy = SB3Policy.load(folder)  # completes a save the kill left counted; refuses a pair that is not one
+    steps = policy.model.num_timesteps
+    with open(folder / "vecnormalize.pkl", "rb") as stream:
+        pickled = pickle.load(stream)
+    plain = np.load(folder / "vecnormalize.npz")
+    np.testing.assert_array_equal(plain["mean"], pickled.obs_rms.mean, err_msg="vecnormalize.npz is not vecnormalize.pkl")
+    # One observation per step and one per reset: the statistics of the model's own steps.
+    assert abs(pickled.obs_rms.count - steps) <= 2, (pickled.obs_rms.count, steps)
+    return steps
+
+
+@pytest.mark.parametrize("point", ["npz", "rename"])
+def test_a_kill_inside_the_best_agents_save_leaves_one_agent_and_its_own_score(tmp_path, point):
+    folder = tmp_path / "run"
+    killed_run(folder, point, nth=2)  # the second best save, at 400 steps (the first, at 200 steps, scored 10 %)
+    steps = one_save(folder)
+    # The score a resumed run must beat is the kept agent's: 10 % at 200 steps, 9 % at 400 (not a phantom 9 %).
+    assert saving.previous_best(folder) == {200: 10.0, 400: 9.0}[steps], steps
+    assert steps == (200 if point == "npz" else 400)  # killed before the save counted / after
+
+
+def test_a_checkpoint_is_whole_and_resuming_without_its_buffer_is_refused_unless_asked(tmp_path, capsys):
+    folder = tmp_path / "run"
+    killed_run(folder, "buffer", nth=2)  # inside the second checkpoint's buffer save (400 steps)
+    checkpoints = sorted((folder / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    newest = checkpoints[-1]
+    assert saving.checkpoint_buffer(newest).is_file(), [p.name for p in (folder / "checkpoints").iterdir()]
+    saving.checkpoint_buffer(newest).unlink()  # lost: a resume would train on an empty buffer
+    assert train.cli(["run", "--resume", str(newest), "--no-progress"]) == 2
+    assert "its replay buffer model_replay_buffer_200_steps.pkl is missing" in capsys.readouterr().err
+    assert train.cli(["--resume", str(newest), "--no-progress", "--resume-without-buffer"]) == 0
+    assert "without its replay buffer (--resume-without-buffer)" in capsys.readouterr().err
+
+
+def test_the_closing_message_names_the_agent_kept_as_best_and_the_last(tmp_path, monkeypatch, capsys):
+    scripted_evaluations(monkeypatch, [10.0, 12.0])
+    train.main(tiny(tmp_path, "sac", timesteps=400, eval_freq=200))
+    out = capsys.readouterr().out
+    assert "saved the best agent (200 steps, evaluation NRMSE 10.00 %) as" in out and "last (400 steps)" in out

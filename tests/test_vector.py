@@ -8,8 +8,9 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import pam_envs  # noqa: F401
-from pam_envs.pam_nonlinear import SCALAR_BELOW, MuscleStack, PAMNonlinearParams
-from pam_envs.tracking import LinearSimulator
+from pam_envs.muscle import SCALAR_BELOW, MuscleStack
+from pam_envs.pam_nonlinear import PAMNonlinearParams
+from pam_envs.simulation import LinearSimulator
 from pam_envs.vector import PAMVectorEnv, TrackingVectorEnv
 
 EVERY_OPTION = {

@@ -13,6 +13,7 @@ import yaml
 import evaluate
 import train
 from controllers.sb3 import SB3Policy
+from training import zoo
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV_IDS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
@@ -25,20 +26,21 @@ def test_train_py_reads_its_settings_from_the_zoo_files(algo):
     assert set(entries) == set(ENV_IDS)
     for env_id in ENV_IDS:
         args = train.TrainArgs(env=env_id, algo=algo)
-        options = train.hyperparameters(args)
-        assert options == {k: v for k, v in entries[env_id].items() if k not in train.ZOO_ONLY}
+        options = zoo.hyperparameters(env_id, algo)
+        assert options == {k: v for k, v in entries[env_id].items() if k not in zoo.ZOO_ONLY}
         assert args.resolved().timesteps == int(entries[env_id]["n_timesteps"])
         assert entries[env_id]["normalize"]["norm_obs"] is True
-    with_override = train.hyperparameters(train.TrainArgs(env="PAM-v0", algo=algo, hyperparameters='{"gamma": 0.9}'))
+    with_override = zoo.hyperparameters("PAM-v0", algo, '{"gamma": 0.9}')
     assert with_override["gamma"] == 0.9
 
 
 def test_an_env_without_an_entry_is_refused(monkeypatch):
-    monkeypatch.setattr(train, "zoo_file", lambda algo: {"PAM-v0": {"n_timesteps": 10}})
+    monkeypatch.setattr(zoo, "zoo_file", lambda algo: {"PAM-v0": {"n_timesteps": 10}})
     with pytest.raises(ValueError, match=r"sac.yml has no entry for DCMotor-v0; it has \['PAM-v0'\]"):
-        train.hyperparameters(train.TrainArgs(env="DCMotor-v0", algo="sac"))
+        zoo.hyperparameters("DCMotor-v0", "sac")
 
 
+@pytest.mark.slow
 def test_a_zoo_run_trains_on_the_files_and_is_scored_with_its_normalization(tmp_path):
     # The README's command, shortened: the zoo reads hyperparams/sac.yml and registers the envs through --gym-packages.
     command = [

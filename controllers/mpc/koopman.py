@@ -13,7 +13,15 @@ from numpy.typing import ArrayLike, NDArray
 from controllers._base import LinearPolicy, SolveInfo, env_model
 from controllers.identification import KoopmanModel
 from controllers.mpc.linear import MPCSolveError
-from controllers.mpc.qp import QP, RowBuilder, disturbance_predictions, hold_pattern, move_differences, prediction_matrices
+from controllers.mpc.qp import (
+    QP,
+    RowBuilder,
+    disturbance_predictions,
+    hold_pattern,
+    move_differences,
+    prediction_matrices,
+    rate_bounds,
+)
 from controllers.mpc.settings import MPCSettings, settings_for
 from controllers.mpc.solvers import DAQPSolver, OSQPSolver, make_solver
 from controllers.weights import weight_matrix
@@ -35,7 +43,7 @@ MOVE_WEIGHT = 0.04
 Lower tracks closer and moves the valve more. It is the largest weight that
 keeps the EMG tracking within 20 % of the NRMSE at 0.001, on PAMNonlinear-v0's
 seeds 100-104 (which no evaluation uses), the rule the muscle presets'
-``input_rate`` follows (``docs/tune_input_rate.py``): 0.001 / 0.01 / 0.04 /
+``input_rate`` follows (``experiments/tune_input_rate.py``): 0.001 / 0.01 / 0.04 /
 0.1 gave 2.8 / 3.1 / 3.4 / 3.7 % NRMSE at a mean |du/dt| of 123 / 93 / 80 / 68 V/s.
 """
 
@@ -250,10 +258,8 @@ class KoopmanMPCPolicy(LinearPolicy):
         rows.add(
             np.eye(m * nu), np.full(m * nu, -1.0), np.zeros((m * nu, n_theta)), np.full(m * nu, 1.0), np.zeros((m * nu, n_theta))
         )
-        rated = np.flatnonzero(np.isfinite(limits.input_rate))
-        if rated.size:
-            picks = np.concatenate([np.arange(j, m * nu, nu) for j in rated])
-            step = np.tile(limits.input_rate * plant.dt, m)[picks]
+        picks, step = rate_bounds(limits, plant.dt, m)
+        if picks.size:
             rate_map = np.zeros((picks.size, n_theta))
             rate_map[:, nz : nz + nu] = first[picks]
             offset = (first @ centre)[picks]

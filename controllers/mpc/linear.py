@@ -192,7 +192,10 @@ class MPCPolicy(LinearPolicy):
         # Every design takes the resolved weights and penalty, so a variant's models share them.
         # A variant's designs (other models) then share these exact matrices and penalty with the nominal one.
         self._qp_settings = replace(settings, q=self.q, r=self.r, r_delta=self.r_delta, soft_penalty=self.soft_penalty)
-        self.lqr = LQRPolicy(plant, limits, self.inner_layout, q=self.q, r=self.r)  # acts on what act() sees
+        # The last fallback acts on what act() sees: with an observer, offset-free on the same estimator (its
+        # targets move with the estimated disturbance), through an observer of its own that it never runs here.
+        lqr_observer = None if observer is None else StateObserver(observer.estimator, plant, observation_layout)
+        self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=self.r, observer=lqr_observer)
         self._has_state_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
         self._selection = self.selection()
         self.nominal = self.design(plant)

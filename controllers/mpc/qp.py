@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +21,17 @@ from controllers.mpc.settings import MPCSettings
 if TYPE_CHECKING:
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["QP", "RowBuilder", "build_qp", "disturbance_predictions", "hold_pattern", "move_differences", "prediction_matrices"]
+__all__ = [
+    "QP",
+    "RowBuilder",
+    "ThetaLayout",
+    "build_qp",
+    "disturbance_predictions",
+    "hold_pattern",
+    "move_differences",
+    "prediction_matrices",
+    "rate_bounds",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,6 +329,73 @@ class RowBuilder:
         )
 
 
+class ThetaLayout:
+    """The blocks of a parametric QP's ``theta``, in order, and maps of rows onto them.
+
+    Parameters
+    ----------
+    **sizes : int
+        Each block's name and length, in ``theta``'s order (``ThetaLayout(dx0=nx, du=nu, dr=P * ny, dd=nd)``).
+    """
+
+    def __init__(self, **sizes: int) -> None:
+        self.slices: dict[str, slice] = {}
+        offset = 0
+        for name, size in sizes.items():
+            self.slices[name] = slice(offset, offset + size)
+            offset += size
+        self.size = offset
+        """The length of ``theta``."""
+
+    def map(self, count: int, **blocks: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        """``count`` rows on ``theta``, zero but for the given blocks.
+
+        Parameters
+        ----------
+        count : int
+            Rows.
+        **blocks : ndarray, shape (count, block size), or None
+            The columns of each named block (an empty block, or None, is left zero).
+
+        Returns
+        -------
+        ndarray, shape (count, size)
+        """
+        out = np.zeros((count, self.size))
+        for name, block in blocks.items():
+            where = self.slices[name]
+            if block is not None and where.stop > where.start:
+                out[:, where] = block
+        return out
+
+
+def rate_bounds(limits: Limits, dt: float, moves: int) -> tuple[NDArray[np.int_], NDArray[np.float64]]:
+    """The rate-bounded rows of the stacked move differences (:func:`move_differences`) and each one's bound per step.
+
+    Parameters
+    ----------
+    limits : Limits
+        ``input_rate`` per input, inf where unbounded.
+    dt : float
+        Sample time [s].
+    moves : int
+        Stacked moves.
+
+    Returns
+    -------
+    rows : ndarray of int
+        Indices into the ``moves * nu`` differences (input by input).
+    step : ndarray
+        ``input_rate * dt`` of each.
+    """
+    nu = limits.input_rate.size
+    rated = np.flatnonzero(np.isfinite(limits.input_rate))
+    if not rated.size:
+        return np.array([], dtype=int), np.array([])
+    picks = np.concatenate([np.arange(j, moves * nu, nu) for j in rated])
+    return picks, np.tile(limits.input_rate * dt, moves)[picks]
+
+
 def build_qp(
     plant: LinearPlant,
     limits: Limits,
@@ -367,24 +444,145 @@ def build_qp(
     """
     nx, nu, ny = plant.n_states, plant.n_inputs, plant.n_outputs
     p, m = settings.horizon, settings.control_horizon
-    ad, bd = plant.ad, plant.bd
     state_gain, input_gain = plant.steady_state_gains()
     q, r, r_delta = settings.weights(plant, limits)
-    terminal = dlqr(ad, bd, q, r)[1] if settings.terminal_cost == "lqr" else q
-    state_constraints, formulation = settings.state_constraints, settings.formulation
+    terminal = dlqr(plant.ad, plant.bd, q, r)[1] if settings.terminal_cost == "lqr" else q
 
     # Normalized variables: each input by half its range, each state by its bound span, so OSQP's tolerances mean the same on both plants.
     u_scale = 0.5 * (limits.input_upper - limits.input_lower)
-    ds = np.diag(np.tile(u_scale, m))
+    bounded, x_scale = _state_scale(plant, limits, settings.state_constraints)
+    # Targets are linear in the previewed references: one map, computed once.
+    hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
+    q_bar = _block_diag(q, p)
+    q_bar[-nx:, -nx:] = terminal
+    difference, first = move_differences(m, nu)
+    g, h = disturbance if disturbance is not None else (np.zeros((nx, 0)), np.zeros((ny, 0)))
+    nd = g.shape[1]
+    # A disturbance shifts the targets (Xd, Ud per unit d) and, through G, the predictions (Psi).
+    state_d, input_d = disturbance_targets(plant, g, h) if nd else (np.zeros((nx, 0)), np.zeros((nu, 0)))
+    nb = bounded.size
+    shared = _Shared(
+        plant=plant,
+        p=p,
+        m=m,
+        ds=np.diag(np.tile(u_scale, m)),
+        q_bar=q_bar,
+        r_bar=_block_diag(r, m),
+        rate_cost=difference.T @ _block_diag(r_delta, m) @ difference,
+        difference=difference,
+        first=first,
+        rate_block=_block_diag(r_delta, m),
+        target_x=_block_diag(state_gain, p) @ hold_r,  # Xs = target_x dR
+        target_u=_block_diag(input_gain, m) @ hold_r[: m * ny],  # Us = target_u dR
+        target_xd=np.tile(state_d, (p, 1)),
+        target_ud=np.tile(input_d, (m, 1)),
+        g=g,
+        bounded=bounded,
+        select=np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int),
+        x_scale=x_scale,
+        lower_x=(limits.state_lower - plant.x_op)[bounded],
+        upper_x=(limits.state_upper - plant.x_op)[bounded],
+        u_lower=np.tile((limits.input_lower - plant.u_op) / u_scale, m),
+        u_upper=np.tile((limits.input_upper - plant.u_op) / u_scale, m),
+        # One slack per bounded state, shared over the horizon (docs/design.md): few variables, exact penalty.
+        soft=settings.state_constraints == "soft" and nb > 0,
+        theta=ThetaLayout(dx0=nx, du=nu, dr=preview * ny, dd=nd),
+    )
+    terms = _condensed(shared) if settings.formulation == "condensed" else _sparse(shared)
+    n_eps = nb if shared.soft else 0
+    n_theta = shared.theta.size
+
+    # The QP's objective 0.5 z'Hz + q'z is half the cost: H and q carry the cost's quadratic form and half its linear part.
+    n = terms.n_decision + n_eps
+    hessian = np.zeros((n, n))
+    offset = 0
+    for block in terms.hessian_blocks:
+        size = block.shape[0]
+        hessian[offset : offset + size, offset : offset + size] = block
+        offset += size
+    linear_map = np.vstack([*terms.linear_maps, np.zeros((n_eps, n_theta))])
+    linear0 = np.zeros(n)
+    if shared.soft:
+        rho1, rho2 = settings.penalty(q, r, limits)
+        hessian[terms.n_decision :, terms.n_decision :] = rho2 * np.eye(n_eps)
+        linear0[terms.n_decision :] = 0.5 * rho1
+    hessian = 0.5 * (hessian + hessian.T)  # exact symmetry for the solvers' triangle reads
+
+    rows = RowBuilder(n)
+    zero_map = np.zeros((n, n_theta))
+    rows.add(
+        np.eye(n),
+        np.concatenate([terms.var_lower, np.zeros(n_eps)]),
+        zero_map,
+        np.concatenate([terms.var_upper, np.full(n_eps, np.inf)]),
+        zero_map,
+    )
+    for matrix, low_map, high_map in terms.equality_rows:
+        rows.add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
+    # Rate bounds become per-step bounds on the move differences, the first against u_prev.
+    picks, rate_step = rate_bounds(limits, plant.dt, m)
+    if picks.size:
+        rate_matrix = np.zeros((picks.size, n))
+        rate_matrix[:, terms.input_index : terms.input_index + m * nu] = (difference @ shared.ds)[picks]
+        rate_map = shared.theta.map(picks.size, du=first[picks])
+        rows.add(rate_matrix, -rate_step, rate_map, rate_step, rate_map)
+    if nb and (shared.soft or settings.formulation == "condensed"):  # sparse hard bounds are variable bounds
+        _add_state_rows(rows, shared, terms)
+    return rows.qp(hessian, linear0, linear_map, terms.input_index, m)
+
+
+class _Shared(NamedTuple):
+    """What both formulations of :func:`build_qp` are built from (normalized: ``ds`` scales the moves)."""
+
+    plant: LinearPlant
+    p: int
+    m: int
+    ds: NDArray[np.float64]
+    q_bar: NDArray[np.float64]
+    r_bar: NDArray[np.float64]
+    rate_cost: NDArray[np.float64]  # D' R_delta D
+    difference: NDArray[np.float64]  # D and E of move_differences: the first move against u_prev
+    first: NDArray[np.float64]
+    rate_block: NDArray[np.float64]  # R_delta on every move
+    target_x: NDArray[np.float64]
+    target_u: NDArray[np.float64]
+    target_xd: NDArray[np.float64]
+    target_ud: NDArray[np.float64]
+    g: NDArray[np.float64]
+    bounded: NDArray[np.int_]
+    select: NDArray[np.int_]  # the bounded states' rows of the stacked predictions
+    x_scale: NDArray[np.float64]
+    lower_x: NDArray[np.float64]
+    upper_x: NDArray[np.float64]
+    u_lower: NDArray[np.float64]
+    u_upper: NDArray[np.float64]
+    soft: bool
+    theta: ThetaLayout
+
+
+class _Terms(NamedTuple):
+    """One formulation's decision variables, cost and rows (before the slacks and the shared rows)."""
+
+    n_decision: int
+    input_index: int
+    hessian_blocks: list[NDArray[np.float64]]
+    linear_maps: list[NDArray[np.float64]]
+    equality_rows: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
+    var_lower: NDArray[np.float64]
+    var_upper: NDArray[np.float64]
+    bound_rows: NDArray[np.float64]  # the constrained predictions' rows on the decision variables
+    bound_offset: NDArray[np.float64]  # their dependence on dx0
+    bound_disturbance: NDArray[np.float64]  # and on d
+
+
+def _state_scale(plant: LinearPlant, limits: Limits, state_constraints: str) -> tuple[NDArray[np.int_], NDArray[np.float64]]:
+    """The bounded states (none with ``state_constraints="none"``) and each state's scale: its bound span, 1 if unbounded."""
     bounded = (
         np.flatnonzero(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper))
         if state_constraints != "none"
         else np.array([], dtype=int)
     )
-    nb = bounded.size
-    lower_x = (limits.state_lower - plant.x_op)[bounded]
-    upper_x = (limits.state_upper - plant.x_op)[bounded]
-    x_scale = np.ones(nx)
+    x_scale = np.ones(plant.n_states)
     for i in bounded:
         low, high = limits.state_lower[i] - plant.x_op[i], limits.state_upper[i] - plant.x_op[i]
         x_scale[i] = (
@@ -392,156 +590,95 @@ def build_qp(
             if np.isfinite(low) and np.isfinite(high)
             else max(abs(low) if np.isfinite(low) else 0.0, abs(high) if np.isfinite(high) else 0.0, 1e-12)
         )
-    span = x_scale[bounded]
+    return bounded, x_scale
 
-    # Input sequence over p steps from the m moves, reference hold, targets.
-    hold_u = np.kron(hold_pattern(p, m), np.eye(nu))
-    hold_r = np.kron(hold_pattern(p, preview), np.eye(ny))
-    # Targets are linear in the previewed references: one map, computed once.
-    target_x = _block_diag(state_gain, p) @ hold_r  # Xs = target_x dR
-    target_u = _block_diag(input_gain, m) @ hold_r[: m * ny]  # Us = target_u dR
-    q_bar = _block_diag(q, p)
-    q_bar[-nx:, -nx:] = terminal
-    r_bar = _block_diag(r, m)
-    difference, first = move_differences(m, nu)
-    rd_bar = difference.T @ _block_diag(r_delta, m) @ difference
-    g, h = disturbance if disturbance is not None else (np.zeros((nx, 0)), np.zeros((ny, 0)))
-    nd = g.shape[1]
-    n_theta = nx + nu + preview * ny + nd
 
-    # Rate bounds per step, only for rate-bounded inputs.
-    rated = np.flatnonzero(np.isfinite(limits.input_rate))
-    rate_rows = np.concatenate([np.arange(j, m * nu, nu) for j in rated]) if rated.size else np.array([], dtype=int)
-    # Rate bounds become per-step bounds on the move differences, the first against u_prev.
-    rate_step = np.tile(limits.input_rate * plant.dt, m)[rate_rows]
-
-    def theta_map(
-        dx0: NDArray | None = None, du: NDArray | None = None, dr: NDArray | None = None, dd: NDArray | None = None, rows: int = 0
-    ) -> NDArray:
-        out = np.zeros((rows, n_theta))
-        if dx0 is not None:
-            out[:, :nx] = dx0
-        if du is not None:
-            out[:, nx : nx + nu] = du
-        if dr is not None:
-            out[:, nx + nu : n_theta - nd] = dr
-        if dd is not None and nd:
-            out[:, n_theta - nd :] = dd
-        return out
-
-    # A disturbance shifts the targets (Xd, Ud per unit d) and, through G, the predictions (Psi).
-    state_d, input_d = disturbance_targets(plant, g, h) if nd else (np.zeros((nx, 0)), np.zeros((nu, 0)))
-    target_xd = np.tile(state_d, (p, 1))
-    target_ud = np.tile(input_d, (m, 1))
-
-    u_lower = np.tile((limits.input_lower - plant.u_op) / u_scale, m)
-    u_upper = np.tile((limits.input_upper - plant.u_op) / u_scale, m)
-    soft = state_constraints == "soft" and nb > 0
-    # One slack per bounded state, shared over the horizon (docs/design.md): few variables, exact penalty.
-    n_eps = nb if soft else 0
-
-    if formulation == "condensed":
-        phi, s = prediction_matrices(ad, bd, p, m)
-        psi = disturbance_predictions(phi, g, p) if nd else np.zeros((p * nx, 0))
-        hessian_u = ds @ (s.T @ q_bar @ s + r_bar + rd_bar) @ ds
-        f_map = theta_map(
-            dx0=ds @ s.T @ q_bar @ phi,
-            du=-ds @ difference.T @ _block_diag(r_delta, m) @ first,
-            dr=-ds @ (s.T @ q_bar @ target_x + r_bar @ target_u),
-            dd=ds @ (s.T @ q_bar @ (psi - target_xd) - r_bar @ target_ud),
-            rows=m * nu,
-        )
-        n_decision = m * nu
-        input_index = 0
-        var_lower, var_upper = u_lower, u_upper
-        state_rows = s @ ds  # predicted X = phi dx0 + state_rows z_u
-        state_offset_map = phi
-        hessian_blocks = [hessian_u]
-        linear_maps = [f_map]
-        equality_rows: list[tuple[NDArray, NDArray, NDArray]] = []
-        select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
-        bound_rows = state_rows[select]  # rows of the constrained predictions, on z_u
-        bound_offset = state_offset_map[select]  # their dependence on dx0
-        bound_disturbance = psi[select]  # and on d
-    else:
-        dxs = np.diag(np.tile(x_scale, p))
-        hessian_x = dxs @ q_bar @ dxs
-        hessian_u = ds @ (r_bar + rd_bar) @ ds
-        f_x = theta_map(dr=-dxs @ q_bar @ target_x, dd=-dxs @ q_bar @ target_xd, rows=p * nx)
-        f_u = theta_map(
-            du=-ds @ difference.T @ _block_diag(r_delta, m) @ first,
-            dr=-ds @ r_bar @ target_u,
-            dd=-ds @ r_bar @ target_ud,
-            rows=m * nu,
-        )
-        n_decision = p * nx + m * nu
-        input_index = p * nx
-        # x_i - Ad x_{i-1} - Bd u_{i-1} = G d (i >= 2);  x_1 - Bd u_0 = Ad dx0 + G d.
-        dynamics_x = (np.eye(p * nx) - np.kron(np.eye(p, k=-1), ad)) @ dxs
-        dynamics_u = -_block_diag(bd, p) @ hold_u @ ds
-        rhs = np.zeros((p * nx, n_theta))
-        rhs[:nx, :nx] = ad
-        if nd:
-            rhs[:, n_theta - nd :] = np.tile(g, (p, 1))
-        equality_rows = [(np.hstack([dynamics_x, dynamics_u]), rhs, rhs)]
-        x_lower, x_upper = np.full(p * nx, -np.inf), np.full(p * nx, np.inf)
-        if nb and not soft:
-            for i in range(p):
-                x_lower[i * nx + bounded] = lower_x / span
-                x_upper[i * nx + bounded] = upper_x / span
-        var_lower, var_upper = np.concatenate([x_lower, u_lower]), np.concatenate([x_upper, u_upper])
-        hessian_blocks = [hessian_x, hessian_u]
-        linear_maps = [f_x, f_u]
-        select = np.concatenate([np.arange(i * nx, (i + 1) * nx)[bounded] for i in range(p)]) if nb else np.array([], dtype=int)
-        bound_rows = np.hstack([dxs[select], np.zeros((select.size, m * nu))])
-        bound_offset = np.zeros((select.size, nx))
-        bound_disturbance = np.zeros((select.size, nd))
-
-    # The QP's objective 0.5 z'Hz + q'z is half the cost: H and q carry the cost's quadratic form and half its linear part.
-    n = n_decision + n_eps
-    hessian = np.zeros((n, n))
-    offset = 0
-    for block in hessian_blocks:
-        size = block.shape[0]
-        hessian[offset : offset + size, offset : offset + size] = block
-        offset += size
-    linear_map = np.vstack([*linear_maps, np.zeros((n_eps, n_theta))])
-    linear0 = np.zeros(n)
-    if soft:
-        rho1, rho2 = settings.penalty(q, r, limits)
-        hessian[n_decision:, n_decision:] = rho2 * np.eye(n_eps)
-        linear0[n_decision:] = 0.5 * rho1
-    hessian = 0.5 * (hessian + hessian.T)  # exact symmetry for the solvers' triangle reads
-
-    rows = RowBuilder(n)
-    zero_map = np.zeros((n, n_theta))
-    rows.add(
-        np.eye(n),
-        np.concatenate([var_lower, np.zeros(n_eps)]),
-        zero_map,
-        np.concatenate([var_upper, np.full(n_eps, np.inf)]),
-        zero_map,
+def _condensed(shared: _Shared) -> _Terms:
+    """The moves alone are the variables; the predictions ``X = Phi dx0 + S U + Psi d`` are substituted."""
+    plant, p, m, ds, q_bar = shared.plant, shared.p, shared.m, shared.ds, shared.q_bar
+    nx, nd = plant.n_states, shared.g.shape[1]
+    phi, s = prediction_matrices(plant.ad, plant.bd, p, m)
+    psi = disturbance_predictions(phi, shared.g, p) if nd else np.zeros((p * nx, 0))
+    hessian_u = ds @ (s.T @ q_bar @ s + shared.r_bar + shared.rate_cost) @ ds
+    f_map = shared.theta.map(
+        m * plant.n_inputs,
+        dx0=ds @ s.T @ q_bar @ phi,
+        du=-ds @ shared.difference.T @ shared.rate_block @ shared.first,
+        dr=-ds @ (s.T @ q_bar @ shared.target_x + shared.r_bar @ shared.target_u),
+        dd=ds @ (s.T @ q_bar @ (psi - shared.target_xd) - shared.r_bar @ shared.target_ud),
     )
-    for matrix, low_map, high_map in equality_rows:
-        rows.add(matrix, np.zeros(matrix.shape[0]), low_map, np.zeros(matrix.shape[0]), high_map, is_equal=True)
-    if rate_rows.size:
-        rate_matrix = np.zeros((rate_rows.size, n))
-        rate_matrix[:, input_index : input_index + m * nu] = (difference @ ds)[rate_rows]
-        rate_map = theta_map(du=first[rate_rows], rows=rate_rows.size)
-        rows.add(rate_matrix, -rate_step, rate_map, rate_step, rate_map)
-    if nb and (soft or formulation == "condensed"):  # sparse hard bounds are variable bounds
-        block = np.zeros((select.size, n))
-        block[:, : bound_rows.shape[1]] = bound_rows
-        low = np.tile(lower_x, p)
-        high = np.tile(upper_x, p)
-        offset_map = theta_map(dx0=-bound_offset, dd=-bound_disturbance, rows=select.size)
-        if soft:
-            slack = np.kron(np.ones((p, 1)), np.diag(span))
-            upper_block, lower_block = block.copy(), block.copy()
-            upper_block[:, n_decision:] = -slack
-            lower_block[:, n_decision:] = slack
-            rows.add(upper_block, np.full(select.size, -np.inf), np.zeros_like(offset_map), high, offset_map)
-            rows.add(lower_block, low, offset_map, np.full(select.size, np.inf), np.zeros_like(offset_map))
-        else:
-            rows.add(block, low, offset_map, high, offset_map)
-    return rows.qp(hessian, linear0, linear_map, input_index, m)
+    select = shared.select
+    state_rows = s @ ds  # predicted X = phi dx0 + state_rows z_u
+    return _Terms(
+        n_decision=m * plant.n_inputs,
+        input_index=0,
+        hessian_blocks=[hessian_u],
+        linear_maps=[f_map],
+        equality_rows=[],
+        var_lower=shared.u_lower,
+        var_upper=shared.u_upper,
+        bound_rows=state_rows[select],
+        bound_offset=phi[select],
+        bound_disturbance=psi[select],
+    )
+
+
+def _sparse(shared: _Shared) -> _Terms:
+    """States and moves are the variables, tied by the dynamics as equality rows; hard state bounds are variable bounds."""
+    plant, p, m, ds, q_bar = shared.plant, shared.p, shared.m, shared.ds, shared.q_bar
+    nx, nu, nd = plant.n_states, plant.n_inputs, shared.g.shape[1]
+    theta, bounded = shared.theta, shared.bounded
+    dxs = np.diag(np.tile(shared.x_scale, p))
+    hessian_x = dxs @ q_bar @ dxs
+    hessian_u = ds @ (shared.r_bar + shared.rate_cost) @ ds
+    f_x = theta.map(p * nx, dr=-dxs @ q_bar @ shared.target_x, dd=-dxs @ q_bar @ shared.target_xd)
+    f_u = theta.map(
+        m * nu,
+        du=-ds @ shared.difference.T @ shared.rate_block @ shared.first,
+        dr=-ds @ shared.r_bar @ shared.target_u,
+        dd=-ds @ shared.r_bar @ shared.target_ud,
+    )
+    # x_i - Ad x_{i-1} - Bd u_{i-1} = G d (i >= 2);  x_1 - Bd u_0 = Ad dx0 + G d.
+    dynamics_x = (np.eye(p * nx) - np.kron(np.eye(p, k=-1), plant.ad)) @ dxs
+    dynamics_u = -_block_diag(plant.bd, p) @ np.kron(hold_pattern(p, m), np.eye(nu)) @ ds
+    rhs = np.zeros((p * nx, theta.size))
+    rhs[:nx, :nx] = plant.ad
+    if nd:
+        rhs[:, theta.size - nd :] = np.tile(shared.g, (p, 1))
+    x_lower, x_upper = np.full(p * nx, -np.inf), np.full(p * nx, np.inf)
+    if bounded.size and not shared.soft:
+        span = shared.x_scale[bounded]
+        for i in range(p):
+            x_lower[i * nx + bounded] = shared.lower_x / span
+            x_upper[i * nx + bounded] = shared.upper_x / span
+    select = shared.select
+    return _Terms(
+        n_decision=p * nx + m * nu,
+        input_index=p * nx,
+        hessian_blocks=[hessian_x, hessian_u],
+        linear_maps=[f_x, f_u],
+        equality_rows=[(np.hstack([dynamics_x, dynamics_u]), rhs, rhs)],
+        var_lower=np.concatenate([x_lower, shared.u_lower]),
+        var_upper=np.concatenate([x_upper, shared.u_upper]),
+        bound_rows=np.hstack([dxs[select], np.zeros((select.size, m * nu))]),
+        bound_offset=np.zeros((select.size, nx)),
+        bound_disturbance=np.zeros((select.size, nd)),
+    )
+
+
+def _add_state_rows(rows: RowBuilder, shared: _Shared, terms: _Terms) -> None:
+    """The state bounds as general rows on the predictions; soft, each relaxed by its state's slack (in its scale)."""
+    count, n_decision = shared.select.size, terms.n_decision
+    block = np.zeros((count, rows.n_variables))
+    block[:, : terms.bound_rows.shape[1]] = terms.bound_rows
+    low, high = np.tile(shared.lower_x, shared.p), np.tile(shared.upper_x, shared.p)
+    offset_map = shared.theta.map(count, dx0=-terms.bound_offset, dd=-terms.bound_disturbance)
+    if shared.soft:
+        slack = np.kron(np.ones((shared.p, 1)), np.diag(shared.x_scale[shared.bounded]))
+        upper_block, lower_block = block.copy(), block.copy()
+        upper_block[:, n_decision:] = -slack
+        lower_block[:, n_decision:] = slack
+        rows.add(upper_block, np.full(count, -np.inf), np.zeros_like(offset_map), high, offset_map)
+        rows.add(lower_block, low, offset_map, np.full(count, np.inf), np.zeros_like(offset_map))
+    else:
+        rows.add(block, low, offset_map, high, offset_map)

@@ -17,6 +17,7 @@ import osqp
 from numpy.typing import NDArray
 from scipy import sparse
 
+from controllers._finite import all_finite
 from controllers.mpc.qp import QP
 
 __all__ = [
@@ -262,6 +263,8 @@ class OSQPSolver:
         if (status == osqp.SolverStatus.OSQP_SOLVED and not self._check) or (
             self._check and status in _OSQP_ITERATES and residual <= OSQP_ACCURACY
         ):
+            if not all_finite(x[: self._n]):
+                return None, "non-finite solution", iterations
             return x[: self._n], text, iterations
         if not self._rescuable:
             return None, text, iterations
@@ -420,6 +423,9 @@ class DAQPSolver:
         q, low, high = self.qp.vectors(parameters)
         self._model.update(f=q, bupper=high, blower=low)
         x, _, exitflag, info = self._model.solve()
+        if exitflag > 0 and not all_finite(x):
+            # Finite data so large that DAQP's arithmetic overflowed: no answer.
+            return None, "non-finite solution", info["iterations"]
         return (x if exitflag > 0 else None), _DAQP_STATUS.get(exitflag, f"daqp exit {exitflag}"), info["iterations"]
 
 

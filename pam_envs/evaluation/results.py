@@ -2,48 +2,29 @@
 
 from __future__ import annotations
 
-import csv
-import importlib.metadata
-import io
-import json
 import math
-import os
-import platform
-import re
-import subprocess
-import tempfile
-import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None  # type: ignore[assignment]
 
 from pam_envs.evaluation.metrics import summarize, t_interval, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
 
 __all__ = [
-    "CLAIM",
     "COLUMNS",
     "KEY_COLUMNS",
-    "PartialLog",
     "columns_text",
-    "csv_text",
     "format_constraint_table",
     "format_mismatch_table",
     "format_table",
-    "json_text",
-    "prepare_folder",
-    "read_partial",
-    "release_folder",
-    "resume_folder",
-    "run_metadata",
-    "seed_group",
-    "seed_members",
     "summary_rows",
-    "write_atomic",
 ]
 
 KEY_COLUMNS = ("env", "scenario", "controller", "seed")
@@ -119,362 +100,16 @@ def columns_text(columns: Sequence[str], units: Mapping[str, str], output: str, 
     return "\n".join(lines) + "\n"
 
 
-_PACKAGES = ("pam-envs", "numpy", "scipy", "gymnasium", "osqp", "daqp", "stable-baselines3", "torch", "matplotlib")
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write a file whole or not at all: a temporary file in the same folder, then a rename.
-
-    Parameters
-    ----------
-    path : Path
-        The file to write.
-    text : str
-        Its content.
-    """
-    # Same folder, so the rename is atomic; hidden name, so a half-written file is never taken for a result.
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(handle, "w", newline="") as stream:
-            stream.write(text)
-        # mkstemp makes the file 0600; a result file gets the mode open() would give it (0644 under umask 022).
-        os.chmod(temporary, 0o666 & ~_umask())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _strict(value: Any) -> Any:
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {key: _strict(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_strict(item) for item in value]
-    if isinstance(value, np.ndarray):
-        return [_strict(item) for item in value.tolist()]
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
-def json_text(value: Any, *, indent: int | None = 1) -> str:
-    """Strict JSON (RFC 8259): NaN and inf become ``null``, numpy scalars and arrays plain numbers and lists.
-
-    Python's ``json`` writes bare ``NaN`` tokens, which strict parsers (browsers, ``jq``, most languages) reject.
-
-    Parameters
-    ----------
-    value : object
-    indent : int or None
-
-    Returns
-    -------
-    str
-    """
-    return json.dumps(_strict(value), indent=indent, allow_nan=False, default=str)
-
-
-def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
-    """Rows as CSV text, with the union of their keys as columns (in first-seen order).
-
-    Parameters
-    ----------
-    rows : sequence of mapping
-        One dict per row; a missing key is an empty cell.
-
-    Returns
-    -------
-    str
-    """
-    columns = list(dict.fromkeys(key for row in rows for key in row))
-    buffer = io.StringIO(newline="")
-    writer = csv.DictWriter(buffer, fieldnames=columns, restval="")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
-CLAIM = ".claim"
-"""The file that marks a run folder as taken by a running evaluate.py (removed by :func:`release_folder`)."""
-PARTIAL = "episodes.partial.jsonl"
-"""The finished episodes of a running (or interrupted) run: :class:`PartialLog`."""
-RUN_FILE = "run.json"
-"""A run's command and arguments, written before its first episode (what ``--resume`` reruns)."""
-
-
-def prepare_folder(output: str | Path, run: str | None = None) -> Path:
-    """Create and claim ``output/run`` (``run`` a timestamp by default) and prove it is writable.
-
-    The claim is a file created exclusively (``O_EXCL``): two runs never write
-    one folder. A timestamp whose folder exists (another run of the same
-    second) gets a suffix (``-2``, ``-3``, ...); a named run whose folder is
-    claimed, or holds an interrupted run's ``episodes.partial.jsonl``, is
-    refused (a finished named run is replaced by a rerun of its name). Call
-    :func:`release_folder` when the run ends.
-
-    Parameters
-    ----------
-    output : str or Path
-        The results folder.
-    run : str, optional
-        This run's subfolder.
-
-    Returns
-    -------
-    Path
-        The run folder.
-
-    Raises
-    ------
-    ValueError
-        If the folder is another run's, holds an interrupted run's episodes,
-        or cannot be created or written to; the message says which and what to do.
-    """
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    for attempt in range(1, 100):
-        folder = Path(output) / (run or (stamp if attempt == 1 else f"{stamp}-{attempt}"))
-        try:
-            # A timestamp names a new folder (another run of this second has its own); a named run may reuse its folder.
-            folder.mkdir(parents=True, exist_ok=run is not None)
-            if (folder / PARTIAL).exists() and run is not None:
-                raise ValueError(
-                    f"{folder} holds the finished episodes of an interrupted run ({PARTIAL}); "
-                    f"finish it with `python evaluate.py --resume {folder}`, choose another --run, "
-                    "or move that file away to start over"
-                )
-            _claim(folder)
-        except FileExistsError:
-            if run is None:
-                continue  # another run took this second's name: the next suffix
-            raise ValueError(
-                f"another evaluate.py run is writing {folder}; wait for it or choose another --run "
-                f"(if none is running, it was killed: delete {folder / CLAIM})"
-            ) from None
-        except OSError as err:
-            raise ValueError(f"cannot write results to {folder}: {err.strerror or err}; choose another --output") from err
-        return folder
-    raise ValueError(f"cannot find a free run folder for {stamp} under {output}; give --run a name")
-
-
-def resume_folder(folder: str | Path) -> Path:
-    """Claim an interrupted run's folder again (``evaluate.py --resume``).
-
-    Parameters
-    ----------
-    folder : str or Path
-        The run folder: it holds ``run.json`` and ``episodes.partial.jsonl``.
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    ValueError
-        If the folder holds no interrupted run, or a live process still claims it.
-    """
-    folder = Path(folder)
-    if not (folder / RUN_FILE).is_file():
-        raise ValueError(f"{folder} holds no evaluate.py run to resume (no {RUN_FILE}); give the run's folder")
-    if not (folder / PARTIAL).is_file():
-        raise ValueError(f"{folder} holds no interrupted run ({PARTIAL} is gone: the run finished); nothing to resume")
-    claim = folder / CLAIM
-    if claim.exists():
-        text = claim.read_text().strip()
-        if text.isdigit() and _alive(int(text)):
-            raise ValueError(f"evaluate.py (PID {text}) is still writing {folder}; wait for it or stop it first")
-        claim.unlink()  # the claim of a run that was killed
-    try:
-        _claim(folder)
-    except FileExistsError:
-        raise ValueError(f"another evaluate.py run claimed {folder} just now; wait for it") from None
-    return folder
-
-
-def _claim(folder: Path) -> None:
-    """Create ``folder``'s claim exclusively, holding this process's PID; FileExistsError if another run holds it.
-
-    Written before any episode runs: an unwritable folder is a bad request (exit 2), not a lost run.
-    """
-    handle = os.open(folder / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-    with os.fdopen(handle, "w") as stream:
-        stream.write(f"{os.getpid()}\n")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # someone else's process
-    return pid != os.getpid()
-
-
-def read_partial(path: Path) -> list[dict[str, Any]]:
-    """The rows a :class:`PartialLog` kept, ``null`` read back as NaN; a last line cut by a kill is dropped.
-
-    Parameters
-    ----------
-    path : Path
-
-    Returns
-    -------
-    list of dict
-
-    Raises
-    ------
-    ValueError
-        For a line other than the last that is not a JSON row (the file is not a partial log).
-    """
-    lines = path.read_text().splitlines()
-    rows = []
-    for number, line in enumerate(lines, start=1):
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            if number == len(lines):
-                break  # killed while writing it: that episode runs again
-            raise ValueError(f"{path}, line {number}, is not a JSON row: {line[:60]!r}") from None
-        rows.append({key: math.nan if value is None else value for key, value in row.items()})
-    return rows
-
-
-def release_folder(folder: Path) -> None:
-    """Remove a run folder's claim (:func:`prepare_folder`): the run is over.
-
-    Parameters
-    ----------
-    folder : Path
-    """
-    (folder / CLAIM).unlink(missing_ok=True)
-
-
-class PartialLog:
-    """The episodes a running sweep has finished, one JSON line each, flushed as they come.
-
-    Use as a context manager; :meth:`finish` removes the file once the
-    complete results are written, so a file that remains means the run was
-    interrupted and holds what it had done.
-
-    Parameters
-    ----------
-    path : Path
-        The ``.jsonl`` file.
-    append : bool
-        Keep what the file holds (a resumed run) instead of starting it empty.
-    """
-
-    def __init__(self, path: Path, append: bool = False) -> None:
-        self.path = path
-        if append:
-            _drop_cut_line(path)
-        self._stream = open(path, "a" if append else "w")
-
-    def write(self, row: Mapping[str, Any]) -> None:
-        """Append one row and flush it to disk.
-
-        Parameters
-        ----------
-        row : mapping
-            One episode's row.
-        """
-        self._stream.write(json_text(row, indent=None) + "\n")
-        # Flushed per row: a killed run keeps every finished episode.
-        self._stream.flush()
-
-    def finish(self) -> None:
-        """Close and remove the log: the complete results are written."""
-        self._stream.close()
-        self.path.unlink(missing_ok=True)
-
-    def __enter__(self) -> PartialLog:
-        return self
-
-    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None) -> None:
-        self._stream.close()
-
-
-def _drop_cut_line(path: Path) -> None:
-    """Cut a last line a kill left unfinished (no newline), so appended rows start on a line of their own."""
-    data = path.read_bytes() if path.exists() else b""
-    if data and not data.endswith(b"\n"):
-        with open(path, "r+b") as stream:
-            stream.truncate(data.rfind(b"\n") + 1)
-
-
-_SEED_RUN = re.compile(r"seed-(\d+)")
-
-
-def seed_group(spec: str) -> tuple[str, int] | None:
-    """The training-seed group of an agent spec: ``sb3:DIR/seed-S`` (``/model.zip`` optional) -> ``("sb3:DIR", S)``.
-
-    ``train.py --seeds 0 1 2 --output DIR`` writes one run per seed into
-    ``DIR/seed-S``; a spec naming one of them belongs to the group ``sb3:DIR``
-    (behind ``filtered:`` too).
-
-    Parameters
-    ----------
-    spec : str
-
-    Returns
-    -------
-    (str, int) or None
-        None for any other spec.
-    """
-    prefix = "filtered:" if spec.startswith("filtered:") else ""
-    inner = spec.removeprefix(prefix)
-    if not inner.startswith("sb3:"):
-        return None
-    path = Path(inner.removeprefix("sb3:"))
-    run = path.parent if path.name == "model.zip" else path
-    match = _SEED_RUN.fullmatch(run.name)
-    return None if match is None else (f"{prefix}sb3:{run.parent.as_posix()}", int(match.group(1)))
-
-
-def seed_members(spec: str) -> list[str]:
-    """A group spec's member specs: ``sb3:DIR`` whose folder holds ``seed-*/model.zip`` (and no model of its own).
-
-    Parameters
-    ----------
-    spec : str
-
-    Returns
-    -------
-    list of str
-        ``sb3:DIR/seed-S`` per seed, by seed; ``[spec]`` for any other spec.
-    """
-    prefix = "filtered:" if spec.startswith("filtered:") else ""
-    inner = spec.removeprefix(prefix)
-    if not inner.startswith("sb3:"):
-        return [spec]
-    folder = Path(inner.removeprefix("sb3:"))
-    if not folder.is_dir() or (folder / "model.zip").is_file():
-        return [spec]
-    seeds = sorted(
-        int(match.group(1))
-        for path in folder.glob("seed-*/model.zip")
-        if (match := _SEED_RUN.fullmatch(path.parent.name)) is not None
-    )
-    return [f"{prefix}sb3:{(folder / f'seed-{seed}').as_posix()}" for seed in seeds] or [spec]
-
-
-def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("preview",)) -> list[dict[str, Any]]:
+def summary_rows(
+    rows: Iterable[Mapping[str, Any]],
+    settings: Sequence[str] = ("preview",),
+    group: Callable[[str], tuple[str, int] | None] | None = None,
+) -> list[dict[str, Any]]:
     """Mean and 95 % interval of every metric per env, scenario and controller, and per group of training seeds.
 
     Over episodes: the mean and its percentile bootstrap interval
     (:func:`~pam_envs.evaluation.metrics.summarize`). Over the training
-    seeds of a group (:func:`seed_group`: agents of one ``train.py --seeds``
+    seeds of a group (``group(controller)``: the agents of one training-seed
     folder): each seed's mean over its episodes, then their mean and
     Student's t interval (:func:`~pam_envs.evaluation.metrics.t_interval`),
     so the interval is the spread of training, with every seed scored on the
@@ -486,12 +121,16 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
         ``episodes.csv`` rows.
     settings : sequence of str
         Columns that are settings, not metrics (skipped).
+    group : callable, optional
+        ``group(controller) -> (group, training seed)``, or None for a controller in no group
+        (the scripts pass ``controllers.agents.seed_group``); no groups if None.
 
     Returns
     -------
     list of dict
         Long format: ``env, scenario, controller, metric, n, mean, ci_low, ci_high, over``; ``over`` is
-        ``"episodes"`` or ``"training seeds"`` (then ``controller`` is the group, ``n`` its seeds).
+        ``"episodes"`` or ``"training seeds"`` (then ``controller`` is the group, ``n`` its seeds). A group's
+        member rows name it in ``group``.
     """
     groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = defaultdict(list)
     for row in rows:
@@ -500,6 +139,7 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
     skip = {*KEY_COLUMNS, *settings}
     for (env_id, scenario, controller), members in groups.items():
         metrics = [k for k in members[0] if k not in skip]
+        member = None if group is None else group(controller)
         for metric in metrics:
             mean, low, high = summarize([m[metric] for m in members if metric in m])
             out.append(
@@ -513,20 +153,25 @@ def summary_rows(rows: Iterable[Mapping[str, Any]], settings: Sequence[str] = ("
                     "ci_low": low,
                     "ci_high": high,
                     "over": "episodes",
+                    **({} if member is None else {"group": member[0]}),
                 }
             )
-    return out + _seed_group_rows(groups, skip)
+    return out + ([] if group is None else _seed_group_rows(groups, skip, group))
 
 
-def _seed_group_rows(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], skip: set[str]) -> list[dict[str, Any]]:
+def _seed_group_rows(
+    groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]],
+    skip: set[str],
+    group: Callable[[str], tuple[str, int] | None],
+) -> list[dict[str, Any]]:
     """The rows of :func:`summary_rows` over training seeds."""
     by_group: dict[tuple[str, str, str], dict[int, list[Mapping[str, Any]]]] = defaultdict(dict)
     for (env_id, scenario, controller), members in groups.items():
-        member = seed_group(controller)
+        member = group(controller)
         if member is not None:
             by_group[(env_id, scenario, member[0])][member[1]] = members
     out = []
-    for (env_id, scenario, group), seeds in by_group.items():
+    for (env_id, scenario, name), seeds in by_group.items():
         metrics = [k for k in next(iter(seeds.values()))[0] if k not in skip]
         for metric in metrics:
             means = []
@@ -541,7 +186,7 @@ def _seed_group_rows(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any
                 {
                     "env": env_id,
                     "scenario": scenario,
-                    "controller": group,
+                    "controller": name,
                     "metric": metric,
                     "n": len(means),
                     "mean": float(np.mean(means)),
@@ -563,14 +208,13 @@ def _cells(
     """
     index = {(r["env"], r["scenario"], r["controller"], r["metric"]): r for r in summary}
     grouped = {(r["env"], r["scenario"], r["controller"]) for r in summary if r.get("over") == "training seeds"}
-
-    def shown(key: tuple[str, str, str]) -> bool:
-        group = seed_group(key[2])
-        return group is None or (key[0], key[1], group[0]) not in grouped
-
     order = {name: i for i, name in enumerate(DEFAULT_SCENARIOS)}
     keys = sorted(
-        {(r["env"], r["scenario"], r["controller"]) for r in summary if shown((r["env"], r["scenario"], r["controller"]))},
+        {
+            (r["env"], r["scenario"], r["controller"])
+            for r in summary
+            if not r.get("group") or (r["env"], r["scenario"], r["group"]) not in grouped
+        },
         key=lambda k: (k[0], order.get(k[1], 99), k[2]),
     )
     return index, keys
@@ -690,40 +334,3 @@ def format_mismatch_table(
             violating = 100 * float(np.mean([c["violation_fraction"] for c in mine]))
             lines.append(f"{env_id:12s} {label(spec):16s} {np.mean(nrmse):13.2f} {max(nrmse):14.2f} {violating:18.2f}")
     return "\n".join(lines)
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for name in _PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def _commit(repository: Path) -> str | None:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=repository, capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def run_metadata(arguments: Mapping[str, Any], repository: Path) -> dict[str, Any]:
-    """What ``summary.json`` records of a run besides its results.
-
-    Parameters
-    ----------
-    arguments : mapping
-        The run's arguments.
-    repository : Path
-        The git checkout the code came from.
-
-    Returns
-    -------
-    dict
-        ``arguments``, ``versions`` (Python and the main packages) and ``commit`` (None outside git).
-    """
-    return {"arguments": dict(arguments), "versions": _versions(), "commit": _commit(repository)}

@@ -9,14 +9,9 @@ they yield rows as they finish, so a caller can log each one at once.
 from __future__ import annotations
 
 import functools
-import os
-import signal
 import sys
-import threading
-import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -24,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from pam_envs.evaluation.backends import execute
 from pam_envs.evaluation.episode import Episode, rollout, rollout_batch
 from pam_envs.evaluation.metrics import score, step_of, worst_violation
 from pam_envs.evaluation.scenarios import Recording
@@ -40,15 +36,12 @@ __all__ = [
     "PolicyFactory",
     "batch_jobs",
     "env_options",
-    "limit_blas_threads",
     "mismatch_jobs",
     "mismatch_options",
     "paired_jobs",
     "run_batch",
     "run_episode",
     "run_episodes",
-    "start_ray",
-    "start_worker",
     "sweep_cells",
 ]
 
@@ -379,44 +372,6 @@ def _result(job: Job, episode: Episode, preview: int) -> tuple[dict[str, Any], E
     return {**_metadata(job), **settings, **metrics}, (episode if job.keep_trace else None)
 
 
-def limit_blas_threads() -> None:
-    """One BLAS thread in this process: the matrices here are a few dozen wide, so more threads only contend.
-
-    With two busy worker processes a 5x5 ``expm`` took 7.7 ms with two
-    OpenBLAS threads against 41 us with one. Called by the scripts' ``main``
-    and by every worker process at start, never at import.
-    """
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(limits=1, user_api="blas")
-    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(variable, "1")  # for processes started from this one
-
-
-def start_worker(parent: int) -> None:
-    """A worker process's start: one BLAS thread, Ctrl-C left to the parent, and a watch that ends the worker with its parent.
-
-    A pool's workers otherwise outlive a main process killed by SIGTERM or
-    SIGKILL: they wait on the pool's queue forever (orphans of PID 1). The
-    watch is a daemon thread that compares the parent PID every half second.
-
-    Parameters
-    ----------
-    parent : int
-        The PID of the process that made the pool.
-    """
-    limit_blas_threads()
-    # Ctrl-C reaches the whole process group; the parent alone handles it (it stops the workers at once).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os.kill(os.getpid(), signal.SIGKILL)  # the parent died: no one reads this worker's results
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
 def run_episodes(
     jobs: Sequence[Job],
     make_policy: PolicyFactory,
@@ -441,13 +396,12 @@ def run_episodes(
     label : callable
         Display name of a controller spec, for the progress bar.
     backend : {"local", "ray"}
-        ``"ray"``: one Ray task per batch of ``batch`` episodes (retried if its worker dies), on the
-        cluster at ``address`` or on a local one of ``workers`` CPUs.
+        Where the work runs (:func:`~pam_envs.evaluation.backends.execute`): ``"ray"``, one Ray task per batch of
+        ``batch`` episodes (retried if its worker dies), on the cluster at ``address`` or a local one of ``workers`` CPUs.
     address : str, optional
         A running Ray cluster (``"auto"``, ``"HOST:PORT"``); None starts a local one for the sweep.
     batch : int
-        Up to this many seeds of one cell run as one :func:`run_batch` (a
-        task of the pool or of Ray); 1 runs every episode alone. The rows are
+        Up to this many seeds of one cell run as one :func:`run_batch`; 1 runs every episode alone. The rows are
         the same either way (``predict_*`` times aside).
 
     Yields
@@ -460,118 +414,16 @@ def run_episodes(
         if progress is None
         else tqdm(total=len(jobs), desc=progress, unit="ep", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
     )
-    batches = batch_jobs(jobs, batch)
+    # Episodes are independent and seeded by their job: any order, any worker, the same rows.
+    work = functools.partial(run_batch, make_policy=make_policy)
     try:
-        if backend == "ray":
-            for results in _ray_episodes(batches, make_policy, workers, address):
-                for result in results:
-                    _advance(bar, result[0], label)
-                    yield result
-            return
-        if workers == 1:
-            for cell in batches:
-                for result in run_batch(cell, make_policy):
-                    _advance(bar, result[0], label)
-                    yield result
-            return
-        # Episodes are independent and seeded by their job: any order, any worker, the same rows.
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),))
-        try:
-            for future in as_completed([pool.submit(run_batch, cell, make_policy) for cell in batches]):
-                for result in future.result():
-                    _advance(bar, result[0], label)
-                    yield result
-        except BaseException:
-            _stop(pool)
-            raise
-        pool.shutdown()
+        for results in execute(batch_jobs(jobs, batch), work, backend=backend, workers=workers, address=address):
+            for result in results:
+                _advance(bar, result[0], label)
+                yield result
     finally:
         if bar is not None:
             bar.close()
-
-
-RAY_RETRIES = 3
-"""How often Ray runs an episode again whose worker died (the episode is seeded: the same row)."""
-
-
-# Once per worker process: threadpoolctl's scan of the loaded libraries costs milliseconds.
-_limit_blas_threads_once = functools.cache(limit_blas_threads)
-
-
-def _ray_task(jobs: list[Job], make_policy: PolicyFactory) -> list[tuple[dict[str, Any], Episode | None]]:
-    _limit_blas_threads_once()
-    return run_batch(jobs, make_policy)
-
-
-def start_ray(address: str | None, cpus: int) -> bool:
-    """Connect to the Ray cluster at ``address``, or start a local one of ``cpus`` CPUs; False if Ray was running already.
-
-    Workers get this process's ``sys.path`` (so an uninstalled checkout's packages import there as here)
-    and one BLAS thread each.
-
-    Parameters
-    ----------
-    address : str, optional
-        ``"auto"``, ``"HOST:PORT"``, or None for a local cluster.
-    cpus : int
-        The local cluster's CPUs.
-
-    Returns
-    -------
-    bool
-        Whether this call started (or connected) Ray: the caller shuts it down when done.
-    """
-    import ray
-
-    if ray.is_initialized():
-        return False
-    variables = {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": {"env_vars": variables}}
-    if address is None:
-        options["num_cpus"] = cpus
-    ray.init(address=address, **options)
-    return True
-
-
-def _ray_episodes(
-    batches: Sequence[list[Job]], make_policy: PolicyFactory, workers: int, address: str | None
-) -> Iterator[list[tuple[dict[str, Any], Episode | None]]]:
-    """The batches of jobs as Ray tasks, yielded as they finish; the tasks still running are cancelled if the caller stops."""
-    import ray
-
-    started = start_ray(address, workers)
-    task = ray.remote(max_retries=RAY_RETRIES)(_ray_task)
-    pending = [task.remote(cell, make_policy) for cell in batches]
-    try:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-    except BaseException:
-        # A cluster this sweep started goes down whole in ``ray.shutdown()``. Cancelling its tasks
-        # first, with ``force=True``, races with their replies in flight: Ray 2.x's core worker then
-        # aborts the driver ("Tried to complete task that was not pending", task_manager.cc).
-        # On someone else's cluster the queued tasks are dropped and the running ones interrupted.
-        if not started:
-            for reference in pending:
-                ray.cancel(reference, force=False)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """End a pool now (Ctrl-C, an error): drop its queued jobs and kill its workers, whatever they are running.
-
-    ``shutdown(cancel_futures=True)`` alone waits for the episodes already
-    running and for those already in the call queue: seconds or minutes.
-    """
-    processes = list(getattr(pool, "_processes", {}).values())  # Python 3.14's terminate_workers() does this
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        process.kill()
-    for process in processes:
-        process.join(timeout=5)
 
 
 def _advance(bar: tqdm[Any] | None, row: Mapping[str, Any], label: Callable[[str], str]) -> None:

@@ -7,8 +7,8 @@ set -euo pipefail
 export OMP_NUM_THREADS=1
 
 search() {  # env algo trials timesteps
-    python train.py --env "$1" --algo "$2" --search "$3" --timesteps "$4" --eval-freq 5000 --checkpoint-freq 0 \
-        --backend ray --workers 2 --output "runs/search/$1-$2"
+    python train.py search --env "$1" --algo "$2" --trials "$3" --timesteps "$4" --eval-freq 5000 --checkpoint-freq 0 \
+        --workers 2 --output "runs/search/$1-$2"
     mkdir -p "hyperparams/search/$1-$2"
     cp "runs/search/$1-$2/best.json" "runs/search/$1-$2/search.csv" "hyperparams/search/$1-$2/"
 }
@@ -18,17 +18,17 @@ if [ "${1:-search}" = search ]; then
     search PAM-v0 sac 6 25000
     search DCMotor-v0 ppo 6 50000
     search PAM-v0 ppo 6 50000
-    python docs/write_hyperparams.py   # the searches' choices into hyperparams/*.yml
+    python experiments/write_hyperparams.py   # the searches' choices into hyperparams/*.yml
 fi
 
 if [ "${1:-seeds}" = seeds ]; then
     # Three seeds each, from hyperparams/*.yml (the searches' choices written into them).
     for run in "PAM-v0 sac" "DCMotor-v0 sac" "PAMNonlinear-v0 sac" "PAM-v0 ppo" "DCMotor-v0 ppo"; do
         set -- $run
-        python train.py --env "$1" --algo "$2" --seeds 0 1 2 --backend ray --workers 2 --checkpoint-freq 0 \
+        python train.py seeds --env "$1" --algo "$2" --seeds 0 1 2 --backend ray --workers 2 --checkpoint-freq 0 \
             --no-progress --output "agents/$1/$2-seeds" --overwrite
     done
-    python train.py --curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs
-    python train.py --curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs
-    python train.py --curves agents/PAMNonlinear-v0/sac-seeds --output docs
+    python train.py curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs
+    python train.py curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs
+    python train.py curves agents/PAMNonlinear-v0/sac-seeds --output docs
 fi

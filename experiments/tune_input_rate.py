@@ -1,7 +1,7 @@
 """How the muscle presets' input-rate weight was chosen: mean |du/dt| against tracking, on tuning seeds only.
 
-    python docs/tune_input_rate.py            # prints the table, draws docs/input_rate_tuning.png
-    python docs/tune_input_rate.py --before-after   # the chosen weight against none on the evaluation seeds 0-9
+    python experiments/tune_input_rate.py            # prints the table, draws docs/input_rate_tuning.png
+    python experiments/tune_input_rate.py --before-after   # the chosen weight against none on the evaluation seeds 0-9
 
 Each weight ``R_delta`` (on ``(u_k - u_{k-1})^2``, 1/V^2) runs MPC on
 PAM-v0 and Koopman MPC on PAMNonlinear-v0 over EMG references of seeds
@@ -23,7 +23,7 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the envs)
 from controllers import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
-from controllers.registry import koopman_model_path
+from controllers.agents import koopman_model_path
 from pam_envs.evaluation import rollout, score
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,7 +99,7 @@ def main() -> None:
         ax.axhline(TOLERANCE * base, color="grey", linestyle="--", linewidth=0.8, label="NRMSE + 20 %")
         ax.set(title=f"{label}\nchosen R_delta = {chosen:g}", xlabel="mean |du/dt| [V/s]", ylabel="NRMSE [%]")
         ax.legend()
-    path = Path(__file__).with_name("input_rate_tuning.png")
+    path = ROOT / "docs" / "input_rate_tuning.png"
     figure.savefig(path, dpi=120)
     print(f"\nwrote {path}")
 

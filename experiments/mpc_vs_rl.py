@@ -1,10 +1,10 @@
 """The README's MPC-vs-RL table: MPC, LQR and every trained algorithm's training seeds, on the same EMG episodes.
 
-    python docs/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0]
+    python experiments/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0]
 
 Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` (on ``PAMNonlinear-v0`` also
 ``mpc-of``, ``adaptive-mpc`` and ``koopman-mpc``) and each ``agents/<env>/<algo>-seeds``
-folder (``docs/rl_runs.sh seeds``) on the ``emg`` and ``emg-file`` scenarios
+folder (``experiments/rl_runs.sh seeds``) on the ``emg`` and ``emg-file`` scenarios
 with 10 episode seeds. An algorithm's row is the mean over its training
 seeds of each seed's mean over the 10 episodes, with the 95 % t interval
 across training seeds; MPC's and LQR's intervals are over the episodes

@@ -1,15 +1,16 @@
 """Write hyperparams/{ppo,sac,td3}.yml: the hand-set base of each algorithm, with what the searches chose.
 
-    python docs/write_hyperparams.py
+    python experiments/write_hyperparams.py
 
 A search's choice (``hyperparams/search/<env>-<algo>/best.json``, written by
-``docs/rl_runs.sh search``) replaces the base values it searched for that env;
+``experiments/rl_runs.sh search``) replaces the base values it searched for that env;
 PAMNonlinear-v0 takes PAM-v0's (the same orthosis, not searched on its own).
 Each entry's comment says where its values came from. TD3 was not searched.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -57,7 +58,11 @@ def entry(algo: str, env: str) -> str:
     return "".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--output", type=Path, default=ROOT / "hyperparams", help="folder to write the files into")
+    output = parser.parse_args(argv).output
+    output.mkdir(parents=True, exist_ok=True)
     for algo in BASE:
         head = (
             f"# rl-zoo3 hyperparameters for pam_envs ({algo}): the single source of the settings.\n#\n"
@@ -65,11 +70,11 @@ def main() -> None:
             "#       --env-kwargs reference:\"'emg-fresh'\"   # EMG simulated afresh, as train.py trains (not the evaluator's pool)\n"
             f"#   python train.py --algo {algo} --env PAM-v0        # reads this file too\n#\n"
             "# One entry per env, in rl-zoo3's format (https://rl-baselines3-zoo.readthedocs.io/en/master/guide/config.html).\n"
-            "# Written by docs/write_hyperparams.py from its base values and the searches' choices.\n"
+            "# Written by experiments/write_hyperparams.py from its base values and the searches' choices.\n"
         )
         text = head + "".join("\n" + entry(algo, env) for env in ENVS)
-        (ROOT / "hyperparams" / f"{algo}.yml").write_text(text)
-        print(f"wrote hyperparams/{algo}.yml")
+        (output / f"{algo}.yml").write_text(text)
+        print(f"wrote {output / f'{algo}.yml'}")
 
 
 if __name__ == "__main__":

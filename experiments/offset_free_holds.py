@@ -1,6 +1,6 @@
 """End-of-hold errors of every MPC on the muscles under force disturbances and a stiffness off by 30 %.
 
-    python docs/offset_free_holds.py          # prints the README's table (about 3 minutes on one core)
+    python experiments/offset_free_holds.py          # prints the README's table (about 3 minutes on one core)
 
 Each cell: the ``steps`` reference (five held levels in 20 s), a constant
 30 N or the stepped ``"steps"`` force disturbance, and the simulated
@@ -13,6 +13,7 @@ is asserted by ``tests/test_disturbance_models.py`` (seed 0).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import itertools
 
@@ -43,7 +44,8 @@ MUSCLES = {
 }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     print("| env | controller | worst end-of-hold error, % of step | largest bound excess |")
     print("|---|---|---|---|")
     for env_id, (params, stiffness, specs) in MUSCLES.items():

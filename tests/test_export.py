@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controllers import LQRPolicy, MPCPolicy, SB3Policy
-from controllers.codegen import ARENA_FLAGS, CPolicy, compile_controller, export_c
+from controllers.export import ARENA_FLAGS, CPolicy, compile_controller, export_c
 from controllers.mpc import AdaptiveMPCPolicy
 from pam_envs.evaluation import SCENARIOS, rollout, score
 
@@ -85,10 +85,12 @@ def test_a_start_far_outside_the_bounds_gets_the_soft_answer_in_c_as_in_python(t
     np.testing.assert_allclose(got, expected, atol=2e-6)  # 1e-6 of the range (2 normalized units)
 
 
-def test_the_iteration_cap_gives_the_shifted_plan_in_c_as_in_python(tmp_path):
-    # DAQP capped at 3 iterations: the hard and soft QPs fail on busy steps; the last plan's next move, or LQR, answers.
+@pytest.mark.parametrize(("offset_free", "iter_limit"), [(False, 3), (True, 2)])
+def test_the_iteration_cap_gives_the_shifted_plan_in_c_as_in_python(offset_free, iter_limit, tmp_path):
+    # DAQP capped: the hard and soft QPs fail on busy steps; the last plan's next move, or LQR (offset-free on the
+    # estimate with mpc-of), answers.
     env = SCENARIOS["stress"].make_env("DCMotor-v0")
-    settings = {"solver_settings": {"iter_limit": 3}}
+    settings = {"solver_settings": {"iter_limit": iter_limit}, "offset_free": offset_free}
     python = MPCPolicy.from_env(env, **settings)
     c_policy = compiled(MPCPolicy.from_env(env, **settings), tmp_path)
     answers = {"python": [], "c": []}
@@ -104,7 +106,8 @@ def test_the_iteration_cap_gives_the_shifted_plan_in_c_as_in_python(tmp_path):
             done = terminated or truncated
         answers[f"{key} actions"] = np.array(actions)
     assert answers["python"] == answers["c"]
-    assert answers["c"].count("shifted") > 0, {name: answers["c"].count(name) for name in ("soft", "shifted", "lqr")}
+    counts = {name: answers["c"].count(name) for name in ("soft", "shifted", "lqr")}
+    assert counts["shifted"] > 0 and counts["lqr"] > 0, counts
     np.testing.assert_allclose(answers["c actions"], answers["python actions"], atol=2e-6)
 
 
@@ -207,7 +210,7 @@ def test_the_compiled_safety_filter_filters_as_the_python_one(env_id, inner, tmp
 
 @pytest.mark.parametrize(("env_id", "inner"), [("DCMotor-v0", "lqr"), ("DCMotor-v0", "pid"), ("PAM-v0", "lqr")])
 def test_the_single_precision_filter_filters_as_the_python_one(env_id, inner, tmp_path):
-    # Float-sized DAQP tolerances (codegen.FLOAT_FILTER_SETTINGS): on these episodes (seeds 0 and 1) the double
+    # Float-sized DAQP tolerances (export.FLOAT_FILTER_SETTINGS): on these episodes (seeds 0 and 1) the double
     # filter never needs its soft retry, and the float one answers every step from the hard QP as Python does.
     # (On seed 2 of PAM-v0 with LQR the double filter takes the soft retry once: the next test's case.)
     from controllers import PIDPolicy, SafetyFilter

@@ -1,0 +1,109 @@
+"""A training run's SB3 callbacks: the project's periodic evaluation that keeps the best agent, and checkpoints written whole."""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+
+from pam_envs.evaluation.runs import save_atomic
+from training import scoring
+from training.saving import previous_best, save_model
+
+if TYPE_CHECKING:
+    from training.config import TrainArgs
+
+__all__ = ["callbacks"]
+
+
+def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
+    """The run's callbacks: the project's periodic evaluation (keeping the best agent) and, if asked for, checkpoints.
+
+    Parameters
+    ----------
+    args : TrainArgs
+        The checked, resolved run.
+    folder : Path
+        Its output folder.
+
+    Returns
+    -------
+    list
+        ``[evaluation]`` or ``[evaluation, checkpoints]`` (SB3 callbacks); the evaluation's ``saved`` says whether
+        it kept an agent.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ProjectEvaluation(BaseCallback):
+        """Score with the project's evaluator every ``eval_freq`` steps; keep the best model."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            # A resumed run must beat the agent it already kept, not start over at infinity.
+            self.best = previous_best(folder) if args.resume else float(np.inf)
+            self.saved = False  # whether this run kept an agent of its own
+            self.saved_at = 0  # and at how many steps
+            self.next_at = args.eval_freq
+
+        def _on_training_start(self) -> None:
+            # A resumed model starts past 0: its next evaluation is the next multiple of eval_freq, not every step.
+            if args.eval_freq:
+                self.next_at = (self.model.num_timesteps // args.eval_freq + 1) * args.eval_freq
+
+        def _on_step(self) -> bool:
+            if args.eval_freq and self.num_timesteps >= self.next_at:
+                self.next_at += args.eval_freq
+                self.evaluate()
+            return True
+
+        def evaluate(self) -> None:
+            normalizer = self.model.get_vec_normalize_env()
+            metrics = scoring.evaluate_agent(self.model, normalizer, args)
+            for key, value in metrics.items():
+                self.logger.record(f"eval/{key}", value)
+            # Written now, as SB3's EvalCallback does: off-policy algorithms dump every few episodes, and a record
+            # made between dumps is overwritten by the next one or, at the end of training, never written.
+            self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+            self.logger.dump(self.num_timesteps)
+            if metrics["nrmse_pct"] < self.best:
+                # The model, its normalization and its score as one unit: a resumed run is held to what was saved.
+                save_model(self.model, normalizer, folder, "", {"timesteps": self.num_timesteps, **metrics})
+                self.best, self.saved, self.saved_at = metrics["nrmse_pct"], True, self.num_timesteps
+            new = not (folder / "evaluations.csv").exists()
+            with open(folder / "evaluations.csv", "a", newline="") as stream:
+                writer = csv.DictWriter(stream, fieldnames=["timesteps", "seconds", *metrics])
+                if new:
+                    writer.writeheader()
+                writer.writerow({"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - started, 1), **metrics})
+            print(
+                f"[{self.num_timesteps} steps] eval NRMSE {metrics['nrmse_pct']:.2f} % (best {self.best:.2f} %), violating {100 * metrics['violation_fraction']:.2f} % of steps",
+                file=sys.stderr,
+            )
+
+    class Checkpoints(BaseCallback):
+        """SB3's CheckpointCallback's files (the names --resume reads), each written atomically."""
+
+        def __init__(self, every: int) -> None:
+            super().__init__()
+            self.every, self.path = every, folder / "checkpoints"
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.every == 0:
+                self.path.mkdir(parents=True, exist_ok=True)
+                steps, model = self.num_timesteps, cast(Any, self.model)  # SAC/TD3 (the buffer) or PPO
+                # The model last: a checkpoint --resume can name has its buffer and normalization.
+                if args.algo != "ppo":
+                    save_atomic(self.path / f"model_replay_buffer_{steps}_steps.pkl", model.save_replay_buffer)
+                save_atomic(self.path / f"model_vecnormalize_{steps}_steps.pkl", model.get_vec_normalize_env().save)
+                save_atomic(self.path / f"model_{steps}_steps.zip", model.save)
+            return True
+
+    started = time.perf_counter()
+    out: list[Any] = [ProjectEvaluation()]
+    if args.checkpoint_freq:
+        out.append(Checkpoints(max(1, args.checkpoint_freq // args.n_envs)))
+    return out

@@ -1,0 +1,79 @@
+"""What a training run writes of its agents: the best and the last as units (model, normalization, manifest), and its checkpoints' parts."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.saved import check_agent, save_agent
+from controllers.sb3 import ObservationStats
+
+__all__ = ["checkpoint_buffer", "previous_best", "save_model"]
+
+
+def save_model(model: Any, normalizer: Any, folder: Path, prefix: str, record: dict[str, Any]) -> None:
+    """The agent's ``<prefix>model.zip``, ``<prefix>vecnormalize.pkl`` (SB3's, to resume training) and ``.npz`` (plain
+    arrays, what evaluation reads) with ``<prefix>model.json`` (``record``, each file's digest), saved as one unit.
+
+    A kill at any point leaves the previous agent or this one, never a model beside another's normalization
+    (:func:`controllers.agents.save_agent`; the loader checks the pair against the manifest).
+
+    Parameters
+    ----------
+    model : stable_baselines3 BaseAlgorithm
+    normalizer : VecNormalize
+    folder : Path
+    prefix : str
+        ``""`` (the best) or ``"last_"``.
+    record : dict
+        What the manifest records of it (steps, evaluation).
+    """
+    writers = {
+        "model.zip": model.save,
+        "vecnormalize.pkl": normalizer.save,
+        "vecnormalize.npz": ObservationStats.of(normalizer).save,
+    }
+    save_agent(folder, prefix, writers, record)
+
+
+def previous_best(folder: Path) -> float:
+    """The NRMSE % of the agent a run kept in its ``model.zip`` (its manifest's record); inf without one.
+
+    A run saved before manifests: the best ``evaluations.csv`` recorded.
+
+    Parameters
+    ----------
+    folder : Path
+
+    Returns
+    -------
+    float
+    """
+    record = check_agent(folder)
+    if record is not None:
+        value = record.get("nrmse_pct")
+        return float(np.inf) if value is None else float(value)
+    path = folder / "evaluations.csv"
+    if not path.is_file() or not (folder / "model.zip").is_file():
+        return float(np.inf)
+    with open(path, newline="") as stream:
+        values = [float(row["nrmse_pct"]) for row in csv.DictReader(stream) if row.get("nrmse_pct")]
+    return min(values, default=float(np.inf))
+
+
+def checkpoint_buffer(checkpoint: Path) -> Path:
+    """The replay buffer saved with a checkpoint (``model_<n>_steps.zip`` -> ``model_replay_buffer_<n>_steps.pkl``).
+
+    Parameters
+    ----------
+    checkpoint : Path
+
+    Returns
+    -------
+    Path
+    """
+    steps = checkpoint.stem.removeprefix("model_").removesuffix("_steps")
+    return checkpoint.parent / f"model_replay_buffer_{steps}_steps.pkl"

@@ -1,0 +1,84 @@
+"""How training scores an agent: the project's own evaluator on fixed episodes no evaluation run uses, and MPC's and LQR's scores there."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.safety import SafetyFilter
+from controllers.sb3 import SB3Policy
+from pam_envs.evaluation import rollout, score, worst_violation
+
+if TYPE_CHECKING:
+    from training.config import TrainArgs
+
+__all__ = ["EVAL_SEEDS", "TRAINING_REFERENCE", "baseline_scores", "evaluate_agent"]
+
+EVAL_SEEDS = (10_000, 10_001, 10_002)
+"""Seeds of the periodic evaluation episodes (never used by evaluate.py's defaults)."""
+
+TRAINING_REFERENCE = "emg-fresh"
+"""The reference agents train and are periodically evaluated on: simulated EMG made afresh every episode.
+
+The envs' default (``"emg"``) draws each episode from one 300 s pool per
+process, the one ``evaluate.py`` scores on; training on it would show the
+agent the very segments it is scored on.
+"""
+
+
+def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, float]:
+    """The project's metrics of the current agent on :data:`EVAL_SEEDS`: mean NRMSE % and worst violating fraction.
+
+    Parameters
+    ----------
+    model : stable_baselines3 BaseAlgorithm
+    normalizer : VecNormalize
+        Its observation statistics.
+    args : TrainArgs
+        The run (its env, preview and whether the filter is in the loop).
+
+    Returns
+    -------
+    dict of str to float
+        ``nrmse_pct``, ``violation_fraction``, ``return``.
+    """
+    env = gym.make(args.env, reference=TRAINING_REFERENCE, reference_preview=args.preview)
+    policy: Any = SB3Policy(model, normalizer)
+    if args.safety_filter:
+        policy = SafetyFilter.from_env(env, policy, offset_free=True)
+    scores = [score(rollout(env, policy, seed)) for seed in EVAL_SEEDS]
+    violation = max((worst_violation(s) for s in scores), default=0.0)
+    return {
+        "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),
+        "violation_fraction": violation,
+        "return": float(np.mean([s["return"] for s in scores])),
+    }
+
+
+def baseline_scores(env: str, preview: int = 1) -> dict[str, dict[str, float]]:
+    """MPC's and LQR's scores on the periodic evaluation's episodes (:data:`EVAL_SEEDS`), as :func:`evaluate_agent` scores an agent.
+
+    Parameters
+    ----------
+    env : str
+    preview : int
+        The reference preview the agents see.
+
+    Returns
+    -------
+    dict
+        ``{"MPC": {"nrmse_pct": ..., "violation_fraction": ...}, "LQR": {...}}``.
+    """
+    from controllers.registry import make_policy
+
+    made = gym.make(env, reference=TRAINING_REFERENCE, reference_preview=preview)
+    out = {}
+    for name, spec in (("MPC", "mpc"), ("LQR", "lqr")):
+        scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]
+        out[name] = {
+            "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),
+            "violation_fraction": max(worst_violation(s) for s in scores),
+        }
+    return out

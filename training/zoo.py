@@ -1,0 +1,99 @@
+"""The RL hyperparameters: rl-zoo3's files ``hyperparams/<algo>.yml`` (one entry per env), the single source of them."""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Any
+
+from controllers.sb3 import ALGORITHMS
+
+__all__ = ["HYPERPARAMETER_FILES", "ZOO_ONLY", "hyperparameters", "zoo_entry", "zoo_file"]
+
+HYPERPARAMETER_FILES = Path(__file__).resolve().parent.parent / "hyperparams"
+"""rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, an entry per env): the single source of the settings."""
+ZOO_ONLY = ("n_timesteps", "policy", "normalize", "noise_type", "noise_std", "n_envs")
+"""Keys of a zoo entry that are not SB3 keyword arguments (train.py reads them itself)."""
+
+
+@functools.cache
+def zoo_file(algo: str) -> dict[str, dict[str, Any]]:
+    """The entries of ``hyperparams/<algo>.yml`` by env id (read once).
+
+    Parameters
+    ----------
+    algo : str
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        If there is no file for the algorithm.
+    """
+    import yaml
+
+    path = HYPERPARAMETER_FILES / f"{algo}.yml"
+    if not path.is_file():
+        raise ValueError(f"no hyperparameter file {path} for --algo {algo}; valid algorithms are {list(ALGORITHMS)}")
+    with open(path) as stream:
+        return dict(yaml.safe_load(stream))
+
+
+def zoo_entry(env: str, algo: str) -> dict[str, Any]:
+    """The zoo entry of (env, algorithm), a deep copy.
+
+    Parameters
+    ----------
+    env, algo : str
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        If the file has no entry for the env.
+    """
+    entries = zoo_file(algo)
+    if env not in entries:
+        raise ValueError(f"{HYPERPARAMETER_FILES / f'{algo}.yml'} has no entry for {env}; it has {sorted(entries)}")
+    return json.loads(json.dumps(entries[env]))
+
+
+def hyperparameters(env: str, algo: str, overrides: str | None = None) -> dict[str, Any]:
+    """The SB3 keyword arguments of a run: its zoo entry (``hyperparams/<algo>.yml``), with ``--hyperparameters`` over it.
+
+    Parameters
+    ----------
+    env, algo : str
+    overrides : str, optional
+        A JSON object of SB3 keyword arguments (``net_width`` sets both hidden layers).
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        For overrides that are not a JSON object, or an env the file has no entry for.
+    """
+    entry = zoo_entry(env, algo)
+    options = {key: value for key, value in entry.items() if key not in ZOO_ONLY}
+    if overrides:
+        try:
+            given = json.loads(overrides)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--hyperparameters must be a JSON object, got {overrides!r} ({err.msg})") from None
+        if not isinstance(given, dict):
+            raise ValueError(f"--hyperparameters must be a JSON object, got {overrides!r}")
+        width = given.pop("net_width", None)
+        if width is not None:
+            options["policy_kwargs"] = {**options.get("policy_kwargs", {}), "net_arch": [int(width), int(width)]}
+        options.update(given)
+    return options
