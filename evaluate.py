@@ -99,7 +99,7 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | None = N
                     f"the kept episodes include {strays[0]}, which this run does not plan (were agents or models changed?)"
                 )
         folder = runs.resume_folder(folder) if resuming else runs.prepare_folder(args.output, args.run, overwrite=args.overwrite)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as err:
         print(f"evaluate.py: error: {err}", file=sys.stderr)
         return 2
     try:

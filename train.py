@@ -19,6 +19,7 @@ violations) on fixed seeds and the best model is kept. The output folder gets
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -97,6 +98,11 @@ def cli(argv: Sequence[str] | None = None) -> int:
     """``python train.py``: do the request and return 0, or print a bad request's error and return 2 before anything runs."""
     args = parse_args(argv)
     try:
+        if not isinstance(args, CurvesArgs) and importlib.util.find_spec("stable_baselines3") is None:
+            raise ValueError(
+                "training needs Stable-Baselines3 and torch, which the light install leaves out: "
+                'pip install "pam-envs[rl]" (README: a CPU torch first)'
+            )
         runs = check(args)
     except (ValueError, FileNotFoundError) as err:
         print(f"train.py: error: {err}", file=sys.stderr)

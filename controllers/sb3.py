@@ -41,8 +41,17 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
     ------
     ValueError
         For an unknown name.
+    ModuleNotFoundError
+        If Stable-Baselines3 is not installed (it is the ``rl`` extra).
     """
-    from stable_baselines3 import PPO, SAC, TD3
+    try:
+        from stable_baselines3 import PPO, SAC, TD3
+    except ModuleNotFoundError as err:
+        raise ModuleNotFoundError(
+            "SB3 agents need Stable-Baselines3 and torch, which the light install leaves out: "
+            'pip install "pam-envs[rl]" (README: a CPU torch first), or evaluate without agents (evaluate.py --no-agents)',
+            name=err.name,
+        ) from err
 
     classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
     if name not in classes:
@@ -474,8 +483,9 @@ class SB3Policy:
         errors = []
         model = None
         for name in names:
+            algorithm = algorithm_class(name)  # raises naming the rl extra where SB3 is missing
             try:
-                model = algorithm_class(name).load(model_path, device=device, custom_objects=_UNUSED_OBJECTS)
+                model = algorithm.load(model_path, device=device, custom_objects=_UNUSED_OBJECTS)
                 info.setdefault("algo", name)
                 break
             except Exception as err:  # a wrong algorithm or a corrupt zip; SB3 raises many kinds

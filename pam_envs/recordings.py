@@ -209,7 +209,7 @@ def _load(
                 raise ValueError(f"cannot read the EMG recording {path} as comma-separated numbers: {error}") from None
     else:
         try:
-            emg = np.load(path)
+            emg = np.load(path, allow_pickle=False)
         except (*_CORRUPT, pickle.UnpicklingError) as error:
             raise ValueError(f"cannot read the EMG recording {path} as a .npy array ({_kind(error)}: {error})") from None
     if rate is None:

@@ -1,4 +1,4 @@
-"""Every command the README and the scripts' --help show, checked as written.
+"""Every command the README, the docs pages and the scripts' --help show, checked as written.
 
 Each example goes through its script's own parsing and every check the
 script makes before it starts work (evaluate.py's plan: envs, scenarios,
@@ -18,6 +18,7 @@ import shlex
 import sys
 from pathlib import Path
 
+import documents
 import pytest
 
 import evaluate
@@ -36,9 +37,9 @@ PLACEHOLDERS = ("RUN", "patient.mat", "<", "...", "runs/PAM-v0-sac-0/", "runs/sa
 
 
 def commands():
-    """``(where, script, arguments)`` of every ``python <script>.py ...`` line in README.md and the scripts' docstrings."""
+    """``(where, script, arguments)`` of every ``python <script>.py ...`` line in README.md, docs/*.md and the scripts' docstrings."""
     found = []
-    sources = {"README.md": (ROOT / "README.md").read_text()}
+    sources = documents.pages()
     for script in SCRIPTS:
         text = (ROOT / script).read_text()
         sources[script] = text[: text.find('"""', 3) + 3]  # the module docstring: what --help prints

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from documents import all_text
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted((ROOT / "experiments").glob("*.py"))
@@ -23,8 +24,8 @@ def test_the_shell_runs_parse():
     assert subprocess.run(["bash", "-n", str(ROOT / "experiments" / "rl_runs.sh")]).returncode == 0
 
 
-def test_the_readme_names_every_experiment():
-    readme = (ROOT / "README.md").read_text() + (ROOT / "experiments" / "README.md").read_text()
+def test_the_docs_name_every_experiment():
+    readme = all_text() + (ROOT / "experiments" / "README.md").read_text()
     assert [s.name for s in SCRIPTS if f"experiments/{s.name}" not in readme and f"`{s.name}`" not in readme] == []
 
 
@@ -35,12 +36,12 @@ def test_write_hyperparams_writes_the_shipped_files_again(tmp_path):
 
 
 @pytest.mark.slow
-def test_offset_free_peak_prints_the_readmes_numbers():
+def test_offset_free_peak_prints_the_documented_numbers():
     result = subprocess.run(
         [sys.executable, "experiments/offset_free_peak.py"], cwd=ROOT, capture_output=True, text=True, check=True
     )
     plain, backoff = result.stdout.splitlines()[1:3]
-    readme = " ".join((ROOT / "README.md").read_text().split())
+    readme = all_text()
     peak = float(plain.split("peak ")[1].split(" A")[0])
     episodes, steps = plain.split("), ")[1].split(" of ")[0], plain.split("episodes and ")[1].split(" steps")[0]
     assert f"peaks at {peak:.3f} A" in readme and f"in {steps} steps of {episodes} of the 20 episodes" in readme, plain
