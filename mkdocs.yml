@@ -82,3 +82,4 @@ nav:
       - Safety filter: api/safety.md
       - C export: api/export.md
       - Training: api/training.md
+      - Command lines: api/cli.md

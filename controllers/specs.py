@@ -179,11 +179,14 @@ class ControllerSpec:
 
     @property
     def label(self) -> str:
-        """A short name for tables and legends: an agent by its run folder (``sb3:sac``, ``sb3:sac/seed-1``).
+        """A short name for tables and legends: an agent by its run folder (``sb3:sac``, ``sb3:sac/seed-1``), a user's
+        class in a file by the file's name (``/home/me/my_policy.py:MyPolicy`` -> ``my_policy.py:MyPolicy``).
 
         The prefixes stay (``filtered:sb3:sac``, ``c:mpc``).
         """
         prefix = (COMPILED if self.compiled else "") + (FILTERED if self.filtered else "")
+        if self.kind == "user" and self.name.endswith(".py"):
+            return f"{prefix}{Path(self.name).name}:{self.model}"
         if self.kind != "agent":
             return self.text
         group = self.group

@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from functools import partial
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pam_envs.emg import EMGReference
+from pam_envs._rebuild import matching, rebuild
+from pam_envs.emg import EMGProcessing, EMGReference
 from pam_envs.references import ArrayReference, RandomReference, ReferenceGenerator, Sine, Step, Steps
 
-__all__ = ["REFERENCES", "make_reference"]
+__all__ = ["GENERATORS", "REFERENCES", "make_reference"]
 
 REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
     "step": Step,
@@ -35,6 +37,10 @@ segment of a 300 s pool made once per process (:data:`~pam_envs.emg.POOL_SECONDS
 sees the pool the evaluator scores on); ``"emg-file"`` the shipped 12 s
 NinaPro-style recording through the same chain.
 """
+
+
+GENERATORS = (Step, Steps, Sine, RandomReference, EMGReference)
+"""The generators a saved env spec's dict is read back as (by its fields; ``ArrayReference``'s arrays do not save as JSON)."""
 
 
 def make_reference(value: str | ReferenceGenerator | ArrayLike, what: str = "reference") -> ReferenceGenerator:
@@ -68,8 +74,14 @@ def make_reference(value: str | ReferenceGenerator | ArrayLike, what: str = "ref
         except KeyError:
             raise ValueError(f"unknown {what} {value!r}; valid names are {sorted(REFERENCES)}") from None
         return factory()
-    if isinstance(value, Mapping):
-        raise TypeError(f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got a dict {value!r}")
+    if isinstance(value, Mapping):  # a generator's fields, as a saved env spec holds them (EnvSpec.to_json)
+        kind = matching(GENERATORS, value)
+        if kind is None:
+            raise TypeError(
+                f"`{what}` must be a signal name, a ReferenceGenerator or an array of samples, got a dict {value!r} "
+                f"(a dict is read as the fields of one of {[k.__name__ for k in GENERATORS]})"
+            )
+        return cast(ReferenceGenerator, rebuild(kind, value, nested=(EMGProcessing,)))
     try:
         samples = np.asarray(value, dtype=np.float64)
     except OverflowError:  # an int past float's range

@@ -23,9 +23,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from pam_envs._checks import array as checked_array
 from pam_envs._checks import number, shown
+from pam_envs._rebuild import rebuild
 from pam_envs.costs import StepCost, step_info
 from pam_envs.observation import ObservationLayout, observation_bounds
-from pam_envs.plant import Limits, LinearPlant, Tuning
+from pam_envs.plant import Limits, LinearPlant, Tuning, Weights
 from pam_envs.references import ReferenceGenerator, ReferenceSpec
 from pam_envs.signals import make_reference
 from pam_envs.simulation import Simulator
@@ -130,12 +131,13 @@ class EpisodeData(NamedTuple):
 
 
 def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[str, ParamsT]) -> ParamsT:
-    """Return ``value`` if it is a ``cls`` instance, else the preset it names.
+    """Return ``value`` if it is a ``cls`` instance, else the preset it names, or the instance its fields make.
 
     Parameters
     ----------
-    value : params or str
-        A ``cls`` instance or a preset name.
+    value : params, str or mapping
+        A ``cls`` instance, a preset name, or the dict of its fields that a saved env spec holds
+        (``EnvSpec.to_json`` writes dataclasses with ``dataclasses.asdict``).
     cls : type
         The params dataclass of the env.
     presets : mapping of str to params
@@ -160,6 +162,8 @@ def resolve_params(value: ParamsT | str, cls: type[ParamsT], presets: Mapping[st
             return presets[value]
         except KeyError:
             raise ValueError(f"unknown preset {value!r} for {cls.__name__}; valid presets are {sorted(presets)}") from None
+    if isinstance(value, Mapping):
+        return cast(ParamsT, rebuild(cls, value, nested=(Tuning, Weights)))
     raise TypeError(f"`params` must be a {cls.__name__} or a preset name {sorted(presets)}, got {type(value).__name__}")
 
 

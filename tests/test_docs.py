@@ -25,7 +25,7 @@ import pytest
 from tools.griffe_sphinx_roles import plain
 
 ROOT = documents.ROOT
-PACKAGES = ("pam_envs", "controllers", "training")
+PACKAGES = ("pam_envs", "controllers", "training", "pam_cli")
 
 
 @pytest.fixture(scope="session")
@@ -98,7 +98,7 @@ def test_the_api_pages_show_no_raw_sphinx_role(site):
         path.name: len(re.findall(r":(?:class|func|meth|mod|data|attr):", path.read_text()))
         for path in (site / "api").glob("*.html")
     }
-    assert len(raw) == 8 and set(raw.values()) == {0}, raw
+    assert len(raw) == 9 and set(raw.values()) == {0}, raw
 
 
 def test_a_role_becomes_a_code_span():

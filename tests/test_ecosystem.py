@@ -1,17 +1,23 @@
 """The envs and controllers with the tools RL researchers already use: Gymnasium's wrappers, SB3's VecEnvs, fresh processes."""
 
+import dataclasses
 import subprocess
 import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.wrappers import TimeAwareObservation, TimeLimit
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from controllers import LQRPolicy, MPCPolicy
+from pam_envs.emg import EMGProcessing, EMGReference
+from pam_envs.pam import PAMParams
+from pam_envs.pam_nonlinear import PAMNonlinearParams
+from pam_envs.references import Sine, Steps
 
 ENV_IDS = ["DCMotor-v0", "PAM-v0", "PAMNonlinear-v0"]
 
@@ -98,3 +104,32 @@ def test_normalized_observations_are_refused_with_the_fix():
         evaluate_policy(lqr, normalized, n_eval_episodes=1)
     # Without observation normalization the controller is fine.
     assert isinstance(MPCPolicy.from_env(VecNormalize(make_vec_env("PAM-v0", n_envs=1), norm_obs=False)), MPCPolicy)
+
+
+SAVED = [
+    ("PAM-v0", lambda: {"params": dataclasses.replace(PAMParams(), mass=35.0), "reference": Sine(amplitude=0.01, frequency=0.5)}),
+    ("PAMNonlinear-v0", lambda: {"params": PAMNonlinearParams(), "reference": Steps(levels=(0.01, 0.02), interval=1.0)}),
+    ("DCMotor-v0", lambda: {"params": "report", "reference": EMGReference(processing=EMGProcessing(), warmup=1.0)}),
+]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), SAVED, ids=[e for e, _ in SAVED])
+def test_an_env_made_with_objects_is_made_again_from_its_saved_spec(env_id, kwargs):
+    env = gym.make(env_id, **kwargs())
+    again = gym.make(EnvSpec.from_json(env.spec.to_json()))  # the JSON holds the objects' fields as plain dicts
+    assert again.unwrapped.params == env.unwrapped.params
+    first, _ = env.reset(seed=7)
+    second, _ = again.reset(seed=7)
+    np.testing.assert_array_equal(first, second)
+    action = env.action_space.sample()
+    for _ in range(20):
+        np.testing.assert_array_equal(env.step(action)[0], again.step(action)[0])
+
+
+def test_a_dict_that_is_no_generators_fields_is_refused_naming_the_generators():
+    with pytest.raises(
+        TypeError, match=r"got a dict \{'amplitude': 1.0, 'speed': 2\}.*fields of one of \['Step', 'Steps', 'Sine'"
+    ):
+        gym.make("PAM-v0", reference={"amplitude": 1.0, "speed": 2})
+    with pytest.raises(TypeError, match="PAMParams has no field 'weight'; its fields are"):
+        gym.make("PAM-v0", params={"weight": 1.0})

@@ -18,7 +18,7 @@ from controllers.agents import shipped_agents
 from controllers.registry import display_name
 from pam_envs.evaluation import sweep
 
-ROOT = Path(evaluate.__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--envs", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "--seeds", "2", "--no-agents"]
 
 
@@ -330,6 +330,17 @@ class NoPredict:
 '''
 
 
+def test_no_progress_draws_no_bar(tmp_path, capsys):
+    arguments = ["--envs", "PAM-v0", "--scenarios", "step", "--controllers", "lqr", "--seeds", "1", "--duration", "0.2",
+                 "--no-agents", "--no-plots", "--output", str(tmp_path)]  # fmt: skip
+    assert evaluate.main([*arguments, "--run", "bar"]) == 0
+    assert "episodes:" in capsys.readouterr().err
+    assert evaluate.main([*arguments, "--run", "quiet", "--no-progress"]) == 0
+    assert "episodes:" not in capsys.readouterr().err
+    quiet, bar = (without_timing(read_csv(tmp_path / run / "episodes.csv")) for run in ("quiet", "bar"))
+    assert quiet == bar and len(quiet) == 1
+
+
 def test_a_users_policy_class_is_scored_beside_the_controllers(tmp_path, capsys):
     path = tmp_path / "my_policy.py"
     path.write_text(USER_POLICY)
@@ -349,6 +360,10 @@ def test_a_users_policy_class_is_scored_beside_the_controllers(tmp_path, capsys)
     assert evaluate.main([*arguments, "--controllers", "lqr", spec, "--workers", "2", "--run", "user"]) == 0
     rows = read_csv(tmp_path / "user" / "episodes.csv")
     assert sorted({r["controller"] for r in rows}) == sorted(["lqr", spec]) and len(rows) == 4
+    # The files keep the spec as given; the console table names the class by its file, and its columns line up.
+    table = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("env ", "PAM-v0"))]
+    assert len(table) == 3 and any("my_policy.py:HalfOpen" in line for line in table)
+    assert str(tmp_path) not in "\n".join(table) and len({len(line) for line in table}) == 1
     assert evaluate.main([*arguments, "--controllers", f"{path}:Missing", "--run", "bad"]) == 2
     assert re.search(
         r"my_policy.py:Missing: .*my_policy.py has no 'Missing'; its classes are \['HalfOpen', 'NoPredict'\]",

@@ -135,6 +135,20 @@ def test_the_constraint_table_gives_each_constraint_its_interval_and_peak():
     )
     assert table[2] == "| E | stress | a | 3 | 2.00 [1.00, 3.00] | 10.00 [10.00, 10.00] | 2 |"
     assert table[3] == "| E | stress | b | 3 | 2.00 [1.00, 3.00] | 0.00 [0.00, 0.00] | 0 |"
+    # Each peak column names its unit, in the figures' unit (a contraction in m is shown in mm).
+    table = format_constraint_table(summary_rows(rows), units={"x": "m"}).splitlines()
+    assert table[0].endswith("| x: mean peak excess [mm] |") and table[2].endswith("| 2e+03 |")
+    # One episode has no interval: the table says so instead of printing [x, x].
+    single = format_constraint_table(summary_rows([r for r in rows if r["seed"] == 0]), units={"x": "A"}).splitlines()
+    assert single[0].endswith("| x: mean peak excess [A] |")
+    assert single[2] == "| E | stress | a | 1 | 1.00 (n=1, no CI) | 10.00 (n=1, no CI) | 2 |"
+
+
+def test_the_constraint_units_are_the_plants():
+    from pam_envs.evaluation.results import constraint_units
+
+    units = constraint_units(["DCMotor-v0", "PAM-v0"])
+    assert (units["current"], units["speed"], units["contraction"], units["pressure"]) == ("A", "rad/s", "m", "bar")
 
 
 def test_the_tracking_figure_draws_the_scenario_bounds():
@@ -324,3 +338,16 @@ def test_the_t_interval_is_students():
     np.testing.assert_allclose([low[0], high[0]], expected, rtol=1e-12)
     np.testing.assert_allclose([low[1], high[1]], [10.0, 10.0])
     np.testing.assert_array_equal(t_interval(values[:1])[0], values[0])
+
+
+def test_the_console_table_gives_one_episode_no_interval():
+    from pam_envs.evaluation.results import format_table, summary_rows
+
+    rows = [
+        {"env": "E", "scenario": "step", "controller": "a", "seed": s, "nrmse_pct": 1.0 + s, "x.violation_fraction": 0.0,
+         "predict_mean": 1e-5, "fallback_fraction": 0.0}
+        for s in range(2)
+    ]  # fmt: skip
+    two, one = (format_table(summary_rows(r)).splitlines() for r in (rows, rows[:1]))
+    assert "1.50 [" in two[2] and "n=1" not in two[2]
+    assert "1.00 (n=1, no CI)" in one[2] and "[" not in one[2] and len(one[2]) == len(one[0])

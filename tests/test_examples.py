@@ -25,7 +25,7 @@ import evaluate
 import fit_koopman
 import train
 
-ROOT = Path(evaluate.__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = [
     "evaluate.py",
     "train.py",
@@ -41,7 +41,8 @@ def commands():
     found = []
     sources = documents.pages()
     for script in SCRIPTS:
-        text = (ROOT / script).read_text()
+        # evaluate.py, train.py and fit_koopman.py run pam_cli's modules: their docstrings are what --help prints.
+        text = (ROOT / ("pam_cli/" + script if "/" not in script else script)).read_text()
         sources[script] = text[: text.find('"""', 3) + 3]  # the module docstring: what --help prints
     for where, text in sources.items():
         for line in text.splitlines():
@@ -139,8 +140,8 @@ def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
     ]
     if rest.startswith("search"):
         budget += ["--trials", "2"]  # two trials
-    if rest.startswith("curves"):
-        return  # draws what earlier runs made: parsed and checked above
+    if rest.startswith(("curves", "export-zoo")):
+        return  # draws or copies what earlier runs made: parsed and checked above (test_zoo.py plays an export)
     assert train.cli([*shlex.split(rest), *budget]) == 0, rest
     if rest.startswith("search"):
         assert (tmp_path / "run" / "best.json").is_file()
@@ -148,3 +149,19 @@ def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
         assert len(list((tmp_path / "run").glob("seed-*/model.zip"))) == len(rest.split("--seeds")[1].split("--")[0].split())
     else:
         assert (tmp_path / "run" / "model.zip").is_file()
+
+
+HELPS = [("evaluate.py", c) for c in ("sweep", "mismatch", "resume", "reproduce-report")] + [
+    ("train.py", c) for c in ("run", "seeds", "search", "curves")
+]
+
+
+@pytest.mark.parametrize(("script", "command"), HELPS, ids=[f"{s} {c}" for s, c in HELPS])
+def test_help_states_each_default_once(script, command, capsys):
+    with pytest.raises(SystemExit):
+        (evaluate.parse_args if script == "evaluate.py" else train.parse_args)([command, "--help"])
+    # One option's help is a paragraph of the box; the box's borders and line breaks go.
+    text = " ".join(line.strip("│ ") for line in capsys.readouterr().out.splitlines())
+    options = re.split(r" (?=--[a-z])", " ".join(text.split()))
+    assert [o[:60] for o in options if o.count("(default:") > 1 or "(default: )" in o] == []
+    assert "(default:" in text

@@ -19,7 +19,7 @@ import evaluate
 ray = pytest.importorskip("ray", reason="Ray is part of the dev extra: pip install -e '.[dev]'")
 pytestmark = pytest.mark.slow  # a Ray cluster per test: the CI's second pytest call
 
-ROOT = Path(evaluate.__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[1]
 FIXED = ["--envs", "DCMotor-v0", "PAM-v0", "--scenarios", "step", "emg", "--controllers", "lqr", "mpc", "pid", "--seeds", "4"]
 FIXED += ["--no-agents", "--no-plots"]
 TIMING = ("predict_mean", "predict_p99", "predict_max", "predict_over_dt_fraction")

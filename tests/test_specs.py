@@ -25,7 +25,16 @@ from controllers.specs import ControllerSpec
             "c:filtered:sb3:sac/seed-1",
         ),
         ("my_pkg.policies:Mine", "user", "my_pkg.policies", "Mine", False, False, "my_pkg.policies:Mine"),
-        ("filtered:path/to/p.py:Mine", "user", "path/to/p.py", "Mine", True, False, "filtered:path/to/p.py:Mine"),
+        ("filtered:path/to/p.py:Mine", "user", "path/to/p.py", "Mine", True, False, "filtered:p.py:Mine"),
+        (
+            "/home/me/long/folder/my_policy.py:MyPolicy",
+            "user",
+            "/home/me/long/folder/my_policy.py",
+            "MyPolicy",
+            False,
+            False,
+            "my_policy.py:MyPolicy",
+        ),
     ],
 )
 def test_every_form_of_the_grammar_parses_into_its_parts(text, kind, name, model, filtered, compiled, label):

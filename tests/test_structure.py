@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("pam_envs", "controllers", "training")
+PACKAGES = ("pam_envs", "controllers", "training", "pam_cli")
 SCRIPTS = ("evaluate.py", "train.py", "fit_koopman.py")
 PRIVATE_ATTRIBUTE_ALLOWED = {("controllers.mpc.solvers", "_solver")}
 """OSQP's Python wrapper rebuilds an info namespace per call; the solver adapter calls its extension object instead."""
@@ -157,6 +157,16 @@ def test_neither_package_imports_training():
         if name.startswith(("pam_envs", "controllers"))
     }
     assert {name: targets for name, targets in offenders.items() if targets} == {}
+
+
+def test_no_package_imports_the_command_lines():
+    offenders = {
+        name: [t for t in targets if t.startswith("pam_cli")]
+        for name, targets in GRAPH.items()
+        if name.startswith(("pam_envs", "controllers", "training"))
+    }
+    assert {name: targets for name, targets in offenders.items() if targets} == {}
+    assert {"pam_cli.evaluate", "pam_cli.train", "pam_cli.fit_koopman"} <= set(MODULES)
 
 
 def test_no_module_imports_a_private_name_of_another():

@@ -72,3 +72,26 @@ def test_a_zoo_run_trains_on_the_files_and_is_scored_with_its_normalization(tmp_
         (row,) = csv.DictReader(stream)
     assert row["controller"] == f"sb3:{run}" or row["controller"].endswith(run.name), row["controller"]
     assert np.isfinite(float(row["nrmse_pct"]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", ["agents/PAM-v0/sac", "agents/DCMotor-v0/sac"])
+def test_rl_zoo3_enjoy_plays_a_shipped_agent_after_export(agent, tmp_path):
+    assert train.cli(["export-zoo", str(ROOT / agent), "--folder", str(tmp_path / "logs")]) == 0
+    env_id = agent.split("/")[1]
+    command = [sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "sac", "--env", env_id, "--gym-packages", "pam_envs",
+               "-f", str(tmp_path / "logs"), "--exp-id", "1", "--no-render", "-n", "300", "--verbose", "1"]  # fmt: skip
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert f"Loading {tmp_path / 'logs' / 'sac' / f'{env_id}_1' / f'{env_id}.zip'}" in done.stdout
+    # The zoo normalized with the agent's own statistics.
+    with open(tmp_path / "logs" / "sac" / f"{env_id}_1" / env_id / "vecnormalize.pkl", "rb") as stream:
+        copied = pickle.load(stream)
+    with open(ROOT / agent / "vecnormalize.pkl", "rb") as stream:
+        shipped = pickle.load(stream)
+    np.testing.assert_array_equal(copied.obs_rms.mean, shipped.obs_rms.mean)
+
+
+def test_export_zoo_refuses_a_folder_that_is_no_run(tmp_path, capsys):
+    assert train.cli(["export-zoo", str(tmp_path)]) == 2
+    assert f"{tmp_path} is no train.py run: it has no args.json, model.zip, vecnormalize.pkl" in capsys.readouterr().err

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
 
 from training.zoo import zoo_entry
 
@@ -30,8 +32,8 @@ class TrainArgs:
     """reference preview P in the observation (give evaluate.py the same)"""
     spread: float = 0.0
     """domain randomization: parameter_spread of the training envs' simulated plant"""
-    output: str | None = None
-    """output folder (default: runs/<env>-<algo>-<seed>)"""
+    output: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: runs/<env>-<algo>-<seed>)")] = None
+    """output folder"""
     eval_freq: int = 10_000
     """evaluate every this many env steps (0: never)"""
     checkpoint_freq: int = 50_000

@@ -7,6 +7,7 @@ import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import tyro
@@ -22,10 +23,10 @@ __all__ = ["CurvesArgs", "draw_curves", "learning_curves", "read_curve", "seed_c
 class CurvesArgs:
     """Draw, without training, the learning curves of `train.py seeds` folders: one figure per env, every algorithm on it, with MPC's and LQR's scores."""
 
-    folders: tyro.conf.Positional[tuple[str, ...]]
+    folders: Annotated[tyro.conf.Positional[tuple[str, ...]], tyro.conf.arg(help_behavior_hint="(one or more)")]
     """seeds output folders, each holding seed-*/ runs"""
-    output: str | None = None
-    """where the figures go (default: beside the first folder)"""
+    output: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: beside the first folder)")] = None
+    """where the figures go"""
 
 
 def read_curve(folder: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

@@ -7,7 +7,9 @@ import importlib.util
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
 
 from pam_envs.evaluation.runs import write_atomic
 from training.config import TrainArgs
@@ -51,8 +53,8 @@ class SearchArgs(TrainArgs):
 
     trials: int = 20
     """how many runs the search trains"""
-    address: str | None = None
-    """a running Ray cluster (auto, or HOST:PORT); default: a local one of --workers CPUs"""
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local one of --workers CPUs)")] = None
+    """a running Ray cluster (auto, or HOST:PORT)"""
     workers: int = 2
     """with no --address: the local cluster's CPUs (trials at once)"""
 

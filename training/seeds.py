@@ -5,9 +5,10 @@ from __future__ import annotations
 import importlib.util
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+import tyro
 
 from controllers.agents import seed_folder
 from pam_envs.evaluation.backends import BACKENDS
@@ -27,8 +28,8 @@ class SeedsArgs(TrainArgs):
     """the training seeds"""
     backend: str = "local"
     """local (one after another here) or ray (one Ray Tune trial per seed; pip install "pam-envs[ray]")"""
-    address: str | None = None
-    """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local one of --workers CPUs"""
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local one of --workers CPUs)")] = None
+    """with --backend ray: a running cluster (auto, or HOST:PORT)"""
     workers: int = 2
     """with --backend ray and no --address: the local cluster's CPUs (trials at once)"""
 

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import functools
 import json
-from pathlib import Path
 from typing import Any
 
 from controllers.sb3 import ALGORITHMS
+from pam_envs.shipped import shipped_root
 
 __all__ = ["HYPERPARAMETER_FILES", "ZOO_ONLY", "hyperparameters", "zoo_entry", "zoo_file"]
 
-HYPERPARAMETER_FILES = Path(__file__).resolve().parent.parent / "hyperparams"
-"""rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, an entry per env): the single source of the settings."""
+HYPERPARAMETER_FILES = shipped_root() / "hyperparams"
+"""rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, an entry per env): the single source of the settings
+(in the shipped folder, :func:`pam_envs.shipped.shipped_root`)."""
 ZOO_ONLY = ("n_timesteps", "policy", "normalize", "noise_type", "noise_std", "n_envs")
 """Keys of a zoo entry that are not SB3 keyword arguments (train.py reads them itself)."""
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -14,13 +14,18 @@ try:
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
+import gymnasium as gym
+
+from pam_envs._render import display
 from pam_envs.evaluation.metrics import summarize, t_interval, worst_violation
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS
+from pam_envs.tracking import TrackingEnv
 
 __all__ = [
     "COLUMNS",
     "KEY_COLUMNS",
     "columns_text",
+    "constraint_units",
     "format_constraint_table",
     "format_mismatch_table",
     "format_table",
@@ -228,6 +233,15 @@ def _label(
     return f"{label(key[2])} ({row['n']} seeds)" if row.get("over") == "training seeds" else label(key[2])
 
 
+def _interval(row: Mapping[str, Any], scale: float = 1.0, width: int = 0, digits: int = 2) -> str:
+    """``mean [low, high]``, or for one sample ``mean (n=1, no CI)``: one value has no interval to show."""
+    mean = f"{scale * row['mean']:{width}.{digits}f}"
+    if row.get("n", 2) < 2:
+        return f"{mean} (n=1, no CI)"
+    low, high = (f"{scale * row[k]:{max(width - 1, 0)}.{digits}f}" for k in ("ci_low", "ci_high"))
+    return f"{mean} [{low}, {high}]"
+
+
 def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
     """The evaluator's table: NRMSE [95 % CI], worst violating fraction, predict time, fallbacks and a filter's interventions per cell.
 
@@ -255,7 +269,7 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
         worst = worst_violation(fractions) * 100
         predict = index[(env_id, scenario, controller, "predict_mean")]["mean"] * 1e6
         fallback = index[(env_id, scenario, controller, "fallback_fraction")]["mean"] * 100
-        ci = f"{nrmse['mean']:6.2f} [{nrmse['ci_low']:5.2f}, {nrmse['ci_high']:5.2f}]"
+        ci = _interval(nrmse, width=6)
         # Only a safety filter reports interventions: the others show a dash.
         changed = index.get((env_id, scenario, controller, "intervention_rate"))
         changed_text = f"{100 * changed['mean']:.2f}" if changed is not None else "-"
@@ -265,7 +279,30 @@ def format_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], st
     return "\n".join(lines)
 
 
-def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> str:
+def constraint_units(env_ids: Iterable[str]) -> dict[str, str]:
+    """The SI unit of each constrained quantity of the envs, by name (the plants' own units).
+
+    Parameters
+    ----------
+    env_ids : iterable of str
+        Registered env ids.
+
+    Returns
+    -------
+    dict of str to str
+        ``{"current": "A", "speed": "rad/s", "contraction": "m", "pressure": "bar", ...}``.
+    """
+    units: dict[str, str] = {}
+    for env_id in env_ids:
+        env = gym.make(env_id)
+        units.update(cast(TrackingEnv, env.unwrapped).plant.units)
+        env.close()
+    return units
+
+
+def format_constraint_table(
+    summary: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str, units: Mapping[str, str] | None = None
+) -> str:
     """Per constraint, the violating-step % and peak excess of every cell, as a Markdown table (``constraints.md``).
 
     Parameters
@@ -274,6 +311,9 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
         :func:`summary_rows` output.
     label : callable
         Display name of a controller spec.
+    units : mapping of str to str, optional
+        Each constraint's SI unit (``{"current": "A", "contraction": "m"}``, :func:`constraint_units`): its peak
+        column names the unit, in the unit the figures draw it in (the contraction in mm).
 
     Returns
     -------
@@ -284,8 +324,10 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
     index, keys = _cells(summary)
     constraints = sorted({r["metric"].rsplit(".", 1)[0] for r in summary if r["metric"].endswith(".violation_fraction")})
     header = ["env", "scenario", "controller", "n", "NRMSE % [95 % CI]"]
+    scales = {name: display((units or {}).get(name, "")) for name in constraints}
     for name in constraints:
-        header += [f"{name}: violating steps % [95 % CI]", f"{name}: mean peak excess"]
+        unit = f" [{scales[name][1]}]" if scales[name][1] else ""
+        header += [f"{name}: violating steps % [95 % CI]", f"{name}: mean peak excess{unit}"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env_id, scenario, controller in keys:
         nrmse = index[(env_id, scenario, controller, "nrmse_pct")]
@@ -294,7 +336,7 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
             scenario,
             _label(label, index, (env_id, scenario, controller)),
             str(nrmse["n"]),
-            f"{nrmse['mean']:.2f} [{nrmse['ci_low']:.2f}, {nrmse['ci_high']:.2f}]",
+            _interval(nrmse),
         ]
         for name in constraints:
             fraction = index.get((env_id, scenario, controller, f"{name}.violation_fraction"))
@@ -302,8 +344,8 @@ def format_constraint_table(summary: Sequence[Mapping[str, Any]], label: Callabl
             if fraction is None or peak is None:
                 cells += ["-", "-"]
                 continue
-            cells.append(f"{100 * fraction['mean']:.2f} [{100 * fraction['ci_low']:.2f}, {100 * fraction['ci_high']:.2f}]")
-            cells.append(f"{peak['mean']:.3g}")
+            cells.append(_interval(fraction, scale=100))
+            cells.append(f"{scales[name][0] * peak['mean']:.3g}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

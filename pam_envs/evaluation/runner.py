@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Annotated, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -103,8 +103,13 @@ class EvaluateArgs:
     """env ids to evaluate"""
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
     """reference scenarios (signal names of pam_envs.signals)"""
-    controllers: tuple[str, ...] = ()
-    """controller names, sb3:PATH, or your policy class as module:Class or file.py:Class (built by Class.from_env(env)); none given: lqr mpc pid, and adaptive-, scheduled- and koopman-mpc on envs with a nonlinear model"""
+    controllers: Annotated[
+        tuple[str, ...],
+        tyro.conf.arg(
+            help_behavior_hint="(default: lqr mpc pid, and adaptive-, scheduled- and koopman-mpc on an env with a nonlinear model)"
+        ),
+    ] = ()
+    """controller names, sb3:PATH, or your policy class as module:Class or file.py:Class (built by Class.from_env(env))"""
     seeds: int = 5
     """episodes per env x scenario x controller (seeds first-seed, first-seed + 1, ...)"""
     first_seed: int = 0
@@ -117,18 +122,18 @@ class EvaluateArgs:
     """load disturbance: a signal name (step, random, ...) or a constant"""
     mismatch: float = 0.0
     """relative parameter spread of the simulated plant (parameter_spread)"""
-    duration: float | None = None
-    """episode length [s] (default: each env's own)"""
-    emg_file: str | None = None
-    """your EMG recording for the emg-file scenario: a NinaPro-style .mat, a .csv or a .npy, samples x channels (default: the shipped 12 s sample)"""
+    duration: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: each env's own)")] = None
+    """episode length [s]"""
+    emg_file: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: the shipped 12 s simulated sample)")] = None
+    """your EMG recording for the emg-file scenario: a NinaPro-style .mat, a .csv or a .npy, samples x channels"""
     emg_channel: tuple[int, ...] | None = None
     """its channel (column) to use, or two (agonist antagonist) for an env with a signed range; needed when it has more than two"""
     emg_rate: float | None = None
     """its sampling rate [Hz], when the file does not say (a .mat's 'frequency')"""
     output: str = "results"
     """folder for the results"""
-    run: str | None = None
-    """name of this run's subfolder (default: a timestamp)"""
+    run: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a timestamp)")] = None
+    """name of this run's subfolder"""
     overwrite: bool = False
     """replace the finished run already in --output/--run (without it, that run is kept and this one refused)"""
     workers: int = 1
@@ -137,12 +142,14 @@ class EvaluateArgs:
     """run up to this many seeds of an env x scenario x controller as one batched rollout (the native batched env, one predict for all seeds where a policy's batched predict is exact): the same rows, faster from about 16 seeds (README); predict times are then per observation"""
     backend: str = "local"
     """where episodes run: local (this process, or a process pool with --workers) or ray (one Ray task per episode, or per batch; pip install "pam-envs[ray]")"""
-    address: str | None = None
-    """with --backend ray: a running cluster (auto, or HOST:PORT); default: a local cluster for this run"""
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local cluster for this run)")] = None
+    """with --backend ray: a running cluster (auto, or HOST:PORT)"""
     agents: bool = True
     """add the agents shipped in agents/<env>/"""
     plots: bool = True
     """draw the figures"""
+    progress: bool = True
+    """show a progress bar on stderr (--no-progress: none, for logs and CI)"""
 
 
 @dataclass(frozen=True)
@@ -156,8 +163,8 @@ class ReportArgs:
 
     output: str = "results"
     """folder for the results"""
-    run: str | None = None
-    """name of this run's subfolder (default: a timestamp)"""
+    run: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a timestamp)")] = None
+    """name of this run's subfolder"""
     overwrite: bool = False
     """replace the finished run already in --output/--run (without it, that run is kept and this one refused)"""
     plots: bool = True
@@ -182,6 +189,8 @@ class ResumeArgs:
     """with --backend ray: a running cluster"""
     plots: bool = True
     """draw the figures (only if the run drew them)"""
+    progress: bool = True
+    """show a progress bar on stderr"""
 
 
 def env_options(args: EvaluateArgs) -> dict[str, dict[str, Any]]:
@@ -393,6 +402,7 @@ def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs, list[dict[str, Any]]]
         plots=args.plots and arguments.get("plots", True),
         backend=args.backend,
         address=args.address,
+        progress=args.progress,
     )
     if not (folder / PARTIAL).is_file():
         raise ValueError(f"{folder} holds no interrupted run ({PARTIAL} is gone: the run finished); nothing to resume")
@@ -440,7 +450,7 @@ def run_sweep(
             todo,
             controllers.make,
             args.workers,
-            progress="mismatch sweep" if mismatch else "episodes",
+            progress=("mismatch sweep" if mismatch else "episodes") if args.progress else None,
             label=controllers.label,
             backend=args.backend,
             address=args.address,
@@ -465,7 +475,10 @@ def run_sweep(
             print(results.format_table(summary, label=controllers.label))
             write_atomic(folder / "episodes.csv", csv_text(rows))
             write_atomic(folder / "summary.csv", csv_text(summary))
-            write_atomic(folder / "constraints.md", results.format_constraint_table(summary, label=controllers.label))
+            write_atomic(
+                folder / "constraints.md",
+                results.format_constraint_table(summary, controllers.label, results.constraint_units(args.envs)),
+            )
             write_atomic(folder / "summary.json", json_text({**meta, "summary": summary}))
         log.finish()
     if args.plots and mismatch:
