@@ -32,7 +32,7 @@ from training.scoring import TRAINING_REFERENCE
 from training.wrappers import FilteredActions
 from training.zoo import hyperparameters, zoo_entry, zoo_file
 
-__all__ = ["TrainArgs", "check", "make_vec_env", "request", "resume_run", "train"]
+__all__ = ["TrainArgs", "check", "limit_threads", "make_vec_env", "request", "resume_run", "train"]
 
 
 def check(args: TrainArgs) -> None:
@@ -62,6 +62,7 @@ def check(args: TrainArgs) -> None:
         ("eval-freq", args.eval_freq, 0),
         ("checkpoint-freq", args.checkpoint_freq, 0),
         ("seed", args.seed, 0),  # Gymnasium's seeds are >= 0
+        ("threads", args.threads, 0),
     ]:
         if value < least:
             raise ValueError(f"--{name} must be at least {least}, got {value}")
@@ -140,6 +141,25 @@ def resume_run(checkpoint: Path) -> tuple[TrainArgs, Path]:
     return TrainArgs.from_saved(saved), folder
 
 
+def limit_threads(threads: int) -> None:
+    """Cap torch's and the BLAS libraries' threads in this process (and, through the environment, in its children).
+
+    Parameters
+    ----------
+    threads : int
+        Threads per library; 0 leaves the defaults.
+    """
+    if threads < 1:
+        return
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    threadpool_limits(limits=threads)
+    for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = str(threads)  # SubprocVecEnv workers and Tune trials started from here
+
+
 def request(args: TrainArgs) -> TrainArgs:
     """The arguments a run will use, checked: a resumed run's own (its ``args.json``) with this budget, resolved.
 
@@ -171,6 +191,7 @@ def request(args: TrainArgs) -> TrainArgs:
             resume=str(checkpoint),
             timesteps=timesteps,
             progress=args.progress,
+            threads=args.threads,
             resume_without_buffer=args.resume_without_buffer,
         )
     check(args)
@@ -190,6 +211,7 @@ def train(args: TrainArgs) -> Path:
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
+    limit_threads(args.threads)
     folder = Path(args.output)  # type: ignore[arg-type]
     folder.mkdir(parents=True, exist_ok=True)
     for prefix in ("", "last_"):
