@@ -1,0 +1,346 @@
+"""The full-information optimum of an episode: the bound every controller's episode cost is measured against.
+
+The oracle knows the true plant, the whole reference and the episode's disturbances (an episode is a function of
+its seed) and minimizes the episode cost ``J = -sum(reward)`` of the env's own reward over all steps at once:
+
+    J = sum_k  sum_i ((y_{k+1,i} - r_{k+1,i}) / s_i)^2                    tracking, on the reward's normalization
+             + rate_weight * sum_j ((u_{k,j} - u_{k-1,j}) / span_j)^2     input moves
+             + violation_weight * (sum_c v_{k+1,c} / scale_c + sum_j t_{k,j} / bound_j)
+
+with ``v`` each bounded state's excess over its bounds and ``t`` each rate bound's excess, both written as the
+exact L1 penalties they are (slack variables above the excess and above zero), and the inputs inside the action
+space's range, as the env clips them. On a linear env (``LinearSimulator``) this is one convex QP over the episode,
+solved by Clarabel on its sparse form (:func:`solve_qp`); its inputs replayed through a fresh env of the same seed give the reported J
+(:func:`episode_optimum`). Being a global optimum, no controller's J on that episode can be below it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, cast
+
+import gymnasium as gym
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from pam_envs.simulation import LinearSimulator
+from pam_envs.tracking import TrackingEnv
+
+__all__ = ["EpisodeQP", "OracleResult", "episode_optimum", "episode_qp", "replay", "solve_qp"]
+
+
+@dataclass(frozen=True)
+class EpisodeQP:
+    """The episode's cost as a QP ``min 1/2 z'Pz + q'z + constant  s.t.  l <= Az <= u`` over ``z = [u, x, v, t]``.
+
+    Attributes
+    ----------
+    p, a : scipy.sparse.csc_matrix
+    q, lower, upper : ndarray
+    constant : float
+        The cost's part that no variable moves (the references' squares, the first move's fixed part).
+    steps, nu, nx : int
+        The episode's steps, inputs and states; the inputs ``u`` are ``z[: steps * nu]`` (step-major).
+    """
+
+    p: sp.csc_matrix
+    q: NDArray[np.float64]
+    a: sp.csc_matrix
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    constant: float
+    steps: int
+    nu: int
+    nx: int
+
+    def cost(self, z: NDArray[np.float64]) -> float:
+        """The episode cost J of a point ``z`` (at a feasible one, with its slacks at their smallest).
+
+        Parameters
+        ----------
+        z : ndarray
+
+        Returns
+        -------
+        float
+        """
+        return float(0.5 * z @ (self.p @ z) + self.q @ z + self.constant)
+
+    def inputs(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The absolute inputs of ``z``.
+
+        Parameters
+        ----------
+        z : ndarray
+
+        Returns
+        -------
+        ndarray, shape (steps, nu)
+        """
+        return z[: self.steps * self.nu].reshape(self.steps, self.nu)
+
+
+@dataclass(frozen=True)
+class OracleResult:
+    """An episode's optimum.
+
+    Attributes
+    ----------
+    inputs : ndarray, shape (steps, nu)
+        The optimal absolute inputs.
+    cost : float
+        J of those inputs replayed through the env (``-sum(reward)``).
+    qp_cost : float
+        The QP's own optimal value (equal to ``cost`` up to the solver's accuracy).
+    status : str
+        The solver's status.
+    """
+
+    inputs: NDArray[np.float64]
+    cost: float
+    qp_cost: float
+    status: str
+
+
+def _sparse(entries: list[tuple[int, int, float]], shape: tuple[int, int]) -> sp.csc_matrix:
+    rows, cols, vals = zip(*entries) if entries else ((), (), ())
+    return sp.csc_matrix((vals, (rows, cols)), shape=shape)
+
+
+def episode_qp(env: gym.Env[Any, Any], seed: int) -> EpisodeQP:
+    """The QP of an episode of a linear env: reset ``env`` with ``seed`` and read the episode (the env is used up).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A pam_envs env with a linear plant (``DCMotor-v0``, ``PAM-v0``).
+    seed : int
+
+    Returns
+    -------
+    EpisodeQP
+
+    Raises
+    ------
+    TypeError
+        For an env whose simulator is not linear (the nonlinear muscle needs a nonlinear program).
+    """
+    base = cast(TrackingEnv, env.unwrapped)
+    env.reset(seed=seed)
+    data = base.hand_over()
+    simulator = data.simulator
+    if not isinstance(simulator, LinearSimulator):
+        raise TypeError(
+            f"the episode QP needs a linear plant; {base.spec.id if base.spec else base} simulates {type(simulator).__name__}"
+        )
+    cost = base.step_cost
+    plant = simulator.plant
+    nx, nu, ny, nw = plant.n_states, plant.n_inputs, plant.n_outputs, plant.n_disturbances
+    steps = base.episode_steps
+    transition = simulator.transition  # [x+; y+] = T [x, u, w, 1]
+    ad, bd, ed, x_off = (
+        transition[:nx, :nx],
+        transition[:nx, nx : nx + nu],
+        transition[:nx, nx + nu : nx + nu + nw],
+        transition[:nx, -1],
+    )
+    c = plant.c
+    d = plant.d
+    y_off = plant.y_op - c @ plant.x_op - d @ plant.u_op
+    states = [(i, low, high, scale) for _, i, low, high, scale in cost.state_checks]
+    rates = [(j, bound) for _, j, bound in cost.rate_checks]
+    nv, nt = len(states), len(rates)
+    n_u, n_x, n_v, n_t = steps * nu, steps * nx, steps * nv, steps * nt
+    n = n_u + n_x + n_v + n_t
+    iu = lambda k, j: k * nu + j  # noqa: E731
+    ix = lambda k, i: n_u + k * nx + i  # noqa: E731  (x_{k+1})
+    iv = lambda k, c_: n_u + n_x + k * nv + c_  # noqa: E731
+    it = lambda k, j: n_u + n_x + n_v + k * nt + j  # noqa: E731
+    reference = data.reference[1 : steps + 1]  # r_{k+1}
+    disturbance = data.disturbance[:steps]
+    scale_y = np.asarray(cost.reference_scale, dtype=np.float64)
+    span = np.asarray(cost.input_span, dtype=np.float64)
+    u_prev = np.asarray(data.u_prev, dtype=np.float64)
+
+    # Tracking: sum_i ((C x_{k+1} + D u_k + y_off - r_{k+1}) / s_i)^2 = ||G z_k - h_k||^2 with a row per output.
+    g_entries: list[tuple[int, int, float]] = []
+    h = []
+    for k in range(steps):
+        for i in range(ny):
+            row = k * ny + i
+            g_entries += [(row, ix(k, m), c[i, m] / scale_y[i]) for m in range(nx) if c[i, m] != 0.0]
+            g_entries += [(row, iu(k, j), d[i, j] / scale_y[i]) for j in range(nu) if d[i, j] != 0.0]
+            h.append((reference[k, i] - y_off[i]) / scale_y[i])
+    g = _sparse(g_entries, (steps * ny, n))
+    h_vec = np.asarray(h)
+    # Moves: rate_weight * sum ((u_k - u_{k-1}) / span)^2 = rate_weight * ||M z - m||^2.
+    m_entries: list[tuple[int, int, float]] = []
+    m_off = []
+    for k in range(steps):
+        for j in range(nu):
+            row = k * nu + j
+            m_entries.append((row, iu(k, j), 1.0 / span[j]))
+            if k > 0:
+                m_entries.append((row, iu(k - 1, j), -1.0 / span[j]))
+            m_off.append(0.0 if k > 0 else u_prev[j] / span[j])
+    moves = _sparse(m_entries, (steps * nu, n))
+    m_vec = np.asarray(m_off)
+    rho, lam = float(cost.rate_weight), float(cost.violation_weight)
+    p = 2.0 * (g.T @ g + rho * (moves.T @ moves))
+    q = -2.0 * (g.T @ h_vec + rho * (moves.T @ m_vec))
+    for k in range(steps):
+        for c_, (_, _, _, scale) in enumerate(states):
+            q[iv(k, c_)] += lam / scale
+        for j_, (_, bound) in enumerate(rates):
+            q[it(k, j_)] += lam / bound
+    constant = float(h_vec @ h_vec + rho * (m_vec @ m_vec))
+
+    # Constraints: the dynamics, the input box, the slacks above the excesses and above zero.
+    a_entries: list[tuple[int, int, float]] = []
+    lower: list[float] = []
+    upper: list[float] = []
+
+    def add(entries: list[tuple[int, float]], low: float, high: float) -> None:
+        a_entries.extend((len(lower), col, val) for col, val in entries)
+        lower.append(low)
+        upper.append(high)
+
+    x0 = np.asarray(data.state, dtype=np.float64)
+    for k in range(steps):
+        w = disturbance[k]
+        for i in range(nx):  # x_{k+1} - Ad x_k - Bd u_k = Ed w_k + x_off
+            entries = [(ix(k, i), 1.0)] + [(iu(k, j), -bd[i, j]) for j in range(nu) if bd[i, j] != 0.0]
+            rhs = float(ed[i] @ w + x_off[i]) if nw else float(x_off[i])
+            if k == 0:
+                rhs += float(ad[i] @ x0)
+            else:
+                entries += [(ix(k - 1, m), -ad[i, m]) for m in range(nx) if ad[i, m] != 0.0]
+            add(entries, rhs, rhs)
+    u_low = np.asarray(base.limits.input_lower, dtype=np.float64)
+    u_high = np.asarray(base.limits.input_upper, dtype=np.float64)
+    for k in range(steps):
+        for j in range(nu):
+            add([(iu(k, j), 1.0)], u_low[j], u_high[j])
+    for k in range(steps):
+        for c_, (i, low, high, _) in enumerate(states):
+            add([(iv(k, c_), 1.0)], 0.0, np.inf)
+            if np.isfinite(high):
+                add([(iv(k, c_), 1.0), (ix(k, i), -1.0)], -high, np.inf)  # v >= x - high
+            if np.isfinite(low):
+                add([(iv(k, c_), 1.0), (ix(k, i), 1.0)], low, np.inf)  # v >= low - x
+        for j_, (j, bound) in enumerate(rates):
+            add([(it(k, j_), 1.0)], 0.0, np.inf)
+            dt = base.dt
+            for sign in (1.0, -1.0):  # t >= +-(u_k - u_{k-1}) / dt - bound
+                entries = [(it(k, j_), 1.0), (iu(k, j), -sign / dt)]
+                offset = bound
+                if k > 0:
+                    entries.append((iu(k - 1, j), sign / dt))
+                else:
+                    offset -= sign * u_prev[j] / dt
+                add(entries, -offset, np.inf)
+    a = _sparse(a_entries, (len(lower), n))
+    return EpisodeQP(sp.csc_matrix(p), np.asarray(q).ravel(), a, np.asarray(lower), np.asarray(upper), constant, steps, nu, nx)
+
+
+def replay(make_env: Callable[[], gym.Env[Any, Any]], seed: int, inputs: NDArray[np.float64]) -> float:
+    """J = -sum(reward) of absolute ``inputs`` played open loop through a fresh env of the same seed.
+
+    Parameters
+    ----------
+    make_env : callable
+        Makes the env (the same each call).
+    seed : int
+    inputs : ndarray, shape (steps, nu)
+
+    Returns
+    -------
+    float
+    """
+    env = make_env()
+    base = cast(TrackingEnv, env.unwrapped)
+    low = np.asarray(base.limits.input_lower, dtype=np.float64)
+    half = 0.5 * (np.asarray(base.limits.input_upper, dtype=np.float64) - low)
+    env.reset(seed=seed)
+    total = 0.0
+    for u in inputs:
+        action = np.clip((u - low) / half - 1.0, -1.0, 1.0)  # a solver's last digits may sit just outside
+        _, reward, terminated, truncated, _ = env.step(action)
+        total -= float(reward)
+        if terminated or truncated:
+            break
+    env.close()
+    return total
+
+
+def solve_qp(qp: EpisodeQP) -> tuple[NDArray[np.float64], str]:
+    """Solve an episode QP with Clarabel (an interior-point solver, the ``oracle`` extra).
+
+    OSQP's ADMM, which the MPC uses, reaches these whole-episode QPs only to about 1e-5 relative in the cost and
+    needs minutes on a motor episode; Clarabel solves one in a fraction of a second to the solver's accuracy
+    (``tests/test_oracle.py`` checks it against OSQP on a rescaled problem and against cvxpy's own formulation).
+
+    Parameters
+    ----------
+    qp : EpisodeQP
+
+    Returns
+    -------
+    z : ndarray
+    status : str
+
+    Raises
+    ------
+    ModuleNotFoundError
+        Without Clarabel, naming the extra.
+    RuntimeError
+        If Clarabel does not solve the QP.
+    """
+    try:
+        import clarabel  # type: ignore[import-untyped]
+    except ModuleNotFoundError as err:
+        raise ModuleNotFoundError('the oracle solves with Clarabel: pip install "pam-envs[oracle]"', name=err.name) from err
+    equal = qp.lower == qp.upper
+    below = np.isfinite(qp.lower) & ~equal
+    above = np.isfinite(qp.upper) & ~equal
+    # Clarabel's form A z + s = b, s in cones: the equalities (s = 0), then -A z <= -l and A z <= u (s >= 0).
+    a = sp.vstack([qp.a[equal], -qp.a[below], qp.a[above]]).tocsc()
+    b = np.concatenate([qp.lower[equal], -qp.lower[below], qp.upper[above]])
+    cones = [clarabel.ZeroConeT(int(equal.sum())), clarabel.NonnegativeConeT(int(below.sum() + above.sum()))]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    # An episode's J can be 1e-4 (a motor tracking EMG): the gap's absolute tolerance must sit far below it.
+    settings.tol_gap_abs, settings.tol_gap_rel, settings.tol_feas = 1e-13, 1e-10, 1e-10
+    solution = clarabel.DefaultSolver(sp.triu(qp.p).tocsc(), qp.q, a, b, cones, settings).solve()
+    status = str(solution.status)
+    z = np.asarray(solution.x, dtype=np.float64)
+    if status != "Solved" or not np.all(np.isfinite(z)):
+        raise RuntimeError(f"the episode QP was not solved: Clarabel's status {status}")
+    return z, status
+
+
+def episode_optimum(make_env: Callable[[], gym.Env[Any, Any]], seed: int) -> OracleResult:
+    """The full-information optimum of one episode of a linear env, its inputs replayed to the env's own J.
+
+    Parameters
+    ----------
+    make_env : callable
+        Makes the env (``lambda: gym.make("PAM-v0", reference="emg")``); called twice.
+    seed : int
+        The episode's seed.
+
+    Returns
+    -------
+    OracleResult
+
+    Raises
+    ------
+    RuntimeError
+        If the QP is not solved.
+    """
+    qp = episode_qp(make_env(), seed)
+    z, status = solve_qp(qp)
+    inputs = qp.inputs(z)
+    return OracleResult(inputs, replay(make_env, seed, inputs), qp.cost(z), status)
