@@ -31,6 +31,7 @@ from controllers.agents import koopman_model_path, load_agent, seed_group
 from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
+from controllers.mpc.settings import reward_matched
 from controllers.pid import PIDPolicy
 from controllers.safety import NonlinearSafetyFilter, SafetyFilter
 from controllers.sb3 import locate_agent
@@ -46,6 +47,8 @@ CONTROLLER_NAMES = (
     "pid",
     "mpc-of",
     "lqr-of",
+    "mpc-matched",
+    "mpc-matched-of",
     "adaptive-mpc",
     "scheduled-mpc",
     "koopman-mpc",
@@ -305,6 +308,8 @@ class ControllerSpec:
         builders = {
             "lqr": lambda: LQRPolicy.from_env(env, offset_free=offset_free),
             "mpc": lambda: MPCPolicy.from_env(env, offset_free=offset_free),
+            # The reward's own stage cost: the comparison with RL on one objective.
+            "mpc-matched": lambda: MPCPolicy.from_env(env, reward_matched(env), offset_free=offset_free),
             "pid": lambda: PIDPolicy.from_env(env),
             "adaptive-mpc": lambda: AdaptiveMPCPolicy.from_env(env, offset_free=offset_free),
             "scheduled-mpc": lambda: ScheduledMPCPolicy.from_env(env, offset_free=offset_free),

@@ -195,7 +195,9 @@ class MPCPolicy(LinearPolicy):
         # The last fallback acts on what act() sees: with an observer, offset-free on the same estimator (its
         # targets move with the estimated disturbance), through an observer of its own that it never runs here.
         lqr_observer = None if observer is None else StateObserver(observer.estimator, plant, observation_layout)
-        self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=self.r, observer=lqr_observer)
+        # An MPC that weighs only moves (R = 0: the reward-matched one) gives its LQR the move weight as input weight.
+        lqr_r = self.r if np.all(np.linalg.eigvalsh(0.5 * (self.r + self.r.T)) > 0.0) else self.r + self.r_delta
+        self.lqr = LQRPolicy(plant, limits, observation_layout, q=self.q, r=lqr_r, observer=lqr_observer)
         self._has_state_bounds = bool(np.any(np.isfinite(limits.state_lower) | np.isfinite(limits.state_upper)))
         self._selection = self.selection()
         self.nominal = self.design(plant)

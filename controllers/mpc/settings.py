@@ -14,7 +14,7 @@ from controllers.weights import bryson_weights, weight_matrix
 if TYPE_CHECKING:
     from pam_envs.plant import Limits, LinearPlant, Tuning
 
-__all__ = ["Formulation", "MPCSettings", "Solver", "StateConstraints", "TerminalCost", "settings_for"]
+__all__ = ["Formulation", "MPCSettings", "Solver", "StateConstraints", "TerminalCost", "reward_matched", "settings_for"]
 
 Formulation = Literal["condensed", "sparse"]
 Solver = Literal["osqp", "daqp"]
@@ -170,8 +170,10 @@ class MPCSettings:
         """
         default_q, default_r = bryson_weights(plant, limits)
         q = weight_matrix(default_q if self.q is None else self.q, "q", plant.n_states, positive_definite=False)
-        r = weight_matrix(default_r if self.r is None else self.r, "r", plant.n_inputs, positive_definite=True)
         r_delta = weight_matrix(self.r_delta, "r_delta", plant.n_inputs, positive_definite=False)
+        # R may be zero where every move is weighed (the reward-matched MPC): the QP's Hessian stays positive definite.
+        moves_weighed = bool(np.all(np.linalg.eigvalsh(0.5 * (r_delta + r_delta.T)) > 0.0))
+        r = weight_matrix(default_r if self.r is None else self.r, "r", plant.n_inputs, positive_definite=not moves_weighed)
         return q, r, r_delta
 
     def penalty(self, q: NDArray[np.float64], r: NDArray[np.float64], limits: Limits) -> tuple[float, float]:
@@ -200,6 +202,48 @@ class MPCSettings:
         scale = self.horizon * float(np.sum(np.diag(q)[bounded] * span[bounded] ** 2))
         scale += self.control_horizon * float(np.sum(np.diag(r) * (0.5 * (limits.input_upper - limits.input_lower)) ** 2))
         return float(10.0 * scale), float(1e-3 * scale)
+
+
+def reward_matched(env: Any, **overrides: Any) -> MPCSettings:
+    """MPC settings whose stage cost is the env's reward (its constraint terms aside), on the reward's normalization.
+
+    The env's reward is ``-(sum ((y - r) / s)^2 + rate_weight * sum ((u - u_prev) / span)^2 + violations)``; an
+    MPC tracking steady-state targets (``C xs + D us = r``) costs ``(x - xs)' Q (x - xs) + (u - us)' R (u - us) +
+    du' R_delta du`` a step. With ``Q = C' diag(1 / s^2) C``, ``R = 0`` and ``R_delta = rate_weight *
+    diag(1 / span^2)`` the two are the same function (for a plant without feedthrough, ``D = 0``), and the env's
+    bounds stay the MPC's hard constraints.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A pam_envs env (its ``step_cost`` and nominal plant).
+    **overrides
+        Other :class:`MPCSettings` fields (``horizon=30``, ...).
+
+    Returns
+    -------
+    MPCSettings
+
+    Raises
+    ------
+    ValueError
+        For a plant with feedthrough (``D != 0``: its output error would need a cross term), or a reward without
+        a move weight (``rate_weight = 0``: nothing would weigh the inputs).
+    """
+    base = env.unwrapped
+    plant, cost = base.plant, base.step_cost
+    if np.any(plant.d != 0.0):
+        raise ValueError("the reward-matched MPC needs a plant without feedthrough (D = 0); this plant's D is not zero")
+    if cost.rate_weight <= 0.0:
+        raise ValueError(
+            f"the reward-matched MPC needs a move weight in the reward; this env's rate_weight is {cost.rate_weight}"
+        )
+    scale = np.asarray(cost.reference_scale, dtype=np.float64)
+    span = np.asarray(cost.input_span, dtype=np.float64)
+    q = plant.c.T @ np.diag(1.0 / scale**2) @ plant.c
+    fields = {"q": q, "r": np.zeros((plant.n_inputs, plant.n_inputs)), "r_delta": cost.rate_weight * np.diag(1.0 / span**2)}
+    # The preset's horizons (its weights give way to the reward's).
+    return settings_for(getattr(base, "params", None), None, {**fields, **overrides}, weights=False)
 
 
 def settings_for(
