@@ -1,5 +1,6 @@
 """The experiments that made the documentation's numbers run, and the ones cheap enough to repeat still make them."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -46,3 +47,19 @@ def test_offset_free_peak_prints_the_documented_numbers():
     episodes, steps = plain.split("), ")[1].split(" of ")[0], plain.split("episodes and ")[1].split(" steps")[0]
     assert f"peaks at {peak:.3f} A" in readme and f"in {steps} steps of {episodes} of the 20 episodes" in readme, plain
     assert f"holds {float(backoff.split('peak ')[1].split(' A')[0]):.3f} A" in readme, backoff
+
+
+@pytest.mark.slow
+def test_oracle_gap_prints_the_documented_table():
+    result = subprocess.run(
+        [sys.executable, "experiments/oracle_gap.py"], cwd=ROOT, capture_output=True, text=True, check=True, timeout=600
+    )
+    page = (ROOT / "docs" / "mpc-vs-rl.md").read_text().split("## A bound on what is achievable")[1]
+    printed = result.stdout.splitlines()[2:]
+    assert len(printed) == 4
+    for line in printed:
+        env_id, scenario, oracle = line.split()[:3]
+        medians = [float(oracle)] + [float(m) for m in re.findall(r"(\S+) \[\s*\S+,\s*\S+\]", line)]  # "median [min, max]"
+        (row,) = [text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |")]
+        documented = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:]]
+        assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
