@@ -49,17 +49,29 @@ def test_offset_free_peak_prints_the_documented_numbers():
     assert f"holds {float(backoff.split('peak ')[1].split(' A')[0]):.3f} A" in readme, backoff
 
 
+ORACLE_TABLES = [
+    ([], "## A bound on what is achievable", "|"),
+    (
+        ["--preview-ms", "60", "--controllers", "lqr", "mpc", "mpc-matched"],
+        "### With the preview the EMG delay",
+        ", 60 ms preview |",
+    ),
+]
+
+
 @pytest.mark.slow
-def test_oracle_gap_prints_the_documented_table():
+@pytest.mark.parametrize(("arguments", "section"), ORACLE_TABLES, ids=["no preview", "60 ms preview"])
+def test_oracle_gap_prints_the_documented_table(arguments, section):
     result = subprocess.run(
-        [sys.executable, "experiments/oracle_gap.py"], cwd=ROOT, capture_output=True, text=True, check=True, timeout=600
-    )
-    page = (ROOT / "docs" / "mpc-vs-rl.md").read_text().split("## A bound on what is achievable")[1]
+        [sys.executable, "experiments/oracle_gap.py", *arguments], cwd=ROOT, capture_output=True, text=True, check=True,
+        timeout=600,
+    )  # fmt: skip
+    page = (ROOT / "docs" / "mpc-vs-rl.md").read_text().split(section)[1]
     printed = result.stdout.splitlines()[2:]
     assert len(printed) == 4
     for line in printed:
         env_id, scenario, oracle = line.split()[:3]
         medians = [float(oracle)] + [float(m) for m in re.findall(r"(\S+) \[\s*\S+,\s*\S+\]", line)]  # "median [min, max]"
-        (row,) = [text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |")]
+        row = next(text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |"))
         documented = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:]]
         assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
