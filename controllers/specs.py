@@ -21,6 +21,7 @@ import importlib
 import importlib.util
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,7 @@ from controllers.agents import koopman_model_path, load_agent, seed_group
 from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
 from controllers.mpc import AdaptiveMPCPolicy, KoopmanMPCPolicy, MPCPolicy, ScheduledMPCPolicy
+from controllers.mpc.oracle import OraclePolicy
 from controllers.mpc.settings import reward_matched
 from controllers.pid import PIDPolicy
 from controllers.safety import NonlinearSafetyFilter, SafetyFilter
@@ -49,6 +51,7 @@ CONTROLLER_NAMES = (
     "lqr-of",
     "mpc-matched",
     "mpc-matched-of",
+    "oracle",
     "adaptive-mpc",
     "scheduled-mpc",
     "koopman-mpc",
@@ -228,6 +231,13 @@ class ControllerSpec:
             user_policy(self.inner, gym.make(env_id, reference_preview=preview))  # built once: its errors come first
         elif self.kind == "name":
             base = self.name.removesuffix("-of")
+            if base == "oracle" and (nonlinear or self.filtered or self.compiled):
+                raise ValueError(
+                    f"{self.text}: the oracle is the optimum of a linear env's episode (one QP); {env_id} "
+                    + ("has a nonlinear model" if nonlinear else "runs it as it is, not filtered or compiled")
+                )
+            if base == "oracle" and importlib.util.find_spec("clarabel") is None:
+                raise ValueError('the oracle solves with Clarabel: pip install "pam-envs[oracle]"')
             if base in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
                 raise ValueError(
                     f"{self.name} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {self.name})"
@@ -305,12 +315,14 @@ class ControllerSpec:
                 )
             path = koopman_model_path(env.spec.id if env.spec else "", root)
             return KoopmanMPCPolicy.from_env(env, path, offset_free=bool(offset_free))
-        builders = {
+        builders: dict[str, Callable[[], PolicyPredictor]] = {
             "lqr": lambda: LQRPolicy.from_env(env, offset_free=offset_free),
             "mpc": lambda: MPCPolicy.from_env(env, offset_free=offset_free),
             # The reward's own stage cost: the comparison with RL on one objective.
             "mpc-matched": lambda: MPCPolicy.from_env(env, reward_matched(env), offset_free=offset_free),
             "pid": lambda: PIDPolicy.from_env(env),
+            # A bound, not a controller: it reads the whole episode from the env (linear envs).
+            "oracle": lambda: OraclePolicy.from_env(env),
             "adaptive-mpc": lambda: AdaptiveMPCPolicy.from_env(env, offset_free=offset_free),
             "scheduled-mpc": lambda: ScheduledMPCPolicy.from_env(env, offset_free=offset_free),
         }

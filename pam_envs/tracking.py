@@ -677,6 +677,30 @@ class TrackingEnv(gym.Env):
         """The reward's weight on the normalized violations."""
         return self._cost.violation_weight
 
+    def episode_data(self) -> EpisodeData:
+        """The episode just reset, as it will unfold: initial state, reference, disturbances and simulated plant.
+
+        What a full-information planner needs (:mod:`controllers.mpc.oracle`); the episode goes on here as if
+        nothing had been read (no noise is drawn: ``noise`` is None).
+
+        Returns
+        -------
+        EpisodeData
+
+        Raises
+        ------
+        RuntimeError
+            If the episode has already taken a step.
+        """
+        if self._k != 0:
+            raise RuntimeError(f"episode_data() needs a fresh reset; this episode is at step {self._k}")
+        nw = self.plant.n_disturbances
+        if self._disturbance_rows is None:
+            disturbance = np.zeros((self._reference.shape[0], nw))
+        else:
+            disturbance = np.array([row[:-1] for row in self._disturbance_rows]).reshape(-1, nw)
+        return EpisodeData(np.array(self._x), np.array(self._u_prev), self._reference, disturbance, None, self._simulator)
+
     def hand_over(self) -> EpisodeData:
         """Give the episode just reset to a batched stepper, which steps it from here.
 
@@ -696,16 +720,12 @@ class TrackingEnv(gym.Env):
         """
         if self._k != 0:
             raise RuntimeError(f"hand_over() needs a fresh reset; this episode is at step {self._k}")
-        nw, steps = self.plant.n_disturbances, self.episode_steps
-        if self._disturbance_rows is None:
-            disturbance = np.zeros((self._reference.shape[0], nw))
-        else:
-            disturbance = np.array([row[:-1] for row in self._disturbance_rows]).reshape(-1, nw)
+        data = self.episode_data()
         noise = None
         if self._noise_std is not None and self._noise_rng is not None:
-            noise = self._noise_std * self._noise_rng.standard_normal((steps, self._nx))
-        self._k = steps  # stepped elsewhere now
-        return EpisodeData(np.array(self._x), np.array(self._u_prev), self._reference, disturbance, noise, self._simulator)
+            noise = self._noise_std * self._noise_rng.standard_normal((self.episode_steps, self._nx))
+        self._k = self.episode_steps  # stepped elsewhere now
+        return EpisodeData(data.state, data.u_prev, data.reference, data.disturbance, noise, data.simulator)
 
     def _observation(self) -> NDArray[np.float32]:
         x = self._x

@@ -1,6 +1,8 @@
 """The full-information optimum of an episode: its QP is the env's own cost, an independent solver agrees, and no
 controller's episode cost is below it."""
 
+import csv
+
 import cvxpy as cp
 import gymnasium as gym
 import numpy as np
@@ -96,3 +98,32 @@ def test_no_controller_beats_the_oracle(env_id, name, duration):
 def test_the_nonlinear_muscle_needs_a_nonlinear_program():
     with pytest.raises(TypeError, match="the episode QP needs a linear plant; PAMNonlinear-v0 simulates MuscleSimulator"):
         episode_qp(gym.make("PAMNonlinear-v0"), seed=0)
+
+
+def test_the_oracle_row_plays_the_optimum_in_a_rollout_and_in_the_evaluator(tmp_path):
+    make = maker("PAM-v0", "emg", 2.0)
+    env = make()
+    played = -float(np.sum(rollout(env, make_policy("oracle", env), seed=4).reward))
+    again = -float(np.sum(rollout(env, make_policy("oracle", env), seed=5).reward))  # a second episode, solved afresh
+    assert played == pytest.approx(episode_optimum(make, 4).cost, rel=1e-9)
+    assert again == pytest.approx(episode_optimum(make, 5).cost, rel=1e-9)
+    import evaluate
+
+    arguments = ["--envs", "PAM-v0", "--scenarios", "emg", "--controllers", "lqr", "oracle", "--seeds", "2",
+                 "--duration", "2", "--no-agents", "--no-plots", "--no-progress", "--output", str(tmp_path), "--run", "o"]  # fmt: skip
+    assert evaluate.main(arguments) == 0
+    with open(tmp_path / "o" / "episodes.csv", newline="") as stream:
+        rows = {(r["controller"], r["seed"]): r for r in csv.DictReader(stream)}
+    for seed in ("0", "1"):
+        assert float(rows[("oracle", seed)]["nrmse_pct"]) < float(rows[("lqr", seed)]["nrmse_pct"])
+
+
+def test_the_oracle_is_refused_where_it_does_not_apply():
+    from controllers.specs import ControllerSpec
+
+    for spec, env_id, message in [
+        ("oracle", "PAMNonlinear-v0", "has a nonlinear model"),
+        ("filtered:oracle", "PAM-v0", "not filtered or compiled"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            ControllerSpec.parse(spec).check(env_id)

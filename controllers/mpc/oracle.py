@@ -23,12 +23,12 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
 
-__all__ = ["EpisodeQP", "OracleResult", "episode_optimum", "episode_qp", "replay", "solve_qp"]
+__all__ = ["EpisodeQP", "OraclePolicy", "OracleResult", "episode_optimum", "episode_qp", "replay", "solve_qp"]
 
 
 @dataclass(frozen=True)
@@ -109,14 +109,15 @@ def _sparse(entries: list[tuple[int, int, float]], shape: tuple[int, int]) -> sp
     return sp.csc_matrix((vals, (rows, cols)), shape=shape)
 
 
-def episode_qp(env: gym.Env[Any, Any], seed: int) -> EpisodeQP:
-    """The QP of an episode of a linear env: reset ``env`` with ``seed`` and read the episode (the env is used up).
+def episode_qp(env: gym.Env[Any, Any], seed: int | None = None) -> EpisodeQP:
+    """The QP of an episode of a linear env: the one ``seed`` resets, or the one just reset (``seed=None``).
 
     Parameters
     ----------
     env : gymnasium.Env
-        A pam_envs env with a linear plant (``DCMotor-v0``, ``PAM-v0``).
-    seed : int
+        A pam_envs env with a linear plant (``DCMotor-v0``, ``PAM-v0``), at the start of an episode.
+    seed : int, optional
+        Reset ``env`` with it first.
 
     Returns
     -------
@@ -128,8 +129,9 @@ def episode_qp(env: gym.Env[Any, Any], seed: int) -> EpisodeQP:
         For an env whose simulator is not linear (the nonlinear muscle needs a nonlinear program).
     """
     base = cast(TrackingEnv, env.unwrapped)
-    env.reset(seed=seed)
-    data = base.hand_over()
+    if seed is not None:
+        env.reset(seed=seed)
+    data = base.episode_data()
     simulator = data.simulator
     if not isinstance(simulator, LinearSimulator):
         raise TypeError(
@@ -344,3 +346,75 @@ def episode_optimum(make_env: Callable[[], gym.Env[Any, Any]], seed: int) -> Ora
     z, status = solve_qp(qp)
     inputs = qp.inputs(z)
     return OracleResult(inputs, replay(make_env, seed, inputs), qp.cost(z), status)
+
+
+class OraclePolicy:
+    """The oracle as a controller: at each episode's start it solves that episode's QP and then plays its inputs.
+
+    It reads the episode from the env it was built on (:meth:`~pam_envs.tracking.TrackingEnv.episode_data`:
+    the true plant, the whole reference, the disturbances), so it acts only on that env, one episode at a time,
+    and is a bound, not a controller anyone could run: the evaluator's ``oracle`` row.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env it will act on (a linear one).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        self.env = env
+        base = cast(TrackingEnv, env.unwrapped)
+        self._low = np.asarray(base.limits.input_lower, dtype=np.float64)
+        self._half = 0.5 * (np.asarray(base.limits.input_upper, dtype=np.float64) - self._low)
+        self._actions: NDArray[np.float32] | None = None
+        self._k = 0
+
+    @classmethod
+    def from_env(cls, env: gym.Env[Any, Any]) -> OraclePolicy:
+        """The oracle of ``env``'s episodes.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+
+        Returns
+        -------
+        OraclePolicy
+        """
+        return cls(env)
+
+    def predict(
+        self,
+        observation: ArrayLike | dict[str, NDArray[Any]],
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """The optimal action of this step (SB3's signature; the observation is not needed).
+
+        Parameters
+        ----------
+        observation : array_like
+        state : object, optional
+        episode_start : bool or array_like, optional
+            True at an episode's first step: the episode is solved then.
+        deterministic : bool
+
+        Returns
+        -------
+        action : ndarray of float32
+        state : object
+            ``state``, unchanged.
+
+        Raises
+        ------
+        RuntimeError
+            If the first call of an episode comes after its first step, or the QP is not solved.
+        """
+        if (episode_start is not None and bool(np.any(episode_start))) or self._actions is None:
+            z, _ = solve_qp(qp := episode_qp(self.env))
+            self._actions = np.clip((qp.inputs(z) - self._low) / self._half - 1.0, -1.0, 1.0).astype(np.float32)
+            self._k = 0
+        action = self._actions[min(self._k, len(self._actions) - 1)]
+        self._k += 1
+        return action, state
