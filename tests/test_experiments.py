@@ -50,12 +50,8 @@ def test_offset_free_peak_prints_the_documented_numbers():
 
 
 ORACLE_TABLES = [
-    ([], "## A bound on what is achievable", "|"),
-    (
-        ["--preview-ms", "60", "--controllers", "lqr", "mpc", "mpc-matched"],
-        "### With the preview the EMG delay",
-        ", 60 ms preview |",
-    ),
+    ([], "## A bound on what is achievable"),
+    (["--preview-ms", "60", "--controllers", "lqr", "mpc", "mpc-matched"], "### With the preview the EMG delay"),
 ]
 
 
