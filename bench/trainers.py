@@ -163,6 +163,49 @@ def table(path: Path) -> str:
     return "\n".join(lines)
 
 
+def plot(path: Path, figure: Path) -> None:
+    """NRMSE against CPU seconds per trainer, one panel per env: mean over seeds at each budget, the seeds as dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(path, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(6.5 * len(envs), 4.5), squeeze=False)
+    for ax, env_id in zip(axes[0], envs):
+        for trainer in sorted({r["trainer"] for r in rows if r["env"] == env_id}):
+            mine = [r for r in rows if (r["env"], r["trainer"]) == (env_id, trainer)]
+            budgets = sorted({int(r["steps"]) for r in mine})
+            cpu = [statistics.mean(float(r["cpu_s"]) for r in mine if int(r["steps"]) == b) / 60 for b in budgets]
+            nrmse = [statistics.mean(float(r["nrmse_pct"]) for r in mine if int(r["steps"]) == b) for b in budgets]
+            (line,) = ax.plot(cpu, nrmse, marker="o", label=f"{trainer} ({len({r['seed'] for r in mine})} seeds)")
+            ax.scatter(
+                [float(r["cpu_s"]) / 60 for r in mine],
+                [float(r["nrmse_pct"]) for r in mine],
+                s=8,
+                color=line.get_color(),
+                alpha=0.5,
+            )
+        from training.scoring import baseline_scores
+
+        for (name, score), style in zip(baseline_scores(env_id).items(), ("--", ":")):
+            ax.axhline(
+                score["nrmse_pct"], color="black", linestyle=style, linewidth=1, label=f"{name} ({score['nrmse_pct']:.2f} %)"
+            )
+        ax.set(
+            xscale="log", yscale="log", xlabel="CPU minutes of training (one thread)", ylabel="evaluation NRMSE %", title=env_id
+        )
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Trainers at 25k, 50k and 100k steps: lower left is better")
+    fig.tight_layout()
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(figure, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=["DCMotor-v0"])
@@ -173,6 +216,7 @@ def main() -> None:
     parser.add_argument("--output", default="bench/results/trainers.csv")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     parser.add_argument("--table", action="store_true", help="print the table of --output and stop")
+    parser.add_argument("--plot", help="also draw NRMSE against CPU time into this figure (docs/trainers.png)")
     args = parser.parse_args()
     if args.job:
         env_id, trainer, seed, budgets = json.loads(args.job)
@@ -193,6 +237,8 @@ def main() -> None:
                     print(f"{last['env']} {last['trainer']} seed {last['seed']}: {last['steps_per_cpu_s']} steps/CPU s, "
                           f"NRMSE {[r['nrmse_pct'] for r in rows]} %", file=sys.stderr)  # fmt: skip
     print(table(output))
+    if args.plot:
+        plot(output, Path(args.plot))
 
 
 if __name__ == "__main__":
