@@ -1,0 +1,132 @@
+"""Trade-off fronts: tracking (NRMSE) against effort (mean |du/dt|), violating steps as colour, per task.
+
+    python experiments/fronts.py [--seeds 3] [--output docs/fronts.png] [--preview-ms 0]
+
+Each method trades tracking for effort through one weight, so a single point says little. Per task:
+- the reward-matched MPC swept over the move weight (``R_delta = w diag(1/span^2)``, six values of w);
+- the preset MPC, LQR and PID as points;
+- the oracle (the full-information optimum of the episode) swept over the reward's own move weight: the front no
+  controller can pass.
+
+Each point is the mean over seeds; the non-dominated points of the controllers are joined. Prints the points as a
+table. RL agents join once they are trained at several reward weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+import pam_envs  # noqa: F401  (registers the ids)
+from controllers import MPCPolicy
+from controllers.mpc.oracle import episode_optimum
+from controllers.mpc.settings import reward_matched
+from controllers.registry import make_policy
+from pam_envs.evaluation import rollout, scenario, score, worst_violation
+
+TASKS = [("DCMotor-v0", "emg"), ("DCMotor-v0", "stress"), ("PAM-v0", "emg"), ("PAM-v0", "stress")]
+MOVE_WEIGHTS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3)
+
+
+def scores(make, policy_for, seeds):
+    """Mean NRMSE %, mean |du/dt| and worst violating fraction over the seeds."""
+    rows = []
+    for seed in seeds:
+        env = make()
+        metrics = score(rollout(env, policy_for(env), seed))
+        rows.append((metrics["nrmse_pct"], metrics["mean_abs_input_rate"], worst_violation(metrics)))
+    return tuple(float(np.mean(column)) for column in zip(*rows))
+
+
+def oracle_scores(make_env, seeds):
+    """The oracle's mean NRMSE, |du/dt| and violations: its inputs played through the env."""
+
+    class Replay:
+        def __init__(self, inputs, env):
+            base = env.unwrapped
+            low = np.asarray(base.limits.input_lower)
+            half = 0.5 * (np.asarray(base.limits.input_upper) - low)
+            self.actions, self.k = np.clip((inputs - low) / half - 1.0, -1, 1).astype(np.float32), 0
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            action = self.actions[min(self.k, len(self.actions) - 1)]
+            self.k += 1
+            return action, state
+
+    rows = []
+    for seed in seeds:
+        inputs = episode_optimum(make_env, seed).inputs
+        env = make_env()
+        metrics = score(rollout(env, Replay(inputs, env), seed))
+        rows.append((metrics["nrmse_pct"], metrics["mean_abs_input_rate"], worst_violation(metrics)))
+    return tuple(float(np.mean(column)) for column in zip(*rows))
+
+
+def front(points):
+    """The non-dominated points (lower NRMSE and lower effort are better), by effort."""
+    kept = [p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in points)]
+    return sorted(kept, key=lambda p: p[1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--output", default="docs/fronts.png")
+    parser.add_argument("--preview-ms", type=float, default=0.0, help="reference preview the controllers see [ms]")
+    args = parser.parse_args()
+    seeds = range(args.seeds)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    print(f"{'task':22s} {'method':24s} {'NRMSE %':>9s} {'|du/dt|':>10s} {'violating %':>12s}")
+    for ax, (env_id, name) in zip(axes.ravel(), TASKS):
+        dt = gym.make(env_id).unwrapped.dt
+        preview = 1 + round(args.preview_ms / 1000 / dt)
+
+        def make(rate_weight=None, env_id=env_id, name=name, preview=preview):
+            options = {"reference_preview": preview} | ({} if rate_weight is None else {"rate_weight": rate_weight})
+            return scenario(name).make_env(env_id, **options)
+
+        points = {}
+        for w in MOVE_WEIGHTS:
+            points[f"mpc-matched w={w:g}"] = scores(
+                make,
+                lambda env, w=w: MPCPolicy.from_env(
+                    env, reward_matched(env, r_delta=w * np.diag(1 / np.asarray(env.unwrapped.step_cost.input_span) ** 2))
+                ),
+                seeds,
+            )
+        for spec in ("mpc", "lqr", "pid"):
+            points[spec] = scores(make, lambda env, spec=spec: make_policy(spec, env), seeds)
+        oracle = {w: oracle_scores(lambda w=w: make(w), seeds) for w in MOVE_WEIGHTS}
+        for label, (nrmse, rate, violating) in [*points.items(), *((f"oracle w={w:g}", p) for w, p in oracle.items())]:
+            print(f"{env_id + ', ' + name:22s} {label:24s} {nrmse:9.3f} {rate:10.4g} {100 * violating:12.2f}")
+        controllers = [(p[0], p[1], k) for k, p in points.items()]
+        colours = [100 * points[k][2] for k in points]
+        drawn = ax.scatter([p[1] for p in controllers], [p[0] for p in controllers], c=colours, cmap="viridis", vmin=0,
+                           vmax=max(1.0, max(colours)), s=40, zorder=3)  # fmt: skip
+        for nrmse, rate, label in controllers:
+            if not label.startswith("mpc-matched") or label.endswith(("0.001", "0.3")):
+                ax.annotate(label, (rate, nrmse), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        best = front([(p[0], p[1]) for p in controllers])
+        ax.plot([p[1] for p in best], [p[0] for p in best], color="tab:blue", linewidth=1, label="controllers' front")
+        ax.plot([p[1] for p in oracle.values()], [p[0] for p in oracle.values()], "k--", marker="x", label="oracle (bound)")
+        ax.set(xscale="log", yscale="log", xlabel="mean |du/dt| [input unit/s]", ylabel="NRMSE %", title=f"{env_id}, {name}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+        fig.colorbar(drawn, ax=ax, label="steps violating a bound %")
+    suffix = f", {args.preview_ms:g} ms preview" if args.preview_ms else ", no preview"
+    fig.suptitle(f"Tracking against effort (means over {args.seeds} seeds{suffix}): lower left is better")
+    fig.tight_layout()
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.output, dpi=100)
+    print(f"figure in {args.output}")
+
+
+if __name__ == "__main__":
+    main()
