@@ -32,6 +32,7 @@ import tyro
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.agents import seed_group
 from controllers.registry import controllers_for, display_name, make_policy
+from pam_cli._names import program_name
 from pam_envs.evaluation import runner, runs
 from pam_envs.evaluation.backends import limit_blas_threads
 from pam_envs.evaluation.runner import Controllers, EvaluateArgs, MismatchArgs, ReportArgs, ResumeArgs
@@ -62,7 +63,9 @@ def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ResumeArgs |
     # `python evaluate.py --envs ...` (no subcommand) means the sweep, as before the subcommands existed.
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv.insert(0, "sweep")
-    return tyro.cli(Command, args=argv, default=EvaluateArgs(), prog="evaluate.py", description=__doc__)
+    return tyro.cli(
+        Command, args=argv, default=EvaluateArgs(), prog=program_name("evaluate.py", "pam-evaluate"), description=__doc__
+    )
 
 
 def plan(args: EvaluateArgs) -> dict[str, list[str]]:

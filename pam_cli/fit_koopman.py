@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers.identification import KoopmanModel, delay_windows
+from pam_cli._names import program_name
 from pam_envs.evaluation.plots import plot_prediction_errors, save_figure
 from pam_envs.pam_nonlinear import PAMNonlinearParams
 from pam_envs.tracking import TrackingEnv
@@ -147,7 +148,11 @@ def prediction_errors(
 
 def main(argv: FitArgs | Sequence[str] | None = None) -> Path:
     """Fit, save, report; return the model's path."""
-    args = argv if isinstance(argv, FitArgs) else tyro.cli(FitArgs, args=argv, prog="fit_koopman.py", description=__doc__)
+    args = (
+        argv
+        if isinstance(argv, FitArgs)
+        else tyro.cli(FitArgs, args=argv, prog=program_name("fit_koopman.py", "pam-fit-koopman"), description=__doc__)
+    )
     env = gym.make(args.env, reference="step")
     train = random_input_trajectories(env, args.episodes, seed=args.seed, progress=True)
     test = random_input_trajectories(env, args.test_episodes, seed=args.seed + 1, progress=True)

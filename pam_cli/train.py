@@ -29,6 +29,7 @@ from typing import Annotated
 import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
+from pam_cli._names import program_name
 from training.config import TrainArgs
 from training.curves import CurvesArgs, draw_curves, seed_curves
 from training.run import request, train
@@ -53,7 +54,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help"):
         argv.insert(0, "run")
-    return tyro.cli(Command, args=argv, default=TrainArgs(), prog="train.py", description=__doc__)
+    return tyro.cli(Command, args=argv, default=TrainArgs(), prog=program_name("train.py", "pam-train"), description=__doc__)
 
 
 def check(args: Args) -> list[TrainArgs]:

@@ -100,3 +100,11 @@ def test_the_console_commands_run():
         assert path.is_file(), f"{command} is not installed: pip install -e . installs the console commands"
         done = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=120)
         assert done.returncode == 0 and done.stdout.startswith("usage:"), done.stderr[-1000:]
+
+
+def test_the_console_commands_call_themselves_by_their_own_name():
+    for command, script in (("pam-evaluate", "evaluate.py"), ("pam-train", "train.py")):
+        installed = subprocess.run([str(Path(sys.executable).parent / command), "--help"], capture_output=True, text=True)
+        assert installed.stdout.startswith(f"usage: {command} "), installed.stdout[:80]
+        cloned = subprocess.run([sys.executable, str(ROOT / script), "--help"], capture_output=True, text=True)
+        assert cloned.stdout.startswith(f"usage: {script} "), cloned.stdout[:80]
