@@ -47,7 +47,7 @@ class TrainArgs:
     progress: bool = True
     """show SB3's progress bar"""
     threads: int = 1
-    """torch and BLAS threads of this training process: one per process and a process per core (on these small nets more threads only contend: a short SAC run took 3.9x as long uncapped on two cores); 0 keeps the libraries' defaults"""
+    """torch and BLAS threads of this training process: one per process and a process per core (on these small nets more threads buy nothing: uncapped, a SAC run alone took the same wall time for 1.8x the CPU, python -m bench.train_threads); 0 keeps the libraries' defaults"""
     safety_filter: bool = False
     """train with the predictive safety filter in the loop (the agent learns on filtered actions; evaluations filter too)"""
     overwrite: bool = False
