@@ -94,17 +94,14 @@ def test_the_built_wheel_carries_the_shipped_files_and_the_commands(tmp_path):
     assert {"pam_cli/evaluate.py", "controllers/export/templates/mpc.c", "pam_envs/data/sample_emg.mat"} <= names
 
 
-def test_the_console_commands_run():
-    for command in ("pam-evaluate", "pam-train", "pam-fit-koopman"):
+def test_the_console_commands_run_and_call_themselves_by_their_own_name(capsys):
+    for command, script in (("pam-evaluate", "evaluate.py"), ("pam-train", "train.py"), ("pam-fit-koopman", None)):
         path = Path(sys.executable).parent / command
         assert path.is_file(), f"{command} is not installed: pip install -e . installs the console commands"
-        done = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0 and done.stdout.startswith("usage:"), done.stderr[-1000:]
-
-
-def test_the_console_commands_call_themselves_by_their_own_name():
-    for command, script in (("pam-evaluate", "evaluate.py"), ("pam-train", "train.py")):
-        installed = subprocess.run([str(Path(sys.executable).parent / command), "--help"], capture_output=True, text=True)
-        assert installed.stdout.startswith(f"usage: {command} "), installed.stdout[:80]
-        cloned = subprocess.run([sys.executable, str(ROOT / script), "--help"], capture_output=True, text=True)
-        assert cloned.stdout.startswith(f"usage: {script} "), cloned.stdout[:80]
+        installed = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=120)
+        assert installed.returncode == 0 and installed.stdout.startswith(f"usage: {command} "), installed.stderr[-500:]
+        if script:  # the same program from a clone calls itself by the script's name
+            module = __import__(script.removesuffix(".py"))
+            with pytest.raises(SystemExit):
+                module.parse_args(["--help"])
+            assert capsys.readouterr().out.startswith(f"usage: {script} ")
