@@ -56,18 +56,21 @@ ORACLE_TABLES = [
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("arguments", "section"), ORACLE_TABLES, ids=["no preview", "60 ms preview"])
-def test_oracle_gap_prints_the_documented_table(arguments, section):
-    result = subprocess.run(
-        [sys.executable, "experiments/oracle_gap.py", *arguments], cwd=ROOT, capture_output=True, text=True, check=True,
-        timeout=600,
-    )  # fmt: skip
-    page = (ROOT / "docs" / "mpc-vs-rl.md").read_text().split(section)[1]
-    printed = result.stdout.splitlines()[2:]
-    assert len(printed) == 4
-    for line in printed:
-        env_id, scenario, oracle = line.split()[:3]
-        medians = [float(oracle)] + [float(m) for m in re.findall(r"(\S+) \[\s*\S+,\s*\S+\]", line)]  # "median [min, max]"
-        row = next(text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |"))
-        documented = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:]]
-        assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
+def test_oracle_gap_prints_the_documented_tables():
+    # Both settings at once, one process per core.
+    runs = [
+        subprocess.Popen([sys.executable, "experiments/oracle_gap.py", *arguments], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        for arguments, _ in ORACLE_TABLES
+    ]
+    outputs = [run.communicate(timeout=600)[0] for run in runs]
+    assert [run.returncode for run in runs] == [0, 0]
+    for output, (_, section) in zip(outputs, ORACLE_TABLES):
+        page = (ROOT / "docs" / "mpc-vs-rl.md").read_text().split(section)[1]
+        printed = output.splitlines()[2:]
+        assert len(printed) == 4
+        for line in printed:
+            env_id, scenario, oracle = line.split()[:3]
+            medians = [float(oracle)] + [float(m) for m in re.findall(r"(\S+) \[\s*\S+,\s*\S+\]", line)]  # "median [min, max]"
+            row = next(text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |"))
+            documented = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:]]
+            assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
