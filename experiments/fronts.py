@@ -26,7 +26,7 @@ import numpy as np
 
 import pam_envs  # noqa: F401  (registers the ids)
 from controllers import MPCPolicy
-from controllers.mpc.oracle import episode_optimum
+from controllers.mpc.oracle import OraclePolicy
 from controllers.mpc.settings import reward_matched
 from controllers.registry import make_policy
 from pam_envs.evaluation import rollout, scenario, score, worst_violation
@@ -41,30 +41,6 @@ def scores(make, policy_for, seeds):
     for seed in seeds:
         env = make()
         metrics = score(rollout(env, policy_for(env), seed))
-        rows.append((metrics["nrmse_pct"], metrics["mean_abs_input_rate"], worst_violation(metrics)))
-    return tuple(float(np.mean(column)) for column in zip(*rows))
-
-
-def oracle_scores(make_env, seeds):
-    """The oracle's mean NRMSE, |du/dt| and violations: its inputs played through the env."""
-
-    class Replay:
-        def __init__(self, inputs, env):
-            base = env.unwrapped
-            low = np.asarray(base.limits.input_lower)
-            half = 0.5 * (np.asarray(base.limits.input_upper) - low)
-            self.actions, self.k = np.clip((inputs - low) / half - 1.0, -1, 1).astype(np.float32), 0
-
-        def predict(self, observation, state=None, episode_start=None, deterministic=True):
-            action = self.actions[min(self.k, len(self.actions) - 1)]
-            self.k += 1
-            return action, state
-
-    rows = []
-    for seed in seeds:
-        inputs = episode_optimum(make_env, seed).inputs
-        env = make_env()
-        metrics = score(rollout(env, Replay(inputs, env), seed))
         rows.append((metrics["nrmse_pct"], metrics["mean_abs_input_rate"], worst_violation(metrics)))
     return tuple(float(np.mean(column)) for column in zip(*rows))
 
@@ -103,7 +79,7 @@ def main() -> None:
             )
         for spec in ("mpc", "lqr", "pid"):
             points[spec] = scores(make, lambda env, spec=spec: make_policy(spec, env), seeds)
-        oracle = {w: oracle_scores(lambda w=w: make(w), seeds) for w in MOVE_WEIGHTS}
+        oracle = {w: scores(lambda w=w: make(w), OraclePolicy.from_env, seeds) for w in MOVE_WEIGHTS}
         for label, (nrmse, rate, violating) in [*points.items(), *((f"oracle w={w:g}", p) for w, p in oracle.items())]:
             print(f"{env_id + ', ' + name:22s} {label:24s} {nrmse:9.3f} {rate:10.4g} {100 * violating:12.2f}")
         controllers = [(p[0], p[1], k) for k, p in points.items()]

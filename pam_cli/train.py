@@ -35,7 +35,7 @@ from training.curves import CurvesArgs, draw_curves, seed_curves
 from training.run import request, train
 from training.search import SearchArgs, check_search, search
 from training.seeds import SeedsArgs, seed_runs, train_seeds
-from training.zoo_export import ZooExportArgs, export_to_zoo
+from training.zoo_export import ZooExportArgs, check_run, export_to_zoo
 
 __all__ = ["CurvesArgs", "SearchArgs", "SeedsArgs", "TrainArgs", "check", "cli", "do", "main", "parse_args"]
 
@@ -66,9 +66,7 @@ def check(args: Args) -> list[TrainArgs]:
         For a request that cannot run; the message names the value and the fix.
     """
     if isinstance(args, ZooExportArgs):
-        missing = [name for name in ("args.json", "model.zip", "vecnormalize.pkl") if not (Path(args.run) / name).is_file()]
-        if missing:
-            raise FileNotFoundError(f"{args.run} is no train.py run: it has no {', '.join(missing)}")
+        check_run(args.run)
         return []
     if isinstance(args, CurvesArgs):
         for folder in args.folders:

@@ -12,7 +12,7 @@ import tyro
 from training.scoring import TRAINING_REFERENCE
 from training.zoo import zoo_entry
 
-__all__ = ["ZooExportArgs", "export_to_zoo"]
+__all__ = ["ZooExportArgs", "check_run", "export_to_zoo"]
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,23 @@ class ZooExportArgs:
     """rl-zoo3's log folder (enjoy's -f)"""
     exp_id: int = 1
     """the experiment id of the copy (enjoy's --exp-id)"""
+
+
+def check_run(run: str | Path) -> None:
+    """Refuse a folder that is no train.py run (what :func:`export_to_zoo` copies).
+
+    Parameters
+    ----------
+    run : str or Path
+
+    Raises
+    ------
+    FileNotFoundError
+        Naming the files it lacks.
+    """
+    missing = [name for name in ("args.json", "model.zip", "vecnormalize.pkl") if not (Path(run) / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{run} is no train.py run: it has no {', '.join(missing)}")
 
 
 def export_to_zoo(run: str | Path, folder: str | Path = "logs", exp_id: int = 1) -> Path:
@@ -60,9 +77,7 @@ def export_to_zoo(run: str | Path, folder: str | Path = "logs", exp_id: int = 1)
     run = Path(run)
     if exp_id < 1:
         raise ValueError(f"--exp-id must be at least 1 (rl-zoo3 reads folders <env>_<id>), got {exp_id}")
-    missing = [name for name in ("args.json", "model.zip", "vecnormalize.pkl") if not (run / name).is_file()]
-    if missing:
-        raise FileNotFoundError(f"{run} is no train.py run: it has no {', '.join(missing)}")
+    check_run(run)
     arguments = json.loads((run / "args.json").read_text())
     env, algo = arguments["env"], arguments["algo"]
     target = Path(folder) / algo / f"{env}_{exp_id}"

@@ -28,7 +28,16 @@ from numpy.typing import ArrayLike, NDArray
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
 
-__all__ = ["EpisodeQP", "OraclePolicy", "OracleResult", "episode_optimum", "episode_qp", "replay", "solve_qp"]
+__all__ = [
+    "EpisodeQP",
+    "OraclePolicy",
+    "OracleResult",
+    "episode_optimum",
+    "episode_qp",
+    "normalized_actions",
+    "replay",
+    "solve_qp",
+]
 
 
 @dataclass(frozen=True)
@@ -247,6 +256,24 @@ def episode_qp(env: gym.Env[Any, Any], seed: int | None = None) -> EpisodeQP:
     return EpisodeQP(sp.csc_matrix(p), np.asarray(q).ravel(), a, np.asarray(lower), np.asarray(upper), constant, steps, nu, nx)
 
 
+def normalized_actions(env: gym.Env[Any, Any], inputs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Absolute inputs as the env's actions in [-1, 1] (clipped: a solver's last digits may sit just outside).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+    inputs : ndarray, shape (steps, nu)
+
+    Returns
+    -------
+    ndarray, shape (steps, nu)
+    """
+    limits = cast(TrackingEnv, env.unwrapped).limits
+    low = np.asarray(limits.input_lower, dtype=np.float64)
+    half = 0.5 * (np.asarray(limits.input_upper, dtype=np.float64) - low)
+    return np.clip((inputs - low) / half - 1.0, -1.0, 1.0)
+
+
 def replay(make_env: Callable[[], gym.Env[Any, Any]], seed: int, inputs: NDArray[np.float64]) -> float:
     """J = -sum(reward) of absolute ``inputs`` played open loop through a fresh env of the same seed.
 
@@ -262,13 +289,9 @@ def replay(make_env: Callable[[], gym.Env[Any, Any]], seed: int, inputs: NDArray
     float
     """
     env = make_env()
-    base = cast(TrackingEnv, env.unwrapped)
-    low = np.asarray(base.limits.input_lower, dtype=np.float64)
-    half = 0.5 * (np.asarray(base.limits.input_upper, dtype=np.float64) - low)
     env.reset(seed=seed)
     total = 0.0
-    for u in inputs:
-        action = np.clip((u - low) / half - 1.0, -1.0, 1.0)  # a solver's last digits may sit just outside
+    for action in normalized_actions(env, inputs):
         _, reward, terminated, truncated, _ = env.step(action)
         total -= float(reward)
         if terminated or truncated:
@@ -363,9 +386,6 @@ class OraclePolicy:
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
         self.env = env
-        base = cast(TrackingEnv, env.unwrapped)
-        self._low = np.asarray(base.limits.input_lower, dtype=np.float64)
-        self._half = 0.5 * (np.asarray(base.limits.input_upper, dtype=np.float64) - self._low)
         self._actions: NDArray[np.float32] | None = None
         self._k = 0
 
@@ -413,7 +433,7 @@ class OraclePolicy:
         """
         if (episode_start is not None and bool(np.any(episode_start))) or self._actions is None:
             z, _ = solve_qp(qp := episode_qp(self.env))
-            self._actions = np.clip((qp.inputs(z) - self._low) / self._half - 1.0, -1.0, 1.0).astype(np.float32)
+            self._actions = normalized_actions(self.env, qp.inputs(z)).astype(np.float32)
             self._k = 0
         action = self._actions[min(self._k, len(self._actions) - 1)]
         self._k += 1
