@@ -231,13 +231,16 @@ class ControllerSpec:
             user_policy(self.inner, gym.make(env_id, reference_preview=preview))  # built once: its errors come first
         elif self.kind == "name":
             base = self.name.removesuffix("-of")
-            if base == "oracle" and (nonlinear or self.filtered or self.compiled):
+            if base == "oracle" and (self.filtered or self.compiled):
                 raise ValueError(
-                    f"{self.text}: the oracle is the optimum of a linear env's episode (one QP); {env_id} "
-                    + ("has a nonlinear model" if nonlinear else "runs it as it is, not filtered or compiled")
+                    f"{self.text}: the oracle is the optimum of an episode; {env_id} runs it as it is, not filtered or compiled"
                 )
             if base == "oracle" and importlib.util.find_spec("clarabel") is None:
                 raise ValueError('the oracle solves with Clarabel: pip install "pam-envs[oracle]"')
+            if base == "oracle" and nonlinear and importlib.util.find_spec("casadi") is None:
+                raise ValueError(
+                    f'the oracle on {env_id} is a nonlinear program (CasADi + IPOPT): pip install "pam-envs[oracle]"'
+                )
             if base in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
                 raise ValueError(
                     f"{self.name} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {self.name})"

@@ -4,6 +4,7 @@
     python evaluate.py --envs PAM-v0 --scenarios emg --controllers mpc pid --seeds 10   # options without a subcommand are the sweep's
     python evaluate.py mismatch --envs PAM-v0 --scenarios emg --controllers mpc mpc-of --seeds 2
     python evaluate.py reproduce-report      # the report's experiments S1-S6 and its claims
+    python evaluate.py benchmark             # the versioned suite pam-bench-v1 and its report (report.md, report.html)
     python evaluate.py resume results/RUN    # finish an interrupted sweep (mismatch too) from its kept episodes
 
 All controllers see the same seeds, hence the same references, noise and
@@ -25,17 +26,17 @@ import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, cast
 
 import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers.agents import seed_group
+from controllers.agents import seed_group, shipped_agents
 from controllers.registry import controllers_for, display_name, make_policy
 from pam_cli._names import program_name
 from pam_envs.evaluation import runner, runs
 from pam_envs.evaluation.backends import limit_blas_threads
-from pam_envs.evaluation.runner import Controllers, EvaluateArgs, MismatchArgs, ReportArgs, ResumeArgs
+from pam_envs.evaluation.runner import BenchmarkArgs, Controllers, EvaluateArgs, MismatchArgs, ReportArgs, ResumeArgs
 from pam_envs.evaluation.sweep import Job
 from pam_envs.shipped import shipped_root
 
@@ -45,7 +46,11 @@ ROOT = shipped_root()
 POLICIES = functools.partial(make_policy, root=ROOT)
 """The policy factory every run uses: ``controllers.make_policy`` with the shipped ``agents/`` and ``models/`` (:func:`pam_envs.shipped.shipped_root`)."""
 CONTROLLERS = Controllers(
-    make=POLICIES, expand=functools.partial(controllers_for, root=ROOT), label=display_name, group=seed_group
+    make=POLICIES,
+    expand=functools.partial(controllers_for, root=ROOT),
+    label=display_name,
+    group=seed_group,
+    shipped=functools.partial(shipped_agents, root=ROOT),
 )
 """What the sweeps need of the controllers (``pam_envs`` imports none of them)."""
 
@@ -53,11 +58,12 @@ Command = (
     Annotated[EvaluateArgs, tyro.conf.subcommand("sweep")]
     | Annotated[MismatchArgs, tyro.conf.subcommand("mismatch")]
     | Annotated[ResumeArgs, tyro.conf.subcommand("resume")]
+    | Annotated[BenchmarkArgs, tyro.conf.subcommand("benchmark")]
     | Annotated[ReportArgs, tyro.conf.subcommand("reproduce-report")]
 )
 
 
-def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ResumeArgs | ReportArgs:
+def parse_args(argv: Sequence[str] | None = None) -> EvaluateArgs | ResumeArgs | ReportArgs | BenchmarkArgs:
     """Command line -> arguments; options given without a subcommand are the sweep's."""
     argv = list(sys.argv[1:] if argv is None else argv)
     # `python evaluate.py --envs ...` (no subcommand) means the sweep, as before the subcommands existed.
@@ -81,18 +87,21 @@ def _interrupted(folder: Path, error: BaseException | None) -> str:
     return "" if error is None else f"; the result files in {folder} are complete, the figures are not"
 
 
-def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | None = None) -> int:
+def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | BenchmarkArgs | None = None) -> int:
     """Run ``evaluate.py``; return the exit code (2 for a bad request, printed to stderr before anything runs; 130 for Ctrl-C)."""
-    args = argv if isinstance(argv, (EvaluateArgs, ResumeArgs, ReportArgs)) else parse_args(argv)
+    args = argv if isinstance(argv, (EvaluateArgs, ResumeArgs, ReportArgs, BenchmarkArgs)) else parse_args(argv)
     # Here, not at import: importing evaluate.py (tests, notebooks) must not change a process's BLAS.
     limit_blas_threads()
     done: list[dict[str, Any]] = []
     specs: dict[str, list[str]] = {}
     jobs: list[Job] = []
+    suite: dict[tuple[str, str], list[str]] = {}
     resuming = isinstance(args, ResumeArgs)
     try:
         if isinstance(args, ResumeArgs):
             folder, args, done = runner.resumed(args)
+        if isinstance(args, BenchmarkArgs):
+            suite = runner.benchmark_plan(args, CONTROLLERS)
         if isinstance(args, EvaluateArgs):
             specs = plan(args)
             jobs = runner.jobs_of(args, specs)
@@ -109,6 +118,11 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | None = N
     try:
         if isinstance(args, ReportArgs):
             runner.run_report(args, folder, POLICIES, ROOT)
+        elif isinstance(args, BenchmarkArgs):
+            given = sys.argv[1:] if argv is None else [] if isinstance(argv, BenchmarkArgs) else list(cast(Sequence[str], argv))
+            runner.run_benchmark(
+                args, suite, folder, CONTROLLERS, ROOT, command=" ".join(["python evaluate.py", *(given or ["benchmark"])])
+            )
         else:
             if not resuming:
                 command = {

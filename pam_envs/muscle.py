@@ -28,6 +28,7 @@ __all__ = [
     "MuscleStack",
     "muscle_force",
     "rk4_steps",
+    "symbolic_step",
 ]
 
 Value = TypeVar("Value", float, NDArray[np.float64])
@@ -205,6 +206,55 @@ def rk4_steps(
         p = p_end
         s, v = stops(s, v, low, high)
     return s, v, p, q
+
+
+def symbolic_step(terms: MuscleCoefficients) -> Any:
+    """One control step of :func:`rk4_steps` as a CasADi function ``F(x, u, w) -> x+`` (for a nonlinear program).
+
+    The same substeps, force law, lag and end stops as the env's own step (the branches as ``if_else``), so an
+    optimizer that plans on ``F`` plans on the simulated plant itself. Needs CasADi (``pip install "pam-envs[oracle]"``).
+
+    Parameters
+    ----------
+    terms : MuscleCoefficients
+        The simulated muscle's (:meth:`MuscleSimulator.coefficients`).
+
+    Returns
+    -------
+    casadi.Function
+        Of the state ``(contraction, velocity, pressure)``, the input [V] as applied (not saturated: an optimizer
+        bounds it to the valve's range, where a saturation's kink would only hide the gradient) and the external force [N].
+
+    Raises
+    ------
+    ValueError
+        For a muscle with hysteresis (its state is not in ``x``).
+    """
+    import casadi as ca
+
+    if terms.constants[8] > 0.0:
+        raise ValueError("symbolic_step models the muscle without hysteresis (hysteresis_force = 0)")
+
+    def stops(s: Any, v: Any, low: Any, high: Any) -> tuple[Any, Any]:
+        return (
+            ca.if_else(s < low, low, ca.if_else(s > high, high, s)),
+            ca.if_else(s < low, ca.fmax(v, 0.0), ca.if_else(s > high, ca.fmin(v, 0.0), v)),
+        )
+
+    symbolic = Arithmetic(
+        tanh=ca.tanh,
+        unit=lambda q: ca.fmin(ca.fmax(q, -1.0), 1.0),
+        excess=lambda v, low, high: ca.fmax(ca.fmax(v - high, low - v), 0.0),
+        positive=lambda v: ca.fmax(v, 0.0),
+        stops=stops,
+    )
+    x, u, w = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("w")
+    decay = math.exp(-(0.5 * terms.h) * terms.constants[7])
+    # rk4_steps is typed for floats and arrays; on CasADi's symbols it runs the same operations.
+    step: Any = rk4_steps
+    s, v, p, _ = step((x[0], x[1], x[2], 0.0), terms.constants[6] * u, terms.constants[4] + w, decay, terms,
+                      hysteretic=False, arithmetic=symbolic)  # fmt: skip
+    return ca.Function("muscle_step", [x, u, w], [ca.vertcat(s, v, p)], ["x", "u", "w"], ["x_next"])
 
 
 class MuscleSimulator:

@@ -113,9 +113,9 @@ class EpisodeData(NamedTuple):
     u_prev : ndarray, shape (nu,)
         The input applied before the episode.
     reference : ndarray, shape (steps + preview + 1, ny)
-        The episode's reference, sample 0 at the reset.
+        The episode's reference, sample 0 at the reset; from sample ``steps + 1`` on, its last sample held.
     disturbance : ndarray, shape (steps + preview + 1, nw)
-        The disturbance input per step (zeros when off).
+        The disturbance input per step (zeros when off), held likewise.
     noise : ndarray, shape (steps, nx) or None
         The measurement noise each step's observation adds (row k for step k + 1), already scaled; None without noise.
     simulator : Simulator
@@ -267,7 +267,8 @@ class TrackingEnv(gym.Env):
       :class:`~pam_envs.references.ReferenceGenerator` or an array
       (absolute units, sampled at ``dt``). ``reset(options={"reference": ...})``
       replaces it for one episode.
-    - ``reference_preview``: ``P >= 1``, the number of future reference samples observed.
+    - ``reference_preview``: ``P >= 1``, the number of future reference samples observed (past the
+      episode's end, its last sample held: the episode of a seed is the same for every ``P``).
     - ``duration``: episode length [s]; the params' default if None.
     - ``limits``: overrides by constraint name, as :meth:`Limits.replace` takes them,
       e.g. ``{"current": 1000}`` or ``{"voltage": (0, 12), "voltage_rate": 50}``.
@@ -471,11 +472,14 @@ class TrackingEnv(gym.Env):
         Returns
         -------
         ReferenceSpec
-            ``episode_steps + reference_preview + 1`` samples at ``dt`` within ``reference_range``.
+            ``episode_steps + 2`` samples at ``dt`` within ``reference_range``: the episode's reference and the
+            one sample a preview of 1 shows after its last step, whatever ``reference_preview`` is. A longer
+            preview sees the last sample held beyond them, so an episode of a seed is the same episode for
+            every preview (the information settings of a benchmark differ in what is seen, not in what is tracked).
         """
         low, high = self.reference_range
         start = self.plant.y_op if start is None else np.asarray(start, dtype=np.float64)
-        n_samples = self.episode_steps + self.reference_preview + 1
+        n_samples = self.episode_steps + 2
         return ReferenceSpec(
             n_samples, self.dt, low, high, np.clip(start, low, high), np.full(low.shape, self.params.reference_max_rate)
         )
@@ -513,6 +517,8 @@ class TrackingEnv(gym.Env):
                     f"[{spec.low[channel]}, {spec.high[channel]}] of this env; scale the {what} or change the params' range"
                 )
             values = np.clip(values, spec.low, spec.high)
+        # The preview beyond the episode's end holds its last sample (reference_spec).
+        values = np.pad(values, ((0, self.episode_steps + self.reference_preview + 1 - spec.n_samples), (0, 0)), mode="edge")
         values.setflags(write=False)
         return values
 

@@ -122,8 +122,42 @@ def test_the_oracle_is_refused_where_it_does_not_apply():
     from controllers.specs import ControllerSpec
 
     for spec, env_id, message in [
-        ("oracle", "PAMNonlinear-v0", "has a nonlinear model"),
         ("filtered:oracle", "PAM-v0", "not filtered or compiled"),
+        ("filtered:oracle", "PAMNonlinear-v0", "not filtered or compiled"),
     ]:
         with pytest.raises(ValueError, match=message):
             ControllerSpec.parse(spec).check(env_id)
+
+
+def test_the_symbolic_muscle_step_is_the_envs_own_step():
+    from pam_envs.muscle import symbolic_step
+
+    env = gym.make("PAMNonlinear-v0", parameter_spread=0.2)
+    env.reset(seed=4)
+    simulator = env.unwrapped.episode_data().simulator
+    step = symbolic_step(simulator.coefficients())
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        x = [rng.uniform(-0.01, 0.07), rng.uniform(-0.3, 0.3), rng.uniform(0, 6)]  # the end stops included
+        u, w = rng.uniform(0, 10), rng.uniform(-80, 80)
+        np.testing.assert_allclose(
+            step(x, u, w).full().ravel(), simulator.step(np.array([*x, u, w, 1.0]))[:3], rtol=1e-12, atol=1e-14
+        )
+
+
+@pytest.mark.parametrize("name", ["emg", "stress"])
+def test_the_nonlinear_oracle_improves_on_its_warm_start_and_its_cost_is_the_envs(name):
+    from controllers.mpc.oracle import OraclePolicy, episode_nlp, warm_start
+
+    make = lambda: scenario(name).make_env("PAMNonlinear-v0", duration=2.0, reference_preview=7)  # noqa: E731
+    env = make()
+    observation, _ = env.reset(seed=20000)
+    warm = warm_start(env, observation)
+    inputs, cost, status = episode_nlp(env, warm)
+    assert status != "warm start"
+    assert replay(make, 20000, inputs) == pytest.approx(cost, rel=1e-6)  # the program's model is the env's plant
+    assert cost < 0.95 * replay(make, 20000, warm[:, None])
+    # As a policy, on the env it was built on.
+    env = make()
+    episode = rollout(env, OraclePolicy.from_env(env), 20000)
+    assert -float(np.sum(episode.reward)) == pytest.approx(cost, rel=1e-6)

@@ -449,3 +449,28 @@ def test_an_env_pickles_and_deep_copies_mid_episode(env_id):
 def test_env_options_of_the_wrong_type_raise_a_type_error_naming_them(kwargs, message):
     with pytest.raises(TypeError, match=message):
         gym.make("PAM-v0", **kwargs)
+
+
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+@pytest.mark.parametrize("name", ["emg", "emg-file", "stress", "random", "steps"])
+def test_an_episode_of_a_seed_is_the_same_episode_for_every_preview(env_id, name):
+    """The information settings differ in what a controller sees, not in what it tracks: same reference, same rewards."""
+    from pam_envs.evaluation import scenario
+
+    rewards, references = [], []
+    for preview in (1, 7):
+        env = scenario(name).make_env(env_id, reference_preview=preview, disturbance="random")
+        env.reset(seed=3)
+        core = env.unwrapped
+        data = core.episode_data()
+        references.append((data.reference, data.disturbance))
+        steps = core.episode_steps
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, env.action_space.shape[0])).astype(np.float32)
+        rewards.append([env.step(a)[1] for a in actions])
+    (r1, d1), (r7, d7) = references
+    steps = r1.shape[0] - 2
+    np.testing.assert_array_equal(r7[: steps + 2], r1)
+    np.testing.assert_array_equal(d7[: steps + 2], d1)
+    # Past the episode's end the longer preview sees the last sample held.
+    np.testing.assert_array_equal(r7[steps + 2 :], np.repeat(r1[-1:], 6, axis=0))
+    np.testing.assert_array_equal(rewards[0], rewards[1])

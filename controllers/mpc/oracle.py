@@ -16,6 +16,7 @@ solved by Clarabel on its sparse form (:func:`solve_qp`); its inputs replayed th
 
 from __future__ import annotations
 
+import copy as copy_module
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, cast
@@ -25,18 +26,23 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from controllers.mpc.linear import MPCPolicy
+from controllers.mpc.settings import reward_matched
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
 
 __all__ = [
+    "WARM_START",
     "EpisodeQP",
     "OraclePolicy",
     "OracleResult",
+    "episode_nlp",
     "episode_optimum",
     "episode_qp",
     "normalized_actions",
     "replay",
     "solve_qp",
+    "warm_start",
 ]
 
 
@@ -371,6 +377,135 @@ def episode_optimum(make_env: Callable[[], gym.Env[Any, Any]], seed: int) -> Ora
     return OracleResult(inputs, replay(make_env, seed, inputs), qp.cost(z), status)
 
 
+def episode_nlp(
+    env: gym.Env[Any, Any], warm: NDArray[np.float64], *, max_iter: int = 60
+) -> tuple[NDArray[np.float64], float, str]:
+    """The episode's cost on the nonlinear muscle as a nonlinear program, solved by IPOPT from a warm start.
+
+    The same terms as :func:`episode_qp` writes (tracking, moves, the violations as exact L1 penalties through
+    slacks, the inputs in the valve's range), over multiple shooting on the env's own RK4 step
+    (:func:`pam_envs.muscle.symbolic_step`). The program is not convex and the end stops and the slack muscle make it
+    non-smooth: IPOPT finds a local optimum at best. ``max_iter`` caps its iterations (on EMG episodes the cost stops
+    falling after about 60); the best of its last iterate and the warm start is returned.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        ``PAMNonlinear-v0`` at the start of an episode (just reset).
+    warm : ndarray, shape (steps,)
+        Absolute inputs [V] to start from (a controller's episode).
+    max_iter : int
+        IPOPT's iteration cap.
+
+    Returns
+    -------
+    inputs : ndarray, shape (steps, 1)
+    cost : float
+        Their J on the model.
+    status : str
+        IPOPT's return status, or ``"warm start"`` when the warm start was the better.
+
+    Raises
+    ------
+    ModuleNotFoundError
+        Without CasADi, naming the extra.
+    TypeError
+        For an env that does not simulate the nonlinear muscle.
+    """
+    try:
+        import casadi as ca
+    except ModuleNotFoundError as err:
+        raise ModuleNotFoundError(
+            'the nonlinear oracle solves with CasADi + IPOPT: pip install "pam-envs[oracle]"', name=err.name
+        ) from err
+    from pam_envs.muscle import MuscleSimulator, symbolic_step
+
+    base = cast(TrackingEnv, env.unwrapped)
+    data = base.episode_data()
+    if not isinstance(data.simulator, MuscleSimulator):
+        raise TypeError(f"the episode NLP models the nonlinear muscle; this env simulates {type(data.simulator).__name__}")
+    cost = base.step_cost
+    steps = base.episode_steps
+    step = symbolic_step(data.simulator.coefficients())
+    reference = np.asarray(data.reference[1 : steps + 1, 0], dtype=np.float64)
+    force = np.asarray(data.disturbance[:steps, 0] if data.disturbance.shape[1] else np.zeros(steps), dtype=np.float64)
+    x0 = np.asarray(data.state, dtype=np.float64)
+    low, high = float(base.limits.input_lower[0]), float(base.limits.input_upper[0])
+
+    def model_cost(inputs: NDArray[np.float64]) -> float:
+        states = np.asarray(step.mapaccum(steps)(x0, inputs.reshape(1, -1), force.reshape(1, -1)))
+        terms = np.sum(((states[0] - reference) / cost.reference_scale[0]) ** 2)
+        moves = np.diff(np.concatenate([[float(data.u_prev[0])], inputs])) / cost.input_span[0]
+        excess = sum(
+            np.sum(np.maximum(np.maximum(states[i] - hi, lo - states[i]), 0.0)) / scale
+            for _, i, lo, hi, scale in cost.state_checks
+        )
+        return float(terms + cost.rate_weight * np.sum(moves**2) + cost.violation_weight * excess)
+
+    opti = ca.Opti()
+    u = opti.variable(steps)
+    x = opti.variable(3, steps + 1)
+    slack = opti.variable(len(cost.state_checks), steps)
+    opti.subject_to(x[:, 0] == x0)
+    opti.subject_to(x[:, 1:] == step.map(steps)(x[:, :steps], u.T, force.reshape(1, -1)))
+    opti.subject_to(opti.bounded(low, u, high))
+    opti.subject_to(ca.vec(slack) >= 0)
+    penalty: Any = 0
+    for c, (_, i, lo, hi, scale) in enumerate(cost.state_checks):
+        opti.subject_to((slack[c, :] - x[i, 1:] + hi).T >= 0)
+        opti.subject_to((slack[c, :] + x[i, 1:] - lo).T >= 0)
+        penalty = penalty + ca.sum2(slack[c, :]) / scale
+    error = (x[0, 1:] - reference.reshape(1, -1)) / cost.reference_scale[0]
+    moves = (u - ca.vertcat(float(data.u_prev[0]), u[:-1])) / cost.input_span[0]
+    opti.minimize(ca.sumsqr(error) + cost.rate_weight * ca.sumsqr(moves) + cost.violation_weight * penalty)
+    warm = np.clip(np.asarray(warm, dtype=np.float64).ravel(), low, high)
+    opti.set_initial(u, warm)
+    opti.set_initial(x, np.column_stack([x0, np.asarray(step.mapaccum(steps)(x0, warm.reshape(1, -1), force.reshape(1, -1)))]))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": max_iter, "tol": 1e-8, "sb": "yes"})
+    try:
+        solution = opti.solve()
+        found = np.asarray(solution.value(u), dtype=np.float64)
+    except RuntimeError:  # the iteration cap, or a failed restoration: its last iterate
+        found = np.asarray(opti.debug.value(u), dtype=np.float64)
+    status = str(opti.stats()["return_status"])
+    found = np.clip(found, low, high)
+    mine, theirs = model_cost(found), model_cost(warm)
+    if not np.isfinite(mine) or theirs <= mine:
+        return warm.reshape(-1, 1), theirs, "warm start"
+    return found.reshape(-1, 1), mine, status
+
+
+WARM_START = "mpc-matched-of"
+"""The controller whose episode starts the nonlinear oracle's NLP: the reward-matched offset-free MPC."""
+
+
+def warm_start(env: gym.Env[Any, Any], observation: Any) -> NDArray[np.float64]:
+    """The absolute inputs the reward-matched offset-free MPC (:data:`WARM_START`) applies over the episode ``env`` has just begun, played on a copy of it.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        At its episode's first step (left untouched).
+    observation : array_like
+        The episode's first observation.
+
+    Returns
+    -------
+    ndarray, shape (steps,)
+    """
+    copy = copy_module.deepcopy(env)
+    policy = MPCPolicy.from_env(copy, reward_matched(copy), offset_free=True)
+    inputs = []
+    obs, start = observation, True
+    while True:
+        action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
+        obs, _, terminated, truncated, info = copy.step(action)
+        inputs.append(float(np.asarray(info["input"]).ravel()[0]))
+        start = False
+        if terminated or truncated:
+            return np.asarray(inputs)
+
+
 class OraclePolicy:
     """The oracle as a controller: at each episode's start it solves that episode's QP and then plays its inputs.
 
@@ -386,6 +521,8 @@ class OraclePolicy:
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
         self.env = env
+        self.status = ""
+        """The last episode's solver status (the NLP's on the nonlinear muscle; empty on a linear env)."""
         self._actions: NDArray[np.float32] | None = None
         self._k = 0
 
@@ -432,8 +569,12 @@ class OraclePolicy:
             If the first call of an episode comes after its first step, or the QP is not solved.
         """
         if (episode_start is not None and bool(np.any(episode_start))) or self._actions is None:
-            z, _ = solve_qp(qp := episode_qp(self.env))
-            self._actions = normalized_actions(self.env, qp.inputs(z)).astype(np.float32)
+            if isinstance(cast(TrackingEnv, self.env.unwrapped).episode_data().simulator, LinearSimulator):
+                z, _ = solve_qp(qp := episode_qp(self.env))
+                inputs = qp.inputs(z)
+            else:
+                inputs, _, self.status = episode_nlp(self.env, warm_start(self.env, observation))
+            self._actions = normalized_actions(self.env, inputs).astype(np.float32)
             self._k = 0
         action = self._actions[min(self._k, len(self._actions) - 1)]
         self._k += 1

@@ -26,8 +26,9 @@ import numpy as np
 import tyro
 
 from pam_envs.emg import EMGChain, EMGReference
-from pam_envs.evaluation import plots, results
+from pam_envs.evaluation import benchmark, plots, results
 from pam_envs.evaluation.backends import BACKENDS
+from pam_envs.evaluation.benchmark import BenchmarkArgs
 from pam_envs.evaluation.report import reproduce
 from pam_envs.evaluation.runs import PARTIAL, RUN_FILE, PartialLog, csv_text, json_text, read_partial, run_metadata, write_atomic
 from pam_envs.evaluation.scenarios import DEFAULT_SCENARIOS, Recording, scenario
@@ -48,11 +49,14 @@ from pam_envs.tracking import TrackingEnv
 
 __all__ = [
     "EMG_FLAGS",
+    "BenchmarkArgs",
     "Controllers",
     "EvaluateArgs",
     "MismatchArgs",
     "ReportArgs",
     "ResumeArgs",
+    "benchmark_notes",
+    "benchmark_plan",
     "columns_document",
     "emg_chain",
     "env_options",
@@ -64,6 +68,7 @@ __all__ = [
     "recording_summary",
     "resumed",
     "row_key",
+    "run_benchmark",
     "run_report",
     "run_sweep",
 ]
@@ -87,12 +92,15 @@ class Controllers:
         A spec's short name for tables and figures.
     group : callable, optional
         A spec's group of training seeds, ``(group, seed)`` or None (``controllers.agents.seed_group``).
+    shipped : callable, optional
+        ``shipped(env_id)``: the specs of the env's shipped agents (``controllers.agents.shipped_agents``).
     """
 
     make: PolicyFactory
     expand: Callable[..., list[str]]
     label: Callable[[str], str] = str
     group: Callable[[str], tuple[str, int] | None] | None = None
+    shipped: Callable[[str], list[str]] | None = None
 
 
 @dataclass(frozen=True)
@@ -634,3 +642,152 @@ def run_report(args: ReportArgs, folder: Path, make_policy: PolicyFactory, repos
     write_atomic(folder / "claims.csv", csv_text(rows))
     write_atomic(folder / "summary.json", json_text({**run_metadata(dataclasses.asdict(args), repository), "claims": rows}))
     return rows
+
+
+def benchmark_plan(args: BenchmarkArgs, controllers: Controllers) -> dict[tuple[str, str], list[str]]:
+    """Every check of a benchmark run before anything runs; its methods per env and setting.
+
+    Parameters
+    ----------
+    args : BenchmarkArgs
+    controllers : Controllers
+        Whose ``expand`` checks the specs and ``shipped`` names the agents.
+
+    Returns
+    -------
+    dict of (env id, setting) to list of str
+
+    Raises
+    ------
+    ValueError
+        Naming a bad env, task or count and the fix.
+    """
+    for env_id in args.envs:
+        if env_id not in benchmark.ENVS:
+            raise ValueError(f"{env_id!r} is not an env of {benchmark.SUITE}; its envs are {list(benchmark.ENVS)}")
+    for task in args.tasks:
+        if task not in benchmark.TASKS:
+            raise ValueError(f"{task!r} is not a task of {benchmark.SUITE}; its tasks are {list(benchmark.TASKS)}")
+    if not 1 <= args.episodes <= len(benchmark.SEEDS):
+        raise ValueError(f"--episodes must be in 1..{len(benchmark.SEEDS)} (the suite's fixed seeds), got {args.episodes}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    shipped = controllers.shipped or (lambda env_id: [])
+    agents = {env_id: shipped(env_id) for env_id in args.envs}
+    plan = benchmark.plan_methods(args, controllers.expand, lambda env_id: agents[env_id])
+    for (env_id, setting), methods in plan.items():
+        if setting == "none" and args.agents and agents[env_id]:
+            # The filtered RL row: the env's first shipped agent behind the safety filter.
+            plan[env_id, setting] = methods + controllers.expand(env_id, [f"filtered:{agents[env_id][0]}"], agents=False)
+    return plan
+
+
+def run_benchmark(
+    args: BenchmarkArgs,
+    plan: dict[tuple[str, str], list[str]],
+    folder: Path,
+    controllers: Controllers,
+    repository: Path,
+    command: str = "python evaluate.py benchmark",
+) -> list[dict[str, Any]]:
+    """Run the suite into ``folder``: ``episodes.csv``, ``headline.csv``, ``fronts.csv``, ``break_even.csv``, the figures,
+    ``report.md``, ``report.html`` and ``summary.json``.
+
+    Parameters
+    ----------
+    args : BenchmarkArgs
+    plan : dict
+        :func:`benchmark_plan`.
+    folder : Path
+        The claimed run folder.
+    controllers : Controllers
+    repository : Path
+        Whose commit the run's metadata records.
+    command : str
+        The command line, for the report.
+
+    Returns
+    -------
+    list of dict
+        The headline table.
+    """
+    jobs = benchmark.benchmark_jobs(args, plan, learned=lambda spec: spec.removeprefix("filtered:").startswith("sb3:"))
+    order = {benchmark.job_key(j): i for i, j in enumerate(jobs)}
+    rows: list[dict[str, Any]] = []
+    with PartialLog(folder / PARTIAL) as log:
+        for row, _ in run_episodes(
+            jobs, controllers.make, args.workers, progress="benchmark" if args.progress else None, label=controllers.label
+        ):
+            log.write(row)
+            rows.append(row)
+        rows.sort(key=lambda r: order[benchmark.row_key(r)])
+        scored = benchmark.with_costs(rows)
+        headline = benchmark.headline_table(scored, controllers.label, controllers.group)
+        fronts = benchmark.fronts_table(scored, controllers.label)
+        break_even = benchmark.break_even_table(scored, controllers.label)
+        write_atomic(folder / "episodes.csv", csv_text(scored))
+        write_atomic(folder / "headline.csv", csv_text(headline))
+        write_atomic(folder / "fronts.csv", csv_text(fronts))
+        write_atomic(folder / "break_even.csv", csv_text(break_even))
+        figures = []
+        for name, caption, figure in (
+            (
+                "profiles.png",
+                "Performance profiles: the optimality gap's distribution per method over the linear envs' tasks",
+                benchmark.profile_figure(scored, controllers.label),
+            ),
+            (
+                "fronts.png",
+                "Trade-off fronts: NRMSE against mean |du/dt|, the reward-matched MPC and the oracle swept over the move weight",
+                benchmark.fronts_figure(fronts),
+            ),
+            (
+                "break_even.png",
+                "The break-even: J and NRMSE against the plant's parameter spread",
+                benchmark.break_even_figure(break_even),
+            ),
+        ):
+            if figure is not None:
+                plots.save_figure(figure, folder / name)
+                figures.append((name, caption))
+        notes = benchmark_notes(args, plan)
+        blocks = benchmark.report_blocks(headline, fronts, break_even, figures, command, notes)
+        write_atomic(folder / "report.md", benchmark.markdown_text(blocks))
+        write_atomic(folder / "report.html", benchmark.html_text(blocks, folder))
+        meta = run_metadata(dataclasses.asdict(args), repository)
+        write_atomic(folder / "summary.json", json_text({**meta, "suite": benchmark.SUITE, "headline": headline}))
+        log.finish()
+    return headline
+
+
+def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]]) -> list[str]:
+    """What a benchmark run leaves out, and why (the report's last section).
+
+    Parameters
+    ----------
+    args : BenchmarkArgs
+    plan : dict
+        :func:`benchmark_plan`.
+
+    Returns
+    -------
+    list of str
+    """
+    notes = []
+    for env_id in args.envs:
+        if not benchmark.is_linear(env_id):
+            notes.append(
+                f"{env_id} has no oracle row yet: its optimum is a nonlinear program (CasADi + IPOPT), not built; its "
+                "rows have no optimality gap."
+            )
+        learned = [m for m in plan[env_id, "delay"] if m.removeprefix("filtered:").startswith("sb3:")]
+        if args.agents and not learned:
+            notes.append(f"{env_id}: no shipped agent was trained with the delay's preview, so setting 'delay' has no RL row.")
+    if "emg-file" in args.tasks:
+        notes.append(
+            "emg-file runs the shipped 12 s simulated sample (pam_envs/data/sample_emg.mat), not a recording: no openly "
+            "licensed recorded EMG is shipped yet."
+        )
+    if args.agents:
+        notes.append("Each shipped agent is one training seed: its intervals are over episodes only.")
+    return notes

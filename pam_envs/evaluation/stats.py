@@ -107,7 +107,12 @@ def stratified_interval(
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, runs, size=(reps, runs, tasks))  # per replication, per task: which runs
     resampled = np.take_along_axis(matrix[None, :, :], picks, axis=1)
-    values = np.array([statistic(sample) for sample in resampled])
+    if statistic is iqm:  # the same statistic over each replication's scores, in one call
+        values = scipy.stats.trim_mean(resampled.reshape(reps, -1), proportiontocut=0.25, axis=1)
+    elif statistic is mean_of_means:
+        values = resampled.mean(axis=1).mean(axis=1)
+    else:
+        values = np.array([statistic(sample) for sample in resampled])
     tail = 100.0 * (1.0 - confidence) / 2.0
     low, high = np.percentile(values, [tail, 100.0 - tail])
     return float(low), float(high)

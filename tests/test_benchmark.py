@@ -1,0 +1,222 @@
+"""The benchmark suite (pam_envs.evaluation.benchmark, ``evaluate.py benchmark``): its tables, statistics and report."""
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from pam_envs.evaluation import benchmark
+from pam_envs.evaluation.benchmark import SEEDS, SETTINGS
+from pam_envs.evaluation.stats import iqm
+
+
+def _typed(value):
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+def read_csv(path):
+    """A run's CSV as typed rows (empty cells dropped), as the report's numbers are read back."""
+    with open(path, newline="") as stream:
+        return [{k: _typed(v) for k, v in row.items() if v != ""} for row in csv.DictReader(stream)]
+
+
+def test_suite_seeds_are_disjoint_from_every_training_search_tuning_and_evaluation_seed():
+    from training.scoring import EVAL_SEEDS
+    from training.search import SEARCH_SEEDS
+
+    assert len(SEEDS) >= 20 and len(set(SEEDS)) == len(SEEDS)
+    used = set(range(10)) | set(range(100, 105)) | set(range(SEARCH_SEEDS, SEARCH_SEEDS + 1000)) | set(EVAL_SEEDS)
+    assert not used & set(SEEDS)
+
+
+def test_the_delay_setting_previews_the_emg_chains_electromechanical_delay():
+    from pam_envs.emg import EMGProcessing
+
+    assert benchmark.DELAY_S == EMGProcessing().delay == 0.06
+    assert benchmark.preview_steps("PAM-v0", "none") == 1
+    assert benchmark.preview_steps("PAM-v0", "delay") == 7  # 1 + 60 ms / 10 ms
+    assert benchmark.preview_steps("DCMotor-v0", "delay") == 61  # 1 + 60 ms / 1 ms
+    with pytest.raises(ValueError, match="unknown information setting 'later'; valid are"):
+        benchmark.preview_steps("PAM-v0", "later")
+
+
+def test_performance_profile_is_the_fraction_of_runs_at_or_below_each_threshold():
+    gaps = np.array([[0.0, 2.0], [0.5, 4.0], [1.0, 8.0]])
+    fraction, low, high = benchmark.performance_profile(gaps, np.array([0.0, 1.0, 5.0, 10.0]))
+    np.testing.assert_allclose(fraction, [1 / 6, 3 / 6, 5 / 6, 1.0])
+    assert np.all(low <= fraction + 1e-12) and np.all(fraction <= high + 1e-12)
+    assert low[-1] == high[-1] == 1.0  # every resample is wholly below the largest threshold
+
+
+def _cell(method, spread, low, high):
+    return {"env": "PAM-v0", "task": "emg", "method": method, "spec": method, "spread": spread, "J_low": low, "J_high": high}
+
+
+def test_crossing_is_the_first_spread_where_the_learned_interval_lies_wholly_below():
+    table = [
+        _cell("mpc", 0.0, 1.0, 2.0), _cell("sb3:sac", 0.0, 1.5, 3.0),
+        _cell("mpc", 0.2, 2.0, 3.0), _cell("sb3:sac", 0.2, 1.0, 2.5),  # overlapping: no crossing yet
+        _cell("mpc", 0.4, 4.0, 5.0), _cell("sb3:sac", 0.4, 1.0, 3.9),
+    ]  # fmt: skip
+    assert benchmark.crossing(table, "PAM-v0", "emg", "sb3:sac", "mpc") == 0.4
+    assert benchmark.crossing(table[:4], "PAM-v0", "emg", "sb3:sac", "mpc") is None
+    _header, row = benchmark.break_even_cells([{**c, "J_iqm": 1.0} for c in table])
+    assert row == ["PAM-v0", "emg", "sb3:sac", "40 %"]
+
+
+def test_costs_gaps_and_violations_per_row():
+    base = {"env": "PAM-v0", "scenario": "emg", "part": "headline", "setting": "none", "seed": 20000}
+    rows = [
+        {**base, "controller": "oracle", "return": -2.0, "x.violating_steps": 0.0},
+        {**base, "controller": "mpc", "return": -5.0, "x.violating_steps": 3.0, "y.violating_steps": 1.0},
+        {**base, "controller": "mpc", "return": -5.0, "setting": "delay"},  # the same episode: the same bound
+        {**base, "controller": "mpc", "return": -5.0, "seed": 20001},  # no oracle on this episode
+    ]
+    scored = benchmark.with_costs(rows)
+    assert [r["J"] for r in scored] == [2.0, 5.0, 5.0, 5.0]
+    assert scored[1]["gap"] == scored[2]["gap"] == pytest.approx(1.5) and scored[1]["violating_steps"] == 4.0
+    assert math.isnan(scored[3]["gap"])
+
+
+def test_headline_statistics_are_rliables_iqm_and_the_mann_whitney_probability():
+    rng = np.random.default_rng(0)
+    rows = []
+    for method, scale in (("mpc", 1.0), ("sb3:sac", 1.3), ("oracle", 0.2)):
+        for seed, cost in zip(SEEDS, rng.lognormal(0.0, 0.4, 8) * scale):
+            rows.append({"env": "PAM-v0", "scenario": "emg", "part": "headline", "setting": "none", "seed": seed,
+                         "controller": method, "return": -cost, "nrmse_pct": cost, "mean_abs_input_rate": 1.0})  # fmt: skip
+    table = {e["method"]: e for e in benchmark.headline_table(benchmark.with_costs(rows))}
+    cost = {m: np.array([-r["return"] for r in rows if r["controller"] == m]) for m in table}
+    assert table["sb3:sac"]["J_iqm"] == pytest.approx(scipy.stats.trim_mean(cost["sb3:sac"], 0.25))
+    assert table["sb3:sac"]["J_low"] <= table["sb3:sac"]["J_iqm"] <= table["sb3:sac"]["J_high"]
+    # P(J_sac < J_mpc) over all pairs, by hand.
+    pairs = np.mean(cost["sb3:sac"][:, None] < cost["mpc"][None, :])
+    assert table["sb3:sac"]["p_beats_mpc"] == pytest.approx(pairs)
+    assert table["oracle"]["gap_iqm"] == 0.0
+    assert table["mpc"]["gap_iqm"] == pytest.approx(iqm(cost["mpc"] / cost["oracle"] - 1))
+
+
+def test_the_report_is_markdown_and_one_self_contained_html_page(tmp_path):
+    from matplotlib.figure import Figure
+
+    figure = Figure()
+    figure.subplots().plot([0, 1])
+    figure.savefig(tmp_path / "a.png")
+    blocks = [
+        benchmark.Block("h1", "Title"),
+        benchmark.Block("p", "Made by `python evaluate.py benchmark` <here>."),
+        benchmark.Block("table", items=[["a", "b|c"], ["1", "x|y"]]),
+        benchmark.Block("figure", "A figure", path="a.png"),
+    ]
+    markdown = benchmark.markdown_text(blocks)
+    assert "# Title" in markdown and "| 1 | x\\|y |" in markdown and "![A figure](a.png)" in markdown
+    page = benchmark.html_text(blocks, tmp_path)
+    assert "<code>python evaluate.py benchmark</code> &lt;here&gt;." in page
+    assert 'src="data:image/png;base64,' in page and "a.png" not in page.replace('alt="A figure"', "")
+
+
+# ------------------------------------------------------------------------------------------------ a whole run
+ARGS = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "stress", "--episodes", "3", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same small benchmark run twice."""
+    import evaluate
+
+    folders = []
+    for name in ("first", "second"):
+        output = tmp_path_factory.mktemp(name)
+        assert evaluate.main([*ARGS, "--output", str(output), "--run", "run"]) == 0
+        folders.append(output / "run")
+    return folders
+
+
+@pytest.mark.slow
+def test_a_second_run_with_the_same_arguments_gives_the_same_numbers(runs):
+    first, second = runs
+    for name in ("headline.csv", "fronts.csv", "break_even.csv"):
+        assert (first / name).read_text() == (second / name).read_text(), name
+    drop = re.compile(r"^Made by .*$", re.M)
+    assert drop.sub("", (first / "report.md").read_text()) == drop.sub("", (second / "report.md").read_text())
+
+
+@pytest.mark.slow
+def test_the_oracle_is_at_most_every_controllers_cost_on_the_same_episode(runs):
+    rows = read_csv(runs[0] / "episodes.csv")
+    oracle = {
+        (r["scenario"], r["part"], r["setting"], r.get("rate_weight"), r["seed"]): r["J"]
+        for r in rows
+        if r["controller"] == "oracle"
+    }
+    compared = 0
+    for row in rows:
+        bound = oracle.get((row["scenario"], row["part"], row["setting"], row.get("rate_weight"), row["seed"]))
+        if bound is not None and row["controller"] != "oracle":
+            assert row["J"] >= bound * (1 - 1e-9), row
+            compared += 1
+    assert compared > 100
+    # Both settings track the same episode: the oracle (who sees everything) finds the same optimum in each.
+    for task in ("emg", "stress"):
+        for seed in SEEDS[:3]:
+            none, delay = (oracle[task, "headline", s, None, seed] for s in SETTINGS)
+            assert none == pytest.approx(delay, rel=1e-6)
+
+
+def check_report(folder):
+    """Every number of a run's report is read back from its CSV files: the tables formatted, the findings recomputed."""
+    headline = read_csv(folder / "headline.csv")
+    fronts = read_csv(folder / "fronts.csv")
+    break_even = read_csv(folder / "break_even.csv")
+    for entry in fronts:
+        entry.setdefault("rate_weight", "")
+    report = (folder / "report.md").read_text()
+    tasks = tuple(f"| {task} |" for task in benchmark.TASKS)
+    table = [line for line in report.splitlines() if line.startswith(tasks)]
+    expected = ["| " + " | ".join(c.replace("|", "\\|") for c in benchmark.headline_cells(e)) + " |" for e in headline]
+    assert table == expected
+    findings = report.split("## Findings\n\n")[1].split("\n\n")[0].splitlines()
+    assert findings == [f"- {claim}" for claim in benchmark.claims(headline, fronts)]
+    assert findings, "no findings"
+    for row in benchmark.break_even_cells(break_even)[1:]:
+        assert "| " + " | ".join(row) + " |" in report
+    return headline
+
+
+@pytest.mark.slow
+def test_every_number_of_the_report_is_read_back_from_its_csv_files(runs):
+    check_report(runs[0])
+    page = (runs[0] / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == 3  # profiles, fronts, break-even: all embedded
+
+
+def test_the_committed_report_and_the_readmes_table_are_read_back_from_the_committed_run():
+    folder = Path(__file__).parents[1] / "docs" / "benchmark"
+    headline = check_report(folder)
+    assert {e["env"] for e in headline} == set(benchmark.ENVS) and {e["task"] for e in headline} == set(benchmark.TASKS)
+    assert {e["runs"] for e in headline if e["training_seeds"] == 1} == {len(SEEDS)}
+    readme = (folder.parents[1] / "README.md").read_text()
+    for row in benchmark.summary_cells(headline):
+        assert "| " + " | ".join(row) + " |" in readme, row
+
+
+def test_bad_requests_are_refused_before_anything_runs(tmp_path, capsys):
+    import evaluate
+
+    for arguments, message in [
+        (["--envs", "CartPole-v1"], "'CartPole-v1' is not an env of pam-bench-v1; its envs are"),
+        (["--tasks", "sine"], "'sine' is not a task of pam-bench-v1; its tasks are"),
+        (["--episodes", "21"], "--episodes must be in 1..20 (the suite's fixed seeds), got 21"),
+    ]:
+        assert evaluate.main(["benchmark", *arguments, "--output", str(tmp_path)]) == 2
+        assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
