@@ -21,6 +21,7 @@ __all__ = [
     "seed_group",
     "seed_members",
     "shipped_agents",
+    "shipped_groups",
 ]
 
 _SEED_RUN = re.compile(r"seed-(\d+)")
@@ -126,6 +127,26 @@ def shipped_agents(env_id: str, root: str | Path = ".") -> list[str]:
     """
     folder = Path(root) / "agents" / env_id
     return [f"sb3:{os.path.relpath(path)}" for path in sorted(folder.glob("*/model.zip"))]
+
+
+def shipped_groups(env_id: str, root: str | Path = ".") -> list[str]:
+    """The specs of the groups of training seeds shipped for an env (``train.py seeds`` folders).
+
+    Parameters
+    ----------
+    env_id : str
+    root : str or Path
+        The folder holding ``agents/``.
+
+    Returns
+    -------
+    list of str
+        ``sb3:PATH`` of each ``root/agents/<env_id>/<name>/`` that holds ``seed-*/model.zip`` (:func:`seed_members`
+        expands one into its seeds), paths relative to the working directory.
+    """
+    folder = Path(root) / "agents" / env_id
+    groups = sorted({path.parent.parent for path in folder.glob("*/seed-*/model.zip")})
+    return [f"sb3:{os.path.relpath(group)}" for group in groups if not (group / "model.zip").is_file()]
 
 
 def load_agent(path: str | Path) -> SB3Policy:

@@ -31,7 +31,7 @@ from typing import Annotated, Any, cast
 import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers.agents import seed_group, shipped_agents
+from controllers.agents import seed_group, shipped_agents, shipped_groups
 from controllers.registry import controllers_for, display_name, make_policy
 from pam_cli._names import program_name
 from pam_envs.evaluation import runner, runs
@@ -50,7 +50,7 @@ CONTROLLERS = Controllers(
     expand=functools.partial(controllers_for, root=ROOT),
     label=display_name,
     group=seed_group,
-    shipped=functools.partial(shipped_agents, root=ROOT),
+    shipped=lambda env_id: shipped_agents(env_id, ROOT) + shipped_groups(env_id, ROOT),
 )
 """What the sweeps need of the controllers (``pam_envs`` imports none of them)."""
 

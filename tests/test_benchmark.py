@@ -203,7 +203,7 @@ def test_the_committed_report_and_the_readmes_table_are_read_back_from_the_commi
     folder = Path(__file__).parents[1] / "docs" / "benchmark"
     headline = check_report(folder)
     assert {e["env"] for e in headline} == set(benchmark.ENVS) and {e["task"] for e in headline} == set(benchmark.TASKS)
-    assert {e["runs"] for e in headline if e["training_seeds"] == 1} == {len(SEEDS)}
+    assert {e["runs"] for e in headline if e["training_seeds"] == 1 and e["spec"] != "oracle"} == {len(SEEDS)}
     readme = (folder.parents[1] / "README.md").read_text()
     for row in benchmark.summary_cells(headline):
         assert "| " + " | ".join(row) + " |" in readme, row

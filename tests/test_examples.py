@@ -107,6 +107,7 @@ SWEEPS = [
     and not any(p in rest for p in PLACEHOLDERS)
     and "--help" not in rest
     and not rest.startswith("reproduce-report")  # run whole by test_evaluate.py
+    and not rest.startswith("benchmark")  # run whole (small) by test_benchmark.py
 ]
 
 

@@ -152,7 +152,7 @@ def test_the_nonlinear_oracle_improves_on_its_warm_start_and_its_cost_is_the_env
     make = lambda: scenario(name).make_env("PAMNonlinear-v0", duration=2.0, reference_preview=7)  # noqa: E731
     env = make()
     observation, _ = env.reset(seed=20000)
-    warm = warm_start(env, observation)
+    warm, _ = warm_start(env, observation)
     inputs, cost, status = episode_nlp(env, warm)
     assert status != "warm start"
     assert replay(make, 20000, inputs) == pytest.approx(cost, rel=1e-6)  # the program's model is the env's plant

@@ -26,13 +26,15 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from controllers.mpc.adaptive import AdaptiveMPCPolicy
 from controllers.mpc.linear import MPCPolicy
+from controllers.mpc.scheduled import ScheduledMPCPolicy
 from controllers.mpc.settings import reward_matched
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
 
 __all__ = [
-    "WARM_START",
+    "WARM_STARTS",
     "EpisodeQP",
     "OraclePolicy",
     "OracleResult",
@@ -475,12 +477,17 @@ def episode_nlp(
     return found.reshape(-1, 1), mine, status
 
 
-WARM_START = "mpc-matched-of"
-"""The controller whose episode starts the nonlinear oracle's NLP: the reward-matched offset-free MPC."""
+WARM_STARTS: dict[str, Callable[[gym.Env[Any, Any]], Any]] = {
+    "mpc-matched-of": lambda env: MPCPolicy.from_env(env, reward_matched(env), offset_free=True),
+    "mpc-of": lambda env: MPCPolicy.from_env(env, offset_free=True),
+    "adaptive-mpc-of": lambda env: AdaptiveMPCPolicy.from_env(env, offset_free=True),
+    "scheduled-mpc-of": lambda env: ScheduledMPCPolicy.from_env(env, offset_free=True),
+}
+"""The controllers whose episodes may start the nonlinear oracle's NLP: the one of lowest J does (:func:`warm_start`)."""
 
 
-def warm_start(env: gym.Env[Any, Any], observation: Any) -> NDArray[np.float64]:
-    """The absolute inputs the reward-matched offset-free MPC (:data:`WARM_START`) applies over the episode ``env`` has just begun, played on a copy of it.
+def warm_start(env: gym.Env[Any, Any], observation: Any) -> tuple[NDArray[np.float64], str]:
+    """The absolute inputs of the best of :data:`WARM_STARTS` over the episode ``env`` has just begun, played on copies.
 
     Parameters
     ----------
@@ -491,19 +498,28 @@ def warm_start(env: gym.Env[Any, Any], observation: Any) -> NDArray[np.float64]:
 
     Returns
     -------
-    ndarray, shape (steps,)
+    inputs : ndarray, shape (steps,)
+    name : str
+        Whose they are.
     """
-    copy = copy_module.deepcopy(env)
-    policy = MPCPolicy.from_env(copy, reward_matched(copy), offset_free=True)
-    inputs = []
-    obs, start = observation, True
-    while True:
-        action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
-        obs, _, terminated, truncated, info = copy.step(action)
-        inputs.append(float(np.asarray(info["input"]).ravel()[0]))
-        start = False
-        if terminated or truncated:
-            return np.asarray(inputs)
+    best: tuple[float, NDArray[np.float64], str] | None = None
+    for name, build in WARM_STARTS.items():
+        copy = copy_module.deepcopy(env)
+        policy = build(copy)
+        inputs, cost = [], 0.0
+        obs, start = observation, True
+        while True:
+            action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
+            obs, reward, terminated, truncated, info = copy.step(action)
+            inputs.append(float(np.asarray(info["input"]).ravel()[0]))
+            cost -= float(reward)
+            start = False
+            if terminated or truncated:
+                break
+        if best is None or cost < best[0]:
+            best = (cost, np.asarray(inputs), name)
+    assert best is not None
+    return best[1], best[2]
 
 
 class OraclePolicy:
@@ -523,6 +539,8 @@ class OraclePolicy:
         self.env = env
         self.status = ""
         """The last episode's solver status (the NLP's on the nonlinear muscle; empty on a linear env)."""
+        self.warm_start = ""
+        """The controller whose episode started the last NLP (:data:`WARM_STARTS`)."""
         self._actions: NDArray[np.float32] | None = None
         self._k = 0
 
@@ -573,7 +591,8 @@ class OraclePolicy:
                 z, _ = solve_qp(qp := episode_qp(self.env))
                 inputs = qp.inputs(z)
             else:
-                inputs, _, self.status = episode_nlp(self.env, warm_start(self.env, observation))
+                warm, self.warm_start = warm_start(self.env, observation)
+                inputs, _, self.status = episode_nlp(self.env, warm)
             self._actions = normalized_actions(self.env, inputs).astype(np.float32)
             self._k = 0
         action = self._actions[min(self._k, len(self._actions) - 1)]

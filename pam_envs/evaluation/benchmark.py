@@ -647,7 +647,9 @@ def fronts_figure(table: Sequence[Mapping[str, Any]]) -> Figure | None:
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7, loc="upper right")
     if drawn is not None:
-        figure.colorbar(drawn, ax=axes[:, -1].tolist(), label="steps violating a bound % (worst constraint)", shrink=0.5, aspect=40)
+        figure.colorbar(
+            drawn, ax=axes[:, -1].tolist(), label="steps violating a bound % (worst constraint)", shrink=0.5, aspect=40
+        )
     figure.suptitle(f"Tracking against effort, means over {FRONT_EPISODES} seeds: lower left is better")
     return figure
 
@@ -892,7 +894,10 @@ def summary_cells(headline: Sequence[Mapping[str, Any]]) -> list[list[str]]:
                 shown(cell.get("mpc-matched")),
                 shown(best, named=True),
                 "-" if best is None else number(best["p_beats_mpc"]),
-                number(cell[ORACLE]["J_iqm"]) if ORACLE in cell else "-",
+                "-"
+                if ORACLE not in cell
+                else number(cell[ORACLE]["J_iqm"])
+                + ("" if cell[ORACLE]["runs"] == cell[REFERENCE_METHOD]["runs"] else f" ({cell[ORACLE]['runs']} seeds)"),
             ]
         )
     return rows
@@ -923,7 +928,7 @@ def report_blocks(
     -------
     list of Block
     """
-    seeds = sorted({e["runs"] for e in headline if e["training_seeds"] <= 1})
+    seeds = sorted({e["runs"] for e in headline if e["training_seeds"] <= 1 and e["spec"] != ORACLE})
     blocks = [
         Block("h1", f"{SUITE}: MPC against RL on the same episodes"),
         Block("p", f"Made by `{command}`. Every number below is computed from this run's CSV files."),
@@ -939,8 +944,10 @@ def report_blocks(
                 f"Information settings: 'none' (the next reference sample, P=1) and 'delay' (the preview the EMG chain's "
                 f"{number(1000 * DELAY_S)} ms electromechanical delay makes available: P = 1 + delay/dt); an episode of a "
                 "seed is the same episode in both.",
-                "Optimality gap: J / J_oracle - 1 against the full-information optimum of the same episode (one QP over "
-                "the episode with the reward's own terms, on the linear envs).",
+                "Optimality gap: J / J_oracle - 1 against the full-information optimum of the same episode: on the linear "
+                "envs one QP over the episode with the reward's own terms (a global optimum); on the nonlinear muscle "
+                f"an NLP on the env's own RK4 step (IPOPT from the best of four MPCs' episodes: a local optimum, on the "
+                f"first {NONLINEAR_ORACLE_EPISODES} seeds, in setting 'delay', whose episodes are those of 'none').",
                 "Statistics (Agarwal et al., NeurIPS 2021, rliable's definitions): IQM with stratified bootstrap 95 % "
                 "intervals over episodes (x training seeds for learned policies); P(beats MPC) = P(J_method < J_MPC) "
                 "over pairs of runs.",
@@ -987,7 +994,7 @@ def markdown_text(blocks: Sequence[Block]) -> str:
             parts.append("\n".join(f"- {item}" for item in block.items))
         elif block.kind == "table":
             header, *rows = block.items
-            lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            lines = ["| " + " | ".join(cell.replace("|", "\\|") for cell in header) + " |", "|" + "---|" * len(header)]
             lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
             parts.append("\n".join(lines))
         elif block.kind == "figure":

@@ -93,7 +93,8 @@ class Controllers:
     group : callable, optional
         A spec's group of training seeds, ``(group, seed)`` or None (``controllers.agents.seed_group``).
     shipped : callable, optional
-        ``shipped(env_id)``: the specs of the env's shipped agents (``controllers.agents.shipped_agents``).
+        ``shipped(env_id)``: the specs of the env's shipped agents and groups of training seeds
+        (``controllers.agents.shipped_agents``, ``shipped_groups``).
     """
 
     make: PolicyFactory
@@ -711,7 +712,10 @@ def run_benchmark(
     list of dict
         The headline table.
     """
-    jobs = benchmark.benchmark_jobs(args, plan, learned=lambda spec: spec.removeprefix("filtered:").startswith("sb3:"))
+    group = controllers.group or (lambda spec: None)
+    # The break-even runs the single shipped agents (a group's seeds would multiply its episodes).
+    single = lambda spec: spec.removeprefix("filtered:").startswith("sb3:") and group(spec) is None  # noqa: E731
+    jobs = benchmark.benchmark_jobs(args, plan, learned=single)
     order = {benchmark.job_key(j): i for i, j in enumerate(jobs)}
     rows: list[dict[str, Any]] = []
     with PartialLog(folder / PARTIAL) as log:
@@ -789,5 +793,8 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
             "licensed recorded EMG is shipped yet."
         )
     if args.agents:
-        notes.append("Each shipped agent is one training seed: its intervals are over episodes only.")
+        notes.append(
+            "A single shipped agent (sac, sac-dr, td3) is one training seed: its intervals are over episodes only. A "
+            "`-seeds` group is its training seeds together: its runs are (training seed x episode) pairs."
+        )
     return notes
