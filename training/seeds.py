@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import importlib.util
+import multiprocessing
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -27,11 +29,11 @@ class SeedsArgs(TrainArgs):
     seeds: tuple[int, ...] = (0, 1, 2)
     """the training seeds"""
     backend: str = "local"
-    """local (one after another here) or ray (one Ray Tune trial per seed; pip install "pam-envs[ray]")"""
+    """local (--workers processes here, one thread each) or ray (one Ray Tune trial per seed; pip install "pam-envs[ray]")"""
     address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local one of --workers CPUs)")] = None
     """with --backend ray: a running cluster (auto, or HOST:PORT)"""
     workers: int = 2
-    """with --backend ray and no --address: the local cluster's CPUs (trials at once)"""
+    """seeds trained at once: local processes, or with --backend ray and no --address the local cluster's CPUs"""
 
 
 def seed_runs(args: SeedsArgs) -> list[TrainArgs]:
@@ -71,7 +73,7 @@ def seed_runs(args: SeedsArgs) -> list[TrainArgs]:
 
 
 def train_seeds(runs: list[TrainArgs], backend: str = "local", address: str | None = None, workers: int = 2) -> list[Path]:
-    """Train every run of :func:`seed_runs`, here one after another or as Ray Tune trials; return their folders.
+    """Train every run of :func:`seed_runs`, in ``workers`` local processes or as Ray Tune trials; return their folders.
 
     Parameters
     ----------
@@ -90,7 +92,12 @@ def train_seeds(runs: list[TrainArgs], backend: str = "local", address: str | No
         If a Tune trial failed (the first error).
     """
     if backend == "local":
-        return [train(run) for run in runs]
+        if workers == 1 or len(runs) == 1:
+            return [train(run) for run in runs]
+        # Fresh interpreters (spawn): each caps its own torch and BLAS threads before they start.
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(min(workers, len(runs)), mp_context=context) as pool:
+            return list(pool.map(train, runs))
     from ray import tune
 
     # Absolute folders: a Tune trial runs in its own working directory.
