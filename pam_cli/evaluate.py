@@ -79,9 +79,11 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     return runner.plan(args, CONTROLLERS)
 
 
-def _interrupted(folder: Path, error: BaseException | None) -> str:
+def _interrupted(folder: Path, error: BaseException | None, resumable: bool = True) -> str:
     """What an interrupted or failed run kept, and how to finish it."""
     kept = folder / runs.PARTIAL
+    if kept.exists() and not resumable:
+        return f"; its finished episodes are kept in {kept} (a benchmark run does not resume: run it again with --overwrite)"
     if kept.exists():
         return f"; its finished episodes are kept in {kept}: finish the run with `python evaluate.py resume {folder}`"
     return "" if error is None else f"; the result files in {folder} are complete, the figures are not"
@@ -132,12 +134,15 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | Benchmar
                 runs.write_atomic(folder / runs.RUN_FILE, runs.json_text(command))
             runner.run_sweep(args, specs, jobs, folder, CONTROLLERS, ROOT, done)
     except KeyboardInterrupt:
-        print(f"evaluate.py: interrupted{_interrupted(folder, None)}", file=sys.stderr)
+        print(f"evaluate.py: interrupted{_interrupted(folder, None, not isinstance(args, BenchmarkArgs))}", file=sys.stderr)
         return 130
     except OSError as err:
         # Disk full, quota, a folder removed under the run: what was finished is kept, and says how to go on.
         where = f" writing {err.filename}" if err.filename else ""
-        print(f"evaluate.py: error{where}: {err.strerror or err}{_interrupted(folder, err)}", file=sys.stderr)
+        print(
+            f"evaluate.py: error{where}: {err.strerror or err}{_interrupted(folder, err, not isinstance(args, BenchmarkArgs))}",
+            file=sys.stderr,
+        )
         return 1
     finally:
         runs.release_folder(folder)

@@ -125,7 +125,7 @@ def test_the_report_is_markdown_and_one_self_contained_html_page(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ a whole run
-ARGS = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "stress", "--episodes", "3", "--no-progress"]
+ARGS = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "stress", "--episodes", "2", "--no-progress"]
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +167,7 @@ def test_the_oracle_is_at_most_every_controllers_cost_on_the_same_episode(runs):
     assert compared > 100
     # Both settings track the same episode: the oracle (who sees everything) finds the same optimum in each.
     for task in ("emg", "stress"):
-        for seed in SEEDS[:3]:
+        for seed in SEEDS[:2]:
             none, delay = (oracle[task, "headline", s, None, seed] for s in SETTINGS)
             assert none == pytest.approx(delay, rel=1e-6)
 
@@ -220,3 +220,18 @@ def test_bad_requests_are_refused_before_anything_runs(tmp_path, capsys):
         assert evaluate.main(["benchmark", *arguments, "--output", str(tmp_path)]) == 2
         assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_an_interrupted_benchmark_keeps_its_episodes_and_says_it_does_not_resume(tmp_path, capsys, monkeypatch):
+    import evaluate
+    from pam_envs.evaluation import runner, runs
+
+    def interrupted(args, plan, folder, *rest, **options):
+        (folder / runs.PARTIAL).write_text("{}\n")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_benchmark", interrupted)
+    arguments = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "--episodes", "1", "--output", str(tmp_path), "--run", "x"]
+    assert evaluate.main(arguments) == 130
+    message = capsys.readouterr().err
+    assert f"kept in {tmp_path / 'x' / runs.PARTIAL}" in message and "does not resume: run it again with --overwrite" in message

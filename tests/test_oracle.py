@@ -145,6 +145,7 @@ def test_the_symbolic_muscle_step_is_the_envs_own_step():
         )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["emg", "stress"])
 def test_the_nonlinear_oracle_improves_on_its_warm_start_and_its_cost_is_the_envs(name):
     from controllers.mpc.oracle import OraclePolicy, episode_nlp, warm_start

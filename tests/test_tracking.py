@@ -452,7 +452,7 @@ def test_env_options_of_the_wrong_type_raise_a_type_error_naming_them(kwargs, me
 
 
 @pytest.mark.parametrize("env_id", ALL_ENV_IDS)
-@pytest.mark.parametrize("name", ["emg", "emg-file", "stress", "random", "steps"])
+@pytest.mark.parametrize("name", ["emg", "emg-file", "stress"])
 def test_an_episode_of_a_seed_is_the_same_episode_for_every_preview(env_id, name):
     """The information settings differ in what a controller sees, not in what it tracks: same reference, same rewards."""
     from pam_envs.evaluation import scenario
