@@ -779,10 +779,14 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
     """
     notes = []
     for env_id in args.envs:
+        oracle = benchmark.ORACLE in plan[env_id, "delay"]
         if not benchmark.is_linear(env_id):
             notes.append(
-                f"{env_id} has no oracle row yet: its optimum is a nonlinear program (CasADi + IPOPT), not built; its "
-                "rows have no optimality gap."
+                f"{env_id}'s oracle is a local optimum (an NLP, IPOPT from the best of four MPCs' episodes, at most 60 "
+                f"iterations), on the first {benchmark.NONLINEAR_ORACLE_EPISODES} seeds in setting 'delay': its gaps are "
+                "over those episodes, and a controller may beat it (the findings say where)."
+                if oracle
+                else f'{env_id} has no oracle row: its NLP needs CasADi (pip install "pam-envs[oracle]").'
             )
         learned = [m for m in plan[env_id, "delay"] if m.removeprefix("filtered:").startswith("sb3:")]
         if args.agents and not learned:
