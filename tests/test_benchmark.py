@@ -204,6 +204,8 @@ def test_the_committed_report_and_the_readmes_table_are_read_back_from_the_commi
     headline = check_report(folder)
     assert {e["env"] for e in headline} == set(benchmark.ENVS) and {e["task"] for e in headline} == set(benchmark.TASKS)
     assert {e["runs"] for e in headline if e["training_seeds"] == 1 and e["spec"] != "oracle"} == {len(SEEDS)}
+    figures = re.findall(r"!\[[^]]*\]\(([^)]+)\)", (folder / "report.md").read_text())
+    assert len(figures) == 3 and all((folder / f).is_file() for f in figures), figures
     readme = (folder.parents[1] / "README.md").read_text()
     for row in benchmark.summary_cells(headline):
         assert "| " + " | ".join(row) + " |" in readme, row
