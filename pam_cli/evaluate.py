@@ -37,7 +37,7 @@ from pam_cli._names import program_name
 from pam_envs.evaluation import runner, runs
 from pam_envs.evaluation.backends import limit_blas_threads
 from pam_envs.evaluation.runner import BenchmarkArgs, Controllers, EvaluateArgs, MismatchArgs, ReportArgs, ResumeArgs
-from pam_envs.evaluation.sweep import Job
+from pam_envs.evaluation.sweep import Job, job_key
 from pam_envs.shipped import shipped_root
 
 __all__ = ["CONTROLLERS", "EvaluateArgs", "MismatchArgs", "ReportArgs", "ResumeArgs", "cli", "main", "parse_args", "plan"]
@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | Benchmar
         if isinstance(args, EvaluateArgs):
             specs = plan(args)
             jobs = runner.jobs_of(args, specs)
-            planned = {runner.job_key(j) for j in jobs}
+            planned = {job_key(j) for j in jobs}
             strays = [runner.row_key(r) for r in done if runner.row_key(r) not in planned]
             if strays:
                 raise ValueError(

@@ -11,7 +11,7 @@ import scipy.stats
 
 from pam_envs.evaluation import benchmark
 from pam_envs.evaluation.benchmark import SEEDS, SETTINGS
-from pam_envs.evaluation.stats import iqm
+from pam_envs.evaluation.stats import iqm, performance_profile
 
 
 def _typed(value):
@@ -51,7 +51,7 @@ def test_the_delay_setting_previews_the_emg_chains_electromechanical_delay():
 
 def test_performance_profile_is_the_fraction_of_runs_at_or_below_each_threshold():
     gaps = np.array([[0.0, 2.0], [0.5, 4.0], [1.0, 8.0]])
-    fraction, low, high = benchmark.performance_profile(gaps, np.array([0.0, 1.0, 5.0, 10.0]))
+    fraction, low, high = performance_profile(gaps, np.array([0.0, 1.0, 5.0, 10.0]))
     np.testing.assert_allclose(fraction, [1 / 6, 3 / 6, 5 / 6, 1.0])
     assert np.all(low <= fraction + 1e-12) and np.all(fraction <= high + 1e-12)
     assert low[-1] == high[-1] == 1.0  # every resample is wholly below the largest threshold

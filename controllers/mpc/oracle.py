@@ -298,13 +298,19 @@ def replay(make_env: Callable[[], gym.Env[Any, Any]], seed: int, inputs: NDArray
     """
     env = make_env()
     env.reset(seed=seed)
+    total = _played(env, inputs)
+    env.close()
+    return total
+
+
+def _played(env: gym.Env[Any, Any], inputs: NDArray[np.float64]) -> float:
+    """J = -sum(reward) of absolute ``inputs`` played open loop through ``env`` from where its episode stands."""
     total = 0.0
     for action in normalized_actions(env, inputs):
         _, reward, terminated, truncated, _ = env.step(action)
         total -= float(reward)
         if terminated or truncated:
             break
-    env.close()
     return total
 
 
@@ -403,7 +409,7 @@ def episode_nlp(
     -------
     inputs : ndarray, shape (steps, 1)
     cost : float
-        Their J on the model.
+        Their J: played on a copy of ``env`` (the model is the env's own step, so it is also the program's cost).
     status : str
         IPOPT's return status, or ``"warm start"`` when the warm start was the better.
 
@@ -434,16 +440,6 @@ def episode_nlp(
     x0 = np.asarray(data.state, dtype=np.float64)
     low, high = float(base.limits.input_lower[0]), float(base.limits.input_upper[0])
 
-    def model_cost(inputs: NDArray[np.float64]) -> float:
-        states = np.asarray(step.mapaccum(steps)(x0, inputs.reshape(1, -1), force.reshape(1, -1)))
-        terms = np.sum(((states[0] - reference) / cost.reference_scale[0]) ** 2)
-        moves = np.diff(np.concatenate([[float(data.u_prev[0])], inputs])) / cost.input_span[0]
-        excess = sum(
-            np.sum(np.maximum(np.maximum(states[i] - hi, lo - states[i]), 0.0)) / scale
-            for _, i, lo, hi, scale in cost.state_checks
-        )
-        return float(terms + cost.rate_weight * np.sum(moves**2) + cost.violation_weight * excess)
-
     opti = ca.Opti()
     u = opti.variable(steps)
     x = opti.variable(3, steps + 1)
@@ -471,7 +467,7 @@ def episode_nlp(
         found = np.asarray(opti.debug.value(u), dtype=np.float64)
     status = str(opti.stats()["return_status"])
     found = np.clip(found, low, high)
-    mine, theirs = model_cost(found), model_cost(warm)
+    mine, theirs = (_played(copy_module.deepcopy(env), inputs[:, None]) for inputs in (found, warm))
     if not np.isfinite(mine) or theirs <= mine:
         return warm.reshape(-1, 1), theirs, "warm start"
     return found.reshape(-1, 1), mine, status

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from pam_envs.emg import EMGProcessing
 from pam_envs.evaluation.metrics import worst_violation
-from pam_envs.evaluation.stats import iqm, mean_of_means, probability_of_improvement, stratified_interval
+from pam_envs.evaluation.stats import iqm, mean_of_means, performance_profile, probability_of_improvement, stratified_interval
 from pam_envs.evaluation.sweep import Job
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
@@ -64,8 +64,8 @@ __all__ = [
     "fronts_table",
     "headline_table",
     "html_text",
+    "is_learned",
     "markdown_text",
-    "performance_profile",
     "preview_steps",
     "report_blocks",
     "with_costs",
@@ -264,22 +264,8 @@ def benchmark_jobs(
     return jobs
 
 
-def job_key(job: Job) -> tuple[Any, ...]:
-    """What names a job's episode (and the row it gives).
-
-    Parameters
-    ----------
-    job : Job
-
-    Returns
-    -------
-    tuple
-    """
-    return (job.env_id, job.scenario, job.controller, job.seed, *job.extra.values())
-
-
 def row_key(row: Mapping[str, Any]) -> tuple[Any, ...]:
-    """:func:`job_key` of a row's job.
+    """:func:`~pam_envs.evaluation.sweep.job_key` of a row's job.
 
     Parameters
     ----------
@@ -401,31 +387,6 @@ def headline_table(
             entry["p_beats_mpc"] = probability_of_improvement(-cost, -np.array([r["J"] for r in reference]))
         table.append(entry)
     return table
-
-
-def performance_profile(gaps: NDArray, thresholds: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """rliable's performance profile of optimality gaps: the fraction of runs with gap <= tau, with a 95 % interval.
-
-    Parameters
-    ----------
-    gaps : ndarray, shape (runs, tasks)
-    thresholds : ndarray
-        The taus.
-
-    Returns
-    -------
-    fraction, low, high : ndarray, shape like ``thresholds``
-        The interval is a stratified bootstrap (each task's runs resampled on their own, 1000 replications, seed 0).
-    """
-    gaps = np.asarray(gaps, dtype=np.float64)
-    fraction = np.mean(gaps.reshape(-1, 1) <= np.asarray(thresholds)[None, :], axis=0)
-    rng = np.random.default_rng(0)
-    runs, tasks = gaps.shape
-    picks = rng.integers(0, runs, size=(1000, runs, tasks))
-    resampled = np.take_along_axis(gaps[None], picks, axis=1)
-    replicated = np.mean(resampled.reshape(1000, -1)[:, :, None] <= np.asarray(thresholds)[None, None, :], axis=1)
-    low, high = np.percentile(replicated, [2.5, 97.5], axis=0)
-    return fraction, low, high
 
 
 def fronts_table(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> list[dict[str, Any]]:
@@ -840,7 +801,7 @@ def break_even_cells(break_even: Sequence[Mapping[str, Any]]) -> list[list[str]]
         A header and one row per env, task and learned method: the least spread (%) where the learned method's J
         interval lies wholly below the model-based one's, or "none up to 40 %".
     """
-    learned = {r["method"] for r in break_even if _learned(r["spec"])}
+    learned = {r["method"] for r in break_even if is_learned(r["spec"])}
     against = [m for m in dict.fromkeys(r["method"] for r in break_even) if m not in learned]
     rows = [["env", "task", "learned method", *(f"below {m} from" for m in against)]]
     for env_id, task in dict.fromkeys((r["env"], r["task"]) for r in break_even):
@@ -857,7 +818,17 @@ def break_even_cells(break_even: Sequence[Mapping[str, Any]]) -> list[list[str]]
     return rows
 
 
-def _learned(spec: str) -> bool:
+def is_learned(spec: str) -> bool:
+    """Whether a spec is a learned policy: a trained agent (``sb3:``), maybe behind the safety filter.
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    bool
+    """
     return spec.removeprefix("filtered:").startswith("sb3:")
 
 
@@ -884,7 +855,7 @@ def summary_cells(headline: Sequence[Mapping[str, Any]]) -> list[list[str]]:
 
     for env_id, task, setting in dict.fromkeys((e["env"], e["task"], e["setting"]) for e in headline):
         cell = {e["spec"]: e for e in headline if (e["env"], e["task"], e["setting"]) == (env_id, task, setting)}
-        learned = sorted((e for m, e in cell.items() if _learned(m)), key=lambda e: e["J_iqm"])
+        learned = sorted((e for m, e in cell.items() if is_learned(m)), key=lambda e: e["J_iqm"])
         best = learned[0] if learned else None
         rows.append(
             [

@@ -37,6 +37,7 @@ from pam_envs.evaluation.sweep import (
     MISMATCH_LEVELS,
     Job,
     PolicyFactory,
+    job_key,
     mismatch_jobs,
     paired_jobs,
     run_episodes,
@@ -61,7 +62,6 @@ __all__ = [
     "emg_chain",
     "env_options",
     "episode_env",
-    "job_key",
     "jobs_of",
     "plan",
     "recording_of",
@@ -347,20 +347,6 @@ def jobs_of(args: EvaluateArgs, controllers: dict[str, list[str]]) -> list[Job]:
     if isinstance(args, MismatchArgs):
         return mismatch_jobs(controllers, args.scenarios, seeds, options, recording=recording_of(args))
     return paired_jobs(controllers, args.scenarios, seeds, options, trace_seed=args.first_seed, recording=recording_of(args))
-
-
-def job_key(job: Job) -> tuple[Any, ...]:
-    """What names a job's episode: env, scenario, controller, seed and its mismatch cell.
-
-    Parameters
-    ----------
-    job : Job
-
-    Returns
-    -------
-    tuple
-    """
-    return (job.env_id, job.scenario, job.controller, job.seed, *job.extra.values())
 
 
 def row_key(row: dict[str, Any]) -> tuple[Any, ...]:
@@ -714,9 +700,9 @@ def run_benchmark(
     """
     group = controllers.group or (lambda spec: None)
     # The break-even runs the single shipped agents (a group's seeds would multiply its episodes).
-    single = lambda spec: spec.removeprefix("filtered:").startswith("sb3:") and group(spec) is None  # noqa: E731
+    single = lambda spec: benchmark.is_learned(spec) and group(spec) is None  # noqa: E731
     jobs = benchmark.benchmark_jobs(args, plan, learned=single)
-    order = {benchmark.job_key(j): i for i, j in enumerate(jobs)}
+    order = {job_key(j): i for i, j in enumerate(jobs)}
     rows: list[dict[str, Any]] = []
     with PartialLog(folder / PARTIAL) as log:
         for row, _ in run_episodes(
@@ -788,7 +774,7 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
                 if oracle
                 else f'{env_id} has no oracle row: its NLP needs CasADi (pip install "pam-envs[oracle]").'
             )
-        learned = [m for m in plan[env_id, "delay"] if m.removeprefix("filtered:").startswith("sb3:")]
+        learned = [m for m in plan[env_id, "delay"] if benchmark.is_learned(m)]
         if args.agents and not learned:
             notes.append(f"{env_id}: no shipped agent was trained with the delay's preview, so setting 'delay' has no RL row.")
     if "emg-file" in args.tasks:

@@ -9,7 +9,8 @@ of the others; a task is an env and scenario. The definitions are rliable's:
 - :func:`stratified_interval`: a percentile bootstrap interval that resamples the runs of each task independently
   (rliable's ``StratifiedBootstrap`` without task resampling);
 - :func:`probability_of_improvement`: P(X > Y) per task as the Mann-Whitney U statistic over the pairs of runs,
-  averaged over tasks.
+  averaged over tasks;
+- :func:`performance_profile`: the fraction of runs at or below each threshold, with a stratified bootstrap band.
 
 ``rliable`` itself does not install cleanly here: its bootstrap needs ``arch < 8``, which fails to import with
 pandas 3. So these are written with numpy and SciPy, and ``tests/test_stats.py`` checks them against
@@ -24,7 +25,7 @@ import numpy as np
 import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["iqm", "mean_of_means", "probability_of_improvement", "stratified_interval"]
+__all__ = ["iqm", "mean_of_means", "performance_profile", "probability_of_improvement", "stratified_interval"]
 
 
 def _matrix(scores: ArrayLike, name: str = "scores") -> NDArray[np.float64]:
@@ -66,6 +67,13 @@ def mean_of_means(scores: ArrayLike) -> float:
     return float(np.mean(np.mean(_matrix(scores), axis=0)))
 
 
+def _resamples(matrix: NDArray[np.float64], reps: int, seed: int) -> NDArray[np.float64]:
+    """``reps`` stratified resamples of a ``(runs, tasks)`` matrix: each task's runs drawn with replacement on their own."""
+    runs, tasks = matrix.shape
+    picks = np.random.default_rng(seed).integers(0, runs, size=(reps, runs, tasks))  # per replication, per task: which runs
+    return np.take_along_axis(matrix[None, :, :], picks, axis=1)
+
+
 def stratified_interval(
     scores: ArrayLike,
     statistic: Callable[[NDArray[np.float64]], float] = iqm,
@@ -103,10 +111,7 @@ def stratified_interval(
         raise ValueError(f"`reps` must be at least 2, got {reps}")
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"`confidence` must be in (0, 1), got {confidence}")
-    runs, tasks = matrix.shape
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, runs, size=(reps, runs, tasks))  # per replication, per task: which runs
-    resampled = np.take_along_axis(matrix[None, :, :], picks, axis=1)
+    resampled = _resamples(matrix, reps, seed)
     if statistic is iqm:  # the same statistic over each replication's scores, in one call
         values = scipy.stats.trim_mean(resampled.reshape(reps, -1), proportiontocut=0.25, axis=1)
     elif statistic is mean_of_means:
@@ -148,3 +153,27 @@ def probability_of_improvement(scores_x: ArrayLike, scores_y: ArrayLike) -> floa
         u = scipy.stats.mannwhitneyu(x[:, task], y[:, task], alternative="greater").statistic
         per_task.append(float(u) / (x.shape[0] * y.shape[0]))
     return float(np.mean(per_task))
+
+
+def performance_profile(
+    gaps: ArrayLike, thresholds: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """rliable's performance profile of optimality gaps: the fraction of runs with gap <= tau, with a 95 % interval.
+
+    Parameters
+    ----------
+    gaps : array_like, shape (runs, tasks)
+    thresholds : array_like
+        The taus.
+
+    Returns
+    -------
+    fraction, low, high : ndarray, shape like ``thresholds``
+        The interval is a stratified bootstrap (each task's runs resampled on their own, 1000 replications, seed 0).
+    """
+    gaps = _matrix(gaps, "gaps")
+    fraction = np.mean(gaps.reshape(-1, 1) <= np.asarray(thresholds)[None, :], axis=0)
+    resampled = _resamples(gaps, 1000, 0)
+    replicated = np.mean(resampled.reshape(1000, -1)[:, :, None] <= np.asarray(thresholds)[None, None, :], axis=1)
+    low, high = np.percentile(replicated, [2.5, 97.5], axis=0)
+    return fraction, low, high

@@ -36,6 +36,7 @@ __all__ = [
     "PolicyFactory",
     "batch_jobs",
     "env_options",
+    "job_key",
     "mismatch_jobs",
     "mismatch_options",
     "paired_jobs",
@@ -90,6 +91,20 @@ class Job:
     keep_trace: bool = False
     extra: Mapping[str, Any] = field(default_factory=dict)
     recording: Recording | None = None
+
+
+def job_key(job: Job) -> tuple[Any, ...]:
+    """What names a job's episode: env, scenario, controller, seed and its mismatch cell.
+
+    Parameters
+    ----------
+    job : Job
+
+    Returns
+    -------
+    tuple
+    """
+    return (job.env_id, job.scenario, job.controller, job.seed, *job.extra.values())
 
 
 def env_options(
