@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -79,11 +80,9 @@ def plan(args: EvaluateArgs) -> dict[str, list[str]]:
     return runner.plan(args, CONTROLLERS)
 
 
-def _interrupted(folder: Path, error: BaseException | None, resumable: bool = True) -> str:
+def _interrupted(folder: Path, error: BaseException | None) -> str:
     """What an interrupted or failed run kept, and how to finish it."""
     kept = folder / runs.PARTIAL
-    if kept.exists() and not resumable:
-        return f"; its finished episodes are kept in {kept} (a benchmark run does not resume: run it again with --overwrite)"
     if kept.exists():
         return f"; its finished episodes are kept in {kept}: finish the run with `python evaluate.py resume {folder}`"
     return "" if error is None else f"; the result files in {folder} are complete, the figures are not"
@@ -104,6 +103,7 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | Benchmar
             folder, args, done = runner.resumed(args)
         if isinstance(args, BenchmarkArgs):
             suite = runner.benchmark_plan(args, CONTROLLERS)
+            runner.benchmark_job_list(args, suite, CONTROLLERS, done)  # the kept rows are this run's
         if isinstance(args, EvaluateArgs):
             specs = plan(args)
             jobs = runner.jobs_of(args, specs)
@@ -122,9 +122,11 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | Benchmar
             runner.run_report(args, folder, POLICIES, ROOT)
         elif isinstance(args, BenchmarkArgs):
             given = sys.argv[1:] if argv is None else [] if isinstance(argv, BenchmarkArgs) else list(cast(Sequence[str], argv))
-            runner.run_benchmark(
-                args, suite, folder, CONTROLLERS, ROOT, command=" ".join(["python evaluate.py", *(given or ["benchmark"])])
-            )
+            if not resuming:
+                stored = {"command": "benchmark", "arguments": dataclasses.asdict(args), "line": given or ["benchmark"]}
+                runs.write_atomic(folder / runs.RUN_FILE, runs.json_text(stored))
+            line = json.loads((folder / runs.RUN_FILE).read_text()).get("line", ["benchmark"])
+            runner.run_benchmark(args, suite, folder, CONTROLLERS, ROOT, " ".join(["python evaluate.py", *line]), done)
         else:
             if not resuming:
                 command = {
@@ -134,13 +136,13 @@ def main(argv: Sequence[str] | EvaluateArgs | ResumeArgs | ReportArgs | Benchmar
                 runs.write_atomic(folder / runs.RUN_FILE, runs.json_text(command))
             runner.run_sweep(args, specs, jobs, folder, CONTROLLERS, ROOT, done)
     except KeyboardInterrupt:
-        print(f"evaluate.py: interrupted{_interrupted(folder, None, not isinstance(args, BenchmarkArgs))}", file=sys.stderr)
+        print(f"evaluate.py: interrupted{_interrupted(folder, None)}", file=sys.stderr)
         return 130
     except OSError as err:
         # Disk full, quota, a folder removed under the run: what was finished is kept, and says how to go on.
         where = f" writing {err.filename}" if err.filename else ""
         print(
-            f"evaluate.py: error{where}: {err.strerror or err}{_interrupted(folder, err, not isinstance(args, BenchmarkArgs))}",
+            f"evaluate.py: error{where}: {err.strerror or err}{_interrupted(folder, err)}",
             file=sys.stderr,
         )
         return 1

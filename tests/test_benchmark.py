@@ -10,6 +10,7 @@ import pytest
 import scipy.stats
 
 from pam_envs.evaluation import benchmark
+from pam_envs.evaluation import runs as runs_module
 from pam_envs.evaluation.benchmark import SEEDS, SETTINGS
 from pam_envs.evaluation.stats import iqm, performance_profile
 
@@ -130,20 +131,34 @@ ARGS = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "stress", "--episodes
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """The same small benchmark run twice."""
+    """The same small benchmark run twice: once whole, once interrupted after 40 episodes and resumed."""
     import evaluate
+    from pam_envs.evaluation import runner
 
-    folders = []
-    for name in ("first", "second"):
-        output = tmp_path_factory.mktemp(name)
-        assert evaluate.main([*ARGS, "--output", str(output), "--run", "run"]) == 0
-        folders.append(output / "run")
-    return folders
+    first, second = (tmp_path_factory.mktemp(name) for name in ("first", "second"))
+    assert evaluate.main([*ARGS, "--output", str(first), "--run", "run"]) == 0
+    episodes = runner.run_episodes
+
+    def cut(*args, **options):
+        for count, result in enumerate(episodes(*args, **options)):
+            if count == 40:
+                raise KeyboardInterrupt
+            yield result
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(runner, "run_episodes", cut)
+        assert evaluate.main([*ARGS, "--output", str(second), "--run", "run"]) == 130
+    assert len(runs_module.read_partial(second / "run" / runs_module.PARTIAL)) == 40
+    assert evaluate.main(["resume", str(second / "run"), "--workers", "2", "--no-progress"]) == 0
+    return first / "run", second / "run"
 
 
 @pytest.mark.slow
 def test_a_second_run_with_the_same_arguments_gives_the_same_numbers(runs):
+    # The second was interrupted and resumed (the fixture): its kept episodes did not run again, and nothing moved.
     first, second = runs
+    assert not (second / runs_module.PARTIAL).exists()
+    assert len(read_csv(first / "episodes.csv")) == len(read_csv(second / "episodes.csv"))
     for name in ("headline.csv", "fronts.csv", "break_even.csv"):
         assert (first / name).read_text() == (second / name).read_text(), name
     drop = re.compile(r"^Made by .*$", re.M)
@@ -224,7 +239,7 @@ def test_bad_requests_are_refused_before_anything_runs(tmp_path, capsys):
     assert not any(tmp_path.iterdir())
 
 
-def test_an_interrupted_benchmark_keeps_its_episodes_and_says_it_does_not_resume(tmp_path, capsys, monkeypatch):
+def test_an_interrupted_benchmark_keeps_its_episodes_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
     import evaluate
     from pam_envs.evaluation import runner, runs
 
@@ -236,4 +251,10 @@ def test_an_interrupted_benchmark_keeps_its_episodes_and_says_it_does_not_resume
     arguments = ["benchmark", "--envs", "PAM-v0", "--tasks", "emg", "--episodes", "1", "--output", str(tmp_path), "--run", "x"]
     assert evaluate.main(arguments) == 130
     message = capsys.readouterr().err
-    assert f"kept in {tmp_path / 'x' / runs.PARTIAL}" in message and "does not resume: run it again with --overwrite" in message
+    assert f"kept in {tmp_path / 'x' / runs.PARTIAL}: finish the run with `python evaluate.py resume {tmp_path / 'x'}`" in message
+    # A kept row this run does not plan (agents changed since) is refused before anything runs.
+    (tmp_path / "x" / runs.PARTIAL).write_text(
+        '{"env": "PAM-v0", "scenario": "emg", "controller": "gone", "seed": 1, "part": "headline", "setting": "none"}\n'
+    )
+    assert evaluate.main(["resume", str(tmp_path / "x")]) == 2
+    assert "the kept episodes include ('PAM-v0', 'emg', 'gone', 1" in capsys.readouterr().err

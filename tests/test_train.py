@@ -8,6 +8,7 @@ import pytest
 
 import evaluate
 import train
+from controllers import saved
 from controllers.sb3 import SB3Policy
 from pam_envs.evaluation.runs import save_atomic
 from training import curves, saving, scoring
@@ -159,6 +160,32 @@ def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeyp
         assert [float(r["nrmse_pct"]) for r in csv.DictReader(stream)] == [10.0, 12.0, 20.0, 9.0]
 
 
+def test_the_plateau_rule_stops_a_run_and_a_resumed_run_counts_its_earlier_evaluations(tmp_path, monkeypatch, capsys):
+    # Evaluations every 100 steps. At 800 steps (8 evaluations) the best up to 600 is 5.0 and the best of all 4.9:
+    # a 2 % gain, below 5 %, so the run stops there although its budget is 2000 steps.
+    scripted_evaluations(monkeypatch, [9.0, 7.0, 6.0, 5.5, 5.2, 5.0, 4.95, 4.9, 1.0])
+    folder = train.main(tiny(tmp_path, "sac", timesteps=2000, eval_freq=100, checkpoint_freq=100, plateau=0.05))
+    assert saved.check_agent(folder, "last_")["timesteps"] == 800
+    assert saved.check_agent(folder, "last_")["plateau_gain"] == pytest.approx(0.02)
+    assert "plateau: the best NRMSE improved 2.0 % over the last quarter" in capsys.readouterr().err
+    # Trained to 600 steps without the rule, then resumed with it: the 6 earlier evaluations count, so the rule
+    # applies at 800 steps again (with only its own evaluations it would wait until 1400).
+    scripted_evaluations(monkeypatch, [9.0, 7.0, 6.0, 5.5, 5.2, 5.0, 4.95, 4.9, 1.0])
+    other = train.main(tiny(tmp_path, "sac", timesteps=600, eval_freq=100, checkpoint_freq=100, output=str(tmp_path / "b")))
+    assert "plateau_gain" not in saved.check_agent(other, "last_")
+    checkpoint = other / "checkpoints" / "model_600_steps.zip"
+    train.main(train.TrainArgs(resume=str(checkpoint), timesteps=2000, plateau=0.05, progress=False))
+    assert saved.check_agent(other, "last_")["timesteps"] == 800
+
+
+def test_plateau_gain_is_the_best_scores_relative_gain_over_the_last_quarter():
+    steps = np.arange(1, 9) * 10_000.0
+    assert curves.plateau_gain(steps, [8, 6, 5, 4, 4, 4, 3.9, 3.0]) == pytest.approx((4 - 3.0) / 4)  # up to 60k: 4
+    assert curves.plateau_gain(steps, [8, 6, 5, 4, 4, 4, 4.1, 4.2]) == 0.0  # the last quarter made it no better
+    assert curves.plateau_gain(steps[:7], [8, 6, 5, 4, 4, 4, 3.9]) is None  # too few evaluations to judge
+    assert curves.plateau_gain(steps, [np.nan] * 6 + [3.0, 2.0]) is None  # nothing scored in the first three quarters
+
+
 @pytest.mark.parametrize(
     "arguments, message",
     [
@@ -171,6 +198,8 @@ def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeyp
         (["--preview", "0"], r"--preview must be at least 1, got 0"),
         (["--eval-freq", "-1"], r"--eval-freq must be at least 0, got -1"),
         (["--spread", "1.5"], r"--spread must be in \[0, 1\), got 1.5"),
+        (["--plateau", "5"], r"--plateau must be a fraction in \[0, 1\), e.g. 0.05, got 5.0"),
+        (["--plateau", "0.05", "--eval-freq", "0"], r"--plateau stops on the evaluations' NRMSE; give an --eval-freq above 0"),
     ],
 )
 def test_a_bad_request_exits_2_with_its_reason_before_anything_is_written(tmp_path, capsys, arguments, message):
@@ -246,7 +275,7 @@ def test_tensorboard_keeps_every_periodic_evaluation(tmp_path, algo):
         np.testing.assert_allclose([s.value for s in scalars], [float(row[key]) for row in rows], rtol=1e-6)
 
 
-def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path, capsys):
+def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path, capsys, monkeypatch):
     for algo in ("sac", "ppo"):
         arguments = ["--env", "PAM-v0", "--algo", algo, "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
         assert train.cli(["seeds", *arguments, "--no-progress", "--seeds", "0", "1", "--output", str(tmp_path / algo)]) == 0
@@ -260,6 +289,15 @@ def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path
 
     nrmse = np.mean([score(rollout(env, MPCPolicy.from_env(env), seed))["nrmse_pct"] for seed in scoring.EVAL_SEEDS])
     assert baselines["MPC"]["nrmse_pct"] == pytest.approx(nrmse, rel=1e-12)
+    # The figures' third line is the oracle's (the episodes' optimum of J, with their whole reference known): it
+    # tracks far better than MPC here (0.70 % against 3.99 %); without its solver the line is left out, not an error.
+    with_oracle = scoring.baseline_scores("PAM-v0", oracle=True)
+    assert with_oracle[scoring.ORACLE_LABEL]["nrmse_pct"] < 0.5 * with_oracle["MPC"]["nrmse_pct"]
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "clarabel" else find_spec(name, *a))
+    assert list(scoring.baseline_scores("PAM-v0", oracle=True)) == ["MPC", "LQR"]
     with pytest.raises(ValueError, match=r"holds no seed-\*/evaluations.csv"):
         curves.draw_curves([str(tmp_path / "figures")])
 

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from pam_envs.evaluation.runs import save_atomic
-from training import scoring
+from training import curves, scoring
 from training.saving import previous_best, save_model
 
 if TYPE_CHECKING:
@@ -48,16 +48,33 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
             self.saved = False  # whether this run kept an agent of its own
             self.saved_at = 0  # and at how many steps
             self.next_at = args.eval_freq
+            # The evaluations so far, for the plateau rule: a resumed run's earlier ones count.
+            done = folder / "evaluations.csv"
+            steps, nrmse, _ = curves.read_curve(folder) if args.resume and done.is_file() else ((), (), ())
+            self.history: tuple[list[float], list[float]] = (list(steps), list(nrmse))
+            self.plateau: float | None = None  # the last quarter's gain when the plateau rule stopped the run
 
         def _on_training_start(self) -> None:
             # A resumed model starts past 0: its next evaluation is the next multiple of eval_freq, not every step.
             if args.eval_freq:
                 self.next_at = (self.model.num_timesteps // args.eval_freq + 1) * args.eval_freq
+            # Resumed from an earlier checkpoint, the evaluations past it were another branch of the run.
+            kept = [(t, e) for t, e in zip(*self.history) if t <= self.model.num_timesteps]
+            self.history = ([t for t, _ in kept], [e for _, e in kept])
 
         def _on_step(self) -> bool:
             if args.eval_freq and self.num_timesteps >= self.next_at:
                 self.next_at += args.eval_freq
                 self.evaluate()
+                gain = curves.plateau_gain(*self.history)
+                if args.plateau and gain is not None and gain < args.plateau:
+                    self.plateau = gain
+                    print(
+                        f"[{self.num_timesteps} steps] plateau: the best NRMSE improved {100 * gain:.1f} % over the last "
+                        f"quarter of the steps (< {100 * args.plateau:g} %); training stops",
+                        file=sys.stderr,
+                    )
+                    return False  # SB3 ends learn() here
             return True
 
         def evaluate(self) -> None:
@@ -73,6 +90,8 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
                 # The model, its normalization and its score as one unit: a resumed run is held to what was saved.
                 save_model(self.model, normalizer, folder, "", {"timesteps": self.num_timesteps, **metrics})
                 self.best, self.saved, self.saved_at = metrics["nrmse_pct"], True, self.num_timesteps
+            self.history[0].append(self.num_timesteps)
+            self.history[1].append(metrics["nrmse_pct"])
             new = not (folder / "evaluations.csv").exists()
             with open(folder / "evaluations.csv", "a", newline="") as stream:
                 writer = csv.DictWriter(stream, fieldnames=["timesteps", "seconds", *metrics])

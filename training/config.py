@@ -48,6 +48,8 @@ class TrainArgs:
     """show SB3's progress bar"""
     threads: int = 1
     """torch and BLAS threads of this training process: one per process and a process per core (on these small nets more threads buy nothing: uncapped, a SAC run alone took the same wall time for 1.8x the CPU, python -m bench.train_threads); 0 keeps the libraries' defaults"""
+    plateau: float = 0.0
+    """stop at the plateau: once the best evaluation NRMSE has improved by less than this fraction over the last quarter of the steps (0.05 is the issue's rule; 0 never stops early); --timesteps is the cap"""
     safety_filter: bool = False
     """train with the predictive safety filter in the loop (the agent learns on filtered actions; evaluations filter too)"""
     overwrite: bool = False

@@ -16,7 +16,10 @@ from numpy.typing import NDArray
 from pam_envs.evaluation.metrics import t_interval
 from training.scoring import EVAL_SEEDS, baseline_scores
 
-__all__ = ["CurvesArgs", "draw_curves", "learning_curves", "read_curve", "seed_curves"]
+__all__ = ["PLATEAU_EVALUATIONS", "CurvesArgs", "draw_curves", "learning_curves", "plateau_gain", "read_curve", "seed_curves"]
+
+PLATEAU_EVALUATIONS = 8
+"""Evaluations a run needs before the plateau rule applies: the last quarter of its steps then holds at least two."""
 
 
 @dataclass(frozen=True)
@@ -45,10 +48,36 @@ def read_curve(folder: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], 
     return tuple(np.array([float(r[key]) for r in rows]) for key in ("timesteps", "nrmse_pct", "violation_fraction"))  # type: ignore[return-value]
 
 
+def plateau_gain(steps: Sequence[float], nrmse_pct: Sequence[float]) -> float | None:
+    """How much the best NRMSE improved over the last quarter of a run's steps, as a fraction of where it stood.
+
+    With evaluations at steps ``t_1 < ... < t_n``, the best score up to ``0.75 t_n`` is ``b_q`` and the best of all
+    ``b_n``; the gain is ``(b_q - b_n) / b_q``. A run has reached its plateau (issue 31's rule, ``train.py run
+    --plateau 0.05``) when the gain is below 5 %.
+
+    Parameters
+    ----------
+    steps, nrmse_pct : sequence of float
+        The run's evaluations in order (``evaluations.csv``).
+
+    Returns
+    -------
+    float or None
+        The gain, or None before :data:`PLATEAU_EVALUATIONS` evaluations or with none in the first three quarters.
+    """
+    at, scores = np.asarray(steps, dtype=float), np.asarray(nrmse_pct, dtype=float)
+    if len(at) < PLATEAU_EVALUATIONS:
+        return None
+    early = at <= 0.75 * at[-1]
+    before = float(np.nanmin(scores[early], initial=np.inf))
+    best = float(np.nanmin(scores, initial=np.inf))
+    return (before - best) / before if np.isfinite(before) and before > 0 else None
+
+
 def learning_curves(
     groups: Mapping[str, Sequence[Path]], path: Path, title: str, baselines: Mapping[str, Mapping[str, float]] | None = None
 ) -> Path:
-    """Learning curves of runs grouped by algorithm: NRMSE and violations against env steps, with MPC's and LQR's lines.
+    """Learning curves of runs grouped by algorithm: NRMSE and violations against env steps, with MPC's, LQR's and the oracle's lines.
 
     Each group's runs (one per training seed) are drawn thin, their mean
     thick with its 95 % t interval across the seeds shaded, over the
@@ -95,7 +124,7 @@ def learning_curves(
                 ax.plot(steps, stacked.mean(axis=0), color=color, linewidth=2, label=f"{label}: mean of {len(curves)} seeds")
                 if len(curves) > 1:
                     ax.fill_between(steps, low, high, color=color, alpha=0.2, label=f"{label}: 95 % interval")
-    for (name, scores), style in zip((baselines or {}).items(), ("-", "--")):
+    for (name, scores), style in zip((baselines or {}).items(), ("-", "--", ":")):
         axes[0].axhline(scores["nrmse_pct"], color="black", linestyle=style, linewidth=1.2, label=name)
         axes[1].axhline(100 * scores["violation_fraction"], color="black", linestyle=style, linewidth=1.2, label=name)
     for ax, top, key, scale in ((axes[0], tops[0], "nrmse_pct", 1.0), (axes[1], tops[1], "violation_fraction", 100.0)):
@@ -151,7 +180,9 @@ def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
     for (env, preview), algorithms in sorted(by_env.items()):
         seeds = ", ".join(f"{name} {len(runs)}" for name, runs in algorithms.items())
         title = f"{env}: {seeds} training seeds, each evaluated on {len(EVAL_SEEDS)} fixed episodes"
-        figures.append(learning_curves(algorithms, folder / f"learning_curves_{env}.png", title, baseline_scores(env, preview)))
+        figures.append(
+            learning_curves(algorithms, folder / f"learning_curves_{env}.png", title, baseline_scores(env, preview, oracle=True))
+        )
     return figures
 
 
@@ -178,5 +209,5 @@ def seed_curves(env: str, algo: str, preview: int, folders: Sequence[Path], outp
         {algo.upper(): list(folders)},
         parent / f"learning_curves_{env}-{algo}.png",
         f"{env}, {algo.upper()}: {len(folders)} training seeds, evaluated on {len(EVAL_SEEDS)} fixed episodes",
-        baseline_scores(env, preview),
+        baseline_scores(env, preview, oracle=True),
     )

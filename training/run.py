@@ -66,6 +66,10 @@ def check(args: TrainArgs) -> None:
     ]:
         if value < least:
             raise ValueError(f"--{name} must be at least {least}, got {value}")
+    if not 0.0 <= args.plateau < 1.0:
+        raise ValueError(f"--plateau must be a fraction in [0, 1), e.g. 0.05, got {args.plateau}")
+    if args.plateau and not args.eval_freq:
+        raise ValueError("--plateau stops on the evaluations' NRMSE; give an --eval-freq above 0 too")
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
     if args.resume_without_buffer and not args.resume:
@@ -192,6 +196,7 @@ def request(args: TrainArgs) -> TrainArgs:
             timesteps=timesteps,
             progress=args.progress,
             threads=args.threads,
+            plateau=args.plateau or saved.plateau,
             resume_without_buffer=args.resume_without_buffer,
         )
     check(args)
@@ -256,8 +261,9 @@ def train(args: TrainArgs) -> Path:
         reset_num_timesteps=not args.resume,
     )
     normalizer = model.get_vec_normalize_env()
-    save_model(model, normalizer, folder, "last_", {"timesteps": model.num_timesteps})
     kept = hooks[0]
+    stopped = {} if kept.plateau is None else {"plateau_gain": round(kept.plateau, 6)}
+    save_model(model, normalizer, folder, "last_", {"timesteps": model.num_timesteps, **stopped})
     if kept.saved or (args.resume and (folder / "model.zip").exists()):
         best = check_agent(folder) or {}
         what = (
@@ -268,5 +274,6 @@ def train(args: TrainArgs) -> Path:
         save_model(model, normalizer, folder, "", {"timesteps": model.num_timesteps})
         what = f"the last agent as the best ({model.num_timesteps} steps, not evaluated better)"
     venv.close()
-    print(f"saved {what} as {folder}/model.zip, and the last ({model.num_timesteps} steps) as {folder}/last_model.zip")
+    end = "at its plateau, " if stopped else ""
+    print(f"saved {what} as {folder}/model.zip, and the last ({end}{model.num_timesteps} steps) as {folder}/last_model.zip")
     return folder

@@ -14,7 +14,7 @@ from pam_envs.evaluation import rollout, score, worst_violation
 if TYPE_CHECKING:
     from training.config import TrainArgs
 
-__all__ = ["EVAL_SEEDS", "TRAINING_REFERENCE", "baseline_scores", "evaluate_agent"]
+__all__ = ["EVAL_SEEDS", "ORACLE_LABEL", "TRAINING_REFERENCE", "baseline_scores", "evaluate_agent"]
 
 EVAL_SEEDS = (10_000, 10_001, 10_002)
 """Seeds of the periodic evaluation episodes (never used by evaluate.py's defaults)."""
@@ -57,25 +57,40 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
     }
 
 
-def baseline_scores(env: str, preview: int = 1) -> dict[str, dict[str, float]]:
-    """MPC's and LQR's scores on the periodic evaluation's episodes (:data:`EVAL_SEEDS`), as :func:`evaluate_agent` scores an agent.
+ORACLE_LABEL = "oracle (least J)"
+"""The oracle's line on the learning curves: the episode's optimum of the reward, its NRMSE where it gets there."""
+
+
+def baseline_scores(env: str, preview: int = 1, oracle: bool = False) -> dict[str, dict[str, float]]:
+    """MPC's, LQR's (and the oracle's) scores on the periodic evaluation's episodes (:data:`EVAL_SEEDS`), as :func:`evaluate_agent` scores an agent.
 
     Parameters
     ----------
     env : str
     preview : int
         The reference preview the agents see.
+    oracle : bool
+        Add the oracle (``controllers.mpc.oracle``: the whole episode's optimum of the reward's J, known plant,
+        reference and disturbances) as :data:`ORACLE_LABEL`. It minimizes J, not NRMSE: a bound on the return,
+        a reference line for the NRMSE. Left out where its solvers are missing (clarabel; casadi on the nonlinear
+        muscle, where it takes about 40 s).
 
     Returns
     -------
     dict
-        ``{"MPC": {"nrmse_pct": ..., "violation_fraction": ...}, "LQR": {...}}``.
+        ``{"MPC": {"nrmse_pct": ..., "violation_fraction": ...}, "LQR": {...}}`` (and the oracle's).
     """
     from controllers.registry import make_policy
+    from controllers.specs import ControllerSpec
 
     made = gym.make(env, reference=TRAINING_REFERENCE, reference_preview=preview)
+    if oracle:
+        try:
+            ControllerSpec.parse("oracle").check(env, preview=preview)
+        except ValueError:  # a light install: the lines without the oracle's
+            oracle = False
     out = {}
-    for name, spec in (("MPC", "mpc"), ("LQR", "lqr")):
+    for name, spec in (("MPC", "mpc"), ("LQR", "lqr"), *([(ORACLE_LABEL, "oracle")] if oracle else [])):
         scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]
         out[name] = {
             "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),

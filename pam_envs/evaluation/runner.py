@@ -56,6 +56,7 @@ __all__ = [
     "MismatchArgs",
     "ReportArgs",
     "ResumeArgs",
+    "benchmark_job_list",
     "benchmark_notes",
     "benchmark_plan",
     "columns_document",
@@ -182,7 +183,7 @@ class ReportArgs:
 
 @dataclass(frozen=True)
 class ResumeArgs:
-    """Finish an interrupted sweep (or mismatch sweep) from its kept episodes, with its own arguments."""
+    """Finish an interrupted sweep, mismatch sweep or benchmark from its kept episodes, with its own arguments."""
 
     folder: tyro.conf.Positional[str]
     """the run's folder (or its name under --output)"""
@@ -363,7 +364,7 @@ def row_key(row: dict[str, Any]) -> tuple[Any, ...]:
     return (row["env"], row["scenario"], row["controller"], row["seed"], *(row[k] for k in ("axis", "level") if k in row))
 
 
-def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs, list[dict[str, Any]]]:
+def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs | BenchmarkArgs, list[dict[str, Any]]]:
     """An interrupted run's folder, its own arguments (with this call's workers, batch, backend and plots) and its kept rows.
 
     Parameters
@@ -373,7 +374,7 @@ def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs, list[dict[str, Any]]]
     Returns
     -------
     folder : Path
-    arguments : EvaluateArgs or MismatchArgs
+    arguments : EvaluateArgs, MismatchArgs or BenchmarkArgs
     rows : list of dict
 
     Raises
@@ -388,10 +389,10 @@ def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs, list[dict[str, Any]]]
         stored = json.loads((folder / RUN_FILE).read_text())
     except FileNotFoundError:
         raise ValueError(f"{folder} holds no evaluate.py run to resume (no {RUN_FILE}); give the run's folder") from None
-    kind = MismatchArgs if stored["command"] == "mismatch" else EvaluateArgs
+    kind = {"mismatch": MismatchArgs, "benchmark": BenchmarkArgs}.get(stored["command"], EvaluateArgs)
     fields = {f.name for f in dataclasses.fields(kind)}
     arguments: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in stored["arguments"].items() if k in fields}
-    arguments.update(
+    given = dict(
         workers=args.workers,
         batch=args.batch,
         plots=args.plots and arguments.get("plots", True),
@@ -399,6 +400,7 @@ def resumed(args: ResumeArgs) -> tuple[Path, EvaluateArgs, list[dict[str, Any]]]
         address=args.address,
         progress=args.progress,
     )
+    arguments.update({k: v for k, v in given.items() if k in fields})  # a benchmark has no batch, backend or plots
     if not (folder / PARTIAL).is_file():
         raise ValueError(f"{folder} holds no interrupted run ({PARTIAL} is gone: the run finished); nothing to resume")
     return folder, kind(**arguments), read_partial(folder / PARTIAL)
@@ -669,6 +671,40 @@ def benchmark_plan(args: BenchmarkArgs, controllers: Controllers) -> dict[tuple[
     return plan
 
 
+def benchmark_job_list(
+    args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]], controllers: Controllers, done: Sequence[dict[str, Any]] = ()
+) -> list[Job]:
+    """A benchmark run's episodes, checked against the rows an interrupted run kept.
+
+    Parameters
+    ----------
+    args : BenchmarkArgs
+    plan : dict
+        :func:`benchmark_plan`.
+    controllers : Controllers
+    done : sequence of dict
+        Rows an interrupted run kept.
+
+    Returns
+    -------
+    list of Job
+
+    Raises
+    ------
+    ValueError
+        If a kept row is not an episode of this run (agents or models changed since it was interrupted).
+    """
+    group = controllers.group or (lambda spec: None)
+    # The break-even runs the single shipped agents (a group's seeds would multiply its episodes).
+    single = lambda spec: benchmark.is_learned(spec) and group(spec) is None  # noqa: E731
+    jobs = benchmark.benchmark_jobs(args, plan, learned=single)
+    planned = {job_key(j) for j in jobs}
+    strays = [benchmark.row_key(row) for row in done if benchmark.row_key(row) not in planned]
+    if strays:
+        raise ValueError(f"the kept episodes include {strays[0]}, which this run does not plan (were agents or models changed?)")
+    return jobs
+
+
 def run_benchmark(
     args: BenchmarkArgs,
     plan: dict[tuple[str, str], list[str]],
@@ -676,6 +712,7 @@ def run_benchmark(
     controllers: Controllers,
     repository: Path,
     command: str = "python evaluate.py benchmark",
+    done: Sequence[dict[str, Any]] = (),
 ) -> list[dict[str, Any]]:
     """Run the suite into ``folder``: ``episodes.csv``, ``headline.csv``, ``fronts.csv``, ``break_even.csv``, the figures,
     ``report.md``, ``report.html`` and ``summary.json``.
@@ -692,21 +729,22 @@ def run_benchmark(
         Whose commit the run's metadata records.
     command : str
         The command line, for the report.
+    done : sequence of dict
+        Rows an interrupted run kept (``evaluate.py resume``): their episodes do not run again.
 
     Returns
     -------
     list of dict
         The headline table.
     """
-    group = controllers.group or (lambda spec: None)
-    # The break-even runs the single shipped agents (a group's seeds would multiply its episodes).
-    single = lambda spec: benchmark.is_learned(spec) and group(spec) is None  # noqa: E731
-    jobs = benchmark.benchmark_jobs(args, plan, learned=single)
+    jobs = benchmark_job_list(args, plan, controllers, done)
     order = {job_key(j): i for i, j in enumerate(jobs)}
-    rows: list[dict[str, Any]] = []
-    with PartialLog(folder / PARTIAL) as log:
+    kept = {benchmark.row_key(row): row for row in done}
+    rows = list(kept.values())
+    todo = [j for j in jobs if job_key(j) not in kept]
+    with PartialLog(folder / PARTIAL, append=bool(done)) as log:
         for row, _ in run_episodes(
-            jobs, controllers.make, args.workers, progress="benchmark" if args.progress else None, label=controllers.label
+            todo, controllers.make, args.workers, progress="benchmark" if args.progress else None, label=controllers.label
         ):
             log.write(row)
             rows.append(row)
