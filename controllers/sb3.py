@@ -6,9 +6,10 @@ import json
 import math
 import pickle
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,28 +23,32 @@ if TYPE_CHECKING:
 
 __all__ = ["ALGORITHMS", "MLPActor", "ObservationStats", "SB3Policy", "algorithm_class", "locate_agent"]
 
-ALGORITHMS = ("ppo", "sac", "td3")
+ALGORITHMS = ("ppo", "sac", "td3", "sbx-sac", "sbx-tqc")
+"""Algorithm names: Stable-Baselines3's PPO, SAC and TD3, and SBX's SAC and TQC (Stable-Baselines3 on JAX, the ``jax`` extra)."""
 
 
 def algorithm_class(name: str) -> type[BaseAlgorithm]:
-    """The SB3 class of an algorithm name.
+    """The SB3 (or SBX) class of an algorithm name.
 
     Parameters
     ----------
-    name : {"ppo", "sac", "td3"}
+    name : {"ppo", "sac", "td3", "sbx-sac", "sbx-tqc"}
 
     Returns
     -------
     type
-        ``stable_baselines3.PPO``, ``SAC`` or ``TD3`` (imported here: torch loads only when an agent does).
+        ``stable_baselines3.PPO``, ``SAC`` or ``TD3``, or ``sbx.SAC`` or ``sbx.TQC`` (imported here: torch or JAX
+        loads only when an agent does).
 
     Raises
     ------
     ValueError
         For an unknown name.
     ModuleNotFoundError
-        If Stable-Baselines3 is not installed (it is the ``rl`` extra).
+        If Stable-Baselines3 is not installed (it is the ``rl`` extra), or SBX for an ``sbx-`` name (the ``jax`` extra).
     """
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; valid are {list(ALGORITHMS)}")
     try:
         from stable_baselines3 import PPO, SAC, TD3
     except ModuleNotFoundError as err:
@@ -53,9 +58,20 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
             name=err.name,
         ) from err
 
+    if name.startswith("sbx-"):
+        try:
+            with warnings.catch_warnings():
+                # tensorflow-probability's JAX substrate (SBX's distributions) uses APIs JAX deprecates, on import.
+                warnings.simplefilter("ignore", DeprecationWarning)
+                import sbx
+        except ModuleNotFoundError as err:
+            raise ModuleNotFoundError(
+                f'{name} is SBX\'s (Stable-Baselines3 on JAX), which is not installed: pip install "pam-envs[jax]" '
+                f"(or train SB3's {name.removeprefix('sbx-')} instead)",
+                name=err.name,
+            ) from err
+        return cast("type[BaseAlgorithm]", {"sbx-sac": sbx.SAC, "sbx-tqc": sbx.TQC}[name])
     classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
-    if name not in classes:
-        raise ValueError(f"unknown algorithm {name!r}; valid are {list(classes)}")
     return classes[name]
 
 
@@ -125,13 +141,16 @@ class MLPActor:
         """
         import torch
         from gymnasium import spaces
-        from stable_baselines3.common.torch_layers import FlattenExtractor
 
         name = type(policy).__name__
         if not isinstance(policy.action_space, spaces.Box) or not isinstance(policy.observation_space, spaces.Box):
             raise TypeError(f"{name}: MLPActor needs Box observation and action spaces")
         if len(policy.observation_space.shape) != 1:
             raise TypeError(f"{name}: MLPActor needs a flat observation, got shape {policy.observation_space.shape}")
+        if hasattr(policy, "actor_state"):  # SBX: flax parameters
+            return cls._from_sbx(policy)
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
         if getattr(policy, "use_sde", False):
             raise TypeError(f"{name}: MLPActor does not reproduce gSDE policies")
         actor = getattr(policy, "actor", None)
@@ -162,6 +181,29 @@ class MLPActor:
             else:
                 raise TypeError(f"{name}: MLPActor reproduces Linear, ReLU and Tanh layers, not {kind}")
         return cls(layers, squash, bool(policy.squash_output), policy.action_space.low, policy.action_space.high)
+
+    @classmethod
+    def _from_sbx(cls, policy: Any) -> MLPActor:
+        """The actor of an SBX ``SACPolicy`` or ``TQCPolicy``: flax Dense layers, their deterministic action ``tanh(mean)``."""
+        import torch
+
+        name = type(policy).__name__
+        if type(policy.actor).__name__ != "SquashedGaussianActor":
+            raise TypeError(f"{name}: MLPActor reads SBX's SquashedGaussianActor, not {type(policy.actor).__name__}")
+        # By name: a loaded model's activation is an unpickled copy of jax.nn.relu, not the object itself.
+        activation = {"relu": "ReLU", "tanh": "Tanh"}.get(getattr(policy.activation_fn, "__name__", ""))
+        if activation is None:
+            raise TypeError(f"{name}: MLPActor reproduces ReLU and Tanh activations, not {policy.activation_fn}")
+        params = policy.actor_state.params["params"]
+        dense = [params[f"Dense_{i}"] for i in range(len(params))]
+        if len(dense) != len(params) or len(dense) < 2:
+            raise TypeError(f"{name}: MLPActor needs Dense_0..Dense_n layers, got {sorted(params)}")
+        # The hidden layers, then the mean's layer (the last one is the log std's, which a deterministic action skips).
+        layers = [
+            (torch.from_numpy(np.asarray(d["kernel"], np.float32).T.copy()), torch.from_numpy(np.array(d["bias"], np.float32)), kind)
+            for d, kind in zip(dense[:-1], [activation] * (len(dense) - 2) + ["Identity"])
+        ]  # fmt: skip
+        return cls(layers, True, bool(policy.squash_output), policy.action_space.low, policy.action_space.high)
 
     def torch(self, observation: NDArray[np.float32]) -> NDArray[np.float32]:
         """Actions of a batch of (normalized) float32 observations, equal to SB3's ``predict`` bit for bit.
@@ -371,6 +413,24 @@ def locate_agent(path: str | Path) -> tuple[Path, Path, Path, dict[str, Any]]:
     return model_path, folder / f"{stem}vecnormalize.npz", folder / f"{stem}vecnormalize.pkl", info
 
 
+def _weights(policy: Any) -> list[tuple[str, NDArray[Any]]]:
+    """A policy's named weights as arrays: SB3's torch state dict, or an SBX policy's flax parameters."""
+    if hasattr(policy, "actor_state"):
+        import jax
+
+        states = {"actor": policy.actor_state, "critic": getattr(policy, "qf_state", None)}
+        return [
+            (
+                ".".join([owner, *(str(getattr(key, "key", key)) for key in path if getattr(key, "key", key) != "params")]),
+                np.asarray(leaf),
+            )
+            for owner, state in states.items()
+            if state is not None
+            for path, leaf in jax.tree_util.tree_leaves_with_path(state.params)
+        ]
+    return [(name, tensor.detach().cpu().numpy()) for name, tensor in policy.state_dict().items()]
+
+
 class SB3Policy:
     """An SB3 model plus the VecNormalize statistics it was trained with; takes raw env observations.
 
@@ -478,8 +538,8 @@ class SB3Policy:
         model_path, plain, pickled, info = locate_agent(path)
         if model_path.name.endswith("model.zip"):  # train.py's model.zip, last_model.zip: their manifest checks the pair
             check_agent(model_path.parent, model_path.name.removesuffix("model.zip"))
-        # train.py records the algorithm; a bare zip is tried with each (SB3's zips do not say).
-        names = [info["algo"]] if info.get("algo") in ALGORITHMS else list(ALGORITHMS)
+        # A bare zip is tried with SB3's (an SBX agent is loaded through the args.json beside it).
+        names = [info["algo"]] if info.get("algo") in ALGORITHMS else ["ppo", "sac", "td3"]
         errors = []
         model = None
         for name in names:
@@ -492,7 +552,7 @@ class SB3Policy:
                 errors.append(f"{name}: {type(err).__name__}: {err}")
         if model is None:
             raise ValueError(f"cannot load {model_path} as an SB3 {'/'.join(names)} model ({'; '.join(errors)})")
-        broken = [name for name, tensor in model.policy.state_dict().items() if not bool(tensor.isfinite().all())]
+        broken = [name for name, tensor in _weights(model.policy) if not bool(np.isfinite(tensor).all())]
         if broken:
             raise ValueError(
                 f"{model_path} holds NaN or inf weights in {broken[:5]}; it cannot act (retrain or use another checkpoint)"

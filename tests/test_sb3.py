@@ -162,3 +162,67 @@ def test_an_agent_with_nan_weights_or_statistics_is_refused_at_load(tmp_path):
     normalizer.save(healthy / "vecnormalize.pkl")
     with pytest.raises(ValueError, match=r"VecNormalize statistics .*vecnormalize.pkl hold NaN or inf"):
         SB3Policy.load(healthy)
+
+
+# ------------------------------------------------------------------------------------------------ SBX (the jax extra)
+def sbx_models():
+    from controllers.sb3 import algorithm_class
+
+    env = gym.make("PAM-v0")
+    import jax
+
+    yield "sbx-sac", algorithm_class("sbx-sac")("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [64, 64]})
+    yield "sbx-tqc", algorithm_class("sbx-tqc")("MlpPolicy", env, seed=0)
+    yield (
+        "sbx-sac-tanh-3-layers",
+        algorithm_class("sbx-sac")(
+            "MlpPolicy", env, seed=1, policy_kwargs={"net_arch": [32, 16, 8], "activation_fn": jax.nn.tanh}
+        ),
+    )
+
+
+@pytest.mark.parametrize("name, model", list(sbx_models()), ids=lambda v: v if isinstance(v, str) else "")
+def test_an_sbx_actor_is_read_into_the_same_forward_and_equals_sbxs_action_to_float32_rounding(name, model):
+    # SBX's own predict (jax, float32) against MLPActor's torch and numpy forwards of its flax weights: equal to
+    # float32 rounding, not bit for bit (two libraries' matrix products). Observations saturate tanh.
+    for forward in ("torch", "numpy"):
+        policy = SB3Policy(model, forward=forward)
+        assert policy.actor is not None
+        obs = observations(policy.observation_size, seed=2)
+        expected, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_allclose(policy.predict(obs)[0], expected, rtol=0, atol=1e-5)
+        assert np.abs(expected).max() > 0.5  # the squash and the rescale are exercised, not only near zero
+
+
+def test_an_sbx_agent_saves_loads_through_sb3policy_and_refuses_nan_weights(tmp_path):
+    import json
+
+    import jax
+
+    _, model = next(sbx_models())
+    model.save(tmp_path / "model.zip")
+    (tmp_path / "args.json").write_text(json.dumps({"env": "PAM-v0", "algo": "sbx-sac"}))
+    policy = SB3Policy.load(tmp_path)
+    assert type(policy.model).__module__.startswith("sbx") and policy.info["algo"] == "sbx-sac"
+    obs = observations(policy.observation_size)
+    np.testing.assert_allclose(policy.predict(obs)[0], model.predict(obs, deterministic=True)[0], atol=1e-5)
+    params = model.policy.actor_state.params
+    broken = jax.tree_util.tree_map(lambda a: a.at[(0,) * a.ndim].set(np.nan) if a.ndim == 2 else a, params)
+    model.policy.actor_state = model.policy.actor_state.replace(params=broken)
+    model.save(tmp_path / "model.zip")
+    with pytest.raises(
+        ValueError, match=r"model.zip holds NaN or inf weights in \['actor.Dense_0.kernel', 'actor.Dense_1.kernel'"
+    ):
+        SB3Policy.load(tmp_path)
+
+
+def test_without_sbx_an_sbx_algorithm_names_the_extra_to_install(monkeypatch):
+    import sys
+
+    from controllers.sb3 import algorithm_class
+
+    monkeypatch.setitem(sys.modules, "sbx", None)  # import sbx raises ModuleNotFoundError
+    with pytest.raises(ModuleNotFoundError, match=r'sbx-tqc is SBX.s .* pip install "pam-envs\[jax\]" \(or train SB3.s tqc'):
+        algorithm_class("sbx-tqc")
+    with pytest.raises(ValueError, match=r"unknown algorithm 'sbx-ppo'; valid are \['ppo', 'sac', 'td3', 'sbx-sac', 'sbx-tqc'\]"):
+        algorithm_class("sbx-ppo")

@@ -24,7 +24,7 @@ def tiny(tmp_path, algo, **changes):
     return train.TrainArgs(**options)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "sbx-sac", "sbx-tqc"])
 def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, algo):
     folder = train.main(tiny(tmp_path, algo))
     for name in ("model.zip", "vecnormalize.pkl", "vecnormalize.npz", "args.json", "last_model.zip", "last_vecnormalize.npz"):
@@ -67,13 +67,19 @@ def test_periodic_evaluation_uses_the_project_metrics_and_keeps_the_best(tmp_pat
     assert all(float(r["nrmse_pct"]) > 0 for r in rows)
 
 
-def test_training_resumes_from_a_checkpoint(tmp_path):
-    folder = train.main(tiny(tmp_path, "sac", timesteps=400, checkpoint_freq=200))
+@pytest.mark.parametrize("algo", ["sac", "sbx-sac"])
+def test_training_resumes_from_a_checkpoint(tmp_path, algo):
+    folder = train.main(tiny(tmp_path, algo, timesteps=400, checkpoint_freq=200))
     checkpoint = folder / "checkpoints" / "model_200_steps.zip"
     assert checkpoint.is_file()
     resumed = train.main(train.TrainArgs(resume=str(checkpoint), timesteps=600, progress=False))
     assert resumed == folder
-    assert SB3Policy.load(folder / "last_model.zip").model.num_timesteps == 600
+    last = SB3Policy.load(folder / "last_model.zip")
+    assert last.model.num_timesteps == 600
+    # The buffer came back with it. A checkpoint is saved in its step's callback, before SB3 stores that step's
+    # transition: the 200-step one holds 199, and the 600-step one those 199 and 399 more (399 from an empty buffer).
+    last.model.load_replay_buffer(folder / "checkpoints" / "model_replay_buffer_600_steps.pkl")
+    assert last.model.replay_buffer.size() == 598
 
 
 def test_a_missing_or_corrupt_model_gives_a_clear_error(tmp_path):
@@ -192,7 +198,7 @@ def test_plateau_gain_is_the_best_scores_relative_gain_over_the_last_quarter():
         (["--timesteps", "-5"], r"--timesteps must be at least 1 env step, got -5"),
         (["--timesteps", "0"], r"--timesteps must be at least 1 env step, got 0"),
         (["--env", "PAM-v1"], r"unknown env 'PAM-v1'; pam_envs registers \['DCMotor-v0', 'PAM-v0', 'PAMNonlinear-v0'\]"),
-        (["--algo", "dqn"], r"unknown algorithm 'dqn'; valid are \['ppo', 'sac', 'td3'\]"),
+        (["--algo", "dqn"], r"unknown algorithm 'dqn'; valid are \['ppo', 'sac', 'td3', 'sbx-sac', 'sbx-tqc'\]"),
         (["--n-envs", "0"], r"--n-envs must be at least 1, got 0"),
         (["--seed", "-1"], r"--seed must be at least 0, got -1"),
         (["--preview", "0"], r"--preview must be at least 1, got 0"),
@@ -207,6 +213,18 @@ def test_a_bad_request_exits_2_with_its_reason_before_anything_is_written(tmp_pa
     assert train.cli([*arguments, "--output", str(output), "--no-progress"]) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not output.exists()
+
+
+def test_an_sbx_algorithm_without_sbx_is_refused_with_the_extra_to_install(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "sbx" else find_spec(name, *a))
+    assert train.cli(["--algo", "sbx-sac", "--output", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert '--algo sbx-sac trains with SBX (Stable-Baselines3 on JAX): pip install "pam-envs[jax]", or --algo sac' in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "run").exists()
 
 
 def test_tensorboard_without_tensorboard_is_refused_with_the_fix(tmp_path, capsys, monkeypatch):

@@ -19,7 +19,7 @@ class TrainArgs:
     env: str = "PAM-v0"
     """env id"""
     algo: str = "sac"
-    """algorithm: ppo, sac or td3"""
+    """algorithm: ppo, sac or td3 (Stable-Baselines3), or sbx-sac or sbx-tqc (SBX, on JAX: the jax extra; they read sac's hyperparameters)"""
     timesteps: int | None = None
     """training budget [env steps], at least 1; 100k per env by default"""
     n_envs: int = 1

@@ -54,6 +54,11 @@ def check(args: TrainArgs) -> None:
         raise ValueError(f"unknown env {args.env!r}; pam_envs registers {known}")
     if args.algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {args.algo!r}; valid are {list(ALGORITHMS)}")
+    if args.algo.startswith("sbx-") and importlib.util.find_spec("sbx") is None:
+        raise ValueError(
+            f'--algo {args.algo} trains with SBX (Stable-Baselines3 on JAX): pip install "pam-envs[jax]", '
+            f"or --algo {args.algo.removeprefix('sbx-')} for SB3's"
+        )
     if args.timesteps is not None and args.timesteps < 1:
         raise ValueError(f"--timesteps must be at least 1 env step, got {args.timesteps} (leave it out for the default budget)")
     for name, value, least in [
@@ -162,6 +167,10 @@ def limit_threads(threads: int) -> None:
     threadpool_limits(limits=threads)
     for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[variable] = str(threads)  # SubprocVecEnv workers and Tune trials started from here
+    flags = os.environ.get("XLA_FLAGS", "")
+    if threads == 1 and "xla_cpu_multi_thread_eigen" not in flags:
+        # SBX's JAX: read when JAX starts its CPU backend (before an sbx model is built here, not if one ran before).
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1".strip()
 
 
 def request(args: TrainArgs) -> TrainArgs:

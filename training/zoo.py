@@ -9,7 +9,11 @@ from typing import Any
 from controllers.sb3 import ALGORITHMS
 from pam_envs.shipped import shipped_root
 
-__all__ = ["HYPERPARAMETER_FILES", "ZOO_ONLY", "hyperparameters", "zoo_entry", "zoo_file"]
+__all__ = ["HYPERPARAMETER_FILES", "ZOO_ALGORITHM", "ZOO_ONLY", "hyperparameters", "zoo_entry", "zoo_file"]
+
+ZOO_ALGORITHM = {"sbx-sac": "sac", "sbx-tqc": "sac"}
+"""Algorithms that read another's file: SBX's SAC is SB3's SAC on JAX, and TQC takes SAC's settings (its quantile
+critics keep SBX's defaults)."""
 
 HYPERPARAMETER_FILES = shipped_root() / "hyperparams"
 """rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, an entry per env): the single source of the settings
@@ -37,7 +41,7 @@ def zoo_file(algo: str) -> dict[str, dict[str, Any]]:
     """
     import yaml
 
-    path = HYPERPARAMETER_FILES / f"{algo}.yml"
+    path = HYPERPARAMETER_FILES / f"{ZOO_ALGORITHM.get(algo, algo)}.yml"
     if not path.is_file():
         raise ValueError(f"no hyperparameter file {path} for --algo {algo}; valid algorithms are {list(ALGORITHMS)}")
     with open(path) as stream:
@@ -62,7 +66,9 @@ def zoo_entry(env: str, algo: str) -> dict[str, Any]:
     """
     entries = zoo_file(algo)
     if env not in entries:
-        raise ValueError(f"{HYPERPARAMETER_FILES / f'{algo}.yml'} has no entry for {env}; it has {sorted(entries)}")
+        raise ValueError(
+            f"{HYPERPARAMETER_FILES / f'{ZOO_ALGORITHM.get(algo, algo)}.yml'} has no entry for {env}; it has {sorted(entries)}"
+        )
     return json.loads(json.dumps(entries[env]))
 
 
