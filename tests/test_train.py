@@ -59,6 +59,18 @@ def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, 
     assert np.isfinite(float(row["nrmse_pct"])) and row["preview"] == "1"
 
 
+def test_ppo_on_the_native_batched_env_trains_the_same_as_on_dummyvecenv(tmp_path):
+    # Same seeds, same sub-envs (seed + i each), the same arithmetic: the batched env is a faster DummyVecEnv.
+    runs = {}
+    for batched in (False, True):
+        options = dict(n_envs=4, batched=batched, timesteps=512, hyperparameters='{"n_steps": 64, "batch_size": 64}')
+        folder = train.main(tiny(tmp_path, "ppo", env="DCMotor-v0", output=str(tmp_path / str(batched)), **options))
+        runs[batched] = SB3Policy.load(folder)
+    obs = np.random.default_rng(0).normal(size=(32, runs[True].observation_size)).astype(np.float32)
+    assert runs[True].model.num_timesteps == runs[False].model.num_timesteps == 512
+    np.testing.assert_allclose(runs[True].predict(obs)[0], runs[False].predict(obs)[0], atol=1e-5)
+
+
 def test_periodic_evaluation_uses_the_project_metrics_and_keeps_the_best(tmp_path):
     folder = train.main(tiny(tmp_path, "sac", timesteps=400, eval_freq=200))
     with open(folder / "evaluations.csv") as stream:
@@ -204,6 +216,7 @@ def test_plateau_gain_is_the_best_scores_relative_gain_over_the_last_quarter():
         (["--preview", "0"], r"--preview must be at least 1, got 0"),
         (["--eval-freq", "-1"], r"--eval-freq must be at least 0, got -1"),
         (["--spread", "1.5"], r"--spread must be in \[0, 1\), got 1.5"),
+        (["--batched", "--safety-filter"], r"--batched steps the envs as one native batch, which --safety-filter cannot wrap"),
         (["--plateau", "5"], r"--plateau must be a fraction in \[0, 1\), e.g. 0.05, got 5.0"),
         (["--plateau", "0.05", "--eval-freq", "0"], r"--plateau stops on the evaluations' NRMSE; give an --eval-freq above 0"),
     ],

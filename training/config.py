@@ -26,6 +26,8 @@ class TrainArgs:
     """parallel training envs"""
     subprocess: bool = False
     """SubprocVecEnv instead of DummyVecEnv"""
+    batched: bool = False
+    """the n-envs as one native batched env (pam_envs.sb3_vec.SB3VecEnv: one numpy step of all of them) instead of DummyVecEnv; SB3's n_steps stays per env"""
     seed: int = 0
     """seed of the agent and the training envs"""
     preview: int = 1

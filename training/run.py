@@ -71,6 +71,9 @@ def check(args: TrainArgs) -> None:
     ]:
         if value < least:
             raise ValueError(f"--{name} must be at least {least}, got {value}")
+    if args.batched and (args.subprocess or args.safety_filter):
+        which = "--subprocess" if args.subprocess else "--safety-filter"
+        raise ValueError(f"--batched steps the envs as one native batch, which {which} cannot wrap; leave one of them out")
     if not 0.0 <= args.plateau < 1.0:
         raise ValueError(f"--plateau must be a fraction in [0, 1), e.g. 0.05, got {args.plateau}")
     if args.plateau and not args.eval_freq:
@@ -102,7 +105,7 @@ def check(args: TrainArgs) -> None:
 
 
 def make_vec_env(args: TrainArgs) -> Any:
-    """The run's training envs: ``n_envs`` of ``--env`` on :data:`~training.scoring.TRAINING_REFERENCE`, seeded, maybe filtered.
+    """The run's training envs: ``n_envs`` of ``--env`` on :data:`~training.scoring.TRAINING_REFERENCE`, seeded, maybe filtered or batched.
 
     Parameters
     ----------
@@ -115,12 +118,19 @@ def make_vec_env(args: TrainArgs) -> Any:
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    options = {"reference": TRAINING_REFERENCE, "reference_preview": args.preview, "parameter_spread": args.spread}
+    if args.batched:
+        from pam_envs.sb3_vec import SB3VecEnv
+
+        batched = SB3VecEnv(args.env, args.n_envs, **options)
+        batched.seed(args.seed)
+        return batched
     # The module-qualified id: SubprocVecEnv's workers start fresh (forkserver) and register the ids by importing it.
     return sb3_make_vec_env(
         args.env if ":" in args.env else f"pam_envs:{args.env}",
         n_envs=args.n_envs,
         seed=args.seed,
-        env_kwargs={"reference": TRAINING_REFERENCE, "reference_preview": args.preview, "parameter_spread": args.spread},
+        env_kwargs=options,
         vec_env_cls=SubprocVecEnv if args.subprocess else DummyVecEnv,
         wrapper_class=FilteredActions if args.safety_filter else None,
     )
