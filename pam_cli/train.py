@@ -1,11 +1,11 @@
-"""Train a Stable-Baselines3 agent (PPO, SAC, TD3) on a pam_envs env.
+"""Train a Stable-Baselines3 agent (PPO, SAC, TD3, or SBX's SAC and TQC) on a pam_envs env.
 
     python train.py --env PAM-v0 --algo sac              # options without a subcommand are run's
     python train.py run --env DCMotor-v0 --algo sac --timesteps 200000 --n-envs 4 --output agents/DCMotor-v0/sac --overwrite
     python train.py run --resume runs/PAM-v0-sac-0/checkpoints/model_50000_steps.zip
     python train.py run --env DCMotor-v0 --algo sac --safety-filter   # the safety filter in the loop
     python train.py seeds --env PAM-v0 --algo sac --seeds 0 1 2 --backend ray   # three seeds as Ray Tune trials, learning curves
-    python train.py search --env PAM-v0 --algo sac --trials 20 --timesteps 30000   # Tune + Optuna search
+    python train.py search --env PAM-v0 --algo sac --trials 30 --timesteps 30000   # Optuna: TPE, median pruner; resumes
     python train.py curves runs/sac runs/ppo             # learning curves of seeds folders, without training
     python train.py export-zoo agents/PAM-v0/sac --folder logs   # a run in rl-zoo3's layout, for rl_zoo3.enjoy
 

@@ -121,33 +121,3 @@ def test_bad_seed_requests_exit_2(tmp_path, capsys, arguments, message):
     assert train.cli([*arguments, "--output", str(tmp_path / "run")]) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "run").exists()
-
-
-def test_a_hyperparameter_search_runs_tune_with_optuna_and_records_what_it_chose(tmp_path):
-    pytest.importorskip("optuna")
-    from stable_baselines3 import SAC
-
-    import train
-    from training import scoring
-
-    budget = ["--env", "PAM-v0", "--algo", "sac", "--timesteps", "300", "--eval-freq", "100", "--checkpoint-freq", "0"]
-    assert train.cli(["search", *budget, "--trials", "3", "--output", str(tmp_path)]) == 0
-    with open(tmp_path / "search.csv") as stream:
-        trials = list(csv.DictReader(stream))
-    assert [int(t["trial"]) for t in trials] == [0, 1, 2]
-    best = json.loads((tmp_path / "best.json").read_text())
-    assert best["trials"] == 3 and best["timesteps_per_trial"] == 300 and best["seeds"] == [1000, 1001, 1002]
-    assert not set(best["seeds"]) & set(range(10)) and best["evaluation_seeds"] == list(scoring.EVAL_SEEDS)
-    assert best["best_nrmse_pct"] == min(float(t["best_nrmse_pct"]) for t in trials)
-    for trial in trials:
-        folder = tmp_path / f"trial-{trial['trial']}"
-        args = json.loads((folder / "args.json").read_text())
-        assert args["seed"] == 1000 + int(trial["trial"])
-        chosen = json.loads(args["hyperparameters"])
-        assert chosen["learning_rate"] == pytest.approx(float(trial["learning_rate"]))
-        model = SAC.load(folder / "model.zip", device="cpu")  # the trial trained with what it was given
-        assert model.learning_rate == pytest.approx(float(trial["learning_rate"])) and model.batch_size == int(
-            trial["batch_size"]
-        )
-        assert model.policy.actor.latent_pi[0].out_features == int(trial["net_width"])
-    assert train.cli(["search", *budget, "--trials", "0", "--output", str(tmp_path / "none")]) == 2

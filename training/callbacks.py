@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
 __all__ = ["callbacks"]
 
 
-def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
+def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], bool] | None = None) -> list[Any]:
     """The run's callbacks: the project's periodic evaluation (keeping the best agent) and, if asked for, checkpoints.
 
     Parameters
@@ -29,6 +30,9 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
         The checked, resolved run.
     folder : Path
         Its output folder.
+    evaluated : callable, optional
+        ``evaluated(steps, best_nrmse_pct)`` after each evaluation; training stops when it returns False (a
+        search's pruner).
 
     Returns
     -------
@@ -75,6 +79,8 @@ def callbacks(args: TrainArgs, folder: Path) -> list[Any]:
                         file=sys.stderr,
                     )
                     return False  # SB3 ends learn() here
+                if evaluated is not None and not evaluated(self.num_timesteps, self.best):
+                    return False
             return True
 
         def evaluate(self) -> None:

@@ -15,6 +15,7 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -222,12 +223,15 @@ def request(args: TrainArgs) -> TrainArgs:
     return args.resolved()
 
 
-def train(args: TrainArgs) -> Path:
+def train(args: TrainArgs, evaluated: Callable[[int, float], bool] | None = None) -> Path:
     """Train with arguments :func:`request` has checked and resolved; return the output folder.
 
     Parameters
     ----------
     args : TrainArgs
+    evaluated : callable, optional
+        ``evaluated(steps, best_nrmse_pct)`` after each periodic evaluation; False stops the run there (a search's
+        pruner).
 
     Returns
     -------
@@ -272,7 +276,7 @@ def train(args: TrainArgs) -> Path:
             options["action_noise"] = NormalActionNoise(np.zeros(n), float(entry["noise_std"]) * np.ones(n))
         model = algorithm("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, tensorboard_log=tensorboard, **options)
         remaining = int(args.timesteps or 0)
-    hooks = callbacks(args, folder)
+    hooks = callbacks(args, folder, evaluated)
     model.learn(
         total_timesteps=remaining,
         callback=hooks,
