@@ -473,11 +473,26 @@ def episode_nlp(
     return found.reshape(-1, 1), mine, status
 
 
+def _koopman(env: gym.Env[Any, Any]) -> Any:
+    """Koopman MPC with the env's shipped model (None without one: :func:`warm_start` skips it)."""
+    from controllers.agents import koopman_model_path
+    from controllers.mpc.koopman import KoopmanMPCPolicy
+    from pam_envs.shipped import shipped_root
+
+    path = koopman_model_path(env.spec.id if env.spec else "", shipped_root())
+    return KoopmanMPCPolicy.from_env(env, path) if path.is_file() else None
+
+
 WARM_STARTS: dict[str, Callable[[gym.Env[Any, Any]], Any]] = {
     "mpc-matched-of": lambda env: MPCPolicy.from_env(env, reward_matched(env), offset_free=True),
     "mpc-of": lambda env: MPCPolicy.from_env(env, offset_free=True),
     "adaptive-mpc-of": lambda env: AdaptiveMPCPolicy.from_env(env, offset_free=True),
     "scheduled-mpc-of": lambda env: ScheduledMPCPolicy.from_env(env, offset_free=True),
+    # The plain forms too: on the stress task they beat the offset-free ones' J on some episodes, and then the
+    # oracle started from those was beaten by them (pam-bench-v1's first committed run).
+    "adaptive-mpc": lambda env: AdaptiveMPCPolicy.from_env(env),
+    "scheduled-mpc": lambda env: ScheduledMPCPolicy.from_env(env),
+    "koopman-mpc": _koopman,
 }
 """The controllers whose episodes may start the nonlinear oracle's NLP: the one of lowest J does (:func:`warm_start`)."""
 
@@ -502,6 +517,8 @@ def warm_start(env: gym.Env[Any, Any], observation: Any) -> tuple[NDArray[np.flo
     for name, build in WARM_STARTS.items():
         copy = copy_module.deepcopy(env)
         policy = build(copy)
+        if policy is None:
+            continue
         inputs, cost = [], 0.0
         obs, start = observation, True
         while True:

@@ -917,7 +917,7 @@ def report_blocks(
                 "seed is the same episode in both.",
                 "Optimality gap: J / J_oracle - 1 against the full-information optimum of the same episode: on the linear "
                 "envs one QP over the episode with the reward's own terms (a global optimum); on the nonlinear muscle "
-                f"an NLP on the env's own RK4 step (IPOPT from the best of four MPCs' episodes: a local optimum, on the "
+                f"an NLP on the env's own RK4 step (IPOPT from the best of seven MPCs' episodes: a local optimum, on the "
                 f"first {NONLINEAR_ORACLE_EPISODES} seeds, in setting 'delay', whose episodes are those of 'none').",
                 "Statistics (Agarwal et al., NeurIPS 2021, rliable's definitions): IQM with stratified bootstrap 95 % "
                 "intervals over episodes (x training seeds for learned policies); P(beats MPC) = P(J_method < J_MPC) "

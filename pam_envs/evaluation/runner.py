@@ -806,7 +806,7 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
         oracle = benchmark.ORACLE in plan[env_id, "delay"]
         if not benchmark.is_linear(env_id):
             notes.append(
-                f"{env_id}'s oracle is a local optimum (an NLP, IPOPT from the best of four MPCs' episodes, at most 60 "
+                f"{env_id}'s oracle is a local optimum (an NLP, IPOPT from the best of seven MPCs' episodes, at most 60 "
                 f"iterations), on the first {benchmark.NONLINEAR_ORACLE_EPISODES} seeds in setting 'delay': its gaps are "
                 "over those episodes, and a controller may beat it (the findings say where)."
                 if oracle
