@@ -11,7 +11,7 @@
 
 Observations and rewards go through VecNormalize. Every ``--eval-freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
-violations) on fixed seeds and the best model is kept. The output folder gets
+violations) on fixed seeds and the best model is kept (the lowest NRMSE of those that kept every bound). The output folder gets
 ``model.zip`` + ``vecnormalize.pkl`` + ``vecnormalize.npz`` + ``model.json`` (the best evaluated agent, one unit;
 ``SB3Policy.load`` and ``evaluate.py sb3:PATH`` read the ``.npz``, plain arrays), the same with ``last_``,
 ``args.json`` (the resolved arguments), ``evaluations.csv`` and ``checkpoints/``. The work is the

@@ -155,13 +155,27 @@ def test_training_with_the_safety_filter_in_the_loop(tmp_path):
 
 
 def scripted_evaluations(monkeypatch, values):
-    """Make the periodic evaluation return these NRMSE values in turn (and record nothing else)."""
-    queue = list(values)
+    """Make the periodic evaluation return these NRMSE values (or (NRMSE, violation fraction) pairs) in turn."""
+    queue = [value if isinstance(value, tuple) else (value, 0.0) for value in values]
 
     def evaluate_agent(model, normalizer, args):
-        return {"nrmse_pct": queue.pop(0), "violation_fraction": 0.0, "return": -1.0}
+        nrmse, violation = queue.pop(0)
+        return {"nrmse_pct": nrmse, "violation_fraction": violation, "return": -1.0}
 
     monkeypatch.setattr(scoring, "evaluate_agent", evaluate_agent)
+
+
+def test_the_kept_agent_is_the_lowest_nrmse_among_those_that_kept_every_bound(tmp_path, monkeypatch):
+    # 5 % violating is kept only until an agent within the bounds is evaluated (12 %); 8 % violating never
+    # replaces it; 9 % does, then 7 % within the bounds; a resumed run is held to that, 6.5 % violating does not beat it.
+    scripted_evaluations(monkeypatch, [(5.0, 0.02), (12.0, 0.0), (8.0, 0.01), (9.0, 0.0), (7.0, 0.0), (6.5, 0.001)])
+    folder = train.main(tiny(tmp_path, "sac", timesteps=1000, eval_freq=200, checkpoint_freq=200))
+    kept = saved.check_agent(folder)
+    assert (kept["timesteps"], kept["nrmse_pct"], kept["violation_fraction"]) == (1000, 7.0, 0.0)
+    assert saving.previous_key(folder) == (False, 7.0)
+    scripted_evaluations(monkeypatch, [(6.5, 0.001)])
+    train.main(train.TrainArgs(resume=str(folder / "checkpoints" / "model_1000_steps.zip"), timesteps=1200, progress=False))
+    assert saved.check_agent(folder)["nrmse_pct"] == 7.0
 
 
 def test_a_resumed_run_keeps_its_best_agent_unless_it_beats_it(tmp_path, monkeypatch):

@@ -13,7 +13,7 @@ import numpy as np
 
 from pam_envs.evaluation.runs import save_atomic
 from training import curves, scoring
-from training.saving import previous_best, save_model
+from training.saving import previous_key, save_model, selection_key
 
 if TYPE_CHECKING:
     from training.config import TrainArgs
@@ -48,7 +48,8 @@ def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], b
         def __init__(self) -> None:
             super().__init__()
             # A resumed run must beat the agent it already kept, not start over at infinity.
-            self.best = previous_best(folder) if args.resume else float(np.inf)
+            self.kept = previous_key(folder) if args.resume else (True, float(np.inf))
+            self.best = self.kept[1]  # the kept agent's NRMSE
             self.saved = False  # whether this run kept an agent of its own
             self.saved_at = 0  # and at how many steps
             self.next_at = args.eval_freq
@@ -92,10 +93,13 @@ def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], b
             # made between dumps is overwritten by the next one or, at the end of training, never written.
             self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
             self.logger.dump(self.num_timesteps)
-            if metrics["nrmse_pct"] < self.best:
-                # The model, its normalization and its score as one unit: a resumed run is held to what was saved.
+            if selection_key(metrics) < self.kept:
+                # Kept: the lowest NRMSE among the agents that kept every bound on the evaluation episodes (one
+                # that violated only until one that did not comes). The model, its normalization and its score as
+                # one unit: a resumed run is held to what was saved.
                 save_model(self.model, normalizer, folder, "", {"timesteps": self.num_timesteps, **metrics})
-                self.best, self.saved, self.saved_at = metrics["nrmse_pct"], True, self.num_timesteps
+                self.kept, self.saved, self.saved_at = selection_key(metrics), True, self.num_timesteps
+                self.best = metrics["nrmse_pct"]
             self.history[0].append(self.num_timesteps)
             self.history[1].append(metrics["nrmse_pct"])
             new = not (folder / "evaluations.csv").exists()

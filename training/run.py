@@ -2,7 +2,7 @@
 
 Observations and rewards go through VecNormalize. Every ``eval_freq`` steps
 the agent is scored by the project's own evaluator (NRMSE, constraint
-violations) on fixed seeds and the best model is kept. The output folder gets
+violations) on fixed seeds and the best model is kept (the lowest NRMSE of those that kept every bound). The output folder gets
 ``model.zip`` + ``vecnormalize.pkl`` + ``vecnormalize.npz`` + ``model.json``
 (the best evaluated agent, saved as one unit), the same with ``last_``,
 ``args.json`` (the resolved arguments), ``evaluations.csv`` and ``checkpoints/``.

@@ -11,7 +11,7 @@ import numpy as np
 from controllers.saved import check_agent, save_agent
 from controllers.sb3 import ObservationStats
 
-__all__ = ["checkpoint_buffer", "previous_best", "save_model"]
+__all__ = ["checkpoint_buffer", "previous_best", "previous_key", "save_model", "selection_key"]
 
 
 def save_model(model: Any, normalizer: Any, folder: Path, prefix: str, record: dict[str, Any]) -> None:
@@ -62,6 +62,41 @@ def previous_best(folder: Path) -> float:
     with open(path, newline="") as stream:
         values = [float(row["nrmse_pct"]) for row in csv.DictReader(stream) if row.get("nrmse_pct")]
     return min(values, default=float(np.inf))
+
+
+def selection_key(metrics: dict[str, Any]) -> tuple[bool, float]:
+    """How evaluated agents are ranked for keeping: one that kept every bound beats any that did not, then lower NRMSE.
+
+    Parameters
+    ----------
+    metrics : dict
+        An evaluation's ``nrmse_pct`` and ``violation_fraction`` (:func:`training.scoring.evaluate_agent`).
+
+    Returns
+    -------
+    tuple of (bool, float)
+        ``(violated, nrmse_pct)``: the smaller key is the better agent.
+    """
+    nrmse = metrics.get("nrmse_pct")
+    return bool(float(metrics.get("violation_fraction") or 0.0) > 0), float(np.inf) if nrmse is None else float(nrmse)
+
+
+def previous_key(folder: Path) -> tuple[bool, float]:
+    """The :func:`selection_key` of the agent a run kept (``(True, inf)`` without one): what a resumed run must beat.
+
+    Parameters
+    ----------
+    folder : Path
+
+    Returns
+    -------
+    tuple of (bool, float)
+    """
+    record = check_agent(folder)
+    if record is not None:
+        return selection_key(record)
+    best = previous_best(folder)  # a run saved before manifests: its best NRMSE, taken as within the bounds
+    return (not np.isfinite(best), best)
 
 
 def checkpoint_buffer(checkpoint: Path) -> Path:
