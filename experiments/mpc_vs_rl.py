@@ -1,6 +1,6 @@
 """The README's MPC-vs-RL table: MPC, LQR and every trained algorithm's training seeds, on the same EMG episodes.
 
-    python experiments/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0]
+    python experiments/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0] [--filtered ppo-batched-seeds]
 
 Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` (on ``PAMNonlinear-v0`` also
 ``mpc-of``, ``adaptive-mpc`` and ``koopman-mpc``) and each ``agents/<env>/<algo>-seeds``
@@ -44,6 +44,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS), help="envs to score (default: all three)")
+    parser.add_argument(
+        "--filtered", nargs="*", default=[], metavar="GROUP", help="also score these seed folders behind the safety filter"
+    )
     args = parser.parse_args()
     lines = [
         "| env, scenario | policy | NRMSE % [95 % interval] | / MPC's | steps violating a bound % | predict us |",
@@ -53,6 +56,10 @@ def main() -> None:
         agents = groups(env_id)
         if not agents:
             continue
+        for name in args.filtered:
+            spec = agents.get(name.removesuffix("-seeds").upper())
+            if spec is not None:
+                agents[f"{name.removesuffix('-seeds').upper()}, safety filter"] = f"filtered:{spec}"
         extra = NONLINEAR_MPC if env_id == "PAMNonlinear-v0" else {}
         output = ROOT / "runs" / "mpc_vs_rl" / env_id
         evaluate.main([

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The RL side's runs, in order: hyperparameter searches (Ray Tune + Optuna), then three training seeds per
+# The RL side's runs, in order: hyperparameter searches (Optuna; until issue 31 on Ray Tune), then three training seeds per
 # (env, algorithm) from the hyperparameter files, then the learning curves. Run from the repository root with
-# `pip install -e ".[dev]"`; two cores. What each step chose is recorded in hyperparams/search/. The search
-# samples the same six configurations in every search (OptunaSearch(seed=0)); a trial trains on seed 1000 + i.
+# `pip install -e ".[dev]"`; two cores. What each step chose is recorded in hyperparams/search/. The searches
+# recorded there drew the same six configurations in every search (Ray's OptunaSearch(seed=0)); a trial trains on
+# seed 1000 + i.
 set -euo pipefail
 export OMP_NUM_THREADS=1
 
@@ -28,7 +29,12 @@ if [ "${1:-seeds}" = seeds ]; then
         python train.py seeds --env "$1" --algo "$2" --seeds 0 1 2 --backend ray --workers 2 --checkpoint-freq 0 \
             --no-progress --output "agents/$1/$2-seeds" --overwrite
     done
+    # PPO on the native batched env (16 sub-envs, SB3's 2048-step rollout as 128 steps each) to the plateau: five
+    # seeds, each until its best evaluation NRMSE gains less than 5 % over the last quarter of its steps, or 1M.
+    python train.py seeds --env DCMotor-v0 --algo ppo --batched --n-envs 16 --hyperparameters '{"n_steps": 128}' \
+        --timesteps 1000000 --plateau 0.05 --eval-freq 50000 --checkpoint-freq 0 --seeds 0 1 2 3 4 --workers 2 \
+        --no-progress --output agents/DCMotor-v0/ppo-batched-seeds --overwrite
     python train.py curves agents/PAM-v0/sac-seeds agents/PAM-v0/ppo-seeds --output docs
-    python train.py curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds --output docs
+    python train.py curves agents/DCMotor-v0/sac-seeds agents/DCMotor-v0/ppo-seeds agents/DCMotor-v0/ppo-batched-seeds --output docs
     python train.py curves agents/PAMNonlinear-v0/sac-seeds --output docs
 fi

@@ -71,6 +71,22 @@ def test_ppo_on_the_native_batched_env_trains_the_same_as_on_dummyvecenv(tmp_pat
     np.testing.assert_allclose(runs[True].predict(obs)[0], runs[False].predict(obs)[0], atol=1e-5)
 
 
+def test_a_run_trains_and_is_evaluated_on_the_rate_weight_it_was_given(tmp_path):
+    # The training envs and the evaluation's env carry the weight: their reward is the env's at that weight.
+    from dataclasses import replace
+
+    from training.run import make_vec_env
+
+    args = tiny(tmp_path, "sac", timesteps=200, eval_freq=100, rate_weight=0.1)
+    assert make_vec_env(args).get_attr("rate_weight") == [0.1]
+    folder = train.main(args)
+    assert json.loads((folder / "args.json").read_text())["rate_weight"] == 0.1
+    agent = SB3Policy.load(folder)
+    weighed = scoring.evaluate_agent(agent.model, agent.normalizer, args)
+    default = scoring.evaluate_agent(agent.model, agent.normalizer, replace(args, rate_weight=None))
+    assert weighed["nrmse_pct"] == default["nrmse_pct"] and weighed["return"] < default["return"]
+
+
 def test_periodic_evaluation_uses_the_project_metrics_and_keeps_the_best(tmp_path):
     folder = train.main(tiny(tmp_path, "sac", timesteps=400, eval_freq=200))
     with open(folder / "evaluations.csv") as stream:
@@ -231,6 +247,7 @@ def test_plateau_gain_is_the_best_scores_relative_gain_over_the_last_quarter():
         (["--eval-freq", "-1"], r"--eval-freq must be at least 0, got -1"),
         (["--spread", "1.5"], r"--spread must be in \[0, 1\), got 1.5"),
         (["--batched", "--safety-filter"], r"--batched steps the envs as one native batch, which --safety-filter cannot wrap"),
+        (["--rate-weight", "-1"], r"--rate-weight must be a finite weight >= 0 \(the env's default is 0.01\), got -1.0"),
         (["--plateau", "5"], r"--plateau must be a fraction in \[0, 1\), e.g. 0.05, got 5.0"),
         (["--plateau", "0.05", "--eval-freq", "0"], r"--plateau stops on the evaluations' NRMSE; give an --eval-freq above 0"),
     ],

@@ -32,6 +32,8 @@ class TrainArgs:
     """seed of the agent and the training envs"""
     preview: int = 1
     """reference preview P in the observation (give evaluate.py the same)"""
+    rate_weight: float | None = None
+    """the reward's move weight (the env's rate_weight; its default 0.01 if not given): agents for the benchmark's trade-off fronts"""
     spread: float = 0.0
     """domain randomization: parameter_spread of the training envs' simulated plant"""
     output: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: runs/<env>-<algo>-<seed>)")] = None

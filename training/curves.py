@@ -173,7 +173,11 @@ def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
         saved = [json.loads((run / "args.json").read_text()) for run in runs]
         for run, args in zip(runs, saved):
             key = (args["env"], int(args.get("preview", 1)))
-            by_env.setdefault(key, {}).setdefault(args["algo"].upper(), []).append(run)
+            # Named by its folder (ppo-batched-seeds -> PPO-BATCHED): two groups of one algorithm stay apart.
+            label = (
+                Path(group).name.removesuffix("-seeds").upper() if Path(group).name.endswith("-seeds") else args["algo"].upper()
+            )
+            by_env.setdefault(key, {}).setdefault(label, []).append(run)
     folder = Path(output) if output else Path(groups[0]).absolute().parent
     folder.mkdir(parents=True, exist_ok=True)
     figures = []

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
 import sys
 import tempfile
@@ -79,6 +80,8 @@ def check(args: TrainArgs) -> None:
         raise ValueError(f"--plateau must be a fraction in [0, 1), e.g. 0.05, got {args.plateau}")
     if args.plateau and not args.eval_freq:
         raise ValueError("--plateau stops on the evaluations' NRMSE; give an --eval-freq above 0 too")
+    if args.rate_weight is not None and not (math.isfinite(args.rate_weight) and args.rate_weight >= 0):
+        raise ValueError(f"--rate-weight must be a finite weight >= 0 (the env's default is 0.01), got {args.rate_weight}")
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread must be in [0, 1), got {args.spread}")
     if args.resume_without_buffer and not args.resume:
@@ -120,6 +123,8 @@ def make_vec_env(args: TrainArgs) -> Any:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     options = {"reference": TRAINING_REFERENCE, "reference_preview": args.preview, "parameter_spread": args.spread}
+    if args.rate_weight is not None:
+        options["rate_weight"] = args.rate_weight
     if args.batched:
         from pam_envs.sb3_vec import SB3VecEnv
 

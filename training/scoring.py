@@ -44,7 +44,8 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
     dict of str to float
         ``nrmse_pct``, ``violation_fraction``, ``return``.
     """
-    env = gym.make(args.env, reference=TRAINING_REFERENCE, reference_preview=args.preview)
+    weight = {} if getattr(args, "rate_weight", None) is None else {"rate_weight": args.rate_weight}
+    env = gym.make(args.env, reference=TRAINING_REFERENCE, reference_preview=args.preview, **weight)
     policy: Any = SB3Policy(model, normalizer)
     if args.safety_filter:
         policy = SafetyFilter.from_env(env, policy, offset_free=True)
