@@ -4,7 +4,8 @@
                              [--budgets 25000 50000 100000] [--workers 2] [--output bench/results/trainers.csv]
 
 Trainers: Stable-Baselines3's SAC, TD3 and PPO (``sb3-*``), SBX's SAC, TQC and CrossQ (``sbx-*``, Stable-Baselines3 on
-JAX: ``pip install sbx-rl``), and SB3's PPO on the native batched env with 16 sub-envs (``sb3-ppo-batched``). Every
+JAX: ``pip install sbx-rl``), and SB3's PPO on the native batched env with 16 sub-envs (``sb3-ppo-batched``, also
+scored at 300k and 1M steps: :data:`LONGER`). Every
 trainer learns on the envs train.py trains on (simulated EMG made afresh, VecNormalize as the zoo files say) with
 the zoo files' settings for its algorithm (TQC and SBX's SAC take SAC's; CrossQ its own networks and no target
 network, with SAC's discount, learning rate and learning starts, a 64x64 actor and a 256x256 critic: the paper's
@@ -34,6 +35,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 TRAINERS = ("sb3-sac", "sb3-td3", "sb3-ppo", "sbx-sac", "sbx-tqc", "sbx-crossq", "sb3-ppo-batched")
 ZOO_ALGO = {"sac": "sac", "td3": "td3", "ppo": "ppo", "tqc": "sac", "crossq": "sac", "ppo-batched": "ppo"}
+LONGER = {"sb3-ppo-batched": (300_000, 1_000_000)}
+"""Further budgets of a trainer, beyond --budgets: at 4000 steps per CPU second the batched PPO's 1M steps cost
+about what SB3's SAC spends on 50k."""
 FIELDS = ("env", "trainer", "seed", "steps", "cpu_s", "wall_s", "steps_per_cpu_s", "nrmse_pct", "violation_fraction")
 ONE_THREAD = {
     "OMP_NUM_THREADS": "1",
@@ -62,7 +66,9 @@ def build(env_id: str, trainer: str, seed: int) -> tuple[Any, Any]:
     if algo == "ppo-batched":
         venv: Any = SB3VecEnv(env_id, 16, reference=TRAINING_REFERENCE)
         venv.seed(seed)
-        options["n_steps"] = max(32, int(options.get("n_steps", 2048)) // 16)
+        # SB3's default rollout, 2048 steps, as 128 per sub-env: the zoo's n_steps (512, chosen on one env) split
+        # 16 ways is 32 steps of a 2000-step episode per env, too short a segment for GAE (6.4 % at 100k, against 1.4 %).
+        options["n_steps"] = 128
     else:
         venv = make_vec_env(TrainArgs(env=env_id, algo=zoo, seed=seed))
     normalize = entry.get("normalize", {})
@@ -98,7 +104,8 @@ def job(env_id: str, trainer: str, seed: int, budgets: list[int]) -> list[dict[s
     model, venv = build(env_id, trainer, seed)
     args = TrainArgs(env=env_id, algo="sac", seed=seed)
     rows, done, cpu, wall = [], 0, 0.0, 0.0
-    for budget in budgets:
+    # The batched PPO is cheap per step: it also trains on to where its CPU time meets the others' (300k, 1M).
+    for budget in sorted({*budgets, *LONGER.get(trainer, ())}):
         start_cpu, start_wall = time.process_time(), time.perf_counter()
         model.learn(total_timesteps=budget - done, reset_num_timesteps=done == 0, progress_bar=False)
         cpu += time.process_time() - start_cpu
@@ -199,7 +206,7 @@ def plot(path: Path, figure: Path) -> None:
         )
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Trainers at 25k, 50k and 100k steps: lower left is better")
+    fig.suptitle("Trainers at equal step budgets (25k, 50k, 100k; the batched PPO also 300k, 1M): lower left is better")
     fig.tight_layout()
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=110)

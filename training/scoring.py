@@ -44,8 +44,10 @@ def evaluate_agent(model: Any, normalizer: Any, args: TrainArgs) -> dict[str, fl
     dict of str to float
         ``nrmse_pct``, ``violation_fraction``, ``return``.
     """
-    weight = {} if getattr(args, "rate_weight", None) is None else {"rate_weight": args.rate_weight}
-    env = gym.make(args.env, reference=TRAINING_REFERENCE, reference_preview=args.preview, **weight)
+    options: dict[str, Any] = {"reference": TRAINING_REFERENCE, "reference_preview": args.preview}
+    if args.rate_weight is not None:
+        options["rate_weight"] = args.rate_weight
+    env = gym.make(args.env, **options)
     policy: Any = SB3Policy(model, normalizer)
     if args.safety_filter:
         policy = SafetyFilter.from_env(env, policy, offset_free=True)
