@@ -159,8 +159,9 @@ def table(path: Path) -> str:
     ]
     for key in sorted({(r["env"], r["trainer"]) for r in rows}):
         mine = [r for r in rows if (r["env"], r["trainer"]) == key]
-        speed = statistics.median(float(r["steps_per_cpu_s"]) for r in mine if int(r["steps"]) == max(budgets)) if any(
-            int(r["steps"]) == max(budgets) for r in mine) else statistics.median(float(r["steps_per_cpu_s"]) for r in mine)  # fmt: skip
+        # Its speed over its whole run: at its own largest budget (the batched PPO trains on past the others').
+        longest = max(int(r["steps"]) for r in mine)
+        speed = statistics.median(float(r["steps_per_cpu_s"]) for r in mine if int(r["steps"]) == longest)
         cells = []
         for budget in budgets:
             values = [float(r["nrmse_pct"]) for r in mine if int(r["steps"]) == budget]

@@ -138,7 +138,7 @@ def learning_curves(
     axes[0].set_ylabel("evaluation NRMSE [%]")
     axes[1].set_ylabel("steps violating a bound [%]\n(worst evaluation episode)")
     axes[1].set_xlabel("training steps [env steps]")
-    axes[0].set_title(title)
+    axes[0].set_title(title, fontsize="medium")
     for ax in axes:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     save_figure(figure, path)
