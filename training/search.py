@@ -245,7 +245,7 @@ def search(args: SearchArgs) -> Path:
     study = _study(args, root)
     for trial in study.trials:  # running when the search was killed: it will not report, so it failed
         if trial.state == TrialState.RUNNING:
-            study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+            study.tell(trial.number, state=TrialState.FAIL)
     workers = min(args.workers, max(1, args.trials - len(_counted(study))))
     if workers == 1:
         _work(args, root, 0)
