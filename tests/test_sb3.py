@@ -165,24 +165,29 @@ def test_an_agent_with_nan_weights_or_statistics_is_refused_at_load(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ SBX (the jax extra)
-def sbx_models():
+def sbx_model(name):
+    """A fresh SBX model of PAM-v0 (built in the test: JAX compiles, which collection should not pay for)."""
+    import jax
+
     from controllers.sb3 import algorithm_class
 
     env = gym.make("PAM-v0")
-    import jax
-
-    yield "sbx-sac", algorithm_class("sbx-sac")("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [64, 64]})
-    yield "sbx-tqc", algorithm_class("sbx-tqc")("MlpPolicy", env, seed=0)
-    yield (
-        "sbx-sac-tanh-3-layers",
-        algorithm_class("sbx-sac")(
-            "MlpPolicy", env, seed=1, policy_kwargs={"net_arch": [32, 16, 8], "activation_fn": jax.nn.tanh}
-        ),
+    if name == "sbx-sac":
+        return algorithm_class("sbx-sac")("MlpPolicy", env, seed=0, policy_kwargs={"net_arch": [64, 64]})
+    if name == "sbx-tqc":
+        return algorithm_class("sbx-tqc")("MlpPolicy", env, seed=0)
+    return algorithm_class("sbx-sac")(
+        "MlpPolicy", env, seed=1, policy_kwargs={"net_arch": [32, 16, 8], "activation_fn": jax.nn.tanh}
     )
 
 
-@pytest.mark.parametrize("name, model", list(sbx_models()), ids=lambda v: v if isinstance(v, str) else "")
-def test_an_sbx_actor_is_read_into_the_same_forward_and_equals_sbxs_action_to_float32_rounding(name, model):
+@pytest.mark.parametrize(
+    "name",
+    # Each model costs 5-12 s of JAX compilation: TQC and the other architecture run with the slow tests.
+    ["sbx-sac", pytest.param("sbx-tqc", marks=pytest.mark.slow), pytest.param("sbx-sac-tanh-3-layers", marks=pytest.mark.slow)],
+)
+def test_an_sbx_actor_is_read_into_the_same_forward_and_equals_sbxs_action_to_float32_rounding(name):
+    model = sbx_model(name)
     # SBX's own predict (jax, float32) against MLPActor's torch and numpy forwards of its flax weights: equal to
     # float32 rounding, not bit for bit (two libraries' matrix products). Observations saturate tanh.
     for forward in ("torch", "numpy"):
@@ -199,7 +204,7 @@ def test_an_sbx_agent_saves_loads_through_sb3policy_and_refuses_nan_weights(tmp_
 
     import jax
 
-    _, model = next(sbx_models())
+    model = sbx_model("sbx-sac")
     model.save(tmp_path / "model.zip")
     (tmp_path / "args.json").write_text(json.dumps({"env": "PAM-v0", "algo": "sbx-sac"}))
     policy = SB3Policy.load(tmp_path)
