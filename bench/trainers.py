@@ -171,6 +171,43 @@ def table(path: Path) -> str:
     return "\n".join(lines)
 
 
+NAMES = {
+    "sb3-sac": "SB3 SAC",
+    "sb3-td3": "SB3 TD3",
+    "sb3-ppo": "SB3 PPO",
+    "sbx-sac": "SBX SAC",
+    "sbx-tqc": "SBX TQC",
+    "sbx-crossq": "SBX CrossQ (256-wide critic)",
+    "sb3-ppo-batched": "SB3 PPO, batched env (16 x 128 steps)",
+}
+
+
+def markdown(path: Path) -> str:
+    """The docs' table of ``--output``: per env and trainer, seeds, steps per CPU second and mean [min, max] NRMSE per budget."""
+    with open(path, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    budgets = sorted({int(r["steps"]) for r in rows})
+    head = ["env", "trainer", "seeds", "steps per CPU second", *(f"NRMSE % at {b // 1000}k" for b in budgets)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for env_id in sorted({r["env"] for r in rows}):
+        for trainer in (t for t in TRAINERS if any((r["env"], r["trainer"]) == (env_id, t) for r in rows)):
+            mine = [r for r in rows if (r["env"], r["trainer"]) == (env_id, trainer)]
+            longest = max(int(r["steps"]) for r in mine)
+            speed = statistics.median(float(r["steps_per_cpu_s"]) for r in mine if int(r["steps"]) == longest)
+            cells = []
+            for budget in budgets:
+                values = [float(r["nrmse_pct"]) for r in mine if int(r["steps"]) == budget]
+                if not values:
+                    cells.append("-")
+                elif len(values) == 1:
+                    cells.append(f"{values[0]:.2f}")
+                else:
+                    cells.append(f"{statistics.mean(values):.2f} [{min(values):.2f}, {max(values):.2f}]")
+            seeds = len({r["seed"] for r in mine})
+            lines.append(f"| {env_id} | {NAMES[trainer]} | {seeds} | {speed:.0f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def plot(path: Path, figure: Path) -> None:
     """NRMSE against CPU seconds per trainer, one panel per env: mean over seeds at each budget, the seeds as dots."""
     import matplotlib
@@ -225,12 +262,16 @@ def main() -> None:
     parser.add_argument("--job", help=argparse.SUPPRESS)
     parser.add_argument("--table", action="store_true", help="print the table of --output and stop")
     parser.add_argument("--plot", help="also draw NRMSE against CPU time into this figure (docs/trainers.png)")
+    parser.add_argument("--markdown", action="store_true", help="print the table of --output in Markdown (the docs') and stop")
     args = parser.parse_args()
     if args.job:
         env_id, trainer, seed, budgets = json.loads(args.job)
         print(json.dumps(job(env_id, trainer, seed, budgets)))
         return
     output = ROOT / args.output if not Path(args.output).is_absolute() else Path(args.output)
+    if args.markdown:
+        print(markdown(output))
+        return
     if not args.table:
         kept = done_runs(output)
         todo = [(e, t, s) for s in args.seeds for e in args.envs for t in args.trainers if (e, t, s) not in kept]
