@@ -52,6 +52,19 @@ def test_a_search_trains_each_trial_on_its_own_seed_with_what_it_was_given_and_r
 
 
 @pytest.mark.slow
+def test_a_batched_ppo_search_samples_the_batched_space_per_sub_env(tmp_path):
+    arguments = ["search", "--env", "DCMotor-v0", "--algo", "ppo", "--batched", "--n-envs", "4", "--timesteps", "512"]
+    budget = ["--eval-freq", "256", "--checkpoint-freq", "0", "--workers", "1", "--trials", "2", "--no-progress"]
+    assert train.cli([*arguments, *budget, "--output", str(tmp_path)]) == 0
+    best = json.loads((tmp_path / "best.json").read_text())
+    assert set(best["space"]) == set(search.SEARCH_SPACE["ppo-batched"]) and "gae_lambda" in best["best"]
+    for trial in rows(tmp_path):
+        args = json.loads((tmp_path / f"trial-{trial['trial']}" / "args.json").read_text())
+        assert args["batched"] and args["n_envs"] == 4
+        assert json.loads(args["hyperparameters"])["n_steps"] == int(trial["n_steps"]) in (64, 128, 256)
+
+
+@pytest.mark.slow
 def test_the_median_pruner_stops_a_trial_worse_than_the_earlier_ones_at_the_same_step(tmp_path, monkeypatch):
     # Scripted evaluations: the first two trials score 10 % at every evaluation, the third 50 %. From the
     # warm-up (a quarter of the 400 steps) on, 50 % is worse than the median of the earlier trials: pruned at its

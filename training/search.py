@@ -27,7 +27,16 @@ from training.curves import read_curve
 from training.run import check
 from training.scoring import EVAL_SEEDS
 
-__all__ = ["SEARCH_SEEDS", "SEARCH_SPACE", "SearchArgs", "check_search", "ranking_check", "search", "search_output"]
+__all__ = [
+    "SEARCH_SEEDS",
+    "SEARCH_SPACE",
+    "SearchArgs",
+    "check_search",
+    "ranking_check",
+    "search",
+    "search_output",
+    "search_space",
+]
 
 SEARCH_SEEDS = 1000
 """Trial i of a search trains with seed SEARCH_SEEDS + i (and evaluates on EVAL_SEEDS): none is an evaluation seed of evaluate.py."""
@@ -50,8 +59,22 @@ SEARCH_SPACE: dict[str, dict[str, Any]] = {
         "n_steps": [256, 512, 1024],
         "net_width": [64, 128, 256],
     },
+    # PPO on the batched env (--batched): n_steps per sub-env, so shorter segments of more episodes per rollout.
+    "ppo-batched": {
+        "learning_rate": (1e-4, 3e-3),
+        "gamma": [0.98, 0.99, 0.995, 0.999],
+        "gae_lambda": [0.9, 0.95, 0.98],
+        "n_steps": [64, 128, 256],
+        "batch_size": [256, 512, 1024],
+        "net_width": [64, 128, 256],
+    },
 }
 """What a search varies per algorithm: (low, high) log-uniform, or a list to choose from."""
+
+
+def search_space(args: TrainArgs) -> dict[str, Any]:
+    """The space a search of these arguments samples: the algorithm's, or the batched PPO's with ``--batched``."""
+    return SEARCH_SPACE["ppo-batched" if args.algo == "ppo" and args.batched else args.algo]
 
 
 @dataclass(frozen=True)
@@ -107,7 +130,9 @@ def check_search(args: SearchArgs) -> None:
     if not args.eval_freq:
         raise ValueError("a search ranks trials by their evaluations; give an --eval-freq above 0")
     if args.algo not in SEARCH_SPACE:
-        raise ValueError(f"no search space for --algo {args.algo}; searchable are {list(SEARCH_SPACE)}")
+        raise ValueError(
+            f"no search space for --algo {args.algo}; searchable are {[a for a in SEARCH_SPACE if a != 'ppo-batched']}"
+        )
     stored = Path(search_output(args)) / "search.json"
     if stored.is_file():
         before = json.loads(stored.read_text())
@@ -132,6 +157,8 @@ def _identity(args: SearchArgs) -> dict[str, Any]:
         "timesteps": base.timesteps,
         "eval_freq": args.eval_freq,
         "preview": args.preview,
+        "batched": args.batched,
+        "n_envs": args.n_envs,
         "sampler_seed": args.sampler_seed,
         "startup_trials": args.startup_trials,
         "hyperparameters": args.hyperparameters,
@@ -179,7 +206,7 @@ def _objective(args: SearchArgs, root: Path) -> Any:
             name: trial.suggest_float(name, *bounds, log=True)
             if isinstance(bounds, tuple)
             else trial.suggest_categorical(name, bounds)
-            for name, bounds in SEARCH_SPACE[args.algo].items()
+            for name, bounds in search_space(args).items()
         }
         given = json.loads(args.hyperparameters) if args.hyperparameters else {}
         run = replace(
@@ -261,7 +288,7 @@ def search(args: SearchArgs) -> Path:
     finished = [t for t in trials if t.state == TrialState.COMPLETE]
     if not finished:
         raise RuntimeError(f"no search trial finished ({len(study.trials)} failed or pruned); see {root}/trial-*/")
-    names = list(SEARCH_SPACE[args.algo])
+    names = list(search_space(args))
     rows = [
         {
             "trial": t.number,
@@ -292,7 +319,7 @@ def search(args: SearchArgs) -> Path:
         "sampler": f"TPE, seed {args.sampler_seed}, {args.startup_trials} random trials first",
         "pruner": f"median, from {args.startup_trials} trials and {budget // 4} steps on",
         "ranking": ranking_check([root / f"trial-{t.number}" for t in finished], budget),
-        "space": {name: list(bounds) for name, bounds in SEARCH_SPACE[args.algo].items()},
+        "space": {name: list(bounds) for name, bounds in search_space(args).items()},
         "use": f"python train.py run --env {args.env} --algo {args.algo} --hyperparameters '{json.dumps(best.params)}'",
     }
     write_atomic(root / "best.json", json.dumps(record, indent=1))
