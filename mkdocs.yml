@@ -1,4 +1,8 @@
 site_name: pam-envs
+# What `evaluate.py benchmark --output docs --run benchmark` writes beside the committed report, not part of the site.
+exclude_docs: |
+  benchmark/report.html
+  benchmark/episodes.csv
 site_description: Gymnasium environments for MPC and RL on a pneumatic artificial muscle exoskeleton and a DC motor
 docs_dir: docs
 site_dir: site
