@@ -244,7 +244,7 @@ def plot(path: Path, figure: Path) -> None:
         )
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Trainers at equal step budgets (25k, 50k, 100k; the batched PPO also 300k, 1M): lower left is better")
+    fig.suptitle("Trainers at equal step budgets: lower left is better", fontsize="medium")
     fig.tight_layout()
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=110)
