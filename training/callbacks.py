@@ -49,7 +49,6 @@ def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], b
             super().__init__()
             # A resumed run must beat the agent it already kept, not start over at infinity.
             self.kept = previous_key(folder) if args.resume else (True, float(np.inf))
-            self.best = self.kept[1]  # the kept agent's NRMSE
             self.saved = False  # whether this run kept an agent of its own
             self.saved_at = 0  # and at how many steps
             self.next_at = args.eval_freq
@@ -58,6 +57,11 @@ def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], b
             steps, nrmse, _ = curves.read_curve(folder) if args.resume and done.is_file() else ((), (), ())
             self.history: tuple[list[float], list[float]] = (list(steps), list(nrmse))
             self.plateau: float | None = None  # the last quarter's gain when the plateau rule stopped the run
+
+        @property
+        def best(self) -> float:
+            """The kept agent's NRMSE %."""
+            return self.kept[1]
 
         def _on_training_start(self) -> None:
             # A resumed model starts past 0: its next evaluation is the next multiple of eval_freq, not every step.
@@ -93,13 +97,13 @@ def callbacks(args: TrainArgs, folder: Path, evaluated: Callable[[int, float], b
             # made between dumps is overwritten by the next one or, at the end of training, never written.
             self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
             self.logger.dump(self.num_timesteps)
-            if selection_key(metrics) < self.kept:
+            ranked = selection_key(metrics)
+            if ranked < self.kept:
                 # Kept: the lowest NRMSE among the agents that kept every bound on the evaluation episodes (one
                 # that violated only until one that did not comes). The model, its normalization and its score as
                 # one unit: a resumed run is held to what was saved.
                 save_model(self.model, normalizer, folder, "", {"timesteps": self.num_timesteps, **metrics})
-                self.kept, self.saved, self.saved_at = selection_key(metrics), True, self.num_timesteps
-                self.best = metrics["nrmse_pct"]
+                self.kept, self.saved, self.saved_at = ranked, True, self.num_timesteps
             self.history[0].append(self.num_timesteps)
             self.history[1].append(metrics["nrmse_pct"])
             new = not (folder / "evaluations.csv").exists()

@@ -52,16 +52,7 @@ def previous_best(folder: Path) -> float:
     -------
     float
     """
-    record = check_agent(folder)
-    if record is not None:
-        value = record.get("nrmse_pct")
-        return float(np.inf) if value is None else float(value)
-    path = folder / "evaluations.csv"
-    if not path.is_file() or not (folder / "model.zip").is_file():
-        return float(np.inf)
-    with open(path, newline="") as stream:
-        values = [float(row["nrmse_pct"]) for row in csv.DictReader(stream) if row.get("nrmse_pct")]
-    return min(values, default=float(np.inf))
+    return previous_key(folder)[1]
 
 
 def selection_key(metrics: dict[str, Any]) -> tuple[bool, float]:
@@ -95,7 +86,13 @@ def previous_key(folder: Path) -> tuple[bool, float]:
     record = check_agent(folder)
     if record is not None:
         return selection_key(record)
-    best = previous_best(folder)  # a run saved before manifests: its best NRMSE, taken as within the bounds
+    # A run saved before manifests: its best NRMSE in evaluations.csv, taken as within the bounds.
+    path = folder / "evaluations.csv"
+    if not path.is_file() or not (folder / "model.zip").is_file():
+        return (True, float(np.inf))
+    with open(path, newline="") as stream:
+        values = [float(row["nrmse_pct"]) for row in csv.DictReader(stream) if row.get("nrmse_pct")]
+    best = min(values, default=float(np.inf))
     return (not np.isfinite(best), best)
 
 

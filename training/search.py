@@ -148,9 +148,14 @@ def check_search(args: SearchArgs) -> None:
     check(replace(TrainArgs.from_saved(asdict(args)), output=str(Path(search_output(args)) / "trial-0"), overwrite=True))
 
 
+def _run(args: SearchArgs) -> TrainArgs:
+    """A trial's run before its seed, output and sampled values: the search's arguments as ``train.py run``'s, resolved."""
+    return TrainArgs.from_saved(asdict(args)).resolved()
+
+
 def _identity(args: SearchArgs) -> dict[str, Any]:
     """What makes two searches the same study (a resumed one must match it)."""
-    base = TrainArgs.from_saved(asdict(args)).resolved()
+    base = _run(args)
     return {
         "env": args.env,
         "algo": args.algo,
@@ -174,7 +179,7 @@ def _study(args: SearchArgs, root: Path, worker: int = 0) -> Any:
     # One seed per worker process (two samplers with one seed would propose the same configuration at once);
     # with --workers 1 the search is reproducible.
     seed = int(np.random.SeedSequence([args.sampler_seed, worker]).generate_state(1)[0])
-    budget = int(TrainArgs.from_saved(asdict(args)).resolved().timesteps or 0)
+    budget = int(_run(args).timesteps or 0)
     return optuna.create_study(
         study_name="search",
         storage=JournalStorage(JournalFileBackend(str(root / "study.journal"))),
@@ -199,7 +204,7 @@ def _objective(args: SearchArgs, root: Path) -> Any:
     from training.run import train
     from training.saving import previous_best
 
-    base = replace(TrainArgs.from_saved(asdict(args)).resolved(), progress=False, overwrite=True)
+    base = replace(_run(args), progress=False, overwrite=True)
 
     def objective(trial: Any) -> float:
         params = {
@@ -304,7 +309,7 @@ def search(args: SearchArgs) -> Path:
         writer.writeheader()
         writer.writerows(rows)
     best = min(finished, key=lambda t: t.value)
-    budget = int(TrainArgs.from_saved(asdict(args)).resolved().timesteps or 0)
+    budget = int(_run(args).timesteps or 0)
     record = {
         "env": args.env,
         "algo": args.algo,
