@@ -8,6 +8,7 @@ under a root folder: ``agents/<env>/*/`` and ``models/<env>/koopman.npz``.
 from __future__ import annotations
 
 import functools
+import json
 import os
 import re
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 from controllers.sb3 import SB3Policy, locate_agent
 
 __all__ = [
+    "front_groups",
     "koopman_model_path",
     "load_agent",
     "seed_folder",
@@ -147,6 +149,38 @@ def shipped_groups(env_id: str, root: str | Path = ".") -> list[str]:
     folder = Path(root) / "agents" / env_id
     groups = sorted({path.parent.parent for path in folder.glob("*/seed-*/model.zip")})
     return [f"sb3:{os.path.relpath(group)}" for group in groups if not (group / "model.zip").is_file()]
+
+
+def front_groups(env_id: str, root: str | Path = ".") -> list[tuple[str, float]]:
+    """The groups of training seeds shipped for an env's trade-off fronts, each with the reward move weight it learned.
+
+    Parameters
+    ----------
+    env_id : str
+    root : str or Path
+        The folder holding ``agents/``.
+
+    Returns
+    -------
+    list of (str, float)
+        ``(sb3:PATH, rate_weight)`` of each group in ``root/agents/<env_id>/fronts/`` (:func:`shipped_groups`'s
+        layout), the weight read from its seeds' ``args.json`` (``train.py --rate-weight``).
+
+    Raises
+    ------
+    ValueError
+        If a group's seeds were trained at different weights, or at the env's default (no ``rate_weight``).
+    """
+    groups = []
+    for spec in shipped_groups(f"{env_id}/fronts", root):
+        folder = Path(spec.removeprefix("sb3:"))
+        weights = {json.loads(path.read_text()).get("rate_weight") for path in sorted(folder.glob("seed-*/args.json"))}
+        if len(weights) != 1 or None in weights:
+            raise ValueError(
+                f"{folder}: a fronts group's seeds must share one --rate-weight (their args.json say {sorted(map(str, weights))})"
+            )
+        groups.append((spec, float(weights.pop())))
+    return groups
 
 
 def load_agent(path: str | Path) -> SB3Policy:

@@ -224,7 +224,10 @@ class ControllerSpec:
             folder = Path(group[0].removeprefix(FILTERED).removeprefix(AGENT))
             return f"{prefix}{AGENT}{folder.name}/seed-{group[1]}"
         path = Path(self.name)
-        return f"{prefix}{AGENT}{path.parent.name if path.name == 'model.zip' else path.stem}"
+        if path.name == "model.zip":
+            return f"{prefix}{AGENT}{path.parent.name}"
+        # A run folder by its name (dots and all: sac-rate0.1-seeds), a zip file by its stem.
+        return f"{prefix}{AGENT}{path.stem if path.suffix == '.zip' else path.name}"
 
     def check(self, env_id: str, *, preview: int = 1, root: str | Path = ".") -> None:
         """Refuse, before any episode runs, a spec the env cannot run (a missing model or agent, a wrong preview, ...).

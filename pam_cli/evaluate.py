@@ -32,7 +32,7 @@ from typing import Annotated, Any, cast
 import tyro
 
 import pam_envs  # noqa: F401  (registers the ids)
-from controllers.agents import seed_group, shipped_agents, shipped_groups
+from controllers.agents import front_groups, seed_group, shipped_agents, shipped_groups
 from controllers.registry import controllers_for, display_name, make_policy
 from pam_cli._names import program_name
 from pam_envs.evaluation import runner, runs
@@ -52,6 +52,7 @@ CONTROLLERS = Controllers(
     label=display_name,
     group=seed_group,
     shipped=lambda env_id: shipped_agents(env_id, ROOT) + shipped_groups(env_id, ROOT),
+    fronts=lambda env_id: front_groups(env_id, ROOT),
 )
 """What the sweeps need of the controllers (``pam_envs`` imports none of them)."""
 

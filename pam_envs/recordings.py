@@ -14,7 +14,7 @@ import numpy as np
 import scipy.io
 from numpy.typing import NDArray
 
-__all__ = ["PYTHON_NAMES", "SAMPLE_RECORDING", "EMGRecording", "load_recording"]
+__all__ = ["PYTHON_NAMES", "RECORDED_EMG", "SAMPLE_RECORDING", "EMGRecording", "load_recording"]
 
 PYTHON_NAMES: Mapping[str, str] = {
     "rate": "`rate=` [Hz]",
@@ -24,7 +24,12 @@ PYTHON_NAMES: Mapping[str, str] = {
 """How messages name what to pass, in Python's words; ``evaluate.py`` passes its flags' (``--emg-rate``, ``--emg-channel``)."""
 
 SAMPLE_RECORDING = Path(__file__).parent / "data" / "sample_emg.mat"
-"""A 12 s, 2-channel (agonist, antagonist) recording at 2 kHz made by ``emg.write_sample_recording`` (NinaPro layout)."""
+"""A 12 s, 2-channel (agonist, antagonist) simulated sample at 2 kHz made by ``emg.write_sample_recording`` (NinaPro
+layout): not a recording of anyone, despite the scenario's name (``emg-file``)."""
+RECORDED_EMG = Path(__file__).parent / "data" / "biceps_emg.mat"
+"""A recorded surface EMG: the biceps brachii of one person during 24 cycles of elbow flexion and extension, 126.9 s
+at 1 kHz, one channel (PLUX's ``emg_fatigue`` sample of ``biosignalsnotebooks`` 0.6.14, MIT; provenance, licence and
+conversion in ``pam_envs/data/README.md``). The benchmark's ``emg-file`` task runs it."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -74,6 +74,67 @@ def test_crossing_is_the_first_spread_where_the_learned_interval_lies_wholly_bel
     assert row == ["PAM-v0", "emg", "sb3:sac", "40 %"]
 
 
+def test_a_seed_groups_members_share_the_break_evens_episodes_and_are_one_method():
+    from controllers.agents import seed_group
+
+    group = [f"sb3:agents/PAM-v0/sac-seeds/seed-{k}" for k in (2, 0, 1)]
+    shares = benchmark.shared_seeds(["mpc", "sb3:agents/PAM-v0/sac", *group], SEEDS[:7], seed_group)
+    assert shares["mpc"] == shares["sb3:agents/PAM-v0/sac"] == list(SEEDS[:7])
+    # Member k of 3 (by training seed) takes every third episode from the k-th: together, each episode once.
+    assert [shares[m] for m in sorted(group)] == [list(SEEDS[0:7:3]), list(SEEDS[1:7:3]), list(SEEDS[2:7:3])]
+    rows = []
+    for spec in ("mpc", *group):
+        for seed in shares[spec]:
+            base = {"env": "PAM-v0", "scenario": "emg", "controller": spec, "seed": seed, "J": seed - 19_990.0}
+            rows.append({**base, "part": "break-even", "setting": "none", "spread": 0.2, "nrmse_pct": 1.0})
+        for seed in SEEDS[:7]:  # the headline runs every episode; spread 0 keeps the break-even's share of them
+            rows.append({**base, "seed": seed, "part": "headline", "setting": "none", "J": 1.0, "nrmse_pct": 1.0})
+    table = benchmark.break_even_table(rows, group=seed_group)
+    runs = {(e["spec"], e["spread"]): e["runs"] for e in table}
+    assert runs == {("mpc", 0.0): 7, ("mpc", 0.2): 7, ("sb3:agents/PAM-v0/sac-seeds", 0.0): 7,
+                    ("sb3:agents/PAM-v0/sac-seeds", 0.2): 7}  # fmt: skip
+    grouped = next(e for e in table if e["spec"] == "sb3:agents/PAM-v0/sac-seeds" and e["spread"] == 0.2)
+    assert grouped["J_iqm"] == pytest.approx(iqm(np.arange(10.0, 17.0)))
+
+
+def test_rl_trained_at_each_move_weight_is_one_swept_method_of_the_fronts(tmp_path):
+    import json
+
+    from controllers.agents import front_groups, seed_group
+
+    rows = []
+    for weight in (0.0, 0.1):
+        for k in (0, 1):
+            spec = f"sb3:agents/PAM-v0/fronts/sac-rate{weight:g}-seeds/seed-{k}"
+            for seed in SEEDS[: benchmark.FRONT_EPISODES]:
+                rows.append({"env": "PAM-v0", "scenario": "emg", "part": "fronts", "setting": "none", "rate_weight": weight,
+                             "controller": spec, "seed": seed, "nrmse_pct": 2.0 + 10 * weight + k,
+                             "mean_abs_input_rate": 50.0 - 100 * weight, "worst_violation": 0.0})  # fmt: skip
+    for seed in SEEDS[: benchmark.FRONT_EPISODES]:
+        rows.append({"env": "PAM-v0", "scenario": "emg", "part": "headline", "setting": "none", "controller": "mpc",
+                     "seed": seed, "nrmse_pct": 2.0, "mean_abs_input_rate": 30.0, "worst_violation": 0.0})  # fmt: skip
+    from controllers.registry import display_name
+
+    table = benchmark.fronts_table(rows, display_name, seed_group)
+    points = {(p["method"], p["rate_weight"]): (p["nrmse_mean"], p["input_rate_mean"], p["episodes"]) for p in table}
+    # Two seeds of five episodes each are one point per weight; both weights are one method.
+    assert points == {("sb3:sac-rate*-seeds", 0.0): (2.5, 50.0, 10), ("sb3:sac-rate*-seeds", 0.1): (3.5, 40.0, 10),
+                      ("mpc", ""): (2.0, 30.0, 5)}  # fmt: skip
+    [claim] = benchmark.front_claims(table)
+    assert "at weight 0: 2.5 % at 50/s, dominated by mpc;" in claim and "at weight 0.1: 3.5 % at 40/s, dominated by mpc." in claim
+    # The groups are found in agents/<env>/fronts/ with the weight their seeds learned.
+    for weight, folder in ((0.0, "sac-rate0-seeds"), (0.1, "sac-rate0.1-seeds")):
+        for k in (0, 1):
+            run = tmp_path / "agents" / "PAM-v0" / "fronts" / folder / f"seed-{k}"
+            run.mkdir(parents=True)
+            (run / "model.zip").write_bytes(b"")
+            (run / "args.json").write_text(json.dumps({"rate_weight": weight}))
+    assert [w for _, w in front_groups("PAM-v0", tmp_path)] == [0.0, 0.1]
+    (run / "args.json").write_text(json.dumps({"rate_weight": 0.3}))
+    with pytest.raises(ValueError, match="must share one --rate-weight"):
+        front_groups("PAM-v0", tmp_path)
+
+
 def test_costs_gaps_and_violations_per_row():
     base = {"env": "PAM-v0", "scenario": "emg", "part": "headline", "setting": "none", "seed": 20000}
     rows = [
@@ -258,3 +319,14 @@ def test_an_interrupted_benchmark_keeps_its_episodes_and_says_how_to_resume(tmp_
     )
     assert evaluate.main(["resume", str(tmp_path / "x")]) == 2
     assert "the kept episodes include ('PAM-v0', 'emg', 'gone', 1" in capsys.readouterr().err
+
+
+def test_the_emg_file_task_runs_the_recorded_biceps_emg_and_the_others_no_file():
+    from pam_envs.recordings import RECORDED_EMG
+
+    args = benchmark.BenchmarkArgs(envs=("PAM-v0",), episodes=2, fronts=False, break_even=False)
+    plan = {("PAM-v0", s): ["mpc"] for s in SETTINGS}
+    jobs = benchmark.benchmark_jobs(args, plan, benchmark.is_learned)
+    assert {j.scenario: j.recording for j in jobs} == {
+        "emg": None, "emg-file": benchmark.Recording(str(RECORDED_EMG)), "stress": None
+    }  # fmt: skip

@@ -283,3 +283,34 @@ def test_the_pool_is_the_same_in_every_process_and_pool_none_simulates_afresh():
     assert fresh.shape == here.shape and not np.array_equal(fresh, here)
     with pytest.raises(ValueError, match=r"EMGReference pool of 5 s is shorter than one episode"):
         EMGReference(pool=5.0).generate(spec, np.random.default_rng(1))
+
+
+def test_the_recorded_biceps_emg_is_the_file_its_provenance_names_and_the_chain_reads_it():
+    import hashlib
+    import re
+
+    from pam_envs.emg import process
+    from pam_envs.recordings import RECORDED_EMG
+
+    recording = load_recording(RECORDED_EMG)
+    assert (recording.emg.shape, recording.rate, recording.enveloped) == ((126_900, 1), 1000.0, False)
+    # The README's provenance quotes the source's SHA-256, which the conversion stored beside the samples.
+    readme = (RECORDED_EMG.parent / "README.md").read_text()
+    stored = str(np.squeeze(scipy.io.loadmat(RECORDED_EMG)["source_sha256"]))
+    assert re.search(r"\b[0-9a-f]{64}\b", readme).group(0) == stored
+    assert "MIT License" in readme and "Copyright (c) 2018 opensignalstool developers and PLUX Wireless Biosignals" in readme
+    assert hashlib.sha256(RECORDED_EMG.read_bytes()).hexdigest() != stored  # the .mat is the conversion, not the source
+    # Millivolts within the ADC's +-1.5 mV; the last 5 s are rest: the envelope there is a hundredth of the cycles'.
+    assert np.max(np.abs(recording.emg)) <= 1.5
+    envelope = process(recording.emg[:, 0], recording.rate, causal=True)["envelope"]
+    assert envelope[-5000:].mean() < 0.02 * envelope[:120_000].mean()
+    # Through the chain into an env: each seed a different segment, within the reference range.
+    reference = EMGReference.from_file(RECORDED_EMG)
+    env = gym.make("PAM-v0", reference=reference).unwrapped
+    drawn = []
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        drawn.append(np.asarray(env._reference)[:, 0].copy())
+    low, high = env.reference_range
+    assert all(low[0] - 1e-12 <= r.min() and r.max() <= high[0] + 1e-12 for r in drawn)
+    assert np.ptp(drawn[0]) > 0.5 * (high[0] - low[0]) and not np.allclose(drawn[0], drawn[1])

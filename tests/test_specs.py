@@ -14,6 +14,15 @@ from controllers.specs import ControllerSpec
         ("c:filtered:lqr-of", "name", "lqr-of", None, True, True, "c:filtered:lqr-of"),
         ("sb3:agents/PAM-v0/sac/model.zip", "agent", "agents/PAM-v0/sac/model.zip", None, False, False, "sb3:sac"),
         ("sb3:runs/td3.zip", "agent", "runs/td3.zip", None, False, False, "sb3:td3"),
+        (
+            "sb3:agents/PAM-v0/fronts/sac-rate0.1-seeds",
+            "agent",
+            "agents/PAM-v0/fronts/sac-rate0.1-seeds",
+            None,
+            False,
+            False,
+            "sb3:sac-rate0.1-seeds",  # a folder's dots are its name's, not a suffix
+        ),
         ("filtered:sb3:runs/sac/seed-3", "agent", "runs/sac/seed-3", None, True, False, "filtered:sb3:sac/seed-3"),
         (
             "c:filtered:sb3:runs/sac/seed-1/model.zip",

@@ -27,6 +27,7 @@ import base64
 import functools
 import html
 import math
+import re
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -41,8 +42,10 @@ from numpy.typing import NDArray
 
 from pam_envs.emg import EMGProcessing
 from pam_envs.evaluation.metrics import worst_violation
+from pam_envs.evaluation.scenarios import Recording
 from pam_envs.evaluation.stats import iqm, mean_of_means, performance_profile, probability_of_improvement, stratified_interval
 from pam_envs.evaluation.sweep import Job
+from pam_envs.recordings import RECORDED_EMG
 from pam_envs.simulation import LinearSimulator
 from pam_envs.tracking import TrackingEnv
 
@@ -59,15 +62,20 @@ __all__ = [
     "TASKS",
     "BenchmarkArgs",
     "Block",
+    "Group",
     "break_even_table",
     "crossing",
+    "front_claims",
+    "front_method",
     "fronts_table",
     "headline_table",
     "html_text",
     "is_learned",
     "markdown_text",
     "preview_steps",
+    "recording",
     "report_blocks",
+    "shared_seeds",
     "with_costs",
 ]
 
@@ -170,6 +178,21 @@ def is_linear(env_id: str) -> bool:
     return isinstance(cast(TrackingEnv, gym.make(env_id).unwrapped).params.simulator(), LinearSimulator)
 
 
+def recording(task: str) -> Recording | None:
+    """A task's EMG recording: the recorded biceps EMG (:data:`~pam_envs.recordings.RECORDED_EMG`) for ``emg-file``.
+
+    Parameters
+    ----------
+    task : str
+
+    Returns
+    -------
+    Recording or None
+        None for a task without a file.
+    """
+    return Recording(str(RECORDED_EMG)) if task == "emg-file" else None
+
+
 def _options(env_id: str, setting: str, **extra: Any) -> dict[str, Any]:
     return {"reference_preview": preview_steps(env_id, setting), "parameter_spread": 0.0, **extra}
 
@@ -214,8 +237,49 @@ def plan_methods(
     return plan
 
 
+Group = Callable[[str], tuple[str, int] | None]
+"""``group(spec)``: ``(group spec, training seed)`` of a seed group's member, else None (``controllers.agents.seed_group``)."""
+
+
+def no_group(spec: str) -> None:
+    """The :data:`Group` of a run without seed groups."""
+    return None
+
+
+def shared_seeds(specs: Sequence[str], seeds: Sequence[int], group: Group = no_group) -> dict[str, list[int]]:
+    """Each method's episode seeds in the break-even: all of ``seeds``, but a seed group's members share them.
+
+    Member ``k`` of a group of ``n`` (ordered by training seed) takes ``seeds[k::n]``, so that a group runs as many
+    episodes as a single agent and its runs are still (training seed x episode) pairs.
+
+    Parameters
+    ----------
+    specs : sequence of str
+    seeds : sequence of int
+    group : callable
+
+    Returns
+    -------
+    dict of str to list of int
+    """
+    members: dict[str, list[tuple[int, str]]] = defaultdict(list)
+    for spec in specs:
+        member = group(spec)
+        if member is not None:
+            members[member[0]].append((member[1], spec))
+    shares = {spec: list(seeds) for spec in specs}
+    for runs in members.values():
+        for k, (_, spec) in enumerate(sorted(runs)):
+            shares[spec] = list(seeds[k :: len(runs)])
+    return shares
+
+
 def benchmark_jobs(
-    args: BenchmarkArgs, plan: Mapping[tuple[str, str], Sequence[str]], learned: Callable[[str], bool]
+    args: BenchmarkArgs,
+    plan: Mapping[tuple[str, str], Sequence[str]],
+    learned: Callable[[str], bool],
+    group: Group = no_group,
+    front_agents: Mapping[str, Sequence[tuple[str, float]]] | None = None,
 ) -> list[Job]:
     """Every episode of the run: the headline, the fronts and the break-even, in table order.
 
@@ -225,7 +289,12 @@ def benchmark_jobs(
     plan : mapping
         :func:`plan_methods`.
     learned : callable
-        Whether a spec is a learned policy (the break-even runs every shipped agent and the filtered ones).
+        Whether a spec is a learned policy (the break-even runs every learned one the plan has without preview).
+    group : callable
+        :data:`Group`: a seed group's members share the break-even's episodes (:func:`shared_seeds`).
+    front_agents : mapping, optional
+        Per env, the learned points of its fronts: ``(spec, rate_weight)`` of agents trained at that reward move weight
+        (without preview), each run at its weight in setting ``none``.
 
     Returns
     -------
@@ -237,7 +306,7 @@ def benchmark_jobs(
         for task in args.tasks:
             base = {"part": "headline", "setting": setting}
             jobs += [
-                Job(env_id, task, m, s, _options(env_id, setting), extra=base)
+                Job(env_id, task, m, s, _options(env_id, setting), extra=base, recording=recording(task))
                 for m in methods
                 for s in (seeds if m != ORACLE or is_linear(env_id) else seeds[:NONLINEAR_ORACLE_EPISODES])
             ]
@@ -248,19 +317,32 @@ def benchmark_jobs(
                     cell = {"part": "fronts", "setting": setting, "rate_weight": weight}
                     options = _options(env_id, setting, rate_weight=weight)
                     jobs += [
-                        Job(env_id, task, m, s, options, extra=cell)
+                        Job(env_id, task, m, s, options, extra=cell, recording=recording(task))
                         for m in methods
                         if m == "mpc-matched" or (m == ORACLE and is_linear(env_id))
                         for s in seeds[:FRONT_EPISODES]
                     ]
+        for env_id, agents in (front_agents or {}).items():
+            for task in args.tasks:
+                for spec, weight in agents:
+                    cell = {"part": "fronts", "setting": "none", "rate_weight": weight}
+                    options = _options(env_id, "none", rate_weight=weight)
+                    jobs += [
+                        Job(env_id, task, spec, s, options, extra=cell, recording=recording(task)) for s in seeds[:FRONT_EPISODES]
+                    ]
     if args.break_even:
         for env_id in (e for e in BREAK_EVEN_ENVS if e in args.envs):
             methods = [m for m in plan[env_id, "none"] if m in BREAK_EVEN_METHODS or learned(m)]
+            shares = shared_seeds(methods, seeds, group)
             for task in (t for t in BREAK_EVEN_TASKS if t in args.tasks):
                 for spread in SPREADS[1:]:  # spread 0 is the headline's setting "none"
                     cell = {"part": "break-even", "setting": "none", "spread": spread}
                     options = _options(env_id, "none", parameter_spread=spread)
-                    jobs += [Job(env_id, task, m, s, options, extra=cell) for m in methods for s in seeds]
+                    jobs += [
+                        Job(env_id, task, m, s, options, extra=cell, recording=recording(task))
+                        for m in methods
+                        for s in shares[m]
+                    ]
     return jobs
 
 
@@ -389,17 +471,38 @@ def headline_table(
     return table
 
 
-def fronts_table(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> list[dict[str, Any]]:
+def front_method(name: str) -> str:
+    """The one method of the fronts' learned groups trained at each move weight: ``sb3:sac-rate0.01-seeds`` ->
+    ``sb3:sac-rate*-seeds``.
+
+    Parameters
+    ----------
+    name : str
+        A group's label.
+
+    Returns
+    -------
+    str
+    """
+    return re.sub(r"-rate[0-9.e+-]*?(?=-seeds$|$)", "-rate*", name)
+
+
+def fronts_table(
+    rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str, group: Group = no_group
+) -> list[dict[str, Any]]:
     """The fronts' points: per env, task, setting, method and move weight, mean NRMSE, mean |du/dt| and violating steps.
 
-    The swept methods (``fronts`` part) at each weight; every other headline method at the reward's own weight, over
-    the same seeds.
+    The swept methods (``fronts`` part) at each weight: the reward-matched MPC, the oracle, and the learned groups
+    trained at that weight (one method, :func:`front_method`); every other headline method at the reward's own
+    weight, over the same seeds. A seed group is one point, its seeds' episodes together.
 
     Parameters
     ----------
     rows : sequence of mapping
         :func:`with_costs` rows.
     label : callable
+    group : callable
+        :data:`Group`.
 
     Returns
     -------
@@ -413,13 +516,17 @@ def fronts_table(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] 
         if row["part"] == "headline" and row["controller"] in ("mpc-matched", ORACLE):
             continue  # their points are the swept ones
         weight = row.get("rate_weight", "") if row["part"] == "fronts" else ""
-        points[row["env"], row["scenario"], row["setting"], row["controller"], weight].append(row)
+        member = group(row["controller"])
+        method = label(row["controller"] if member is None else member[0])
+        if row["part"] == "fronts" and is_learned(row["controller"]):
+            method = front_method(method)
+        points[row["env"], row["scenario"], row["setting"], method, weight].append(row)
     return [
         {
             "env": env_id,
             "task": task,
             "setting": setting,
-            "method": label(method),
+            "method": method,
             "rate_weight": weight,
             "nrmse_mean": float(np.mean([r["nrmse_pct"] for r in runs])),
             "input_rate_mean": float(np.mean([r["mean_abs_input_rate"] for r in runs])),
@@ -430,30 +537,40 @@ def fronts_table(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] 
     ]
 
 
-def break_even_table(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str) -> list[dict[str, Any]]:
+def break_even_table(
+    rows: Sequence[Mapping[str, Any]], label: Callable[[str], str] = str, group: Group = no_group
+) -> list[dict[str, Any]]:
     """Per env, task, method and parameter spread: IQM J and IQM NRMSE with their intervals.
 
-    Spread 0 is the headline's ``none`` setting.
+    Spread 0 is the headline's ``none`` setting, on the episodes each method runs in the break-even (a seed group's
+    members share them: :func:`shared_seeds`); a group is one method.
 
     Parameters
     ----------
     rows : sequence of mapping
         :func:`with_costs` rows.
     label : callable
+    group : callable
+        :data:`Group`.
 
     Returns
     -------
     list of dict
     """
-    methods = {(r["env"], r["scenario"], r["controller"]) for r in rows if r["part"] == "break-even"}
+    episodes: dict[tuple[Any, ...], set[int]] = defaultdict(set)
+    for row in rows:
+        if row["part"] == "break-even":
+            episodes[row["env"], row["scenario"], row["controller"]].add(row["seed"])
     cells: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
     for row in rows:
-        if (row["env"], row["scenario"], row["controller"]) not in methods:
+        if row["seed"] not in episodes.get((row["env"], row["scenario"], row["controller"]), ()):
             continue
+        member = group(row["controller"])
+        method = row["controller"] if member is None else member[0]
         if row["part"] == "break-even":
-            cells[row["env"], row["scenario"], row["controller"], float(row["spread"])].append(row)
+            cells[row["env"], row["scenario"], method, float(row["spread"])].append(row)
         elif row["part"] == "headline" and row["setting"] == "none":
-            cells[row["env"], row["scenario"], row["controller"], 0.0].append(row)
+            cells[row["env"], row["scenario"], method, 0.0].append(row)
     table = []
     for (env_id, task, method, spread), runs in sorted(
         cells.items(), key=lambda item: (item[0][0], item[0][1], item[0][2], item[0][3])
@@ -581,11 +698,12 @@ def fronts_figure(table: Sequence[Mapping[str, Any]]) -> Figure | None:
         for j, setting in enumerate(SETTINGS):
             ax = axes[i, j]
             here = [p for p in table if (p["env"], p["task"], p["setting"]) == (env_id, task, setting)]
-            for method, style in (("mpc-matched", "-o"), (ORACLE, "k--x")):
+            for method in dict.fromkeys(p["method"] for p in here if p["rate_weight"] != ""):
                 swept = sorted((p for p in here if p["method"] == method), key=lambda p: p["rate_weight"])
-                if swept:
-                    ax.plot([p["input_rate_mean"] for p in swept], [p["nrmse_mean"] for p in swept], style, markersize=4,
-                            linewidth=1, label=f"{method} (move weight swept)")  # fmt: skip
+                style = {"mpc-matched": "-o", ORACLE: "k--x"}.get(method, "-s")
+                what = "trained at each move weight" if is_learned(method) else "move weight swept"
+                ax.plot([p["input_rate_mean"] for p in swept], [p["nrmse_mean"] for p in swept], style, markersize=4,
+                        linewidth=1, label=f"{method} ({what})")  # fmt: skip
             points = [p for p in here if p["rate_weight"] == ""]
             if points:
                 drawn = ax.scatter([p["input_rate_mean"] for p in points], [p["nrmse_mean"] for p in points],
@@ -784,6 +902,42 @@ def claims(headline: Sequence[Mapping[str, Any]], fronts: Sequence[Mapping[str, 
                 f"{_task_title(point['env'], point['task'])}: at the reward's own move weight the oracle violates a bound on "
                 f"{number(point['violating_pct'])} % of steps: the reward prices violations, it does not forbid them."
             )
+    out += front_claims(fronts)
+    return out
+
+
+def _dominates(q: Mapping[str, Any], p: Mapping[str, Any]) -> bool:
+    better = (q["nrmse_mean"], q["input_rate_mean"]) != (p["nrmse_mean"], p["input_rate_mean"])
+    return better and q["nrmse_mean"] <= p["nrmse_mean"] and q["input_rate_mean"] <= p["input_rate_mean"]
+
+
+def front_claims(fronts: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Where each learned method trained at a move weight lies: on the controllers' front, or dominated, and by whom.
+
+    Parameters
+    ----------
+    fronts : sequence of mapping
+        :func:`fronts_table`.
+
+    Returns
+    -------
+    list of str
+        One sentence per task, setting and learned swept method.
+    """
+    out = []
+    for env_id, task, setting in dict.fromkeys((p["env"], p["task"], p["setting"]) for p in fronts):
+        here = [p for p in fronts if (p["env"], p["task"], p["setting"]) == (env_id, task, setting) and p["method"] != ORACLE]
+        for method in dict.fromkeys(p["method"] for p in here if p["rate_weight"] != "" and is_learned(p["method"])):
+            placed = []
+            for point in sorted((p for p in here if p["method"] == method), key=lambda p: p["rate_weight"]):
+                where = f"at weight {number(point['rate_weight'])}: {number(point['nrmse_mean'])} % at {number(point['input_rate_mean'])}/s"
+                better = sorted((q for q in here if _dominates(q, point)), key=lambda q: q["nrmse_mean"])
+                if better:
+                    weight = "" if better[0]["rate_weight"] == "" else f" at {number(better[0]['rate_weight'])}"
+                    placed.append(f"{where}, dominated by {better[0]['method']}{weight}")
+                else:
+                    placed.append(f"{where}, on the controllers' front")
+            out.append(f"{_task_title(env_id, task)}, setting {setting!r}, the fronts: {method} " + "; ".join(placed) + ".")
     return out
 
 
@@ -908,6 +1062,10 @@ def report_blocks(
             "list",
             items=[
                 f"Envs: {', '.join(dict.fromkeys(e['env'] for e in headline))}; tasks: {', '.join(dict.fromkeys(e['task'] for e in headline))}.",
+                "Tasks: 'emg' is simulated EMG through the project's chain; 'emg-file' a recorded surface EMG of the "
+                "biceps brachii (PLUX's 127 s sample of cyclic elbow flexion, 1 kHz, MIT; pam_envs/data/README.md), "
+                "each episode a segment of it through the same chain; 'stress' steps of reference and load beyond the "
+                "training ranges.",
                 f"Episode seeds: {SEEDS[0]}-{SEEDS[-1]} (the first {', '.join(map(str, seeds))} of them here), disjoint from "
                 "every training, search, tuning and training-evaluation seed.",
                 "Objective: the episode cost J = -sum(reward) of the env's own reward (squared normalized tracking error, "

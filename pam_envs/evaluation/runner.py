@@ -96,6 +96,9 @@ class Controllers:
     shipped : callable, optional
         ``shipped(env_id)``: the specs of the env's shipped agents and groups of training seeds
         (``controllers.agents.shipped_agents``, ``shipped_groups``).
+    fronts : callable, optional
+        ``fronts(env_id)``: the env's groups of training seeds for the trade-off fronts, each with the reward move
+        weight it learned, ``[(spec, rate_weight), ...]`` (``controllers.agents.front_groups``).
     """
 
     make: PolicyFactory
@@ -103,6 +106,7 @@ class Controllers:
     label: Callable[[str], str] = str
     group: Callable[[str], tuple[str, int] | None] | None = None
     shipped: Callable[[str], list[str]] | None = None
+    fronts: Callable[[str], list[tuple[str, float]]] | None = None
 
 
 @dataclass(frozen=True)
@@ -671,6 +675,32 @@ def benchmark_plan(args: BenchmarkArgs, controllers: Controllers) -> dict[tuple[
     return plan
 
 
+def front_agents(args: BenchmarkArgs, controllers: Controllers) -> dict[str, list[tuple[str, float]]]:
+    """The learned points of each env's trade-off fronts: the seeds of its fronts groups, each at its move weight.
+
+    Parameters
+    ----------
+    args : BenchmarkArgs
+    controllers : Controllers
+        Whose ``fronts`` names the groups and ``expand`` checks their seeds (without preview: setting ``none``).
+
+    Returns
+    -------
+    dict of env id to list of (spec, rate_weight)
+        Empty without ``--agents`` or ``--fronts``.
+    """
+    if not (args.agents and args.fronts and controllers.fronts):
+        return {}
+    return {
+        env_id: [
+            (member, weight)
+            for spec, weight in controllers.fronts(env_id)
+            for member in controllers.expand(env_id, [spec], preview=1, agents=False)
+        ]
+        for env_id in args.envs
+    }
+
+
 def benchmark_job_list(
     args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]], controllers: Controllers, done: Sequence[dict[str, Any]] = ()
 ) -> list[Job]:
@@ -694,10 +724,8 @@ def benchmark_job_list(
     ValueError
         If a kept row is not an episode of this run (agents or models changed since it was interrupted).
     """
-    group = controllers.group or (lambda spec: None)
-    # The break-even runs the single shipped agents (a group's seeds would multiply its episodes).
-    single = lambda spec: benchmark.is_learned(spec) and group(spec) is None  # noqa: E731
-    jobs = benchmark.benchmark_jobs(args, plan, learned=single)
+    group = controllers.group or benchmark.no_group
+    jobs = benchmark.benchmark_jobs(args, plan, benchmark.is_learned, group, front_agents(args, controllers))
     planned = {job_key(j) for j in jobs}
     strays = [benchmark.row_key(row) for row in done if benchmark.row_key(row) not in planned]
     if strays:
@@ -751,8 +779,9 @@ def run_benchmark(
         rows.sort(key=lambda r: order[benchmark.row_key(r)])
         scored = benchmark.with_costs(rows)
         headline = benchmark.headline_table(scored, controllers.label, controllers.group)
-        fronts = benchmark.fronts_table(scored, controllers.label)
-        break_even = benchmark.break_even_table(scored, controllers.label)
+        group = controllers.group or benchmark.no_group
+        fronts = benchmark.fronts_table(scored, controllers.label, group)
+        break_even = benchmark.break_even_table(scored, controllers.label, group)
         write_atomic(folder / "episodes.csv", csv_text(scored))
         write_atomic(folder / "headline.csv", csv_text(headline))
         write_atomic(folder / "fronts.csv", csv_text(fronts))
@@ -817,12 +846,14 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
             notes.append(f"{env_id}: no shipped agent was trained with the delay's preview, so setting 'delay' has no RL row.")
     if "emg-file" in args.tasks:
         notes.append(
-            "emg-file runs the shipped 12 s simulated sample (pam_envs/data/sample_emg.mat), not a recording: no openly "
-            "licensed recorded EMG is shipped yet."
+            "emg-file is one person's biceps, one channel: the muscles' one-sided references come from it as the "
+            "evaluator's emg-file makes them; the motor's signed range has no antagonist channel, so its references "
+            "stay on the agonist's side."
         )
     if args.agents:
         notes.append(
             "A single shipped agent (sac, sac-dr, td3) is one training seed: its intervals are over episodes only. A "
-            "`-seeds` group is its training seeds together: its runs are (training seed x episode) pairs."
+            "`-seeds` group is its training seeds together: its runs are (training seed x episode) pairs; in the "
+            "break-even its seeds share the suite's episodes (seed k of n runs every n-th), as many as a single agent's."
         )
     return notes
