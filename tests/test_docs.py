@@ -1,10 +1,11 @@
 """The documentation site: it builds with warnings as errors, every internal link and anchor resolves, every public
 name has its API entry, and the home page and an API page render in headless Chromium (Debian's ``chromium``).
 
-The site is built once per session into a temporary folder (about 10 s). The browser test is ``slow``: it needs a
-browser, which CI installs (``.ci/run``) and a user's machine may not have.
+The site is built once into pytest's cache (about 25 s) and again when anything it reads changes. The browser test
+is ``slow``: it needs a browser, which CI installs (``.ci/run``) and a user's machine may not have.
 """
 
+import hashlib
 import importlib
 import inspect
 import os
@@ -29,14 +30,31 @@ ROOT = documents.ROOT
 PACKAGES = ("pam_envs", "controllers", "training", "pam_cli")
 
 
+def site_inputs() -> list[Path]:
+    """The files a site build reads: its config, its pages and the sources mkdocstrings documents."""
+    sources = [ROOT / "mkdocs.yml", ROOT / "tools" / "griffe_sphinx_roles.py"]
+    sources += [path for path in (ROOT / "docs").rglob("*") if path.is_file()]
+    sources += [path for package in PACKAGES for path in (ROOT / package).rglob("*.py")]
+    return sorted(sources)
+
+
 @pytest.fixture(scope="session")
-def site(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("site")
+def site(request):
+    """The built site, kept in pytest's cache under a hash of everything the build reads: CI's fast and slow runs
+    build it once, and any change to a page, the config or a docstring builds it again."""
+    digest = hashlib.sha256()
+    for path in site_inputs():
+        digest.update(path.relative_to(ROOT).as_posix().encode() + b"\0" + path.read_bytes())
+    folder = request.config.cache.mkdir(f"site-{digest.hexdigest()[:16]}")
+    if (folder / "index.html").is_file():
+        return folder
     environment = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
     result = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(folder)],
         cwd=ROOT, capture_output=True, text=True, env=environment, timeout=600,
     )  # fmt: skip
+    if result.returncode != 0:
+        shutil.rmtree(folder)
     assert result.returncode == 0, result.stderr[-3000:]
     return folder
 
