@@ -264,6 +264,33 @@ def test_pool_workers_end_when_their_parent_is_killed():
     assert not any(alive(p) for p in workers), "the workers outlived their parent"
 
 
+def test_a_pool_started_once_jax_is_loaded_does_not_fork_its_threads(tmp_path):
+    pytest.importorskip("jax")
+    # In a fresh interpreter: whether this test process has loaded JAX depends on the tests before it.
+    script = textwrap.dedent(
+        """
+        import sys
+        from pam_envs.evaluation.backends import execute
+
+        def jax_loaded(_):
+            return "jax" in sys.modules
+
+        if __name__ == "__main__":
+            before = sorted(execute([0, 1], jax_loaded, workers=2))
+            import jax.numpy as jnp
+            jnp.zeros(3).block_until_ready()  # JAX's threads are running
+            after = sorted(execute([0, 1], jax_loaded, workers=2))
+            print(before, after)
+        """
+    )
+    path = tmp_path / "pool.py"
+    path.write_text(script)
+    out = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=120, check=True)
+    # Forked before JAX, spawned after it: neither worker holds a copy of JAX's threads and locks.
+    assert out.stdout.split() == ["[False,", "False]", "[False,", "False]"], out.stdout + out.stderr
+    assert "os.fork() was called" not in out.stderr, out.stderr
+
+
 def test_the_solvers_run_at_the_accuracy_the_counting_tolerance_assumes():
     import daqp
 

@@ -11,6 +11,8 @@ Training's seeds and searches run on Ray Tune through the same
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import multiprocessing.context
 import os
 import signal
 import sys
@@ -141,7 +143,7 @@ def execute(
         for task in tasks:
             yield work(task)
         return
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=start_worker, initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=start_worker, initargs=(os.getpid(),))
     try:
         for future in as_completed([pool.submit(work, task) for task in tasks]):
             yield future.result()
@@ -149,6 +151,16 @@ def execute(
         _stop(pool)
         raise
     pool.shutdown()
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """How a pool starts its workers: forked, unless JAX is loaded here (an SBX agent checked before the run).
+
+    JAX runs threads, and a fork copies their locks in whatever state they hold: JAX warns that the child "will
+    likely" deadlock. Spawned workers start afresh and load their agents themselves. Not ``forkserver``: its workers
+    are the server's children, and :func:`start_worker`'s watch would end them at once.
+    """
+    return multiprocessing.get_context("spawn" if "jax" in sys.modules else "fork")
 
 
 # Once per worker process: threadpoolctl's scan of the loaded libraries costs milliseconds.
