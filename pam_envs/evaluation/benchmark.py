@@ -242,7 +242,13 @@ Group = Callable[[str], tuple[str, int] | None]
 
 
 def no_group(spec: str) -> None:
-    """The :data:`Group` of a run without seed groups."""
+    """The :data:`Group` of a run without seed groups: no spec is a member of one.
+
+    Parameters
+    ----------
+    spec : str
+        A method's spec (unused).
+    """
     return None
 
 
