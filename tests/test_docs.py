@@ -48,6 +48,9 @@ def site(request):
     folder = request.config.cache.mkdir(f"site-{digest.hexdigest()[:16]}")
     if (folder / "index.html").is_file():
         return folder
+    for stale in folder.parent.glob("site-*"):  # the builds of earlier inputs: about 12 MB each
+        if stale != folder:
+            shutil.rmtree(stale)
     environment = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
     result = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(folder)],

@@ -676,8 +676,13 @@ def profile_figure(rows: Sequence[Mapping[str, Any]], label: Callable[[str], str
     return figure
 
 
+def _dominates(q: tuple[float, float], p: tuple[float, float]) -> bool:
+    """Whether point ``q`` is another point at least as good as ``p`` on both axes (lower is better on each)."""
+    return q != p and q[0] <= p[0] and q[1] <= p[1]
+
+
 def _front(points: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
-    kept = [p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in points)]
+    kept = [p for p in points if not any(_dominates(q, p) for q in points)]
     return sorted(kept, key=lambda p: p[1])
 
 
@@ -912,9 +917,8 @@ def claims(headline: Sequence[Mapping[str, Any]], fronts: Sequence[Mapping[str, 
     return out
 
 
-def _dominates(q: Mapping[str, Any], p: Mapping[str, Any]) -> bool:
-    better = (q["nrmse_mean"], q["input_rate_mean"]) != (p["nrmse_mean"], p["input_rate_mean"])
-    return better and q["nrmse_mean"] <= p["nrmse_mean"] and q["input_rate_mean"] <= p["input_rate_mean"]
+def _xy(point: Mapping[str, Any]) -> tuple[float, float]:
+    return point["input_rate_mean"], point["nrmse_mean"]
 
 
 def front_claims(fronts: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -937,7 +941,7 @@ def front_claims(fronts: Sequence[Mapping[str, Any]]) -> list[str]:
             placed = []
             for point in sorted((p for p in here if p["method"] == method), key=lambda p: p["rate_weight"]):
                 where = f"at weight {number(point['rate_weight'])}: {number(point['nrmse_mean'])} % at {number(point['input_rate_mean'])}/s"
-                better = sorted((q for q in here if _dominates(q, point)), key=lambda q: q["nrmse_mean"])
+                better = sorted((q for q in here if _dominates(_xy(q), _xy(point))), key=lambda q: q["nrmse_mean"])
                 if better:
                     weight = "" if better[0]["rate_weight"] == "" else f" at {number(better[0]['rate_weight'])}"
                     placed.append(f"{where}, dominated by {better[0]['method']}{weight}")
