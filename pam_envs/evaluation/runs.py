@@ -281,8 +281,10 @@ def claim_folder(folder: Path) -> None:
         If another live process holds the claim.
     """
     path = folder / CLAIM
+    pid = f"{os.getpid()}\n".encode()
     if fcntl is None:  # pragma: no cover - Windows
         handle = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        os.write(handle, pid)
     else:
         while True:
             handle = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
@@ -299,18 +301,21 @@ def claim_folder(folder: Path) -> None:
             except FileNotFoundError:
                 pass
             os.close(handle)
-        os.ftruncate(handle, 0)
-    os.write(handle, f"{os.getpid()}\n".encode())
+        # Over the dead holder's PID, then cut to length: a refused racer reading the file for the holder's PID
+        # (_holder) never finds it empty, as it did between a truncation and the write.
+        os.pwrite(handle, pid, 0)
+        os.ftruncate(handle, len(pid))
     _CLAIMS[folder.absolute()] = handle
 
 
 def _holder(folder: Path) -> str:
     """`` (PID n)`` of the claim's holder, as far as its file says."""
     try:
-        text = (folder / CLAIM).read_text().strip()
+        words = (folder / CLAIM).read_text().split()
     except OSError:
         return ""
-    return f" (PID {text})" if text.isdigit() else ""
+    # The first line: while a new holder writes its PID over a longer one, the old one's tail may follow it.
+    return f" (PID {words[0]})" if words and words[0].isdigit() else ""
 
 
 def read_partial(path: Path) -> list[dict[str, Any]]:
