@@ -35,6 +35,8 @@ class Arithmetic(NamedTuple):
         ``max(v, 0)``.
     stops : callable
         ``(s, v, low, high) -> (s, v)``: inelastic end stops; hitting one kills the velocity into it.
+    sin : callable
+        The C library's sine (on arrays too, as ``tanh``).
     """
 
     tanh: Callable[[Any], Any]
@@ -42,6 +44,7 @@ class Arithmetic(NamedTuple):
     excess: Callable[[Any, Any, Any], Any]
     positive: Callable[[Any], Any]
     stops: Callable[[Any, Any, Any, Any], tuple[Any, Any]]
+    sin: Callable[[Any], Any] = math.sin
 
 
 def _stops(s: float, v: float, low: float, high: float) -> tuple[float, float]:
@@ -65,6 +68,10 @@ def _tanh_array(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.fromiter(map(math.tanh, x.tolist()), dtype=np.float64, count=x.size)
 
 
+def _sin_array(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.fromiter(map(math.sin, x.tolist()), dtype=np.float64, count=x.size)
+
+
 FLOATS = Arithmetic(
     tanh=math.tanh,
     unit=lambda q: -1.0 if q < -1.0 else 1.0 if q > 1.0 else q,
@@ -79,5 +86,6 @@ ARRAYS = Arithmetic(
     excess=lambda v, low, high: np.where(v > high, v - high, np.where(v < low, low - v, 0.0)),
     positive=lambda v: np.where(v > 0.0, v, 0.0),
     stops=_stops_array,
+    sin=_sin_array,
 )
 """On numpy rows, one entry per env: a batch."""

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from pam_envs._arithmetic import FLOATS, Arithmetic
 from pam_envs.emg import EMGChain, EMGReference
 from pam_envs.muscle import ForceLaw, muscle_force, tondu_lopez
 from pam_envs.pam_nonlinear import PAMNonlinearParams
@@ -109,7 +110,7 @@ class JointTerms(NamedTuple):
     spasticity_threshold: float
 
 
-def muscle_pull(angle: float, flexor: float, extensor: float, terms: JointTerms) -> float:
+def muscle_pull(angle: Any, flexor: Any, extensor: Any, terms: JointTerms) -> Any:
     """The two muscles' torque ``r (F(x_f, P_f) - F(x_e, P_e))``.
 
     Parameters
@@ -131,7 +132,7 @@ def muscle_pull(angle: float, flexor: float, extensor: float, terms: JointTerms)
     return r * (muscle_force(terms.pretension + shift, flexor, law) - muscle_force(terms.pretension - shift, extensor, law))
 
 
-def spastic_resistance(speed: float, spasticity: float, threshold: float) -> float:
+def spastic_resistance(speed: Any, spasticity: float, threshold: float, arithmetic: Arithmetic = FLOATS) -> Any:
     """The spastic resistance to an extension faster than a threshold: ``spasticity * max(0, -speed - threshold)``.
 
     Parameters
@@ -142,17 +143,18 @@ def spastic_resistance(speed: float, spasticity: float, threshold: float) -> flo
         [N m s/rad].
     threshold : float
         [rad/s].
+    arithmetic : Arithmetic
+        On Python floats (default), or on CasADi's symbols (:meth:`ExoSimulator.symbolic_step`).
 
     Returns
     -------
     float
         [N m], positive flexing.
     """
-    excess = -speed - threshold
-    return spasticity * excess if excess > 0.0 else 0.0
+    return spasticity * arithmetic.positive(-speed - threshold)
 
 
-def joint_torque(angle: float, speed: float, flexor: float, extensor: float, terms: JointTerms) -> float:
+def joint_torque(angle: Any, speed: Any, flexor: Any, extensor: Any, terms: JointTerms, arithmetic: Arithmetic = FLOATS) -> Any:
     """Every torque on the joint but the patient's voluntary one [N m]: the one torque balance of the model and the integrator.
 
     The muscles' pull, gravity, the relaxed joint's spring, the joint's damping and the spastic resistance to fast
@@ -165,6 +167,8 @@ def joint_torque(angle: float, speed: float, flexor: float, extensor: float, ter
     flexor, extensor : float
         Pressures [bar].
     terms : JointTerms
+    arithmetic : Arithmetic
+        On Python floats (default), or on CasADi's symbols (:meth:`ExoSimulator.symbolic_step`).
 
     Returns
     -------
@@ -173,10 +177,10 @@ def joint_torque(angle: float, speed: float, flexor: float, extensor: float, ter
     """
     return (
         muscle_pull(angle, flexor, extensor, terms)
-        - terms.gravity_moment * math.sin(angle)
+        - terms.gravity_moment * arithmetic.sin(angle)
         - terms.passive_stiffness * (angle - terms.passive_rest)
         - terms.joint_damping * speed
-        + spastic_resistance(speed, terms.spasticity, terms.spasticity_threshold)
+        + spastic_resistance(speed, terms.spasticity, terms.spasticity_threshold, arithmetic)
     )
 
 
@@ -1163,31 +1167,60 @@ class ExoSimulator:
         low_u, high_u = p.voltage_bounds
         target_f = p.regulator_gain * min(max(u_f, low_u), high_u)
         target_e = p.regulator_gain * min(max(u_e, low_u), high_u)
+        angle, speed, flexor, extensor = self._integrate((angle, speed, flexor, extensor), target_f, target_e, load)
+        return np.array([angle, speed, flexor, extensor, angle])
+
+    def _integrate(
+        self, state: tuple[Any, Any, Any, Any], target_f: Any, target_e: Any, load: Any, arithmetic: Arithmetic = FLOATS
+    ) -> tuple[Any, Any, Any, Any]:
+        """The substeps of one control step from ``state`` (angle, speed, pressures) towards the pressure targets [bar]."""
+        angle, speed, flexor, extensor = state
         decay, h = self._decay, self._h
         half, sixth = 0.5 * h, h / 6.0
-        low, high = p.stops
+        low, high = self.params.stops
         terms, inverse = self._terms, self._inverse_inertia
+        torque = joint_torque
         for _ in range(self._substeps):
             f_mid = target_f + (flexor - target_f) * decay
             e_mid = target_e + (extensor - target_e) * decay
             f_end = target_f + (f_mid - target_f) * decay
             e_end = target_e + (e_mid - target_e) * decay
-            a1 = (joint_torque(angle, speed, flexor, extensor, terms) + load) * inverse
+            a1 = (torque(angle, speed, flexor, extensor, terms, arithmetic) + load) * inverse
             v2 = speed + half * a1
-            a2 = (joint_torque(angle + half * speed, v2, f_mid, e_mid, terms) + load) * inverse
+            a2 = (torque(angle + half * speed, v2, f_mid, e_mid, terms, arithmetic) + load) * inverse
             v3 = speed + half * a2
-            a3 = (joint_torque(angle + half * v2, v3, f_mid, e_mid, terms) + load) * inverse
+            a3 = (torque(angle + half * v2, v3, f_mid, e_mid, terms, arithmetic) + load) * inverse
             v4 = speed + h * a3
-            a4 = (joint_torque(angle + h * v3, v4, f_end, e_end, terms) + load) * inverse
+            a4 = (torque(angle + h * v3, v4, f_end, e_end, terms, arithmetic) + load) * inverse
             angle = angle + sixth * (speed + 2.0 * (v2 + v3) + v4)
             speed = speed + sixth * (a1 + 2.0 * (a2 + a3) + a4)
             flexor, extensor = f_end, e_end
             # Inelastic end stops: the joint stops there, and may only leave inwards.
-            if angle < low:
-                angle, speed = low, max(speed, 0.0)
-            elif angle > high:
-                angle, speed = high, min(speed, 0.0)
-        return np.array([angle, speed, flexor, extensor, angle])
+            angle, speed = arithmetic.stops(angle, speed, low, high)
+        return angle, speed, flexor, extensor
+
+    def symbolic_step(self) -> Any:
+        """One control step of :meth:`step` as a CasADi function ``F(x, u, w) -> x+`` (for a nonlinear program).
+
+        The same substeps, force law, lags, spastic resistance and end stops (the branches as ``if_else`` and
+        ``fmax``), so an optimizer that plans on ``F`` plans on the simulated joint itself. Needs CasADi
+        (``pip install "pam-envs[oracle]"``).
+
+        Returns
+        -------
+        casadi.Function
+            Of the state ``(angle, speed, P_f, P_e)``, the two valve setpoints [V] as applied (not saturated: an
+            optimizer bounds them to the valves' range, where a saturation's kink would only hide the gradient)
+            and the patient's torque [N m].
+        """
+        import casadi as ca
+
+        from pam_envs.muscle import symbolic_arithmetic
+
+        x, u, w = ca.SX.sym("x", 4), ca.SX.sym("u", 2), ca.SX.sym("w")
+        k = self.params.regulator_gain
+        angle, speed, flexor, extensor = self._integrate((x[0], x[1], x[2], x[3]), k * u[0], k * u[1], w, symbolic_arithmetic())
+        return ca.Function("exo_step", [x, u, w], [ca.vertcat(angle, speed, flexor, extensor)], ["x", "u", "w"], ["x_next"])
 
     @staticmethod
     def stack(simulators: Sequence[Any]) -> _LoopStack:

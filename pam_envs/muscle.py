@@ -245,6 +245,31 @@ def rk4_steps(
     return s, v, p, q
 
 
+def symbolic_arithmetic() -> Arithmetic:
+    """The :class:`~pam_envs._arithmetic.Arithmetic` of CasADi's symbols: the branches as ``if_else``, ``fmin`` and ``fmax``.
+
+    Returns
+    -------
+    Arithmetic
+    """
+    import casadi as ca
+
+    def stops(s: Any, v: Any, low: Any, high: Any) -> tuple[Any, Any]:
+        return (
+            ca.if_else(s < low, low, ca.if_else(s > high, high, s)),
+            ca.if_else(s < low, ca.fmax(v, 0.0), ca.if_else(s > high, ca.fmin(v, 0.0), v)),
+        )
+
+    return Arithmetic(
+        tanh=ca.tanh,
+        unit=lambda q: ca.fmin(ca.fmax(q, -1.0), 1.0),
+        excess=lambda v, low, high: ca.fmax(ca.fmax(v - high, low - v), 0.0),
+        positive=lambda v: ca.fmax(v, 0.0),
+        stops=stops,
+        sin=ca.sin,
+    )
+
+
 def symbolic_step(terms: MuscleCoefficients) -> Any:
     """One control step of :func:`rk4_steps` as a CasADi function ``F(x, u, w) -> x+`` (for a nonlinear program).
 
@@ -271,20 +296,7 @@ def symbolic_step(terms: MuscleCoefficients) -> Any:
 
     if terms.constants[8] > 0.0:
         raise ValueError("symbolic_step models the muscle without hysteresis (hysteresis_force = 0)")
-
-    def stops(s: Any, v: Any, low: Any, high: Any) -> tuple[Any, Any]:
-        return (
-            ca.if_else(s < low, low, ca.if_else(s > high, high, s)),
-            ca.if_else(s < low, ca.fmax(v, 0.0), ca.if_else(s > high, ca.fmin(v, 0.0), v)),
-        )
-
-    symbolic = Arithmetic(
-        tanh=ca.tanh,
-        unit=lambda q: ca.fmin(ca.fmax(q, -1.0), 1.0),
-        excess=lambda v, low, high: ca.fmax(ca.fmax(v - high, low - v), 0.0),
-        positive=lambda v: ca.fmax(v, 0.0),
-        stops=stops,
-    )
+    symbolic = symbolic_arithmetic()
     x, u, w = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("w")
     decay = math.exp(-(0.5 * terms.h) * terms.constants[7])
     # rk4_steps is typed for floats and arrays; on CasADi's symbols it runs the same operations.

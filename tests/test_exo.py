@@ -140,6 +140,23 @@ def test_with_no_damping_and_held_pressures_energy_is_conserved_to_the_order_of_
     assert coarse / fine > 12  # fourth order: 16 for halving the step
 
 
+@pytest.mark.parametrize("preset", ["default", "spastic"])
+def test_the_symbolic_elbow_step_is_the_envs_own_step(preset):
+    from pam_envs.exo import ExoSimulator
+
+    simulator = ExoSimulator(PRESETS[preset])
+    step = simulator.symbolic_step()
+    rng = np.random.default_rng(1)
+    low, high = PRESETS[preset].stops
+    for _ in range(50):
+        # Past the end stops, fast both ways (spasticity active), and the valves outside their range.
+        x = [rng.uniform(low - 0.1, high + 0.1), rng.uniform(-8.0, 8.0), rng.uniform(0.0, 6.0), rng.uniform(0.0, 6.0)]
+        u, w = rng.uniform(0.0, 10.0, 2), rng.uniform(-6.0, 6.0)
+        np.testing.assert_allclose(
+            step(x, u, w).full().ravel(), simulator.step(np.array([*x, *u, w, 1.0]))[:4], rtol=1e-12, atol=1e-12
+        )
+
+
 def test_gymnasium_and_sb3_check_env_pass_without_warnings():
     assert set(PRESETS) == {"default", "passive", "healthy", "spastic"}  # they differ in the patient alone
     env = gym.make("PAMExo-v0")

@@ -74,3 +74,40 @@ def test_oracle_gap_prints_the_documented_tables():
             row = next(text for text in page.splitlines() if text.startswith(f"| {env_id}, {scenario} |"))
             documented = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:]]
             assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
+
+
+def exo_tracking():
+    """experiments/exo_tracking.py as a module."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("exo_tracking", ROOT / "experiments" / "exo_tracking.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_elbows_tracking_tables_in_the_docs_are_read_back_from_the_committed_episodes():
+    script = exo_tracking()
+    rows = script.read_rows(ROOT / "docs" / "exo" / "episodes.csv")
+    assert {r["setting"] for r in rows} == set(script.SETTINGS)
+    text = script.table(rows, len({r["seed"] for r in rows}))
+    assert (ROOT / "docs" / "exo" / "tracking.md").read_text() == text
+    page = (ROOT / "docs" / "exo.md").read_text()
+    assert [line for line in text.splitlines() if line.startswith("|") and line not in page] == []
+
+
+@pytest.mark.slow
+def test_the_elbows_tracking_runs_each_setting_with_its_preview_and_keeps_rows_it_does_not_run_again(tmp_path):
+    command = [sys.executable, "experiments/exo_tracking.py", "--seeds", "2", "--impairments", "0.5", "--workers", "1"]
+    command += ["--output", str(tmp_path)]
+    subprocess.run([*command, "--controllers", "mpc", "mpc-of"], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run([*command, "--controllers", "lqr", "--settings", "delay"], cwd=ROOT, check=True, capture_output=True)
+    script = exo_tracking()
+    rows = script.read_rows(tmp_path / "episodes.csv")
+    runs = sorted({(r["setting"], r["controller"]) for r in rows})
+    assert runs == [("delay", "lqr"), ("delay", "mpc"), ("delay", "mpc-of"), ("none", "mpc"), ("none", "mpc-of")]
+    assert len(rows) == 2 * len(runs)
+    # The preview reaches the controller: MPC tracks differently with the delay's 7 steps than with one.
+    nrmse = {(r["setting"], r["seed"]): r["nrmse_pct"] for r in rows if r["controller"] == "mpc"}
+    assert all(nrmse["delay", s] < nrmse["none", s] for s in (0, 1)), nrmse
+    assert (tmp_path / "episode.png").is_file() and (tmp_path / "episode_delay.png").is_file()
