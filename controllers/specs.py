@@ -95,7 +95,7 @@ def has_nonlinear_model(env: gym.Env[Any, Any]) -> bool:
 
 
 def has_muscle_model(env: gym.Env[Any, Any]) -> bool:
-    """Whether an env's plant is one nonlinear muscle (what scheduled MPC and the nonlinear oracle model).
+    """Whether an env's plant is one nonlinear muscle (what gain-scheduled MPC models).
 
     Parameters
     ----------
@@ -273,10 +273,9 @@ class ControllerSpec:
                 raise ValueError(
                     f"{self.name} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {self.name})"
                 )
-            if nonlinear and not muscle and base in ("scheduled-mpc", "oracle"):
-                what = "the oracle's nonlinear program" if base == "oracle" else self.name
+            if nonlinear and not muscle and base == "scheduled-mpc":
                 raise ValueError(
-                    f"{what} models one muscle (PAMNonlinear-v0); {env_id}'s plant is not one: use adaptive-mpc there, or drop {self.name}"
+                    f"{self.name} models one muscle (PAMNonlinear-v0); {env_id}'s plant is not one: use adaptive-mpc there, or drop {self.name}"
                 )
             if base == "koopman-mpc" and not koopman_model_path(env_id, root).is_file():
                 path = os.path.relpath(koopman_model_path(env_id, root))

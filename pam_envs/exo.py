@@ -1222,6 +1222,22 @@ class ExoSimulator:
         angle, speed, flexor, extensor = self._integrate((x[0], x[1], x[2], x[3]), k * u[0], k * u[1], w, symbolic_arithmetic())
         return ca.Function("exo_step", [x, u, w], [ca.vertcat(angle, speed, flexor, extensor)], ["x", "u", "w"], ["x_next"])
 
+    def symbolic_checks(self) -> list[tuple[Any, float]]:
+        """The joint's bound beyond its state bounds, on CasADi's symbols: the interaction torque's.
+
+        Returns
+        -------
+        list of (casadi.Function, float)
+            ``(T(x), bound)``: the exoskeleton's torque on the arm (:meth:`ExoParams.interaction_torque`) and its
+            limit, scored as the env scores it, ``max(0, |T| - bound) / bound``.
+        """
+        import casadi as ca
+
+        p = self.params
+        x = ca.SX.sym("x", 4)
+        torque = muscle_pull(x[0], x[2], x[3], self._terms) - 2.0 * p.muscle_damping * p.pulley_radius**2 * x[1]
+        return [(ca.Function("interaction_torque", [x], [torque], ["x"], ["torque"]), p.torque_limit)]
+
     @staticmethod
     def stack(simulators: Sequence[Any]) -> _LoopStack:
         """Simulators stepped one after the other (the exoskeleton has no vectorized integrator).

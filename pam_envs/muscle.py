@@ -380,6 +380,15 @@ class MuscleSimulator:
         """
         return self._terms
 
+    def symbolic_step(self) -> Any:
+        """This muscle's step as a CasADi function (:func:`symbolic_step`).
+
+        Returns
+        -------
+        casadi.Function
+        """
+        return symbolic_step(self._terms)
+
     @staticmethod
     def stack(simulators: Sequence[MuscleSimulator]) -> MuscleStack:
         """N muscles stepped together (see :class:`MuscleStack`).

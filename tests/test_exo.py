@@ -316,19 +316,11 @@ def test_random_valve_commands_behind_the_safety_filter_almost_never_leave_the_s
     assert filtered <= 0.01 * bare
 
 
-@pytest.mark.parametrize("name", ["scheduled-mpc", "oracle"])
-def test_what_models_one_muscle_is_refused_on_the_elbow_with_what_runs_there(name):
+def test_gain_scheduling_which_models_one_muscle_is_refused_on_the_elbow_with_what_runs_there():
     from controllers.specs import ControllerSpec
 
     with pytest.raises(ValueError, match=r"models one muscle .*PAMNonlinear-v0.*use adaptive-mpc there"):
-        ControllerSpec.parse(name).check("PAMExo-v0")
-
-
-def test_the_learning_curves_baselines_leave_the_oracle_out_where_it_does_not_model_the_plant():
-    from training.scoring import ORACLE_LABEL, baseline_scores
-
-    lines = baseline_scores("PAMExo-v0", oracle=True)
-    assert set(lines) == {"MPC", "LQR"} and ORACLE_LABEL not in lines
+        ControllerSpec.parse("scheduled-mpc").check("PAMExo-v0")
 
 
 @pytest.mark.parametrize("reference", ["emg", "emg-fresh"])

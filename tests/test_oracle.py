@@ -146,19 +146,22 @@ def test_the_symbolic_muscle_step_is_the_envs_own_step():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["PAMNonlinear-v0", "PAMExo-v0"])
 @pytest.mark.parametrize("name", ["emg", "stress"])
-def test_the_nonlinear_oracle_improves_on_its_warm_start_and_its_cost_is_the_envs(name):
+def test_the_nonlinear_oracle_improves_on_its_warm_start_and_its_cost_is_the_envs(env_id, name):
     from controllers.mpc.oracle import OraclePolicy, episode_nlp, warm_start
 
-    make = lambda: scenario(name).make_env("PAMNonlinear-v0", duration=2.0, reference_preview=7)  # noqa: E731
+    make = lambda: scenario(name).make_env(env_id, duration=2.0, reference_preview=7)  # noqa: E731
     env = make()
     observation, _ = env.reset(seed=20000)
     warm, _ = warm_start(env, observation)
     inputs, cost, status = episode_nlp(env, warm)
-    assert status != "warm start"
+    assert inputs.shape == (200, env.action_space.shape[0]) and status != "warm start"
     assert replay(make, 20000, inputs) == pytest.approx(cost, rel=1e-6)  # the program's model is the env's plant
-    # Measured: emg 0.0442 (plain adaptive MPC's episode) to 0.0420, 4.8 % lower; stress 12.35 (scheduled MPC) to 9.43.
-    assert cost < 0.97 * replay(make, 20000, warm[:, None])
+    # Measured on the muscle: emg 0.0442 (plain adaptive MPC's episode) to 0.0420, 4.8 % lower; stress 12.35
+    # (scheduled MPC) to 9.43. On the elbow (two valves, the interaction torque's bound among the penalties): emg
+    # 0.00347 (offset-free reward-matched MPC's episode) to 0.00242; stress 46.6 to 20.2.
+    assert cost < 0.97 * replay(make, 20000, warm)
     # As a policy, on the env it was built on.
     env = make()
     episode = rollout(env, OraclePolicy.from_env(env), 20000)

@@ -388,26 +388,28 @@ def episode_optimum(make_env: Callable[[], gym.Env[Any, Any]], seed: int) -> Ora
 def episode_nlp(
     env: gym.Env[Any, Any], warm: NDArray[np.float64], *, max_iter: int = 60
 ) -> tuple[NDArray[np.float64], float, str]:
-    """The episode's cost on the nonlinear muscle as a nonlinear program, solved by IPOPT from a warm start.
+    """The episode's cost on a nonlinear plant as a nonlinear program, solved by IPOPT from a warm start.
 
     The same terms as :func:`episode_qp` writes (tracking, moves, the violations as exact L1 penalties through
-    slacks, the inputs in the valve's range), over multiple shooting on the env's own RK4 step
-    (:func:`pam_envs.muscle.symbolic_step`). The program is not convex and the end stops and the slack muscle make it
-    non-smooth: IPOPT finds a local optimum at best. ``max_iter`` caps its iterations (on EMG episodes the cost stops
-    falling after about 60); the best of its last iterate and the warm start is returned.
+    slacks, the inputs in the valves' range), over multiple shooting on the env's own RK4 step (the simulator's
+    ``symbolic_step``: the nonlinear muscle's, :func:`pam_envs.muscle.symbolic_step`, or the elbow's,
+    :meth:`pam_envs.exo.ExoSimulator.symbolic_step`), with the simulator's further checks
+    (``symbolic_checks``: the elbow's interaction torque). The program is not convex and the end stops and the slack
+    muscle make it non-smooth: IPOPT finds a local optimum at best. ``max_iter`` caps its iterations (on EMG
+    episodes the cost stops falling after about 60); the best of its last iterate and the warm start is returned.
 
     Parameters
     ----------
     env : gymnasium.Env
-        ``PAMNonlinear-v0`` at the start of an episode (just reset).
-    warm : ndarray, shape (steps,)
+        ``PAMNonlinear-v0`` or ``PAMExo-v0`` at the start of an episode (just reset).
+    warm : ndarray, shape (steps,) or (steps, nu)
         Absolute inputs [V] to start from (a controller's episode).
     max_iter : int
         IPOPT's iteration cap.
 
     Returns
     -------
-    inputs : ndarray, shape (steps, 1)
+    inputs : ndarray, shape (steps, nu)
     cost : float
         Their J: played on a copy of ``env`` (the model is the env's own step, so it is also the program's cost).
     status : str
@@ -418,7 +420,9 @@ def episode_nlp(
     ModuleNotFoundError
         Without CasADi, naming the extra.
     TypeError
-        For an env that does not simulate the nonlinear muscle.
+        For an env whose simulator has no symbolic step.
+    ValueError
+        For an env that bounds its input rates (the program does not model them).
     """
     try:
         import casadi as ca
@@ -426,51 +430,62 @@ def episode_nlp(
         raise ModuleNotFoundError(
             'the nonlinear oracle solves with CasADi + IPOPT: pip install "pam-envs[oracle]"', name=err.name
         ) from err
-    from pam_envs.muscle import MuscleSimulator, symbolic_step
 
     base = cast(TrackingEnv, env.unwrapped)
     data = base.episode_data()
-    if not isinstance(data.simulator, MuscleSimulator):
-        raise TypeError(f"the episode NLP models the nonlinear muscle; this env simulates {type(data.simulator).__name__}")
+    if not hasattr(data.simulator, "symbolic_step"):
+        raise TypeError(f"the episode NLP needs a symbolic step of the plant; {type(data.simulator).__name__} has none")
     cost = base.step_cost
+    if cost.rate_checks:
+        raise ValueError(f"the episode NLP does not model input rate bounds ({[c[0] for c in cost.rate_checks]})")
     steps = base.episode_steps
-    step = symbolic_step(data.simulator.coefficients())
+    step = data.simulator.symbolic_step()
+    checks = data.simulator.symbolic_checks() if hasattr(data.simulator, "symbolic_checks") else []
+    nx, nu = step.size1_in(0), step.size1_in(1)
     reference = np.asarray(data.reference[1 : steps + 1, 0], dtype=np.float64)
     force = np.asarray(data.disturbance[:steps, 0] if data.disturbance.shape[1] else np.zeros(steps), dtype=np.float64)
     x0 = np.asarray(data.state, dtype=np.float64)
-    low, high = float(base.limits.input_lower[0]), float(base.limits.input_upper[0])
+    low = np.asarray(base.limits.input_lower, dtype=np.float64)
+    high = np.asarray(base.limits.input_upper, dtype=np.float64)
 
     opti = ca.Opti()
-    u = opti.variable(steps)
-    x = opti.variable(3, steps + 1)
-    slack = opti.variable(len(cost.state_checks), steps)
+    u = opti.variable(nu, steps)
+    x = opti.variable(nx, steps + 1)
+    slack = opti.variable(len(cost.state_checks) + len(checks), steps)
     opti.subject_to(x[:, 0] == x0)
-    opti.subject_to(x[:, 1:] == step.map(steps)(x[:, :steps], u.T, force.reshape(1, -1)))
-    opti.subject_to(opti.bounded(low, u, high))
+    opti.subject_to(x[:, 1:] == step.map(steps)(x[:, :steps], u, force.reshape(1, -1)))
+    for j in range(nu):
+        opti.subject_to(opti.bounded(float(low[j]), u[j, :], float(high[j])))
     opti.subject_to(ca.vec(slack) >= 0)
     penalty: Any = 0
     for c, (_, i, lo, hi, scale) in enumerate(cost.state_checks):
         opti.subject_to((slack[c, :] - x[i, 1:] + hi).T >= 0)
         opti.subject_to((slack[c, :] + x[i, 1:] - lo).T >= 0)
         penalty = penalty + ca.sum2(slack[c, :]) / scale
+    for c, (value, bound) in enumerate(checks, start=len(cost.state_checks)):
+        measured = value.map(steps)(x[:, 1:])
+        opti.subject_to((slack[c, :] - measured + bound).T >= 0)
+        opti.subject_to((slack[c, :] + measured + bound).T >= 0)
+        penalty = penalty + ca.sum2(slack[c, :]) / bound
     error = (x[0, 1:] - reference.reshape(1, -1)) / cost.reference_scale[0]
-    moves = (u - ca.vertcat(float(data.u_prev[0]), u[:-1])) / cost.input_span[0]
+    previous = ca.horzcat(np.asarray(data.u_prev, dtype=np.float64).reshape(nu, 1), u[:, :-1])
+    moves = (u - previous) / np.asarray(cost.input_span, dtype=np.float64).reshape(nu, 1)
     opti.minimize(ca.sumsqr(error) + cost.rate_weight * ca.sumsqr(moves) + cost.violation_weight * penalty)
-    warm = np.clip(np.asarray(warm, dtype=np.float64).ravel(), low, high)
-    opti.set_initial(u, warm)
-    opti.set_initial(x, np.column_stack([x0, np.asarray(step.mapaccum(steps)(x0, warm.reshape(1, -1), force.reshape(1, -1)))]))
+    warm = np.clip(np.asarray(warm, dtype=np.float64).reshape(steps, nu), low, high)
+    opti.set_initial(u, warm.T)
+    opti.set_initial(x, np.column_stack([x0, np.asarray(step.mapaccum(steps)(x0, warm.T, force.reshape(1, -1)))]))
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": max_iter, "tol": 1e-8, "sb": "yes"})
     try:
         solution = opti.solve()
-        found = np.asarray(solution.value(u), dtype=np.float64)
+        found = np.asarray(solution.value(u), dtype=np.float64).reshape(nu, steps).T
     except RuntimeError:  # the iteration cap, or a failed restoration: its last iterate
-        found = np.asarray(opti.debug.value(u), dtype=np.float64)
+        found = np.asarray(opti.debug.value(u), dtype=np.float64).reshape(nu, steps).T
     status = str(opti.stats()["return_status"])
     found = np.clip(found, low, high)
-    mine, theirs = (_played(copy_module.deepcopy(env), inputs[:, None]) for inputs in (found, warm))
+    mine, theirs = (_played(copy_module.deepcopy(env), inputs) for inputs in (found, warm))
     if not np.isfinite(mine) or theirs <= mine:
-        return warm.reshape(-1, 1), theirs, "warm start"
-    return found.reshape(-1, 1), mine, status
+        return warm, theirs, "warm start"
+    return found, mine, status
 
 
 def _koopman(env: gym.Env[Any, Any]) -> Any:
@@ -509,14 +524,17 @@ def warm_start(env: gym.Env[Any, Any], observation: Any) -> tuple[NDArray[np.flo
 
     Returns
     -------
-    inputs : ndarray, shape (steps,)
+    inputs : ndarray, shape (steps, nu)
     name : str
         Whose they are.
     """
     best: tuple[float, NDArray[np.float64], str] | None = None
     for name, build in WARM_STARTS.items():
         copy = copy_module.deepcopy(env)
-        policy = build(copy)
+        try:
+            policy = build(copy)
+        except TypeError:  # refused on this plant: gain scheduling models one muscle, not the elbow
+            continue
         if policy is None:
             continue
         inputs, cost = [], 0.0
@@ -524,7 +542,7 @@ def warm_start(env: gym.Env[Any, Any], observation: Any) -> tuple[NDArray[np.flo
         while True:
             action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
             obs, reward, terminated, truncated, info = copy.step(action)
-            inputs.append(float(np.asarray(info["input"]).ravel()[0]))
+            inputs.append(np.asarray(info["input"], dtype=np.float64).ravel())
             cost -= float(reward)
             start = False
             if terminated or truncated:
@@ -545,13 +563,13 @@ class OraclePolicy:
     Parameters
     ----------
     env : gymnasium.Env
-        The env it will act on (a linear one).
+        The env it will act on: a linear one (a QP), or the nonlinear muscle or the elbow (an NLP).
     """
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
         self.env = env
         self.status = ""
-        """The last episode's solver status (the NLP's on the nonlinear muscle; empty on a linear env)."""
+        """The last episode's solver status (the NLP's on a nonlinear plant; empty on a linear env)."""
         self.warm_start = ""
         """The controller whose episode started the last NLP (:data:`WARM_STARTS`)."""
         self._actions: NDArray[np.float32] | None = None
