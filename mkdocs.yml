@@ -74,7 +74,7 @@ nav:
       - Ray: ray.md
       - Speed: speed.md
   - Results:
-      - Benchmark (pam-bench-v1): benchmark/report.md
+      - Benchmark (pam-bench-v2): benchmark/report.md
       - MPC vs RL: mpc-vs-rl.md
       - The report's experiments: report.md
   - Security: security.md

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
+import numpy as np
 
-from controllers.agents import seed_members, shipped_agents
-from controllers.specs import CONTROLLER_NAMES, FILTERED, ControllerSpec, has_nonlinear_model, user_policy
+from controllers.agents import koopman_model_path, seed_members, shipped_agents
+from controllers.specs import CONTROLLER_NAMES, FILTERED, ControllerSpec, has_muscle_model, has_nonlinear_model, user_policy
 
 if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import PolicyPredictor
@@ -78,8 +79,9 @@ def controllers_for(
     """The checked controller specs to run on an env.
 
     No request means :data:`DEFAULT_CONTROLLERS`, and
-    :data:`NONLINEAR_CONTROLLERS` on an env with a nonlinear model; the
-    shipped agents are added unless ``agents`` is False.
+    :data:`NONLINEAR_CONTROLLERS` on an env with a nonlinear model (those
+    that model it: on the elbow, adaptive MPC); the shipped agents are added
+    unless ``agents`` is False.
 
     Parameters
     ----------
@@ -106,9 +108,19 @@ def controllers_for(
         or agent file, an agent file that does not load, or an agent trained
         on another env or preview; the message says how to fix it.
     """
-    nonlinear = has_nonlinear_model(gym.make(env_id))
-    # Only the default request (none given) grows: an explicit list is run as given.
-    specs = list(requested) or [*DEFAULT_CONTROLLERS, *(NONLINEAR_CONTROLLERS if nonlinear else ())]
+    env = gym.make(env_id)
+    nonlinear = has_nonlinear_model(env)
+    # Only the default request (none given) grows: an explicit list is run as given. On the elbow (a nonlinear
+    # model of two muscles, two valves) the defaults leave out PID, what models one muscle, and Koopman MPC without
+    # its model file.
+    runs = {
+        "adaptive-mpc": True,
+        "scheduled-mpc": has_muscle_model(env),
+        "koopman-mpc": has_muscle_model(env) or koopman_model_path(env_id, root).is_file(),
+    }
+    single = int(np.prod(env.action_space.shape or (1,))) == 1  # PID controls one input
+    defaults = [c for c in DEFAULT_CONTROLLERS if single or c != "pid"]
+    specs = list(requested) or [*defaults, *(c for c in NONLINEAR_CONTROLLERS if nonlinear and runs[c])]
     if agents:
         specs += shipped_agents(env_id, root)
     # A train.py seeds folder is its seeds' agents, scored one by one and summarized over the seeds.

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
+import numpy as np
 
 from controllers.agents import koopman_model_path, load_agent, seed_group
 from controllers.estimation import DISTURBANCE_MODELS
@@ -259,6 +260,9 @@ class ControllerSpec:
             user_policy(self.inner, gym.make(env_id, reference_preview=preview))  # built once: its errors come first
         elif self.kind == "name":
             base = self.name.removesuffix("-of")
+            inputs = int(np.prod(made.action_space.shape or (1,)))
+            if base == "pid" and inputs != 1:
+                raise ValueError(f"pid controls one input; {env_id} has {inputs}: use lqr or mpc there, or drop pid")
             if base == "oracle" and (self.filtered or self.compiled):
                 raise ValueError(
                     f"{self.text}: the oracle is the optimum of an episode; {env_id} runs it as it is, not filtered or compiled"

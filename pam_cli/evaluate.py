@@ -4,7 +4,7 @@
     python evaluate.py --envs PAM-v0 --scenarios emg --controllers mpc pid --seeds 10   # options without a subcommand are the sweep's
     python evaluate.py mismatch --envs PAM-v0 --scenarios emg --controllers mpc mpc-of --seeds 2
     python evaluate.py reproduce-report      # the report's experiments S1-S6 and its claims
-    python evaluate.py benchmark             # the versioned suite pam-bench-v1 and its report (report.md, report.html)
+    python evaluate.py benchmark             # the versioned suite pam-bench-v2 and its report (report.md, report.html)
     python evaluate.py resume results/RUN    # finish an interrupted sweep (mismatch too) from its kept episodes
 
 All controllers see the same seeds, hence the same references, noise and

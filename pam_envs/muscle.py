@@ -28,6 +28,7 @@ __all__ = [
     "MuscleStack",
     "muscle_force",
     "rk4_steps",
+    "symbolic_arithmetic",
     "symbolic_step",
     "tondu_lopez",
 ]

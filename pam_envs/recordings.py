@@ -8,13 +8,24 @@ import struct
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import scipy.io
 from numpy.typing import NDArray
 
-__all__ = ["PYTHON_NAMES", "RECORDED_EMG", "SAMPLE_RECORDING", "EMGRecording", "load_recording"]
+from pam_envs.references import ReferenceGenerator, ReferenceSpec
+
+__all__ = [
+    "PYTHON_NAMES",
+    "RECORDED_EMG",
+    "RECORDED_JOINT",
+    "SAMPLE_RECORDING",
+    "EMGRecording",
+    "JointRecording",
+    "load_recording",
+]
 
 PYTHON_NAMES: Mapping[str, str] = {
     "rate": "`rate=` [Hz]",
@@ -30,6 +41,54 @@ RECORDED_EMG = Path(__file__).parent / "data" / "biceps_emg.mat"
 """A recorded surface EMG: the biceps brachii of one person during 24 cycles of elbow flexion and extension, 126.9 s
 at 1 kHz, one channel (PLUX's ``emg_fatigue`` sample of ``biosignalsnotebooks`` 0.6.14, MIT; provenance, licence and
 conversion in ``pam_envs/data/README.md``). The benchmark's ``emg-file`` task runs it."""
+RECORDED_JOINT = Path(__file__).parent / "data" / "elbow_angle.mat"
+"""A recorded joint angle: four cycles of arm flexion from about 5 to 122 deg and back in 18.75 s, a goniometer at
+1 kHz averaged to 100 Hz (PLUX's ``gonio_arm_flex`` sample of ``biosignalsnotebooks`` 0.6.14, MIT; provenance, licence
+and conversion in ``pam_envs/data/README.md``). The ``joint-file`` reference (:class:`JointRecording`) plays it."""
+
+
+@lru_cache(maxsize=4)
+def _joint_angle(path: str) -> tuple[NDArray[np.float64], float]:
+    data = scipy.io.loadmat(path)
+    return np.asarray(data["angle_deg"], dtype=np.float64).ravel(), float(np.asarray(data["frequency"]).ravel()[0])
+
+
+@dataclass(frozen=True)
+class JointRecording(ReferenceGenerator):
+    """A recorded joint angle as the reference (``"joint-file"``): each episode a segment, scaled onto the reference range.
+
+    The segment's start is drawn from the env's RNG; past the recording's end the last sample is held. The recording's
+    own range (its least to its largest angle) maps onto the env's reference range, so on ``PAMExo-v0`` (15-125 deg)
+    the recorded 4-124 deg flexion is the elbow's angle within 8 %, and on the other envs it is the movement's shape.
+    It is not rate-limited: the recorded flexion reaches about 150 deg/s, past the elbow's 90 deg/s bound.
+
+    Parameters
+    ----------
+    path : str
+        A ``.mat`` file with ``angle_deg`` (samples) and ``frequency`` [Hz] (:data:`RECORDED_JOINT`'s layout).
+    """
+
+    path: str = str(RECORDED_JOINT)
+
+    def generate(self, spec: ReferenceSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+        """A segment of the recording on the env's time grid and in its reference range.
+
+        Parameters
+        ----------
+        spec : ReferenceSpec
+        rng : numpy.random.Generator
+            Draws the segment's start.
+
+        Returns
+        -------
+        ndarray, shape (spec.n_samples, n)
+        """
+        angle, rate = _joint_angle(self.path)
+        recorded = angle.size / rate
+        start = rng.uniform(0.0, max(recorded - spec.duration, 0.0))
+        values = np.interp(start + spec.times, np.arange(angle.size) / rate, angle)
+        unit = (values - angle.min()) / (angle.max() - angle.min())
+        return spec.low + unit[:, None] * (spec.high - spec.low)
 
 
 @dataclass(frozen=True, eq=False)

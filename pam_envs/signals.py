@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike
 
 from pam_envs._rebuild import matching, rebuild
 from pam_envs.emg import EMGProcessing, EMGReference
+from pam_envs.recordings import JointRecording
 from pam_envs.references import ArrayReference, RandomReference, ReferenceGenerator, Sine, Step, Steps
 
 __all__ = ["GENERATORS", "REFERENCES", "make_reference"]
@@ -28,6 +29,7 @@ REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
     "emg": EMGReference,
     "emg-fresh": partial(EMGReference, pool=None),
     "emg-file": EMGReference.from_file,
+    "joint-file": JointRecording,
 }
 """Signal names, each with the generator of its default settings.
 
@@ -35,11 +37,13 @@ REFERENCES: dict[str, Callable[[], ReferenceGenerator]] = {
 segment of a 300 s pool made once per process (:data:`~pam_envs.emg.POOL_SECONDS`);
 ``"emg-fresh"`` simulates every episode afresh (RL training: the agent never
 sees the pool the evaluator scores on); ``"emg-file"`` the shipped 12 s
-NinaPro-style recording through the same chain.
+NinaPro-style recording through the same chain; ``"joint-file"`` a recorded
+arm flexion angle (:class:`~pam_envs.recordings.JointRecording`), each
+episode a segment of it scaled onto the reference range.
 """
 
 
-GENERATORS = (Step, Steps, Sine, RandomReference, EMGReference)
+GENERATORS = (Step, Steps, Sine, RandomReference, EMGReference, JointRecording)
 """The generators a saved env spec's dict is read back as (by its fields; ``ArrayReference``'s arrays do not save as JSON)."""
 
 

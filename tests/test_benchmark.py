@@ -291,8 +291,8 @@ def test_bad_requests_are_refused_before_anything_runs(tmp_path, capsys):
     import evaluate
 
     for arguments, message in [
-        (["--envs", "CartPole-v1"], "'CartPole-v1' is not an env of pam-bench-v1; its envs are"),
-        (["--tasks", "sine"], "'sine' is not a task of pam-bench-v1; its tasks are"),
+        (["--envs", "CartPole-v1"], f"'CartPole-v1' is not an env of {benchmark.SUITE}; its envs are"),
+        (["--tasks", "sine"], f"'sine' is not a task of {benchmark.SUITE}; its tasks are"),
         (["--episodes", "21"], "--episodes must be in 1..20 (the suite's fixed seeds), got 21"),
     ]:
         assert evaluate.main(["benchmark", *arguments, "--output", str(tmp_path)]) == 2
@@ -330,3 +330,17 @@ def test_the_emg_file_task_runs_the_recorded_biceps_emg_and_the_others_no_file()
     assert {j.scenario: j.recording for j in jobs} == {
         "emg": None, "emg-file": benchmark.Recording(str(RECORDED_EMG)), "stress": None
     }  # fmt: skip
+
+
+def test_the_elbow_runs_emg_and_stress_and_the_report_says_why_it_has_no_emg_file():
+    from pam_envs.evaluation.runner import benchmark_notes
+
+    args = benchmark.BenchmarkArgs(envs=("PAM-v0", "PAMExo-v0"), episodes=1, fronts=False, break_even=False)
+    plan = {(e, s): ["mpc"] for e in args.envs for s in SETTINGS}
+    jobs = benchmark.benchmark_jobs(args, plan, benchmark.is_learned)
+    assert {j.scenario for j in jobs if j.env_id == "PAMExo-v0"} == {"emg", "stress"}
+    assert {j.scenario for j in jobs if j.env_id == "PAM-v0"} == set(benchmark.TASKS)
+    notes = benchmark_notes(args, plan)
+    assert any(n.startswith("PAMExo-v0 has no emg-file task") for n in notes)
+    only_elbow = benchmark.BenchmarkArgs(envs=("PAMExo-v0",), episodes=1)
+    assert not any(n.startswith("emg-file is one person") for n in benchmark_notes(only_elbow, plan))

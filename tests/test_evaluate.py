@@ -118,7 +118,7 @@ def test_workers_give_the_same_rows(tmp_path):
         (["--controllers", "sb3:missing/model.zip"], r"agent file missing/model.zip does not exist"),
         (
             ["--scenarios", "ramp"],
-            r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-fresh', 'emg-file', 'stress'\]",
+            r"unknown scenario 'ramp'; valid scenarios are \['step', 'steps', 'sine', 'random', 'emg', 'emg-fresh', 'emg-file', 'joint-file', 'stress'\]",
         ),
         (["--seeds", "0"], r"--seeds must be >= 1, got 0"),
         (["--workers", "0"], r"--workers must be >= 1, got 0"),

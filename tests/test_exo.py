@@ -172,6 +172,42 @@ def test_gymnasium_and_sb3_check_env_pass_without_warnings():
         sb3_check_env(env)
 
 
+def test_the_recorded_joint_angle_is_the_file_its_provenance_names_and_the_elbow_tracks_it_within_its_speed_bound():
+    import scipy.io
+
+    from controllers import make_policy
+    from pam_envs.evaluation import rollout
+    from pam_envs.recordings import RECORDED_JOINT
+
+    data = scipy.io.loadmat(RECORDED_JOINT)
+    angle = data["angle_deg"].ravel()
+    assert (angle.size, float(data["frequency"].ravel()[0])) == (1875, 100.0)
+    assert str(np.squeeze(data["source_sha256"])) in (RECORDED_JOINT.parent / "README.md").read_text()
+    # Four flexions from about 5 to about 122 deg, faster than the elbow's 90 deg/s bound.
+    assert 3 < angle.min() < 8 and 118 < angle.max() < 126
+    assert np.count_nonzero(np.diff((angle > 60).astype(int)) == 1) == 4
+    assert np.max(np.abs(np.diff(angle))) * 100 > 120
+    # As the elbow's reference: each seed a segment spanning its reference range; the checkers pass.
+    env = gym.make("PAMExo-v0", reference="joint-file", reference_preview=7)
+    low, high = env.unwrapped.reference_range
+    drawn = []
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        drawn.append(env.unwrapped.episode_data().reference[:, 0].copy())
+    assert all(low[0] - 1e-12 <= r.min() and r.max() <= high[0] + 1e-12 for r in drawn)
+    assert np.ptp(drawn[0]) > 0.9 * (high[0] - low[0]) and not np.allclose(drawn[0], drawn[1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env)
+    # Offset-free MPC holds the speed bound within 1 % though the recording asks for more (LQR: about 4x the bound).
+    speeds = {}
+    for name in ("mpc-of", "lqr"):
+        env = gym.make("PAMExo-v0", reference="joint-file", reference_preview=7)
+        speeds[name] = np.max(np.abs(np.asarray(rollout(env, make_policy(name, env), 1).state)[:, 1])) / DEG
+    assert speeds["mpc-of"] < 1.01 * 90 and speeds["lqr"] > 2 * 90, speeds
+
+
 def episode(**kwargs):
     env = gym.make("PAMExo-v0", **kwargs)
     env.reset(seed=3)
@@ -314,6 +350,14 @@ def test_random_valve_commands_behind_the_safety_filter_almost_never_leave_the_s
         assert all(metrics[f"{c}.violating_steps"] == 0 for c in ("angle", "flexor_pressure", "extensor_pressure"))
     assert bare > 100
     assert filtered <= 0.01 * bare
+
+
+def test_the_evaluators_defaults_on_the_elbow_are_what_runs_there_and_pid_is_refused_naming_the_fix():
+    from controllers.registry import controllers_for
+
+    assert controllers_for("PAMExo-v0", (), agents=False) == ["lqr", "mpc", "adaptive-mpc"]
+    with pytest.raises(ValueError, match=r"pid controls one input; PAMExo-v0 has 2: use lqr or mpc there"):
+        controllers_for("PAMExo-v0", ["pid"])
 
 
 def test_gain_scheduling_which_models_one_muscle_is_refused_on_the_elbow_with_what_runs_there():

@@ -26,7 +26,7 @@ def test_named_references_stay_in_range_and_are_reproducible(name, seed):
 def test_every_name_is_a_signal_of_the_env_and_a_scenario_of_the_evaluator():
     from pam_envs.evaluation import SCENARIOS
 
-    assert set(REFERENCES) == {"step", "steps", "sine", "random", "emg", "emg-fresh", "emg-file"}
+    assert set(REFERENCES) == {"step", "steps", "sine", "random", "emg", "emg-fresh", "emg-file", "joint-file"}
     assert set(SCENARIOS) == {*REFERENCES, "stress"}, (
         "one registry: the evaluator's scenarios are the envs' signal names, and the stress test"
     )
@@ -39,6 +39,6 @@ def test_generators_and_arrays_pass_through_and_unknown_names_list_the_valid_one
     assert isinstance(make_reference([0.01, 0.02]), ArrayReference)
     with pytest.raises(
         ValueError,
-        match=r"unknown reference 'ramp'; valid names are \['emg', 'emg-file', 'emg-fresh', 'random', 'sine', 'step', 'steps'\]",
+        match=r"unknown reference 'ramp'; valid names are \['emg', 'emg-file', 'emg-fresh', 'joint-file', 'random', 'sine', 'step', 'steps'\]",
     ):
         make_reference("ramp")

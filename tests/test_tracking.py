@@ -242,7 +242,7 @@ def test_reset_reference_option_overrides_for_one_episode():
 def test_unknown_reference_name_lists_the_valid_ones():
     with pytest.raises(
         ValueError,
-        match=r"unknown reference 'emgg'; valid names are \['emg', 'emg-file', 'emg-fresh', 'random', 'sine', 'step', 'steps'\]",
+        match=r"unknown reference 'emgg'; valid names are \['emg', 'emg-file', 'emg-fresh', 'joint-file', 'random', 'sine', 'step', 'steps'\]",
     ):
         gym.make("PAM-v0", reference="emgg")
 

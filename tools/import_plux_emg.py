@@ -14,33 +14,20 @@ the source's SHA-256, which ``pam_envs/data/README.md`` quotes.
 
 from __future__ import annotations
 
-import argparse
-import hashlib
 from pathlib import Path
 
 import numpy as np
 import scipy.io
+from _opensignals import arguments, read_channel
 
 OUTPUT = Path(__file__).resolve().parents[1] / "pam_envs" / "data" / "biceps_emg.mat"
 VCC, GAIN = 3.0, 1.0
 
 
 def main() -> None:
-    import h5py
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("source", type=Path, help="emg_fatigue.h5 of biosignalsnotebooks 0.6.14")
-    parser.add_argument("--output", type=Path, default=OUTPUT)
-    args = parser.parse_args()
-    with h5py.File(args.source) as stream:
-        (device,) = stream.values()
-        bits = int(device.attrs["resolution"][0])
-        rate = float(device.attrs["sampling rate"])
-        (name,) = [k for k in device["raw"] if k.startswith("channel_")]
-        raw = np.asarray(device["raw"][name], dtype=np.float64)
-        assert device["raw"][name].attrs["sensor"] == "EMG", device["raw"][name].attrs["sensor"]
+    args = arguments(__doc__.splitlines()[0], "emg_fatigue.h5", OUTPUT)
+    raw, rate, bits, digest = read_channel(args.source, "channel_2", "EMG")
     millivolts = (raw * VCC / 2**bits - VCC / 2) / GAIN
-    digest = hashlib.sha256(args.source.read_bytes()).hexdigest()
     scipy.io.savemat(
         args.output,
         {"emg": millivolts.astype(np.float32), "frequency": rate, "source_sha256": digest},

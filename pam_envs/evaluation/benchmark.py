@@ -1,4 +1,4 @@
-"""The versioned benchmark suite ``pam-bench-v1`` (``evaluate.py benchmark``): its tasks, episodes and report.
+"""The versioned benchmark suite ``pam-bench-v2`` (``evaluate.py benchmark``): its tasks, episodes and report.
 
 A task is an env and a scenario; its one objective is the episode cost ``J = -sum(reward)`` of the env's own
 reward, reported beside NRMSE, mean |du/dt| and violating steps. Every task runs in two information settings:
@@ -9,7 +9,8 @@ seed is the same episode in both (:meth:`~pam_envs.tracking.TrackingEnv.referenc
 The run has three parts, each a list of :class:`~pam_envs.evaluation.sweep.Job` rows tagged with ``part``:
 
 - ``headline``: every method on every task, setting and suite seed (:data:`SEEDS`); the ``oracle`` row (the
-  full-information optimum of the episode, on the linear envs) gives each row its optimality gap ``J / J_oracle - 1``;
+  full-information optimum of the episode: a QP on the linear envs, a local NLP optimum on the nonlinear muscle and
+  the elbow) gives each row its optimality gap ``J / J_oracle - 1``;
 - ``fronts``: the reward-matched MPC and the oracle at each move weight of :data:`MOVE_WEIGHTS` (the env's
   ``rate_weight``), on the first :data:`FRONT_EPISODES` seeds, against the headline's other methods;
 - ``break-even``: on the muscles, the methods of :data:`BREAK_EVEN_METHODS` against the plant's parameter spread
@@ -60,11 +61,13 @@ __all__ = [
     "SPREADS",
     "SUITE",
     "TASKS",
+    "TWO_CHANNEL_ENVS",
     "BenchmarkArgs",
     "Block",
     "Group",
     "break_even_table",
     "crossing",
+    "env_tasks",
     "front_claims",
     "front_method",
     "fronts_table",
@@ -79,12 +82,15 @@ __all__ = [
     "with_costs",
 ]
 
-SUITE = "pam-bench-v1"
+SUITE = "pam-bench-v2"
 """The suite's name and version: a change to its tasks, seeds, settings or objective is a new version."""
-ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
-"""The envs of the suite."""
+ENVS = ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0", "PAMExo-v0")
+"""The envs of the suite (v1 had the first three; v2 adds the elbow)."""
 TASKS = ("emg", "emg-file", "stress")
-"""The scenarios of each env."""
+"""The scenarios of each env (:func:`env_tasks`: the elbow has no ``emg-file``)."""
+TWO_CHANNEL_ENVS = ("PAMExo-v0",)
+"""Envs whose patient and intent need a flexor and an extensor EMG channel: the recorded ``emg-file`` has one channel,
+so these run ``emg`` and ``stress`` only."""
 SEEDS = tuple(range(20_000, 20_020))
 """The suite's episode seeds: disjoint from every training (0-9), search (1000 on), tuning (100-104) and
 training-evaluation (10 000-10 002) seed of this project."""
@@ -113,7 +119,7 @@ REFERENCE_METHOD = "mpc"
 
 @dataclass(frozen=True)
 class BenchmarkArgs:
-    """The versioned benchmark suite (pam-bench-v1): every method on the same tasks, its report in the run folder."""
+    """The versioned benchmark suite (pam-bench-v2): every method on the same tasks, its report in the run folder."""
 
     envs: tuple[str, ...] = ENVS
     """env ids of the suite to run"""
@@ -191,6 +197,21 @@ def recording(task: str) -> Recording | None:
         None for a task without a file.
     """
     return Recording(str(RECORDED_EMG)) if task == "emg-file" else None
+
+
+def env_tasks(env_id: str, tasks: Sequence[str]) -> list[str]:
+    """The tasks of ``tasks`` an env runs: all of them, but ``emg-file`` on an env of :data:`TWO_CHANNEL_ENVS`.
+
+    Parameters
+    ----------
+    env_id : str
+    tasks : sequence of str
+
+    Returns
+    -------
+    list of str
+    """
+    return [t for t in tasks if not (t == "emg-file" and env_id in TWO_CHANNEL_ENVS)]
 
 
 def _options(env_id: str, setting: str, **extra: Any) -> dict[str, Any]:
@@ -309,7 +330,7 @@ def benchmark_jobs(
     seeds = SEEDS[: args.episodes]
     jobs = []
     for (env_id, setting), methods in plan.items():
-        for task in args.tasks:
+        for task in env_tasks(env_id, args.tasks):
             base = {"part": "headline", "setting": setting}
             jobs += [
                 Job(env_id, task, m, s, _options(env_id, setting), extra=base, recording=recording(task))
@@ -318,7 +339,7 @@ def benchmark_jobs(
             ]
     if args.fronts:
         for (env_id, setting), methods in plan.items():
-            for task in args.tasks:
+            for task in env_tasks(env_id, args.tasks):
                 for weight in MOVE_WEIGHTS:
                     cell = {"part": "fronts", "setting": setting, "rate_weight": weight}
                     options = _options(env_id, setting, rate_weight=weight)
@@ -329,7 +350,7 @@ def benchmark_jobs(
                         for s in seeds[:FRONT_EPISODES]
                     ]
         for env_id, agents in (front_agents or {}).items():
-            for task in args.tasks:
+            for task in env_tasks(env_id, args.tasks):
                 for spec, weight in agents:
                     cell = {"part": "fronts", "setting": "none", "rate_weight": weight}
                     options = _options(env_id, "none", rate_weight=weight)
@@ -1085,7 +1106,8 @@ def report_blocks(
                 "seed is the same episode in both.",
                 "Optimality gap: J / J_oracle - 1 against the full-information optimum of the same episode: on the linear "
                 "envs one QP over the episode with the reward's own terms (a global optimum); on the nonlinear muscle "
-                f"an NLP on the env's own RK4 step (IPOPT from the best of seven MPCs' episodes: a local optimum, on the "
+                "and the elbow an NLP on the env's own RK4 step (IPOPT from the best of the MPCs' episodes: a local "
+                "optimum, on the "
                 f"first {NONLINEAR_ORACLE_EPISODES} seeds, in setting 'delay', whose episodes are those of 'none').",
                 "Statistics (Agarwal et al., NeurIPS 2021, rliable's definitions): IQM with stratified bootstrap 95 % "
                 "intervals over episodes (x training seeds for learned policies); P(beats MPC) = P(J_method < J_MPC) "

@@ -669,9 +669,14 @@ def benchmark_plan(args: BenchmarkArgs, controllers: Controllers) -> dict[tuple[
     agents = {env_id: shipped(env_id) for env_id in args.envs}
     plan = benchmark.plan_methods(args, controllers.expand, lambda env_id: agents[env_id])
     for (env_id, setting), methods in plan.items():
-        if setting == "none" and args.agents and agents[env_id]:
-            # The filtered RL row: the env's first shipped agent behind the safety filter.
-            plan[env_id, setting] = methods + controllers.expand(env_id, [f"filtered:{agents[env_id][0]}"], agents=False)
+        if setting == "none" and args.agents:
+            # The filtered RL row: the env's first shipped agent trained without preview, behind the safety filter.
+            for agent in agents[env_id]:
+                try:
+                    plan[env_id, setting] = methods + controllers.expand(env_id, [f"filtered:{agent}"], agents=False)
+                    break
+                except ValueError:
+                    continue  # trained with a preview: an agent of setting 'delay'
     return plan
 
 
@@ -835,7 +840,7 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
         oracle = benchmark.ORACLE in plan[env_id, "delay"]
         if not benchmark.is_linear(env_id):
             notes.append(
-                f"{env_id}'s oracle is a local optimum (an NLP, IPOPT from the best of seven MPCs' episodes, at most 60 "
+                f"{env_id}'s oracle is a local optimum (an NLP, IPOPT from the best of the MPCs' episodes, at most 60 "
                 f"iterations), on the first {benchmark.NONLINEAR_ORACLE_EPISODES} seeds in setting 'delay': its gaps are "
                 "over those episodes, and a controller may beat it (the findings say where)."
                 if oracle
@@ -844,7 +849,12 @@ def benchmark_notes(args: BenchmarkArgs, plan: dict[tuple[str, str], list[str]])
         learned = [m for m in plan[env_id, "delay"] if benchmark.is_learned(m)]
         if args.agents and not learned:
             notes.append(f"{env_id}: no shipped agent was trained with the delay's preview, so setting 'delay' has no RL row.")
-    if "emg-file" in args.tasks:
+    for env_id in (e for e in args.envs if "emg-file" in args.tasks and "emg-file" not in benchmark.env_tasks(e, args.tasks)):
+        notes.append(
+            f"{env_id} has no emg-file task: its patient's torque and intent need a flexor and an extensor EMG channel, "
+            "and the recording has one."
+        )
+    if any("emg-file" in benchmark.env_tasks(e, args.tasks) for e in args.envs):
         notes.append(
             "emg-file is one person's biceps, one channel: the muscles' one-sided references come from it as the "
             "evaluator's emg-file makes them; the motor's signed range has no antagonist channel, so its references "
