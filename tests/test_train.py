@@ -346,6 +346,13 @@ def test_learning_curves_of_several_seeds_and_algorithms_with_mpcs_line(tmp_path
         assert train.cli(["seeds", *arguments, "--no-progress", "--seeds", "0", "1", "--output", str(tmp_path / algo)]) == 0
     figures = curves.draw_curves([str(tmp_path / "sac"), str(tmp_path / "ppo")], str(tmp_path / "figures"))
     assert figures == [tmp_path / "figures" / "learning_curves_PAM-v0.png"] and figures[0].stat().st_size > 10_000
+    # A group trained with a preview gets its own figure beside the others, not drawn over them.
+    arguments = ["--env", "PAM-v0", "--algo", "ppo", "--timesteps", "200", "--eval-freq", "100", "--checkpoint-freq", "0"]
+    assert (
+        train.cli(["seeds", *arguments, "--preview", "3", "--no-progress", "--seeds", "0", "--output", str(tmp_path / "p3")]) == 0
+    )
+    both = curves.draw_curves([str(tmp_path / "ppo"), str(tmp_path / "p3")], str(tmp_path / "both"))
+    assert both == [tmp_path / "both" / "learning_curves_PAM-v0.png", tmp_path / "both" / "learning_curves_PAM-v0_preview3.png"]
     # The lines drawn are MPC's and LQR's own scores on the evaluation episodes, as evaluate_agent scores an agent.
     baselines = scoring.baseline_scores("PAM-v0")
     env = gym.make("PAM-v0", reference=scoring.TRAINING_REFERENCE)

@@ -158,7 +158,8 @@ def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
     Returns
     -------
     list of Path
-        ``learning_curves_<env>.png`` per env.
+        ``learning_curves_<env>.png`` per env, and ``learning_curves_<env>_preview<P>.png`` per env and preview for
+        groups trained with a reference preview of P > 1 steps.
 
     Raises
     ------
@@ -184,9 +185,11 @@ def draw_curves(groups: Sequence[str], output: str | None = None) -> list[Path]:
     for (env, preview), algorithms in sorted(by_env.items()):
         seeds = ", ".join(f"{name} {len(runs)}" for name, runs in algorithms.items())
         title = f"{env}: {seeds} training seeds, each evaluated on {len(EVAL_SEEDS)} fixed episodes"
-        figures.append(
-            learning_curves(algorithms, folder / f"learning_curves_{env}.png", title, baseline_scores(env, preview, oracle=True))
-        )
+        # Groups trained with a preview get their own figure (their baselines see the same preview).
+        name = f"learning_curves_{env}.png" if preview == 1 else f"learning_curves_{env}_preview{preview}.png"
+        if preview != 1:
+            title = f"{title}, reference preview {preview}"
+        figures.append(learning_curves(algorithms, folder / name, title, baseline_scores(env, preview, oracle=True)))
     return figures
 
 
