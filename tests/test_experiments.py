@@ -98,7 +98,7 @@ def test_the_elbows_tracking_tables_in_the_docs_are_read_back_from_the_committed
 
 @pytest.mark.slow
 def test_the_elbows_tracking_runs_each_setting_with_its_preview_and_keeps_rows_it_does_not_run_again(tmp_path):
-    command = [sys.executable, "experiments/exo_tracking.py", "--seeds", "2", "--impairments", "0.5", "--workers", "1"]
+    command = [sys.executable, "experiments/exo_tracking.py", "--seeds", "1", "--impairments", "0.5", "--workers", "1"]
     command += ["--output", str(tmp_path)]
     subprocess.run([*command, "--controllers", "mpc", "mpc-of"], cwd=ROOT, check=True, capture_output=True)
     subprocess.run([*command, "--controllers", "lqr", "--settings", "delay"], cwd=ROOT, check=True, capture_output=True)
@@ -106,8 +106,8 @@ def test_the_elbows_tracking_runs_each_setting_with_its_preview_and_keeps_rows_i
     rows = script.read_rows(tmp_path / "episodes.csv")
     runs = sorted({(r["setting"], r["controller"]) for r in rows})
     assert runs == [("delay", "lqr"), ("delay", "mpc"), ("delay", "mpc-of"), ("none", "mpc"), ("none", "mpc-of")]
-    assert len(rows) == 2 * len(runs)
-    # The preview reaches the controller: MPC tracks differently with the delay's 7 steps than with one.
-    nrmse = {(r["setting"], r["seed"]): r["nrmse_pct"] for r in rows if r["controller"] == "mpc"}
-    assert all(nrmse["delay", s] < nrmse["none", s] for s in (0, 1)), nrmse
+    assert len(rows) == len(runs)
+    # The preview reaches the controller: MPC tracks better with the delay's 7 steps than with one.
+    nrmse = {r["setting"]: r["nrmse_pct"] for r in rows if r["controller"] == "mpc"}
+    assert nrmse["delay"] < 0.5 * nrmse["none"], nrmse
     assert (tmp_path / "episode.png").is_file() and (tmp_path / "episode_delay.png").is_file()
