@@ -23,10 +23,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-import numpy as np
 
 from controllers.agents import koopman_model_path, seed_members, shipped_agents
-from controllers.specs import CONTROLLER_NAMES, FILTERED, ControllerSpec, has_muscle_model, has_nonlinear_model, user_policy
+from controllers.specs import (
+    CONTROLLER_NAMES,
+    FILTERED,
+    ControllerSpec,
+    has_muscle_model,
+    has_nonlinear_model,
+    n_inputs,
+    user_policy,
+)
 
 if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import PolicyPredictor
@@ -118,8 +125,7 @@ def controllers_for(
         "scheduled-mpc": has_muscle_model(env),
         "koopman-mpc": has_muscle_model(env) or koopman_model_path(env_id, root).is_file(),
     }
-    single = int(np.prod(env.action_space.shape or (1,))) == 1  # PID controls one input
-    defaults = [c for c in DEFAULT_CONTROLLERS if single or c != "pid"]
+    defaults = [c for c in DEFAULT_CONTROLLERS if c != "pid" or n_inputs(env) == 1]
     specs = list(requested) or [*defaults, *(c for c in NONLINEAR_CONTROLLERS if nonlinear and runs[c])]
     if agents:
         specs += shipped_agents(env_id, root)

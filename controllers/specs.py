@@ -50,6 +50,7 @@ __all__ = [
     "ControllerSpec",
     "has_muscle_model",
     "has_nonlinear_model",
+    "n_inputs",
     "user_policy",
 ]
 
@@ -93,6 +94,20 @@ def has_nonlinear_model(env: gym.Env[Any, Any]) -> bool:
     bool
     """
     return hasattr(getattr(env.unwrapped, "params", None), "linearize")
+
+
+def n_inputs(env: gym.Env[Any, Any]) -> int:
+    """How many inputs an env's action has (PID controls one).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    int
+    """
+    return int(np.prod(env.action_space.shape or (1,)))
 
 
 def has_muscle_model(env: gym.Env[Any, Any]) -> bool:
@@ -260,7 +275,7 @@ class ControllerSpec:
             user_policy(self.inner, gym.make(env_id, reference_preview=preview))  # built once: its errors come first
         elif self.kind == "name":
             base = self.name.removesuffix("-of")
-            inputs = int(np.prod(made.action_space.shape or (1,)))
+            inputs = n_inputs(made)
             if base == "pid" and inputs != 1:
                 raise ValueError(f"pid controls one input; {env_id} has {inputs}: use lqr or mpc there, or drop pid")
             if base == "oracle" and (self.filtered or self.compiled):

@@ -534,7 +534,24 @@ class ExoParams:
             [N m], positive flexing.
         """
         angle, speed, flexor, extensor = (float(v) for v in state[:4])
-        return self.muscle_torque(angle, flexor, extensor) - 2.0 * self.muscle_damping * self.pulley_radius**2 * speed
+        return self.arm_torque(angle, speed, flexor, extensor)
+
+    def arm_torque(self, angle: Any, speed: Any, flexor: Any, extensor: Any) -> Any:
+        """:meth:`interaction_torque` on separate values: Python floats or CasADi's symbols (the oracle's NLP).
+
+        Parameters
+        ----------
+        angle, speed : float
+            [rad], [rad/s].
+        flexor, extensor : float
+            Pressures [bar].
+
+        Returns
+        -------
+        float
+            [N m], positive flexing.
+        """
+        return muscle_pull(angle, flexor, extensor, self.joint_terms) - 2.0 * self.muscle_damping * self.pulley_radius**2 * speed
 
     def derivative(self, state: ArrayLike, u: ArrayLike, torque: float = 0.0) -> NDArray[np.float64]:
         """The model ``(theta', omega', P_f', P_e')`` (the end stops aside).
@@ -1233,10 +1250,9 @@ class ExoSimulator:
         """
         import casadi as ca
 
-        p = self.params
         x = ca.SX.sym("x", 4)
-        torque = muscle_pull(x[0], x[2], x[3], self._terms) - 2.0 * p.muscle_damping * p.pulley_radius**2 * x[1]
-        return [(ca.Function("interaction_torque", [x], [torque], ["x"], ["torque"]), p.torque_limit)]
+        torque = self.params.arm_torque(x[0], x[1], x[2], x[3])
+        return [(ca.Function("interaction_torque", [x], [torque], ["x"], ["torque"]), self.params.torque_limit)]
 
     @staticmethod
     def stack(simulators: Sequence[Any]) -> _LoopStack:
