@@ -48,6 +48,7 @@ __all__ = [
     "CONTROLLER_NAMES",
     "FILTERED",
     "ControllerSpec",
+    "disturbance_bound",
     "has_muscle_model",
     "has_nonlinear_model",
     "n_inputs",
@@ -62,6 +63,7 @@ CONTROLLER_NAMES = (
     "lqr-of",
     "mpc-matched",
     "mpc-matched-of",
+    "robust-mpc",
     "oracle",
     "adaptive-mpc",
     "scheduled-mpc",
@@ -108,6 +110,34 @@ def n_inputs(env: gym.Env[Any, Any]) -> int:
     int
     """
     return int(np.prod(env.action_space.shape or (1,)))
+
+
+def disturbance_bound(env: gym.Env[Any, Any]) -> tuple[float, ...]:
+    """The env's bound on its model's unmeasured disturbance inputs (what ``robust-mpc`` tightens for).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    tuple of float
+        Its params' ``disturbance_bound`` (the elbow's: the patient's largest torque), one per disturbance input.
+
+    Raises
+    ------
+    ValueError
+        For an env that states none.
+    """
+    bound = getattr(getattr(env.unwrapped, "params", None), "disturbance_bound", None)
+    if bound is None:
+        name = env.spec.id if env.spec else type(env.unwrapped).__name__
+        raise ValueError(
+            f"robust-mpc tightens the state bounds for a bounded unmeasured disturbance; {name} states no bound "
+            "for its disturbance (its params have no `disturbance_bound`): use mpc or mpc-of there, or "
+            "MPCPolicy.from_env(env, disturbance_bound=...) with a bound of your own"
+        )
+    return tuple(float(v) for v in bound)
 
 
 def has_muscle_model(env: gym.Env[Any, Any]) -> bool:
@@ -288,6 +318,8 @@ class ControllerSpec:
                 raise ValueError(
                     f'the oracle on {env_id} is a nonlinear program (CasADi + IPOPT): pip install "pam-envs[oracle]"'
                 )
+            if base == "robust-mpc":
+                disturbance_bound(made)
             if base in ("adaptive-mpc", "scheduled-mpc") and not nonlinear:
                 raise ValueError(
                     f"{self.name} re-linearizes a nonlinear model; {env_id} has none (use PAMNonlinear-v0, or drop {self.name})"
@@ -374,6 +406,8 @@ class ControllerSpec:
             "mpc": lambda: MPCPolicy.from_env(env, offset_free=offset_free),
             # The reward's own stage cost: the comparison with RL on one objective.
             "mpc-matched": lambda: MPCPolicy.from_env(env, reward_matched(env), offset_free=offset_free),
+            # The state bounds tightened for the env's bound on its unmeasured disturbance (the patient's torque).
+            "robust-mpc": lambda: MPCPolicy.from_env(env, disturbance_bound=disturbance_bound(env)),
             "pid": lambda: PIDPolicy.from_env(env),
             # A bound, not a controller: it reads the whole episode from the env (linear envs).
             "oracle": lambda: OraclePolicy.from_env(env),

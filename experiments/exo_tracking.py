@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-CONTROLLERS = ("lqr", "mpc", "mpc-of", "adaptive-mpc", "adaptive-mpc-of")
+CONTROLLERS = ("lqr", "mpc", "robust-mpc", "mpc-of", "adaptive-mpc", "adaptive-mpc-of")
 IMPAIRMENTS = (0.0, 0.5, 1.0)
 CONSTRAINTS = ("angle", "speed", "flexor_pressure", "extensor_pressure", "interaction_torque")
 SETTINGS = ("none", "delay")
@@ -95,6 +95,18 @@ def group_of(controller: str) -> str:
     return controller
 
 
+def paired_difference(rows: list[dict[str, Any]], controller: str, baseline: str) -> tuple[float, float, float]:
+    """Mean NRMSE of ``controller`` minus ``baseline``'s on the same seeds, with its 95 % bootstrap interval.
+
+    ``rows`` are those of one setting and impairment.
+    """
+    from pam_envs.evaluation.metrics import summarize
+
+    base = {r["seed"]: r["nrmse_pct"] for r in rows if r["controller"] == baseline}
+    own = sorted((r for r in rows if r["controller"] == controller and r["seed"] in base), key=lambda r: r["seed"])
+    return summarize([r["nrmse_pct"] - base[r["seed"]] for r in own])
+
+
 def table(rows: list[dict[str, Any]], seeds: int) -> str:
     """The Markdown tables, one per setting: per impairment and controller, NRMSE, the gain on MPC, violating steps."""
     from pam_envs.evaluation.metrics import summarize, t_interval
@@ -123,13 +135,12 @@ def table(rows: list[dict[str, Any]], seeds: int) -> str:
                     f"| {impairment:g} | {group} ({len(agents)} training seeds) | {np.mean(per_seed):.2f} [{float(low):.2f}, {float(high):.2f}] (t over seeds) "
                     f"| - | {float(np.mean([r['mean_error_deg'] for r in own])):+.2f} | {violations or 'none'} (of {len(agents)} x {seeds} x 1000) |"
                 )
-            mpc = {r["seed"]: r["nrmse_pct"] for r in mine if r["controller"] == "mpc"}
             for controller in controllers:
                 own = sorted((r for r in mine if r["controller"] == controller), key=lambda r: r["seed"])
                 mean, low, high = summarize([r["nrmse_pct"] for r in own])
                 paired = "-"
-                if controller != "mpc" and mpc:
-                    d_mean, d_low, d_high = summarize([r["nrmse_pct"] - mpc[r["seed"]] for r in own if r["seed"] in mpc])
+                if controller != "mpc" and any(r["controller"] == "mpc" for r in mine):
+                    d_mean, d_low, d_high = paired_difference(mine, controller, "mpc")
                     paired = f"{d_mean:+.3f} [{d_low:+.3f}, {d_high:+.3f}]"
                 bias = float(np.mean([r["mean_error_deg"] for r in own]))
                 violations = violated(own)

@@ -424,6 +424,14 @@ class ExoParams:
         return self.body[1] * self.gravity
 
     @property
+    def disturbance_bound(self) -> tuple[float]:
+        """The bound on the linear model's unmeasured disturbance, the patient's torque [N m]: ``robust-mpc`` tightens for it.
+
+        :meth:`Patient.torque_bound` at the speed limit.
+        """
+        return (self.patient.torque_bound(self.speed_limit),)
+
+    @property
     def max_pressure(self) -> float:
         """The regulators' largest pressure ``K u_max`` [bar]."""
         return self.regulator_gain * self.voltage_bounds[1]
@@ -959,6 +967,23 @@ class Patient:
             [N m], positive flexing (against a fast extension), 0 below the threshold.
         """
         return spastic_resistance(speed, self.spasticity, self.spasticity_threshold * _DEG)
+
+    def torque_bound(self, speed_limit: float) -> float:
+        """The largest torque this patient puts on the joint at speeds within a limit [N m].
+
+        The voluntary torque's ``impairment * gain`` (the activations lie in [0, 1]) plus the spastic
+        resistance at the limit.
+
+        Parameters
+        ----------
+        speed_limit : float
+            [deg/s].
+
+        Returns
+        -------
+        float
+        """
+        return self.impairment * self.gain + self.spastic_torque(-speed_limit * _DEG)
 
     def activation(self, envelope: NDArray[np.float64], rate: float) -> NDArray[np.float64]:
         """Activation dynamics on envelopes ``(n, 2)`` sampled at ``rate`` [Hz] (exact for a held input per sample).

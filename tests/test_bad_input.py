@@ -75,7 +75,8 @@ def test_controllers_name_a_bad_observation(cls, observation):
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("q", "x"), ("r", [1.0, 2.0]), ("r_delta", math.nan), ("horizon", 0), ("solver", "x"), ("backoff", -1.0)],
+    [("q", "x"), ("r", [1.0, 2.0]), ("r_delta", math.nan), ("horizon", 0), ("solver", "x"), ("backoff", -1.0)]
+    + [("disturbance_bound", v) for v in (math.nan, math.inf, -1.0, True, "2", (), (1.0, math.nan), [[1.0]])],
 )
 def test_mpc_settings_name_the_field(field, value):
     env = gym.make("PAM-v0")

@@ -7,6 +7,7 @@ within 0.5 % of the step under force disturbances and a stiffness off by 30 %.
 """
 
 import dataclasses
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -14,7 +15,8 @@ import pytest
 
 from controllers import MPCPolicy, make_policy
 from controllers.estimation import DISTURBANCE_MODELS, DisturbanceEstimator, make_observer
-from controllers.mpc import MPCSettings
+from controllers.mpc import KoopmanMPCPolicy, MPCSettings
+from controllers.mpc.linear import tightened
 from pam_envs import PAMNonlinearParams, PAMParams
 from pam_envs.evaluation import hold_errors, rollout, score
 from pam_envs.plant import LinearPlant
@@ -127,6 +129,32 @@ def test_the_back_off_tightens_the_bounds_by_the_estimate_error():
         MPCSettings(backoff=-1)
     with pytest.raises(ValueError, match=r"closes the bounds of"):
         MPCPolicy.from_env(env, offset_free=True, backoff=1e12)
+
+
+def test_the_disturbance_bound_tightens_the_bounds_by_its_one_step_effect_and_is_refused_where_it_cannot_act():
+    env = gym.make("DCMotor-v0")
+    plant = env.unwrapped.plant
+    assert plant.ed.shape[1] == 1  # the load torque
+    plain, tight = MPCPolicy.from_env(env), MPCPolicy.from_env(env, disturbance_bound=0.01)
+    finite = np.isfinite(plain.limits.state_upper)
+    margin = 0.01 * np.abs(plant.ed[:, 0])
+    np.testing.assert_allclose(tight.constraint_limits.state_upper[finite], plain.limits.state_upper[finite] - margin[finite])
+    np.testing.assert_allclose(tight.constraint_limits.state_lower[finite], plain.limits.state_lower[finite] + margin[finite])
+    assert plain.constraint_limits is plain.limits
+    with pytest.raises(ValueError, match=r"`disturbance_bound` has 2 values; the model has 1 disturbance inputs"):
+        MPCPolicy.from_env(env, disturbance_bound=(0.01, 0.02))
+    with pytest.raises(ValueError, match=r"`disturbance_bound` \(1000000000000.0\) closes the bounds of \['current', 'speed'\]"):
+        MPCPolicy.from_env(env, disturbance_bound=1e12)
+    with pytest.raises(ValueError, match=r"and this model has none"):
+        tightened(
+            plain.limits,
+            dataclasses.replace(plant, e=np.zeros((plant.n_states, 0)), disturbance_names=(), disturbance_units=()),
+            1.0,
+        )
+    nonlinear = gym.make("PAMNonlinear-v0")
+    koopman = Path(__file__).resolve().parents[1] / "models" / "PAMNonlinear-v0" / "koopman.npz"
+    with pytest.raises(ValueError, match=r"KoopmanMPCPolicy cannot honour the settings \['disturbance_bound'\]"):
+        KoopmanMPCPolicy.from_env(nonlinear, koopman, MPCSettings(disturbance_bound=1.0))
 
 
 CURRENT_BOUND = 96.0  # A, DCMotorParams' current limit

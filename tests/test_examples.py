@@ -139,11 +139,12 @@ TRAININGS = sorted(
 @pytest.mark.parametrize("rest", TRAININGS)
 def test_every_train_example_trains_on_a_small_budget(rest, tmp_path):
     # As written, then 200 steps (and two trials of a search) into a temporary folder: the algorithm, env and options train and save.
+    # PPO collects a whole rollout (2048 steps) whatever the budget: two evaluations of it, not twenty.
     budget = [
         "--timesteps",
         "200",
         "--eval-freq",
-        "100",
+        "1000" if "--algo ppo" in rest else "100",
         "--checkpoint-freq",
         "0",
         "--no-progress",

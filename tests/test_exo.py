@@ -306,6 +306,57 @@ def test_linear_and_adaptive_controllers_with_two_inputs_track_the_intent_within
     assert all(metrics[f"{c}.violating_steps"] == 0 for c in ("angle", "speed", "flexor_pressure", "extensor_pressure"))
 
 
+def test_robust_mpc_tightens_each_bound_by_the_simulated_one_step_push_of_the_patients_largest_torque():
+    """The patient's bound by hand (impairment x gain, plus the spastic resistance at 90 deg/s), and the margin of
+    each state bound the simulator's own change over one step under that torque, from the operating point."""
+    from controllers import make_policy
+
+    params = ExoParams(patient=Patient(impairment=0.5, spasticity=0.2))
+    bound = 0.5 * 4.0 + 0.2 * (90.0 - 30.0) * DEG
+    assert params.disturbance_bound == pytest.approx((bound,), rel=1e-12)
+    policy = make_policy("robust-mpc", gym.make("PAMExo-v0", params=params))
+    plant, simulator = params.plant(), params.simulator()
+    pushed, rest = (simulator.step(np.array([*plant.x_op, *plant.u_op, w, 1.0]))[:4] for w in (bound, 0.0))
+    margin = policy.limits.state_upper - policy.constraint_limits.state_upper
+    np.testing.assert_allclose(margin, np.abs(pushed - rest), rtol=2e-3, atol=1e-12)
+    np.testing.assert_allclose(policy.constraint_limits.state_lower - policy.limits.state_lower, margin)
+    assert margin[1] > 0 and margin[2] == margin[3] == 0.0  # the torque moves the arm, not the pressures
+
+
+def test_the_full_robust_tightening_would_take_more_than_the_whole_speed_bound():
+    """docs/design.md: Chisci et al.'s tightening at the horizon's far end is the speed the patient's 4 N m can reach
+    under the LQR loop, sum_j |(A - B K)^j Ed|, about 130 deg/s, more than the 90 deg/s bound; robust-mpc imposes the
+    one-step set alone."""
+    from controllers import make_policy
+
+    params = ExoParams(patient=Patient(impairment=1.0))
+    policy = make_policy("mpc", gym.make("PAMExo-v0", params=params))
+    plant = params.plant()
+    closed = plant.ad - plant.bd @ policy.lqr.gain
+    push, reach = plant.ed[:, 0] * params.disturbance_bound[0], 0.0
+    for _ in range(2000):
+        reach += abs(push[1])
+        push = closed @ push
+    assert 125 < reach / DEG < 135 and reach / DEG > params.speed_limit
+
+
+def test_with_the_delays_preview_plain_mpc_overspeeds_and_robust_and_offset_free_mpc_keep_every_bound():
+    """The episode of docs/exo.md's `delay` table (impairment 1, seed 5) where plain MPC plans to the speed bound and
+    the patient's torque pushes the arm past it; robust MPC leaves the torque's one-step room, offset-free MPC estimates
+    it, and offset-free MPC tracks best."""
+    from controllers import make_policy
+    from pam_envs.evaluation import rollout
+    from pam_envs.evaluation.metrics import score
+
+    env = gym.make("PAMExo-v0", params=ExoParams(patient=Patient(impairment=1.0)), reference_preview=7)
+    metrics = {name: score(rollout(env, make_policy(name, env), 5)) for name in ("mpc", "robust-mpc", "mpc-of")}
+    bounds = ("angle", "speed", "flexor_pressure", "extensor_pressure")
+    assert metrics["mpc"]["speed.violating_steps"] > 0
+    for name in ("robust-mpc", "mpc-of"):
+        assert all(metrics[name][f"{c}.violating_steps"] == 0 for c in bounds), (name, metrics[name])
+    assert metrics["mpc-of"]["nrmse_pct"] < min(metrics["mpc"]["nrmse_pct"], metrics["robust-mpc"]["nrmse_pct"])
+
+
 def test_the_co_contraction_stays_at_the_nominal_mean_pressure_under_adaptive_mpc():
     """Two valves, one angle: re-linearized at every step, the targets keep the nominal co-contraction (3 bar)."""
     from controllers import make_policy

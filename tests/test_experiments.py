@@ -94,6 +94,12 @@ def test_the_elbows_tracking_tables_in_the_docs_are_read_back_from_the_committed
     assert (ROOT / "docs" / "exo" / "tracking.md").read_text() == text
     page = (ROOT / "docs" / "exo.md").read_text()
     assert [line for line in text.splitlines() if line.startswith("|") and line not in page] == []
+    # The must-show's comparison: offset-free against robust MPC, both keeping the bounds, in each setting.
+    for setting in script.SETTINGS:
+        for impairment in script.IMPAIRMENTS:
+            mine = [r for r in rows if (r["setting"], r["impairment"]) == (setting, impairment)]
+            mean, low, high = script.paired_difference(mine, "mpc-of", "robust-mpc")
+            assert f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]" in " ".join(page.split()), (setting, impairment)
 
 
 @pytest.mark.slow

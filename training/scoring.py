@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -83,20 +84,38 @@ def baseline_scores(env: str, preview: int = 1, oracle: bool = False) -> dict[st
     dict
         ``{"MPC": {"nrmse_pct": ..., "violation_fraction": ...}, "LQR": {...}}`` (and the oracle's).
     """
-    from controllers.registry import make_policy
     from controllers.specs import ControllerSpec
 
-    made = gym.make(env, reference=TRAINING_REFERENCE, reference_preview=preview)
     if oracle:
         try:
             ControllerSpec.parse("oracle").check(env, preview=preview)
         except ValueError:  # a light install: the lines without the oracle's
             oracle = False
-    out = {}
-    for name, spec in (("MPC", "mpc"), ("LQR", "lqr"), *([(ORACLE_LABEL, "oracle")] if oracle else [])):
-        scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]
-        out[name] = {
-            "nrmse_pct": float(np.mean([s["nrmse_pct"] for s in scores])),
-            "violation_fraction": max(worst_violation(s) for s in scores),
-        }
-    return out
+    lines = (("MPC", "mpc"), ("LQR", "lqr"), *([(ORACLE_LABEL, "oracle")] if oracle else []))
+    return {name: dict(baseline_line(env, preview, spec)) for name, spec in lines}
+
+
+@functools.cache
+def baseline_line(env: str, preview: int, spec: str) -> tuple[tuple[str, float], ...]:
+    """One controller's line of :func:`baseline_scores`, computed once per process (the oracle's takes seconds).
+
+    Parameters
+    ----------
+    env : str
+    preview : int
+    spec : str
+        A controller name.
+
+    Returns
+    -------
+    tuple of (str, float)
+        ``("nrmse_pct", ...), ("violation_fraction", ...)``.
+    """
+    from controllers.registry import make_policy
+
+    made = gym.make(env, reference=TRAINING_REFERENCE, reference_preview=preview)
+    scores = [score(rollout(made, make_policy(spec, made), seed)) for seed in EVAL_SEEDS]
+    return (
+        ("nrmse_pct", float(np.mean([s["nrmse_pct"] for s in scores]))),
+        ("violation_fraction", max(worst_violation(s) for s in scores)),
+    )

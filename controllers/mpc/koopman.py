@@ -131,13 +131,13 @@ class KoopmanMPCPolicy(LinearPolicy):
         unsupported = {
             "q": settings.q is not None, "r": settings.r is not None, "terminal_cost": settings.terminal_cost != "none",
             "formulation": settings.formulation != "condensed", "state_constraints": settings.state_constraints == "soft",
-            "backoff": settings.backoff != 0,
+            "backoff": settings.backoff != 0, "disturbance_bound": bool(np.any(settings.disturbance_bound)),
         }  # fmt: skip
         refused = [name for name, bad in unsupported.items() if bad]
         if refused:
             raise ValueError(
                 f"KoopmanMPCPolicy cannot honour the settings {refused}: it weighs the output error (`output_weight`) and the moves "
-                "(`r_delta`), is condensed, has no terminal cost, takes hard or no state bounds, and no back-off (its lifted filter has no error covariance)"
+                "(`r_delta`), is condensed, has no terminal cost, takes hard or no state bounds, and no back-off or tightening (its lifted filter has no error covariance, its lifted model no disturbance input)"
             )
         self.model, self.settings = model, settings
         self.q = weight_matrix(output_weight, "output_weight", plant.n_outputs, positive_definite=False)

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from controllers._base import EnvLike
     from pam_envs.plant import Limits, LinearPlant
 
-__all__ = ["MPCDesign", "MPCPolicy", "MPCSolveError"]
+__all__ = ["MPCDesign", "MPCPolicy", "MPCSolveError", "backed_off", "tightened"]
 
 
 def backed_off(limits: Limits, observer: StateObserver | None, backoff: float) -> Limits:
@@ -70,6 +70,60 @@ def backed_off(limits: Limits, observer: StateObserver | None, backoff: float) -
     if squeezed:
         raise ValueError(
             f"`backoff` ({backoff}) closes the bounds of {squeezed} (standard deviations {sigma.tolist()}): use a smaller one"
+        )
+    return replace(limits, state_lower=lower, state_upper=upper)
+
+
+def tightened(limits: Limits, plant: LinearPlant, bound: float | tuple[float, ...]) -> Limits:
+    """The limits with every finite state bound moved inwards by the one-step effect of a bounded disturbance.
+
+    A disturbance ``w`` on the model's unmeasured inputs (``plant.ed``, held over
+    a step) with ``|w_j| <= bound_j`` moves the next state by at most
+    ``|E_d| bound`` in each state; the tightened bounds leave that room, so a
+    plan whose first state keeps them lands inside the true ones
+    (``MPCSettings.disturbance_bound``).
+
+    Parameters
+    ----------
+    limits : Limits
+    plant : LinearPlant
+        The model whose ``ed`` carries the disturbance.
+    bound : float or tuple of float
+        One bound for every disturbance input, or one each.
+
+    Returns
+    -------
+    Limits
+        ``limits`` itself when every bound is 0.
+
+    Raises
+    ------
+    ValueError
+        For a bound on a model without disturbance inputs, a count of bounds that is not theirs, or a
+        tightening that leaves a state no room between its bounds.
+    """
+    w = np.atleast_1d(np.asarray(bound, dtype=np.float64))
+    if not np.any(w):
+        return limits
+    ed = plant.ed
+    if ed.shape[1] == 0:
+        raise ValueError(
+            f"`disturbance_bound` ({bound}) tightens the state bounds for the model's disturbance inputs, and this model has none"
+        )
+    if w.size == 1:
+        w = np.full(ed.shape[1], w[0])
+    if w.size != ed.shape[1]:
+        raise ValueError(
+            f"`disturbance_bound` has {w.size} values; the model has {ed.shape[1]} disturbance inputs "
+            f"{list(plant.disturbance_names)}: give one each, or one for all"
+        )
+    margin = np.abs(ed) @ w
+    lower = np.where(np.isfinite(limits.state_lower), limits.state_lower + margin, limits.state_lower)
+    upper = np.where(np.isfinite(limits.state_upper), limits.state_upper - margin, limits.state_upper)
+    squeezed = [name for name, low, high in zip(limits.state_names, lower, upper) if low >= high]
+    if squeezed:
+        raise ValueError(
+            f"`disturbance_bound` ({bound}) closes the bounds of {squeezed} (one-step margins {margin.tolist()}): use a smaller one"
         )
     return replace(limits, state_lower=lower, state_upper=upper)
 
@@ -163,7 +217,8 @@ class MPCPolicy(LinearPolicy):
         The nominal design's QP and its soft retry (None when there is none).
     constraint_limits : Limits
         The limits the QP imposes: ``limits`` with the state bounds backed off
-        by ``settings.backoff`` standard deviations of the estimate's error.
+        by ``settings.backoff`` standard deviations of the estimate's error, and
+        tightened by the one-step effect of ``settings.disturbance_bound`` (:func:`tightened`).
     lqr : LQRPolicy
         The last fallback, on the same model and weights.
     fallback_counts : dict of str to int
@@ -193,7 +248,7 @@ class MPCPolicy(LinearPolicy):
                 stacklevel=3,
             )
         self.settings = settings
-        self.constraint_limits = backed_off(limits, observer, settings.backoff)
+        self.constraint_limits = tightened(backed_off(limits, observer, settings.backoff), plant, settings.disturbance_bound)
         self.q, self.r, self.r_delta = settings.weights(plant, limits)
         self.soft_penalty = settings.penalty(self.q, self.r, limits)
         # Every design takes the resolved weights and penalty, so a variant's models share them.

@@ -66,13 +66,22 @@ class MPCSettings:
         Tighten every finite state bound by ``backoff`` standard deviations of
         the offset-free estimator's steady-state error in that state (0, the
         default: the bounds as given). Needs an offset-free observer.
+    disturbance_bound : float or sequence of float
+        A bound ``|w_j| <= w_max_j`` on each unmeasured disturbance input of the
+        model (``LinearPlant.e``'s columns, in their units; one number for all):
+        every finite state bound is tightened by the one-step effect
+        ``|E_d| w_max`` of such a disturbance, the first set of constraint-tightening
+        robust MPC (Chisci, Rossiter and Zappa, Automatica 37(7), 2001). Whenever
+        the tightened plan is feasible, the next state keeps the bounds whatever
+        the disturbance does within its bound (the model's own error aside). 0,
+        the default: no tightening.
 
     Raises
     ------
     ValueError
         For horizons that are not integers with ``1 <= m <= p``, a mode that is
         not one of its choices, a soft penalty that is not two positive numbers,
-        or a negative or non-finite backoff; each message names the field and the value.
+        or a negative or non-finite backoff or disturbance bound; each message names the field and the value.
 
     Notes
     -----
@@ -94,6 +103,7 @@ class MPCSettings:
     solver_settings: Mapping[str, Any] = field(default_factory=dict)
     strict: bool = False
     backoff: float = 0.0
+    disturbance_bound: float | tuple[float, ...] = 0.0
 
     def __post_init__(self) -> None:
         _check_horizons(self.horizon, self.control_horizon)
@@ -123,6 +133,22 @@ class MPCSettings:
         ):
             raise ValueError(f"`backoff` must be a finite number of standard deviations >= 0, got {self.backoff!r}")
         object.__setattr__(self, "backoff", float(self.backoff))
+        bound = self.disturbance_bound
+        values = np.atleast_1d(np.asarray(bound, dtype=object))
+        if (
+            values.ndim != 1
+            or values.size == 0
+            or not all(
+                isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and np.isfinite(v) and v >= 0
+                for v in values
+            )
+        ):
+            raise ValueError(
+                f"`disturbance_bound` must be a finite number >= 0 per disturbance input (or one for all), got {bound!r}"
+            )
+        object.__setattr__(
+            self, "disturbance_bound", float(values[0]) if np.ndim(bound) == 0 else tuple(float(v) for v in values)
+        )
 
     @classmethod
     def from_tuning(cls, tuning: Tuning | None, *, weights: bool = True) -> MPCSettings:
