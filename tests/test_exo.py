@@ -357,15 +357,19 @@ def test_with_the_delays_preview_plain_mpc_overspeeds_and_robust_and_offset_free
     assert metrics["mpc-of"]["nrmse_pct"] < min(metrics["mpc"]["nrmse_pct"], metrics["robust-mpc"]["nrmse_pct"])
 
 
-def test_the_co_contraction_stays_at_the_nominal_mean_pressure_under_adaptive_mpc():
-    """Two valves, one angle: re-linearized at every step, the targets keep the nominal co-contraction (3 bar)."""
+@pytest.mark.parametrize("name", ["mpc", "adaptive-mpc"])
+@pytest.mark.parametrize("mean_pressure", [2.5, 3.0, 4.5])
+def test_the_cost_holds_the_co_contraction_it_is_given(name, mean_pressure):
+    """Two valves, one angle: the input target ``u_op`` carries ``operating_pressure``, so the cost sets the
+    co-contraction (a stiffer joint at 4.5 bar) and the tracking is the same; re-linearized at every step, adaptive
+    MPC's targets keep it too."""
     from controllers import make_policy
     from pam_envs.evaluation import rollout
 
-    env = gym.make("PAMExo-v0", duration=3.0)
-    episode = rollout(env, make_policy("adaptive-mpc", env), seed=1)
+    env = gym.make("PAMExo-v0", params=ExoParams(operating_pressure=mean_pressure), duration=3.0)
+    episode = rollout(env, make_policy(name, env), seed=1)
     pressures = np.asarray(episode.state)[:, 2:4]
-    assert abs(pressures.mean() - 3.0) < 0.5
+    assert abs(pressures.mean() - mean_pressure) < 0.05
 
 
 @pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
