@@ -498,15 +498,22 @@ def _koopman(env: gym.Env[Any, Any]) -> Any:
     return KoopmanMPCPolicy.from_env(env, path) if path.is_file() else None
 
 
+def _scheduled(env: gym.Env[Any, Any], offset_free: bool) -> Any:
+    """Gain-scheduled MPC where it models the plant, one muscle (None on the elbow: :func:`warm_start` skips it)."""
+    from controllers.specs import has_muscle_model
+
+    return ScheduledMPCPolicy.from_env(env, offset_free=offset_free) if has_muscle_model(env) else None
+
+
 WARM_STARTS: dict[str, Callable[[gym.Env[Any, Any]], Any]] = {
     "mpc-matched-of": lambda env: MPCPolicy.from_env(env, reward_matched(env), offset_free=True),
     "mpc-of": lambda env: MPCPolicy.from_env(env, offset_free=True),
     "adaptive-mpc-of": lambda env: AdaptiveMPCPolicy.from_env(env, offset_free=True),
-    "scheduled-mpc-of": lambda env: ScheduledMPCPolicy.from_env(env, offset_free=True),
+    "scheduled-mpc-of": lambda env: _scheduled(env, offset_free=True),
     # The plain forms too: on the stress task they beat the offset-free ones' J on some episodes, and then the
     # oracle started from those was beaten by them (pam-bench-v1's first committed run).
     "adaptive-mpc": lambda env: AdaptiveMPCPolicy.from_env(env),
-    "scheduled-mpc": lambda env: ScheduledMPCPolicy.from_env(env),
+    "scheduled-mpc": lambda env: _scheduled(env, offset_free=False),
     "koopman-mpc": _koopman,
 }
 """The controllers whose episodes may start the nonlinear oracle's NLP: the one of lowest J does (:func:`warm_start`)."""
@@ -531,10 +538,7 @@ def warm_start(env: gym.Env[Any, Any], observation: Any) -> tuple[NDArray[np.flo
     best: tuple[float, NDArray[np.float64], str] | None = None
     for name, build in WARM_STARTS.items():
         copy = copy_module.deepcopy(env)
-        try:
-            policy = build(copy)
-        except TypeError:  # refused on this plant: gain scheduling models one muscle, not the elbow
-            continue
+        policy = build(copy)
         if policy is None:
             continue
         inputs, cost = [], 0.0
