@@ -1,6 +1,7 @@
 """The README's MPC-vs-RL table: MPC, LQR and every trained algorithm's training seeds, on the same EMG episodes.
 
     python experiments/mpc_vs_rl.py [--seeds 10] [--workers 2] [--envs PAMNonlinear-v0] [--filtered ppo-batched-seeds]
+                                    [--groups agents/PAMNonlinear-v0/search/ppo-batched-seeds]
 
 Per env, ``evaluate.py`` scores ``mpc``, ``lqr`` (on ``PAMNonlinear-v0`` also
 ``mpc-of``, ``adaptive-mpc`` and ``koopman-mpc``) and each ``agents/<env>/<algo>-seeds``
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from pathlib import Path
 
@@ -31,10 +33,15 @@ NONLINEAR_MPC = {"mpc-of": "offset-free MPC", "adaptive-mpc": "adaptive MPC", "k
 
 
 def groups(env_id: str) -> dict[str, str]:
-    """Algorithm label -> its training-seed folder's spec, for the folders that hold seeds."""
+    """Algorithm label -> its training-seed folder's spec, for the folders that hold seeds trained without preview.
+
+    The table is the comparison at one step of preview, the evaluator's default (a preview group is the
+    benchmark's, ``docs/benchmark.md``).
+    """
     out = {}
     for folder in sorted((ROOT / "agents" / env_id).glob("*-seeds")):
-        if any(folder.glob("seed-*/model.zip")):
+        trained = sorted(folder.glob("seed-*/args.json"))
+        if any(folder.glob("seed-*/model.zip")) and json.loads(trained[0].read_text()).get("preview", 1) == 1:
             out[folder.name.removesuffix("-seeds").upper()] = f"sb3:{folder.relative_to(ROOT).as_posix()}"
     return out
 
@@ -47,6 +54,9 @@ def main() -> None:
     parser.add_argument(
         "--filtered", nargs="*", default=[], metavar="GROUP", help="also score these seed folders behind the safety filter"
     )
+    parser.add_argument(
+        "--groups", nargs="*", default=[], metavar="FOLDER", help="more seed folders to score, each on the env it trained on"
+    )
     args = parser.parse_args()
     lines = [
         "| env, scenario | policy | NRMSE % [95 % interval] | / MPC's | steps violating a bound % | predict us |",
@@ -54,6 +64,10 @@ def main() -> None:
     ]
     for env_id in args.envs:
         agents = groups(env_id)
+        for folder in (Path(f).resolve() for f in args.groups):
+            if json.loads(next(folder.glob("seed-*/args.json")).read_text())["env"] == env_id:
+                label = folder.relative_to(ROOT).as_posix().split("/", 2)[2].removesuffix("-seeds").upper()
+                agents[label] = f"sb3:{folder.as_posix()}"
         if not agents:
             continue
         for name in args.filtered:
