@@ -32,6 +32,13 @@ def test_the_wheel_lists_exactly_the_shipped_files_git_tracks():
     )
 
 
+def test_the_shipped_agents_stay_under_50_mb():
+    """Issue 31's limit on the wheel's agents/ (a 256-wide PPO is 1.65 MB a seed: such groups are kept out)."""
+    data_files = PYPROJECT["tool"]["setuptools"]["data-files"]
+    agents = [f for files in data_files.values() for f in files if f.startswith("agents/")]
+    assert sum((ROOT / f).stat().st_size for f in agents) < 50e6
+
+
 def test_the_core_requires_no_rl_stack_and_the_extras_add_it():
     core = " ".join(PYPROJECT["project"]["dependencies"])
     assert "stable-baselines3" not in core and "torch" not in core and "ray" not in core
