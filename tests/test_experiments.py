@@ -36,6 +36,37 @@ def test_write_hyperparams_writes_the_shipped_files_again(tmp_path):
         assert (tmp_path / shipped.name).read_text() == shipped.read_text(), shipped.name
 
 
+def test_the_batched_zoo_file_holds_each_envs_best_search_and_sb3s_ppo_takes_it():
+    import json
+    import warnings
+
+    import gymnasium as gym
+    import yaml
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import pam_envs  # noqa: F401
+
+    entries = yaml.safe_load((ROOT / "hyperparams" / "ppo-batched.yml").read_text())
+    records = {
+        env: min(
+            (json.loads(p.read_text()) for p in (ROOT / "hyperparams" / "search").glob(f"{env}-ppo-batched*/best.json")),
+            key=lambda r: r["best_nrmse_pct"],
+        )
+        for env in ("DCMotor-v0", "PAM-v0", "PAMNonlinear-v0")
+    }
+    records["PAMExo-v0"] = records["PAM-v0"]
+    assert set(entries) == set(records)
+    for env, record in records.items():
+        best, entry = record["best"], entries[env]
+        assert entry["n_envs"] == 16 and entry["policy_kwargs"] == {"net_arch": [best["net_width"]] * 2}, env
+        assert {k: entry[k] for k in best if k != "net_width"} == {k: v for k, v in best.items() if k != "net_width"}, env
+    kwargs = {k: v for k, v in entries["PAMNonlinear-v0"].items() if k not in ("n_timesteps", "policy", "n_envs", "normalize")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a rollout that the batch size does not divide warns
+        PPO("MlpPolicy", DummyVecEnv([lambda: gym.make("PAMNonlinear-v0")] * 16), **kwargs)
+
+
 @pytest.mark.slow
 def test_offset_free_peak_prints_the_documented_numbers():
     result = subprocess.run(
