@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     EnvLike: TypeAlias = "gym.Env[Any, Any] | VecEnv"
     """A pam_envs env, a Gymnasium wrapper of one, or an SB3 vectorized env of them."""
 
-__all__ = ["EnvLike", "LinearPolicy", "SolveInfo", "env_core", "env_model"]
+__all__ = ["EnvLike", "LinearPolicy", "SolveInfo", "env_core", "env_model", "has_muscle_model", "has_nonlinear_model", "n_inputs"]
 
 
 class SolveInfo(TypedDict):
@@ -142,6 +142,49 @@ def env_model(env: EnvLike) -> tuple[LinearPlant, Limits, Mapping[str, slice], A
             f"{type(core).__name__} lacks {missing}"
         )
     return core.plant, core.limits, core.observation_layout, getattr(core, "params", None)
+
+
+def has_nonlinear_model(env: gym.Env[Any, Any]) -> bool:
+    """Whether an env's params can linearize a nonlinear model (what adaptive and scheduled MPC need).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    bool
+    """
+    return hasattr(getattr(env.unwrapped, "params", None), "linearize")
+
+
+def n_inputs(env: gym.Env[Any, Any]) -> int:
+    """How many inputs an env's action has (PID controls one).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    int
+    """
+    return int(np.prod(env.action_space.shape or (1,)))
+
+
+def has_muscle_model(env: gym.Env[Any, Any]) -> bool:
+    """Whether an env's plant is one nonlinear muscle (what gain-scheduled MPC models).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+
+    Returns
+    -------
+    bool
+        True where the params give the muscle's step terms (``PAMNonlinear-v0``); False for the elbow's two muscles.
+    """
+    return hasattr(getattr(env.unwrapped, "params", None), "step_terms")
 
 
 class LinearPolicy(ABC):

@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-import numpy as np
 
+from controllers._base import has_muscle_model, has_nonlinear_model, n_inputs
 from controllers.agents import koopman_model_path, load_agent, seed_group
 from controllers.estimation import DISTURBANCE_MODELS
 from controllers.lqr import LQRPolicy
@@ -84,34 +84,6 @@ AGENT = "sb3:"
 """The prefix of a trained agent."""
 
 
-def has_nonlinear_model(env: gym.Env[Any, Any]) -> bool:
-    """Whether an env's params can linearize a nonlinear model (what adaptive and scheduled MPC need).
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-
-    Returns
-    -------
-    bool
-    """
-    return hasattr(getattr(env.unwrapped, "params", None), "linearize")
-
-
-def n_inputs(env: gym.Env[Any, Any]) -> int:
-    """How many inputs an env's action has (PID controls one).
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-
-    Returns
-    -------
-    int
-    """
-    return int(np.prod(env.action_space.shape or (1,)))
-
-
 def disturbance_bound(env: gym.Env[Any, Any]) -> tuple[float, ...]:
     """The env's bound on its model's unmeasured disturbance inputs (what ``robust-mpc`` tightens for).
 
@@ -138,21 +110,6 @@ def disturbance_bound(env: gym.Env[Any, Any]) -> tuple[float, ...]:
             "MPCPolicy.from_env(env, disturbance_bound=...) with a bound of your own"
         )
     return tuple(float(v) for v in bound)
-
-
-def has_muscle_model(env: gym.Env[Any, Any]) -> bool:
-    """Whether an env's plant is one nonlinear muscle (what gain-scheduled MPC models).
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-
-    Returns
-    -------
-    bool
-        True where the params give the muscle's step terms (``PAMNonlinear-v0``); False for the elbow's two muscles.
-    """
-    return hasattr(getattr(env.unwrapped, "params", None), "step_terms")
 
 
 def _unknown(text: str, whole: str) -> str:

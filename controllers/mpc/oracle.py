@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from controllers._base import has_muscle_model
 from controllers.mpc.adaptive import AdaptiveMPCPolicy
 from controllers.mpc.linear import MPCPolicy
 from controllers.mpc.scheduled import ScheduledMPCPolicy
@@ -500,8 +501,6 @@ def _koopman(env: gym.Env[Any, Any]) -> Any:
 
 def _scheduled(env: gym.Env[Any, Any], offset_free: bool) -> Any:
     """Gain-scheduled MPC where it models the plant, one muscle (None on the elbow: :func:`warm_start` skips it)."""
-    from controllers.specs import has_muscle_model
-
     return ScheduledMPCPolicy.from_env(env, offset_free=offset_free) if has_muscle_model(env) else None
 
 
