@@ -135,11 +135,12 @@ def table(rows: list[dict[str, Any]], seeds: int) -> str:
                     f"| {impairment:g} | {group} ({len(agents)} training seeds) | {np.mean(per_seed):.2f} [{float(low):.2f}, {float(high):.2f}] (t over seeds) "
                     f"| - | {float(np.mean([r['mean_error_deg'] for r in own])):+.2f} | {violations or 'none'} (of {len(agents)} x {seeds} x 1000) |"
                 )
+            has_mpc = "mpc" in controllers
             for controller in controllers:
                 own = sorted((r for r in mine if r["controller"] == controller), key=lambda r: r["seed"])
                 mean, low, high = summarize([r["nrmse_pct"] for r in own])
                 paired = "-"
-                if controller != "mpc" and any(r["controller"] == "mpc" for r in mine):
+                if controller != "mpc" and has_mpc:
                     d_mean, d_low, d_high = paired_difference(mine, controller, "mpc")
                     paired = f"{d_mean:+.3f} [{d_low:+.3f}, {d_high:+.3f}]"
                 bias = float(np.mean([r["mean_error_deg"] for r in own]))
