@@ -70,9 +70,12 @@ def run(make_env, n_envs: int, steps: int) -> tuple[float, float]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from training.run import quiet
+
     clock = [0.0]
     venv = DummyVecEnv([lambda: Timed(make_env(), clock) for _ in range(n_envs)])
     model = PPO("MlpPolicy", venv, n_steps=2048 // n_envs, batch_size=64, seed=0, device="cpu", verbose=0)
+    quiet(model)
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - start

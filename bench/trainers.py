@@ -97,11 +97,12 @@ def build(env_id: str, trainer: str, seed: int) -> tuple[Any, Any]:
 def job(env_id: str, trainer: str, seed: int, budgets: list[int]) -> list[dict[str, Any]]:
     """Train one run to each budget in turn; its rows (in the job's own process, one thread per library)."""
     from training.config import TrainArgs
-    from training.run import limit_threads
+    from training.run import limit_threads, quiet
     from training.scoring import evaluate_agent
 
     limit_threads(1)
     model, venv = build(env_id, trainer, seed)
+    quiet(model)
     args = TrainArgs(env=env_id, algo="sac", seed=seed)
     rows, done, cpu, wall = [], 0, 0.0, 0.0
     # The batched PPO is cheap per step: it also trains on to where its CPU time meets the others' (300k, 1M).

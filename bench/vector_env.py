@@ -107,6 +107,7 @@ def ppo_throughput(rounds: int) -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from pam_envs.sb3_vec import SB3VecEnv
+    from training.run import quiet
 
     print("\nSB3 PPO learn() on PAM-v0, env-steps/s (median over rounds)")
     print(f"  {'N':>5s} {'SB3VecEnv':>12s} {'DummyVecEnv':>12s} {'ratio':>7s}")
@@ -117,6 +118,7 @@ def ppo_throughput(rounds: int) -> None:
             for name in ["native", "dummy"] if round_ % 2 == 0 else ["dummy", "native"]:
                 env = SB3VecEnv("PAM-v0", n) if name == "native" else DummyVecEnv([lambda: gym.make("PAM-v0") for _ in range(n)])
                 model = PPO("MlpPolicy", env, n_steps=max(16, total // n // 2), batch_size=256, n_epochs=1, seed=0, device="cpu")
+                quiet(model)
                 start = time.perf_counter()
                 model.learn(total)
                 samples[name].append(model.num_timesteps / (time.perf_counter() - start))

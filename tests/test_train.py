@@ -1,6 +1,7 @@
 import csv
 import json
 import re
+import tempfile
 
 import gymnasium as gym
 import numpy as np
@@ -25,8 +26,12 @@ def tiny(tmp_path, algo, **changes):
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "sbx-sac", "sbx-tqc"])
-def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, algo):
+def test_a_tiny_training_run_writes_an_agent_that_loads_and_is_scored(tmp_path, algo, monkeypatch):
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temporary))
     folder = train.main(tiny(tmp_path, algo))
+    assert not list(temporary.glob("SB3-*")), "learn() left Stable-Baselines3's empty log folder in the temporary directory"
     for name in ("model.zip", "vecnormalize.pkl", "vecnormalize.npz", "args.json", "last_model.zip", "last_vecnormalize.npz"):
         assert (folder / name).is_file(), name
     assert json.loads((folder / "args.json").read_text())["algo"] == algo

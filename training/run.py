@@ -228,6 +228,15 @@ def request(args: TrainArgs) -> TrainArgs:
     return args.resolved()
 
 
+def quiet(model: Any) -> None:
+    """Give ``model`` a logger that writes nothing, so that ``learn()`` leaves no empty ``SB3-<date>`` folder in the
+    temporary directory (Stable-Baselines3 makes one per call when no logger is set; the run's own files are its
+    ``evaluations.csv`` and checkpoints)."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
 def train(args: TrainArgs, evaluated: Callable[[int, float], bool] | None = None) -> Path:
     """Train with arguments :func:`request` has checked and resolved; return the output folder.
 
@@ -281,6 +290,8 @@ def train(args: TrainArgs, evaluated: Callable[[int, float], bool] | None = None
             options["action_noise"] = NormalActionNoise(np.zeros(n), float(entry["noise_std"]) * np.ones(n))
         model = algorithm("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, tensorboard_log=tensorboard, **options)
         remaining = int(args.timesteps or 0)
+    if tensorboard is None:
+        quiet(model)
     hooks = callbacks(args, folder, evaluated)
     model.learn(
         total_timesteps=remaining,
