@@ -405,6 +405,36 @@ class Limits:
         rates = tuple(f"{n}_rate" for n, r in zip(self.input_names, self.input_rate) if np.isfinite(r))
         return states + rates
 
+    def moved_in(self, margin: ArrayLike, setting: str) -> Limits:
+        """Return a copy with every finite state bound moved inwards by its state's margin.
+
+        Constraint tightening (an MPC's back-off, a robust MPC's or a safety filter's room for a disturbance) is this
+        one move; infinite bounds stay infinite.
+
+        Parameters
+        ----------
+        margin : array_like, shape (nx,)
+            Per state, in its units (>= 0).
+        setting : str
+            The setting that asked for the margin, as the user gave it (``"`backoff` (2.0)"``), for the refusal.
+
+        Returns
+        -------
+        Limits
+
+        Raises
+        ------
+        ValueError
+            For a margin that leaves a state no room between its bounds; it names ``setting`` and the states.
+        """
+        margin = np.asarray(margin, dtype=np.float64).reshape(-1)
+        lower = np.where(np.isfinite(self.state_lower), self.state_lower + margin, self.state_lower)
+        upper = np.where(np.isfinite(self.state_upper), self.state_upper - margin, self.state_upper)
+        closed = [name for name, low, high in zip(self.state_names, lower, upper) if not low < high]
+        if closed:
+            raise ValueError(f"{setting} closes the bounds of {closed} (margins {margin.tolist()}): use a smaller one")
+        return replace(self, state_lower=lower, state_upper=upper)
+
     def replace(self, overrides: Mapping[str, float | tuple[float, float] | None]) -> Limits:
         """Return a copy with some bounds replaced, addressed by name.
 

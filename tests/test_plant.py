@@ -115,6 +115,18 @@ def test_limits_replace_by_name():
     np.testing.assert_array_equal(limits.state_upper, [96, 100]), "the original must stay unchanged"
 
 
+def test_limits_moved_in_shrink_finite_bounds_only_and_refuse_a_margin_that_closes_them():
+    limits = DCMotorParams().limits().replace({"speed": (-50.0, np.inf)})
+    moved = limits.moved_in([6.0, 10.0], "`margin` (test)")
+    np.testing.assert_array_equal(moved.state_lower, [-90.0, -40.0])
+    np.testing.assert_array_equal(moved.state_upper, [90.0, np.inf])
+    np.testing.assert_array_equal(limits.state_upper, [96.0, np.inf]), "the original must stay unchanged"
+    with pytest.raises(ValueError, match=r"`margin` \(test\) closes the bounds of \['current'\] .*use a smaller one"):
+        limits.moved_in([96.0, 0.0], "`margin` (test)")
+    with pytest.raises(ValueError, match=r"closes the bounds of \['current', 'speed'\]"):
+        limits.moved_in([np.nan, np.nan], "`margin` (test)")
+
+
 @pytest.mark.parametrize(
     "overrides, message",
     [

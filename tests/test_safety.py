@@ -195,7 +195,7 @@ def test_the_bounds_are_tightened_by_a_disturbance_steps_one_step_effect():
     assert SafetyFilter.from_env(env, FixedPolicy([0.0]), disturbance_step=0.0).constraint_limits is limits
     with pytest.raises(ValueError, match=r"`disturbance_step` must be a finite fraction >= 0"):
         FilterSettings(disturbance_step=-1.0)
-    with pytest.raises(ValueError, match=r"leaves no room between the bounds of \['current', 'speed'\]"):
+    with pytest.raises(ValueError, match=r"a disturbance step of \[.*\] per sample closes the bounds of \['current', 'speed'\]"):
         SafetyFilter.from_env(env, FixedPolicy([0.0]), disturbance_step=1e6)
 
 

@@ -32,34 +32,6 @@ if TYPE_CHECKING:
 __all__ = ["MPCDesign", "MPCPolicy", "MPCSolveError", "backed_off", "tightened"]
 
 
-def _moved_in(limits: Limits, margin: NDArray[np.float64], field: str, value: object, detail: str) -> Limits:
-    """The limits with every finite state bound moved inwards by its state's margin.
-
-    Parameters
-    ----------
-    limits : Limits
-    margin : ndarray, shape (nx,)
-        Per state, in its units (>= 0).
-    field, value, detail : str, object, str
-        The setting that asked for the margin, its value and what the margin is made of, for the refusal.
-
-    Returns
-    -------
-    Limits
-
-    Raises
-    ------
-    ValueError
-        For a margin that leaves a state no room between its bounds.
-    """
-    lower = np.where(np.isfinite(limits.state_lower), limits.state_lower + margin, limits.state_lower)
-    upper = np.where(np.isfinite(limits.state_upper), limits.state_upper - margin, limits.state_upper)
-    squeezed = [name for name, low, high in zip(limits.state_names, lower, upper) if low >= high]
-    if squeezed:
-        raise ValueError(f"`{field}` ({value}) closes the bounds of {squeezed} ({detail}): use a smaller one")
-    return replace(limits, state_lower=lower, state_upper=upper)
-
-
 def backed_off(limits: Limits, observer: StateObserver | None, backoff: float) -> Limits:
     """The limits with every finite state bound moved inwards by ``backoff`` standard deviations of the estimate's error.
 
@@ -92,7 +64,7 @@ def backed_off(limits: Limits, observer: StateObserver | None, backoff: float) -
         )
     nx = len(limits.state_names)
     sigma = np.sqrt(np.clip(np.diag(observer.estimator.posterior_covariance)[:nx], 0.0, None))
-    return _moved_in(limits, backoff * sigma, "backoff", backoff, f"standard deviations {sigma.tolist()}")
+    return limits.moved_in(backoff * sigma, f"`backoff` ({backoff} standard deviations of {sigma.tolist()})")
 
 
 def tightened(limits: Limits, plant: LinearPlant, bound: float | tuple[float, ...]) -> Limits:
@@ -139,7 +111,7 @@ def tightened(limits: Limits, plant: LinearPlant, bound: float | tuple[float, ..
             f"{list(plant.disturbance_names)}: give one each, or one for all"
         )
     margin = np.abs(ed) @ w
-    return _moved_in(limits, margin, "disturbance_bound", bound, f"one-step margins {margin.tolist()}")
+    return limits.moved_in(margin, f"`disturbance_bound` ({bound})")
 
 
 class MPCSolveError(RuntimeError):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -76,13 +75,7 @@ def tightened(plant: LinearPlant, limits: Limits, disturbance_step: ArrayLike | 
         )
     if not np.any(step):
         return limits
-    effect = np.abs(plant.ed) @ step
-    lower = np.where(np.isfinite(limits.state_lower), limits.state_lower + effect, limits.state_lower)
-    upper = np.where(np.isfinite(limits.state_upper), limits.state_upper - effect, limits.state_upper)
-    closed = [name for name, low, high in zip(limits.state_names, lower, upper) if low >= high]
-    if closed:
-        raise ValueError(f"a disturbance step of {step.tolist()} per sample leaves no room between the bounds of {closed}")
-    return replace(limits, state_lower=lower, state_upper=upper)
+    return limits.moved_in(np.abs(plant.ed) @ step, f"a disturbance step of {step.tolist()} per sample")
 
 
 def build_filter_qp(
