@@ -148,3 +148,14 @@ def test_the_elbows_tracking_runs_each_setting_with_its_preview_and_keeps_rows_i
     nrmse = {r["setting"]: r["nrmse_pct"] for r in rows if r["controller"] == "mpc"}
     assert nrmse["delay"] < 0.5 * nrmse["none"], nrmse
     assert (tmp_path / "episode.png").is_file() and (tmp_path / "episode_delay.png").is_file()
+
+
+def test_the_trainer_tables_in_the_docs_are_the_bench_files_rows():
+    # docs/rl.md's three tables are `python -m bench.trainers --markdown` of the tracked bench/results/trainers.csv.
+    from bench.trainers import markdown
+
+    page = (ROOT / "docs" / "rl.md").read_text().splitlines()
+    head, _, *rows = markdown(ROOT / "bench" / "results" / "trainers.csv").splitlines()
+    assert page.count(head) == 3 and len(rows) == 21
+    missing = [row for row in rows if row not in page]
+    assert missing == [], "regenerate them with `python -m bench.trainers --markdown`"
