@@ -34,7 +34,7 @@ from training.scoring import TRAINING_REFERENCE
 from training.wrappers import FilteredActions
 from training.zoo import hyperparameters, zoo_entry, zoo_file
 
-__all__ = ["TrainArgs", "check", "limit_threads", "make_vec_env", "request", "resume_run", "train"]
+__all__ = ["TrainArgs", "check", "limit_threads", "make_vec_env", "quiet", "request", "resume_run", "train"]
 
 
 def check(args: TrainArgs) -> None:
