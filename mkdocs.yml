@@ -1,10 +1,11 @@
 site_name: pam-envs
-# What `evaluate.py benchmark --output docs --run benchmark` writes beside the committed report, and the table
-# experiments/exo_tracking.py writes for docs/exo.md (which holds a copy): not pages of the site.
+# What `evaluate.py benchmark --output docs --run benchmark` writes beside the committed report, and the tables
+# experiments/exo_tracking.py and exo_bound.py write for docs/exo.md (which holds copies): not pages of the site.
 exclude_docs: |
   benchmark/report.html
   benchmark/episodes.csv
   exo/tracking.md
+  exo/bound.md
 site_description: Gymnasium environments for MPC and RL on a pneumatic artificial muscle exoskeleton and a DC motor
 docs_dir: docs
 site_dir: site

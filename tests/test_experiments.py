@@ -107,14 +107,19 @@ def test_oracle_gap_prints_the_documented_tables():
             assert documented == pytest.approx(medians, rel=5e-3), (row, medians)
 
 
-def exo_tracking():
-    """experiments/exo_tracking.py as a module."""
+def experiment(name):
+    """experiments/<name>.py as a module."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("exo_tracking", ROOT / "experiments" / "exo_tracking.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def exo_tracking():
+    """experiments/exo_tracking.py as a module."""
+    return experiment("exo_tracking")
 
 
 def test_the_elbows_tracking_tables_in_the_docs_are_read_back_from_the_committed_episodes():
@@ -159,3 +164,35 @@ def test_the_trainer_tables_in_the_docs_are_the_bench_files_rows():
     assert page.count(head) == 3 and len(rows) == 21
     missing = [row for row in rows if row not in page]
     assert missing == [], "regenerate them with `python -m bench.trainers --markdown`"
+
+
+def test_the_elbows_wrong_bound_table_in_the_docs_is_read_back_from_the_committed_episodes():
+    import csv
+
+    with open(ROOT / "docs" / "exo" / "bound.csv", newline="") as stream:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(stream)]
+    text = experiment("exo_bound").table(rows, len({r["seed"] for r in rows}))
+    assert (ROOT / "docs" / "exo" / "bound.md").read_text() == text
+    page = (ROOT / "docs" / "exo.md").read_text()
+    assert [line for line in text.splitlines() if line.startswith("|") and line not in page] == []
+    # At the true bound robust MPC keeps the speed bound on every seed; plain MPC does not.
+    speed = {(r["impairment"], r["factor"]): 0.0 for r in rows}
+    for r in rows:
+        speed[r["impairment"], r["factor"]] += r["speed.violating_steps"]
+    assert speed[1.0, 1.0] == speed[0.5, 1.0] == 0 and speed[1.0, 0.0] > 0 and speed[0.5, 0.0] > 0
+
+
+@pytest.mark.slow
+def test_the_elbows_wrong_bound_experiment_prints_the_documented_rows(tmp_path):
+    # A part of the table: impairment 1 at three factors, the same 20 seeds (about 15 s on one core).
+    result = subprocess.run(
+        [sys.executable, "experiments/exo_bound.py", "--impairments", "1", "--factors", "0", "0.5", "1", "--workers", "1",
+         "--output", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = [line for line in result.stdout.splitlines() if line.startswith("| 1 |")]
+    assert len(rows) == 3
+    page = (ROOT / "docs" / "exo.md").read_text()
+    assert [row for row in rows if row not in page] == []
+    assert (tmp_path / "bound.png").is_file()
