@@ -425,9 +425,15 @@ class Limits:
         Raises
         ------
         ValueError
-            For a margin that leaves a state no room between its bounds; it names ``setting`` and the states.
+            For margins that are not one finite value >= 0 per state (NaN, inf), or that leave a state no room
+            between its bounds; it names ``setting`` and the states.
         """
         margin = np.asarray(margin, dtype=np.float64).reshape(-1)
+        if margin.shape != self.state_lower.shape or not np.all(np.isfinite(margin) & (margin >= 0)):
+            raise ValueError(
+                f"{setting} gives the margins {margin.tolist()}: they must be {self.state_lower.size} finite values >= 0, one per "
+                f"state {list(self.state_names)}"
+            )
         lower = np.where(np.isfinite(self.state_lower), self.state_lower + margin, self.state_lower)
         upper = np.where(np.isfinite(self.state_upper), self.state_upper - margin, self.state_upper)
         closed = [name for name, low, high in zip(self.state_names, lower, upper) if not low < high]

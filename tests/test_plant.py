@@ -123,8 +123,11 @@ def test_limits_moved_in_shrink_finite_bounds_only_and_refuse_a_margin_that_clos
     np.testing.assert_array_equal(limits.state_upper, [96.0, np.inf]), "the original must stay unchanged"
     with pytest.raises(ValueError, match=r"`margin` \(test\) closes the bounds of \['current'\] .*use a smaller one"):
         limits.moved_in([96.0, 0.0], "`margin` (test)")
-    with pytest.raises(ValueError, match=r"closes the bounds of \['current', 'speed'\]"):
-        limits.moved_in([np.nan, np.nan], "`margin` (test)")
+    with pytest.raises(ValueError, match=r"closes the bounds of \['current'\] "):  # speed's upper bound is inf
+        limits.moved_in([1e300, 1e300], "`margin` (test)")
+    for margin in ([np.nan, 0.0], [np.inf, 0.0], [-1.0, 0.0], [1.0]):
+        with pytest.raises(ValueError, match=r"`margin` \(test\) gives the margins .* 2 finite values >= 0, one per state"):
+            limits.moved_in(margin, "`margin` (test)")
 
 
 @pytest.mark.parametrize(
