@@ -36,13 +36,21 @@ def groups(env_id: str) -> dict[str, str]:
     """Algorithm label -> its training-seed folder's spec, for the folders that hold seeds trained without preview.
 
     The table is the comparison at one step of preview, the evaluator's default (a preview group is the
-    benchmark's, ``docs/benchmark.md``).
+    benchmark's, ``docs/benchmark.md``). A group trained behind the safety filter is scored behind it.
     """
     out = {}
     for folder in sorted((ROOT / "agents" / env_id).glob("*-seeds")):
         trained = sorted(folder.glob("seed-*/args.json"))
-        if any(folder.glob("seed-*/model.zip")) and json.loads(trained[0].read_text()).get("preview", 1) == 1:
-            out[folder.name.removesuffix("-seeds").upper()] = f"sb3:{folder.relative_to(ROOT).as_posix()}"
+        if not any(folder.glob("seed-*/model.zip")):
+            continue
+        run = json.loads(trained[0].read_text())
+        if run.get("preview", 1) != 1:
+            continue
+        spec = f"sb3:{folder.relative_to(ROOT).as_posix()}"
+        if run.get("safety_filter"):  # trained behind the filter: it is meant to run behind it
+            out[f"{folder.name.removesuffix('-seeds').upper()}, trained and run behind the safety filter"] = f"filtered:{spec}"
+        else:
+            out[folder.name.removesuffix("-seeds").upper()] = spec
     return out
 
 
@@ -93,7 +101,7 @@ def main() -> None:
             )
             for label, spec in named:
                 row = summary[(scenario, spec, "nrmse_pct")]
-                n = f", {row['n']} training seeds" if row["over"] == "training seeds" else ""
+                n = f", {row['n']} training seed{'' if row['n'] == '1' else 's'}" if row["over"] == "training seeds" else ""
                 fractions = [
                     float(r["mean"])
                     for (s, c, m), r in summary.items()
