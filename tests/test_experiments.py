@@ -196,3 +196,10 @@ def test_the_elbows_wrong_bound_experiment_prints_the_documented_rows(tmp_path):
     page = (ROOT / "docs" / "exo.md").read_text()
     assert [row for row in rows if row not in page] == []
     assert (tmp_path / "bound.png").is_file()
+
+
+def test_the_mpc_vs_rl_table_runs_a_group_trained_behind_the_filter_behind_it():
+    found = experiment("mpc_vs_rl").groups("DCMotor-v0")
+    assert found["SAC-FILTERED, trained and run behind the safety filter"] == "filtered:sb3:agents/DCMotor-v0/sac-filtered-seeds"
+    assert found["SAC"] == "sb3:agents/DCMotor-v0/sac-seeds"
+    assert not any("preview" in spec for spec in found.values())
