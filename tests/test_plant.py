@@ -1,5 +1,7 @@
+import hypothesis
 import numpy as np
 import pytest
+from hypothesis import strategies as st
 from scipy.signal import cont2discrete
 
 from pam_envs import DCMotorParams, Limits, LinearPlant, PAMParams
@@ -128,6 +130,21 @@ def test_limits_moved_in_shrink_finite_bounds_only_and_refuse_a_margin_that_clos
     for margin in ([np.nan, 0.0], [np.inf, 0.0], [-1.0, 0.0], [1.0]):
         with pytest.raises(ValueError, match=r"`margin` \(test\) gives the margins .* 2 finite values >= 0, one per state"):
             limits.moved_in(margin, "`margin` (test)")
+
+
+@hypothesis.settings(max_examples=200, deadline=None, derandomize=True)
+@hypothesis.given(margin=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=3))
+def test_limits_moved_in_either_refuses_a_margin_or_keeps_every_bound_open_and_inside_the_old(margin):
+    # What a broken estimate (a NaN or inf standard deviation, a negative one) or a huge bound would send.
+    limits = DCMotorParams().limits().replace({"speed": (-50.0, np.inf)})
+    try:
+        moved = limits.moved_in(margin, "`margin` (test)")
+    except ValueError as error:
+        assert "`margin` (test)" in str(error)
+        return
+    assert np.all(moved.state_lower < moved.state_upper)
+    assert np.all(moved.state_lower >= limits.state_lower) and np.all(moved.state_upper <= limits.state_upper)
+    assert moved.state_upper[1] == np.inf, "an infinite bound stays infinite"
 
 
 @pytest.mark.parametrize(
