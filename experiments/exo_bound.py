@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
 
-from exo_tracking import CONSTRAINTS, make_env, preview_of  # noqa: E402
+from exo_tracking import CONSTRAINTS, make_env, preview_of, violated  # noqa: E402
 
 FACTORS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 IMPAIRMENTS = (0.5, 1.0)
@@ -52,13 +52,13 @@ def episode_row(job: tuple[float, float, int]) -> dict[str, Any]:
     return row
 
 
-def steps(row: dict[str, Any], constraints: tuple[str, ...]) -> float:
-    """Steps of one episode that leave the bounds of ``constraints`` (each constraint counted)."""
-    return sum(float(row[f"{c}.violating_steps"]) for c in constraints)
-
-
 OTHERS = tuple(c for c in CONSTRAINTS if c != "speed")
-"""The bounds other than the speed's, which the patient's torque pushes the arm past."""
+"""The bounds other than the speed's (the tightening is for the speed's)."""
+
+
+def speed_steps(row: dict[str, Any]) -> float:
+    """Steps of one episode over the speed bound."""
+    return float(row["speed.violating_steps"])
 
 
 def table(rows: list[dict[str, Any]], seeds: int) -> str:
@@ -73,9 +73,8 @@ def table(rows: list[dict[str, Any]], seeds: int) -> str:
         for factor in sorted({r["factor"] for r in rows if r["impairment"] == impairment}):
             own = [r for r in rows if (r["impairment"], r["factor"]) == (impairment, factor)]
             mean, low, high = summarize([r["nrmse_pct"] for r in own])
-            speed = [steps(r, ("speed",)) for r in own]
-            others = {c: sum(steps(r, (c,)) for r in own) for c in OTHERS}
-            other = ", ".join(f"{c} {v:.0f}" for c, v in others.items() if v) or "none"
+            speed = [speed_steps(r) for r in own]
+            other = violated(own, OTHERS) or "none"
             lines.append(
                 f"| {impairment:g} | {factor:g}{' (plain MPC)' if factor == 0 else ''} | {own[0]['bound_nm']:.2f} "
                 f"| {mean:.2f} [{low:.2f}, {high:.2f}] | {sum(speed):.0f} ({sum(s > 0 for s in speed)}) | {other} |"
@@ -95,7 +94,7 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
         factors = sorted({r["factor"] for r in rows if r["impairment"] == impairment})
         own = [[r for r in rows if (r["impairment"], r["factor"]) == (impairment, f)] for f in factors]
         left.plot(factors, [np.mean([r["nrmse_pct"] for r in o]) for o in own], marker="o", label=f"impairment {impairment:g}")
-        right.plot(factors, [sum(steps(r, ("speed",)) for r in o) for o in own], marker="o", label=f"impairment {impairment:g}")
+        right.plot(factors, [sum(speed_steps(r) for r in o) for o in own], marker="o", label=f"impairment {impairment:g}")
     for ax in (left, right):
         ax.axvline(1.0, color="black", linestyle=":", linewidth=1)
         ax.grid(True, alpha=0.3)

@@ -82,9 +82,9 @@ def episode_row(job: tuple[str, float, str, int]) -> dict[str, Any]:
     return row
 
 
-def violated(rows: list[dict[str, Any]]) -> str:
+def violated(rows: list[dict[str, Any]], constraints: tuple[str, ...] = CONSTRAINTS) -> str:
     """The violating steps of some rows per constraint, the constraints with any ("speed 12, ..."), or "" for none."""
-    totals = {c: sum(r[f"{c}.violating_steps"] for r in rows) for c in CONSTRAINTS}
+    totals = {c: sum(r[f"{c}.violating_steps"] for r in rows) for c in constraints}
     return ", ".join(f"{c} {n:.0f}" for c, n in totals.items() if n > 0)
 
 

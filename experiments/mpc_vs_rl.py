@@ -46,11 +46,11 @@ def groups(env_id: str) -> dict[str, str]:
         run = json.loads(trained[0].read_text())
         if run.get("preview", 1) != 1:
             continue
-        spec = f"sb3:{folder.relative_to(ROOT).as_posix()}"
+        label, spec = folder.name.removesuffix("-seeds").upper(), f"sb3:{folder.relative_to(ROOT).as_posix()}"
         if run.get("safety_filter"):  # trained behind the filter: it is meant to run behind it
-            out[f"{folder.name.removesuffix('-seeds').upper()}, trained and run behind the safety filter"] = f"filtered:{spec}"
+            out[f"{label}, trained and run behind the safety filter"] = f"filtered:{spec}"
         else:
-            out[folder.name.removesuffix("-seeds").upper()] = spec
+            out[label] = spec
     return out
 
 
